@@ -1,0 +1,26 @@
+"""Typed exceptions of the physics package, under one base."""
+from __future__ import annotations
+
+
+class TraverseError(Exception):
+    """Base of every error raised by Traverse."""
+
+    def __init__(self, message: str, *, problems: list[str] | None = None):
+        super().__init__(message)
+        self.problems = list(problems) if problems else [message]
+
+
+class ParameterError(TraverseError, ValueError):
+    """A parameter file, preset or override is invalid (the message names the file and key)."""
+
+
+class ScenarioError(TraverseError, ValueError):
+    """A scenario file is invalid (the message names the file and key)."""
+
+
+class InputRangeError(TraverseError, ValueError):
+    """A component input is outside its declared range (the message names the variable)."""
+
+
+class SimulationError(TraverseError, RuntimeError):
+    """A simulation could not be completed (the message says where and why it stopped)."""

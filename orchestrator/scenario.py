@@ -1,0 +1,161 @@
+"""Scenario files (TOML): reading and validation into an immutable description.
+
+Every problem of a file is reported at once, each with the file and the key it sits at. The format is
+documented at the top of ``scenarios/leader_follower.toml``.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+from components.errors import ScenarioError
+
+CONTROLLERS = ("leader_driver", "follower")
+_SIM_KEYS = {"start": 0.0, "stop": None, "output_interval": 0.02, "step": 1e-3, "algorithm": "jacobi"}
+_VEHICLE_KEYS = ("controller", "leader", "position", "heading", "parameters", "driver")
+_DRIVER_KEYS = {
+    "schedule_time": "schedule_t",
+    "schedule_throttle": "schedule_throttle",
+    "schedule_gear": "schedule_gear",
+    "waypoints": "waypoints",
+    "waypoint_switch_times": "switch_times",
+}
+
+
+@dataclass(frozen=True)
+class VehicleEntry:
+    name: str
+    controller: str
+    position: tuple[float, float]
+    heading: float = 0.0
+    leader: str | None = None
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+    driver: Mapping[str, Any] = field(default_factory=dict)  # LeaderDriver keyword arguments
+
+
+@dataclass(frozen=True)
+class Scenario:
+    path: Path
+    start: float
+    stop: float
+    output_interval: float
+    step: float
+    algorithm: str
+    parameter_file: Path | None
+    parameters: Mapping[str, Any]
+    vehicles: tuple[VehicleEntry, ...]
+
+    def vehicle(self, name: str) -> VehicleEntry:
+        return next(v for v in self.vehicles if v.name == name)
+
+
+def _suggest(word: str, options) -> str:
+    hint = difflib.get_close_matches(word, list(options), n=1)
+    return f" (did you mean {hint[0]!r}?)" if hint else ""
+
+
+def _number(value, where: str, problems: list[str], *, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        problems.append(f"{where}: expected a number, got {value!r}")
+        return math.nan
+    if positive and value <= 0:
+        problems.append(f"{where}: expected a positive number, got {value!r}")
+    return float(value)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; raises ScenarioError listing every problem with its key."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: scenario file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    problems: list[str] = []
+    at = lambda key: f"{path}: {key}"  # noqa: E731
+
+    for key in doc:
+        if key not in ("simulation", "parameters", "vehicles", "parameter_file"):
+            problems.append(f"{at(key)}: unknown table{_suggest(key, ['simulation', 'parameters', 'vehicles', 'parameter_file'])}")
+    sim = doc.get("simulation", {})
+    if "simulation" not in doc:
+        problems.append(f"{at('simulation')}: missing table [simulation] (needs at least 'stop')")
+    for key in sim:
+        if key not in _SIM_KEYS:
+            problems.append(f"{at('simulation.' + key)}: unknown key{_suggest(key, _SIM_KEYS)}")
+    if "simulation" in doc and "stop" not in sim:
+        problems.append(f"{at('simulation.stop')}: missing (the stop time in s)")
+    start = _number(sim.get("start", 0.0), at("simulation.start"), problems)
+    stop = _number(sim.get("stop", math.nan), at("simulation.stop"), problems) if "stop" in sim else math.nan
+    out_iv = _number(sim.get("output_interval", 0.02), at("simulation.output_interval"), problems, positive=True)
+    step = _number(sim.get("step", 1e-3), at("simulation.step"), problems, positive=True)
+    algorithm = sim.get("algorithm", "jacobi")
+    if algorithm not in ("jacobi", "gauss-seidel"):
+        problems.append(f"{at('simulation.algorithm')}: expected 'jacobi' or 'gauss-seidel', got {algorithm!r}")
+    if not math.isnan(stop) and not math.isnan(start) and stop <= start:
+        problems.append(f"{at('simulation.stop')}: {stop} must be after start {start}")
+
+    pfile = doc.get("parameter_file")
+    parameter_file = (path.parent / pfile) if isinstance(pfile, str) else None
+    if pfile is not None and not isinstance(pfile, str):
+        problems.append(f"{at('parameter_file')}: expected a path string, got {pfile!r}")
+    overrides = doc.get("parameters", {})
+    if not isinstance(overrides, dict):
+        problems.append(f"{at('parameters')}: expected a table of overrides")
+        overrides = {}
+
+    vehicles_doc = doc.get("vehicles", {})
+    if not vehicles_doc:
+        problems.append(f"{at('vehicles')}: no vehicle declared ([vehicles.<name>])")
+    names = list(vehicles_doc)
+    vehicles = []
+    for name, v in vehicles_doc.items():
+        where = f"vehicles.{name}"
+        if not isinstance(v, dict):
+            problems.append(f"{at(where)}: expected a table")
+            continue
+        for key in v:
+            if key not in _VEHICLE_KEYS:
+                problems.append(f"{at(where + '.' + key)}: unknown key{_suggest(key, _VEHICLE_KEYS)}")
+        ctl = v.get("controller")
+        if ctl not in CONTROLLERS:
+            problems.append(f"{at(where + '.controller')}: expected one of {list(CONTROLLERS)}, got {ctl!r}{_suggest(str(ctl), CONTROLLERS)}")
+        leader = v.get("leader")
+        if ctl == "follower":
+            if leader is None:
+                problems.append(f"{at(where + '.leader')}: a follower names its leader")
+            elif leader not in names or leader == name:
+                problems.append(f"{at(where + '.leader')}: {leader!r} is not another vehicle of the scenario{_suggest(str(leader), names)}")
+        elif leader is not None:
+            problems.append(f"{at(where + '.leader')}: only a follower has a leader")
+        pos = v.get("position")
+        if not (isinstance(pos, list) and len(pos) == 2):
+            problems.append(f"{at(where + '.position')}: expected [X, Y] in m, got {pos!r}")
+            pos = [math.nan, math.nan]
+        pos = (_number(pos[0], at(where + ".position[0]"), problems), _number(pos[1], at(where + ".position[1]"), problems))
+        heading = _number(v.get("heading", 0.0), at(where + ".heading"), problems)
+        driver = v.get("driver", {})
+        if driver and ctl != "leader_driver":
+            problems.append(f"{at(where + '.driver')}: only a leader_driver has a driver schedule")
+        kwargs = {}
+        for key, value in driver.items():
+            if key not in _DRIVER_KEYS:
+                problems.append(f"{at(where + '.driver.' + key)}: unknown key{_suggest(key, _DRIVER_KEYS)}")
+            else:
+                kwargs[_DRIVER_KEYS[key]] = value
+        vehicles.append(VehicleEntry(
+            name=name, controller=ctl, position=pos, heading=heading, leader=leader,
+            parameters=MappingProxyType(dict(v.get("parameters", {}))), driver=MappingProxyType(kwargs),
+        ))
+    if problems:
+        raise ScenarioError(f"{path}: {len(problems)} problem(s)\n  " + "\n  ".join(problems), problems=problems)
+    return Scenario(path=path, start=start, stop=stop, output_interval=out_iv, step=step, algorithm=algorithm,
+                    parameter_file=parameter_file, parameters=MappingProxyType(dict(overrides)),
+                    vehicles=tuple(vehicles))
