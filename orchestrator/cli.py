@@ -6,12 +6,13 @@ parameter file, arguments: every problem is listed).
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import time
 from pathlib import Path
 
-from components.errors import TraverseError, ScenarioError, SimulationError
+from components.errors import ParameterError, ScenarioError, SimulationError, TraverseError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -80,6 +81,7 @@ def cmd_reference(args) -> int:
                            rtol=args.rtol, progress=None if args.quiet else _Progress())
     out = Path(args.out)
     csv_path = result.write_csv(out / "reference.csv")
+    (out / "waypoints.json").write_text(json.dumps(result.waypoints))
     print(f"wrote {csv_path} ({len(result.time)} rows, {len(result.columns)} signals) "
           f"in {result.wall_time:.1f} s wall, {stop / result.wall_time:.1f}x real time; "
           f"{result.stats['clutch_events']} clutch events, {result.stats['shifts']} shifts")
@@ -112,12 +114,12 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except (ScenarioError, ValueError) as exc:
-        print(f"traverse {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
     except SimulationError as exc:
         print(f"traverse {args.command}: simulation failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except TraverseError as exc:
+        print(f"traverse {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":
