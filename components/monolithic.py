@@ -208,6 +208,9 @@ class MonolithicConvoy:
             tr.set_commands(out.throttle, out.steering_angle_deg, out.clutch_command)
             if tr.apply_gear(x, o, out.gear_command):
                 self.stats["shifts"] += 1
+            # Check again after the new commands and the shift: a shift (or a new Gamma) can put the state past
+            # a guard at t_k, where no root can be found inside the period that starts there.
+            tr.update_clutch(x, o)
 
     def _record(self, x: list[float], sink: dict[str, list]) -> None:
         for i, (tr, v) in enumerate(zip(self.tractors, self.vehicles)):
@@ -287,7 +290,7 @@ class MonolithicConvoy:
                             atol=self.atol, jac_sparsity=self.jac_sparsity, events=events)
             if sol.status < 0:
                 raise SimulationError(f"monolithic reference: integration failed at t = {t0:.6f} s: {sol.message}")
-            for t, col in zip(sol.t, sol.y.T):
+            for t, col in zip(sol.t, np.asarray(sol.y).T):  # y is an empty list if an event precedes t_eval
                 if t < t_end and pending and abs(t - pending[0]) < 1e-12:
                     pending.pop(0)
                     times.append(t)

@@ -164,9 +164,14 @@ def trim(params: dict, *, gear: int, throttle: float, x0: float = 0.0, y0: float
         tractor.rhs(x, 0, dx)
         return [dx[5], dx[10]]
 
-    # Start from the no-slip speed at 90 % of the governor speed: inside the basin of the only root.
-    w_guess = 0.9 * tractor.engine.Omega_gov / (tractor.ct.ratio * tractor.ct.g_FD)
-    sol = root(residual, [0.95 * tractor.body.r * w_guess, w_guess], method="hybr", options={"xtol": 1e-13})
+    # Start from the no-slip speed at 90 % of the governor speed: inside the basin of the upper (stable) root.
+    # In the low gears that root lies within a few rpm of the governor speed, on the steep taper of eq. 37,
+    # where the 90 % guess does not converge: then start closer to the governor speed.
+    for fraction in (0.9, 0.97, 0.99, 0.995, 0.999):
+        w_guess = fraction * tractor.engine.Omega_gov / (tractor.ct.ratio * tractor.ct.g_FD)
+        sol = root(residual, [0.95 * tractor.body.r * w_guess, w_guess], method="hybr", options={"xtol": 1e-13})
+        if sol.success and sol.x[0] > 0:
+            break
     if not sol.success or sol.x[0] <= 0:
         raise SimulationError(f"trim in gear {gear} at throttle {throttle}: no straight-line steady state ({sol.message})")
     residual(sol.x)

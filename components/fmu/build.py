@@ -1,0 +1,206 @@
+"""Build the project's FMUs into ``fmus/`` reproducibly, and tell when a built FMU is stale.
+
+Each FMU is a pythonfmu co-simulation FMU: pythonfmu's prebuilt binaries, a copy of the pythonfmu package,
+a one-class model script with a unique, versioned file name (pythonfmu imports the script by its file
+stem into the host's ``sys.modules``; two FMUs sharing a script name would collide), and a copy of the
+``components`` package, so the FMUs need nothing beyond the Python standard library in the host.
+
+Reproducible: the archive holds no clock (no generation date, fixed zip timestamps, sorted entries) and
+the GUID is derived from a hash of every source that goes into the FMU, which is also stored in
+``resources/traverse_build.json``: an FMU is stale when that hash differs from the sources' hash now.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import io
+import json
+import sys
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from xml.dom.minidom import parseString
+from xml.etree.ElementTree import tostring
+
+import pythonfmu
+
+from .. import models
+from ..models import VERSION
+
+COMPONENTS_DIR = Path(__file__).resolve().parents[1]
+PROJECT_DIR = COMPONENTS_DIR.parent
+DEFAULT_FMU_DIR = PROJECT_DIR / "fmus"
+BUILD_INFO = "resources/traverse_build.json"
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+_OPTIONS = {
+    "canHandleVariableCommunicationStepSize": True,
+    "canGetAndSetFMUstate": True,
+    "canSerializeFMUstate": True,
+}
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """One FMU the project builds: its model class and the slot it fills."""
+
+    key: str  # file stem of the FMU in fmus/ and name used in scenarios
+    model_class: type
+    slot: str
+
+    @property
+    def class_name(self) -> str:
+        return self.model_class.model_name
+
+    @property
+    def script_name(self) -> str:
+        return f"traverse_{self.key}_{VERSION.replace('.', '_')}"
+
+    def path(self, fmu_dir: Path = DEFAULT_FMU_DIR) -> Path:
+        return Path(fmu_dir) / f"{self.key}.fmu"
+
+
+FMUS: tuple[FmuSpec, ...] = (
+    FmuSpec("engine", models.EngineModel, "engine"),
+    FmuSpec("clutch_transmission", models.ClutchTransmissionModel, "clutch_transmission"),
+    FmuSpec("steering", models.SteeringModel, "steering"),
+    FmuSpec("body", models.BodyModel, "body"),
+    FmuSpec("leader_driver", models.LeaderDriverModel, "controller"),
+    FmuSpec("follower", models.FollowerModel, "controller"),
+)
+
+
+def _component_files() -> list[Path]:
+    files = [p for p in COMPONENTS_DIR.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+             and p.suffix in (".py", ".toml")]
+    return sorted(files, key=lambda p: p.relative_to(COMPONENTS_DIR).as_posix())
+
+
+def _pythonfmu_files() -> list[Path]:
+    return sorted(Path(pythonfmu.__file__).parent.glob("*.py"))
+
+
+def _binaries() -> list[Path]:
+    root = Path(pythonfmu.__file__).parent / "resources" / "binaries"
+    return sorted(p for p in root.rglob("*") if p.suffix in (".so", ".dll", ".dylib"))
+
+
+def source_hash(spec: FmuSpec) -> str:
+    """Hash of everything that goes into the FMU (components, pythonfmu, binaries, the script name)."""
+    h = hashlib.sha256()
+    h.update(f"{spec.key}:{spec.class_name}:{spec.script_name}:{pythonfmu.__version__}\n".encode())
+    for base, files in ((COMPONENTS_DIR, _component_files()), (Path(pythonfmu.__file__).parent, _pythonfmu_files()
+                        + _binaries())):
+        for f in files:
+            h.update(f.relative_to(base).as_posix().encode() + b"\0")
+            h.update(hashlib.sha256(f.read_bytes()).digest())
+    return h.hexdigest()
+
+
+def _script(spec: FmuSpec, digest: str) -> str:
+    cls = spec.model_class
+    return (
+        f'"""FMU model script of {spec.class_name} (Traverse {VERSION}), written by `traverse build`.\n\n'
+        f"{cls.description}.\n"
+        f'The physics lives in the bundled `components` package; this file only names the model.\n"""\n'
+        f"from components.fmu.skin import ModelSlave\n"
+        f"from components.models import {cls.__name__}\n\n\n"
+        f"class {spec.class_name}(ModelSlave):\n"
+        f"    model_class = {cls.__name__}\n"
+        f'    source_hash = "{digest}"\n'
+    )
+
+
+def model_description(spec: FmuSpec, digest: str) -> bytes:
+    """modelDescription.xml of the FMU (instantiating the slave class once, as pythonfmu's builder does)."""
+    with tempfile.TemporaryDirectory(prefix="traverse_md_") as tmp:
+        script = Path(tmp) / f"{spec.script_name}.py"
+        script.write_text(_script(spec, digest))
+        mod_name = f"_traverse_build_{spec.script_name}"
+        loader_spec = importlib.util.spec_from_file_location(mod_name, script)
+        module = importlib.util.module_from_spec(loader_spec)
+        loader_spec.loader.exec_module(module)
+        slave = getattr(module, spec.class_name)(instance_name="build", resources=tmp)
+        xml = slave.to_xml()
+    node = xml.find("CoSimulation")
+    for option, value in _OPTIONS.items():
+        node.set(option, str(value).lower())
+    return parseString(tostring(xml, "UTF-8")).toprettyxml(encoding="UTF-8")
+
+
+def build_fmu(spec: FmuSpec, fmu_dir: str | Path = DEFAULT_FMU_DIR) -> Path:
+    """Write ``<fmu_dir>/<key>.fmu``; the same sources give the same bytes."""
+    digest = source_hash(spec)
+    entries: dict[str, bytes] = {"modelDescription.xml": model_description(spec, digest)}
+    res = "resources/"
+    entries[res + f"{spec.script_name}.py"] = _script(spec, digest).encode()
+    entries[res + "slavemodule.txt"] = spec.script_name.encode()
+    entries[BUILD_INFO] = json.dumps({"source_hash": digest, "traverse_version": VERSION, "model": spec.class_name,
+                                      "pythonfmu_version": pythonfmu.__version__}, indent=1).encode()
+    for f in _pythonfmu_files():
+        entries[res + "pythonfmu/" + f.name] = f.read_bytes()
+    for f in _component_files():
+        entries[res + "components/" + f.relative_to(COMPONENTS_DIR).as_posix()] = f.read_bytes()
+    bin_root = Path(pythonfmu.__file__).parent / "resources" / "binaries"
+    for f in _binaries():
+        rel = f.relative_to(bin_root)
+        entries[f"binaries/{rel.parent.as_posix()}/{spec.class_name}{f.suffix}"] = f.read_bytes()
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        for name in sorted(entries):
+            info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = (0o755 if name.startswith("binaries/") else 0o644) << 16
+            z.writestr(info, entries[name])
+    out = spec.path(fmu_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(buf.getvalue())
+    return out
+
+
+def built_hash(path: str | Path) -> str | None:
+    """Source hash recorded in a built FMU, or None if it has none (not ours, or unreadable)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            return json.loads(z.read(BUILD_INFO))["source_hash"]
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
+        return None
+
+
+def stale_fmus(fmu_dir: str | Path = DEFAULT_FMU_DIR) -> list[tuple[FmuSpec, str]]:
+    """(spec, reason) for every project FMU that is missing or older than its sources."""
+    out = []
+    for spec in FMUS:
+        path = spec.path(fmu_dir)
+        if not path.exists():
+            out.append((spec, f"{path} is missing"))
+        elif built_hash(path) != source_hash(spec):
+            out.append((spec, f"{path} is stale: its sources changed since it was built"))
+    return out
+
+
+def build_all(fmu_dir: str | Path = DEFAULT_FMU_DIR, *, only_stale: bool = False) -> list[Path]:
+    """Build every project FMU (or only the missing/stale ones); returns the paths written."""
+    todo = [s for s, _ in stale_fmus(fmu_dir)] if only_stale else list(FMUS)
+    return [build_fmu(spec, fmu_dir) for spec in todo]
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default=str(DEFAULT_FMU_DIR))
+    p.add_argument("--check", action="store_true", help="only report stale FMUs (exit 1 if any)")
+    a = p.parse_args(argv)
+    if a.check:
+        stale = stale_fmus(a.out)
+        for _, reason in stale:
+            print(reason)
+        return 1 if stale else 0
+    for path in build_all(a.out):
+        print(f"built {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""The pythonfmu skin: one generic FMI 2.0 co-simulation slave over a component model.
+
+An FMU script only names its model (``class TraverseEngine(ModelSlave): model_class = EngineModel``). The
+skin registers every variable the model declares (value references follow the declaration order and are
+resolved by name from modelDescription.xml by hosts), forwards FMI calls to the model, and completes the
+model description pythonfmu 0.7 leaves out: units with UnitDefinitions, min/max, ModelStructure outputs
+and InitialUnknowns with their direct dependencies, and a deterministic GUID (a hash of the sources).
+
+Errors: an exception inside a step or a get/set is logged through the FMU logger (and the instance's
+Python logger ``traverse.fmu.<model>.<instance>``) with the model, time and inputs involved; ``do_step``
+then returns a failed step (fmi2Discard) instead of a silent wrong value. pythonfmu would otherwise turn
+it into a bare "unknown error".
+"""
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+import uuid
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
+from pythonfmu.enums import Fmi2Status
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.variables import Boolean, Integer, Real, String
+
+from ..models import VERSION, ComponentModel, Var
+from ..units import UNIT_DEFINITIONS
+
+_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+_BASE_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+# Filled in by the build (components/fmu/build.py writes it into the script as SOURCE_HASH).
+GUID_NAMESPACE = uuid.UUID("6f1f2c1e-3a4b-4d5e-9f60-7a8b9c0d1e2f")
+
+
+class ModelSlave(Fmi2Slave):
+    """Generic FMI 2.0 CS slave; subclasses set ``model_class`` (and the build sets ``source_hash``)."""
+
+    model_class: type[ComponentModel] = None  # type: ignore[assignment]
+    source_hash = "unbuilt"
+    author = "Traverse"
+    license = "see the project's repository"
+    version = VERSION
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.model = self.model_class()
+        self.modelName = type(self).__name__
+        self.description = self.model.description
+        self.guid = uuid.uuid5(GUID_NAMESPACE, f"{self.modelName}:{self.source_hash}")
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=60.0, step_size=1e-3)
+        self.logger = logging.getLogger(f"traverse.fmu.{self.modelName}.{self.instance_name}")
+        self._start_time = 0.0
+        self._running = False
+        for var in self.model.variables:
+            self._register(var)
+
+    # --- variables -----------------------------------------------------------------------------------
+    def _register(self, var: Var) -> None:
+        model = self.model
+        name = var.name
+        if var.causality == "input":
+            getter = lambda n=name: getattr(model, n)  # noqa: E731
+            setter = lambda v, n=name: model.set_input(n, v)  # noqa: E731
+            variability = var.variability or ("continuous" if var.type == "Real" else "discrete")
+        elif var.causality == "output":
+            getter = lambda n=name: self._output(n)  # noqa: E731
+            setter = None
+            variability = var.variability or ("continuous" if var.type == "Real" else "discrete")
+        else:
+            getter = lambda n=name: model.parameter_values[n]  # noqa: E731
+            setter = lambda v, n=name: self._set_parameter(n, v)  # noqa: E731
+            variability = var.variability or "fixed"
+        kwargs = dict(causality=Fmi2Causality[var.causality], variability=Fmi2Variability[variability],
+                      description=var.description, getter=getter, setter=setter)
+        if var.causality != "output":
+            kwargs["start"] = var.start
+        self.register_variable(_TYPES[var.type](name, **kwargs), nested=False)
+
+    def _ensure_initialized(self) -> None:
+        if not self.model.initialized:
+            self.model.initialize(self._start_time)
+
+    def _output(self, name: str):
+        self._ensure_initialized()
+        return self.model.outputs()[name]
+
+    def _set_parameter(self, name: str, value) -> None:
+        self.model.set_parameter(name, value)
+        if not self._running:
+            self.model.initialized = False  # initial.* values apply: initialise again on first use
+
+    # --- FMI calls -----------------------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._start_time = float(start_time or 0.0)
+
+    def exit_initialization_mode(self):
+        try:
+            self.model.initialize(self._start_time)
+        except Exception as exc:
+            self._report("fmi2ExitInitializationMode", self._start_time, exc)
+            raise
+        self._running = True
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        try:
+            if not self._running:
+                self._ensure_initialized()
+                self._running = True
+            self.model.do_step(current_time, step_size)
+        except Exception as exc:
+            self._report("fmi2DoStep", current_time, exc, step_size)
+            return False
+        return True
+
+    def _get(self, kind, vrs):
+        try:
+            return getattr(super(), f"get_{kind}")(vrs)
+        except Exception as exc:
+            self._report(f"fmi2Get{kind.capitalize()}", self.model.time, exc)
+            raise
+
+    def get_real(self, vrs):
+        return self._get("real", vrs)
+
+    def get_integer(self, vrs):
+        return self._get("integer", vrs)
+
+    def get_boolean(self, vrs):
+        return self._get("boolean", vrs)
+
+    def get_string(self, vrs):
+        return self._get("string", vrs)
+
+    def _report(self, call: str, t: float, exc: Exception, step: float | None = None) -> None:
+        inputs = ", ".join(f"{v.name}={getattr(self.model, v.name)!r}" for v in self.model.INPUTS)
+        where = f"t = {t!r} s" + (f", step {step!r} s" if step is not None else "")
+        msg = f"{self.modelName} '{self.instance_name}': {call} failed at {where}: {exc} (inputs: {inputs})"
+        self.logger.error(msg)
+        self.log(msg, Fmi2Status.error)
+
+    # --- FMU state -----------------------------------------------------------------------------------
+    def _get_fmu_state(self):
+        # A JSON round trip: a deep copy of plain values, exactly what serialisation will store.
+        return json.loads(json.dumps({"model": self.model.get_state(), "running": self._running,
+                                      "start": self._start_time}))
+
+    def _set_fmu_state(self, state):
+        state = copy.deepcopy(state)
+        self.model.set_state(state["model"])
+        self._running = bool(state["running"])
+        self._start_time = float(state["start"])
+
+    # --- model description ----------------------------------------------------------------------------
+    def to_xml(self, model_options=dict()) -> Element:
+        root = super().to_xml(model_options)
+        root.attrib.pop("generationDateAndTime", None)  # reproducible builds: no clock in the FMU
+        vars_by_name = {v.name: v for v in self.model.variables}
+        index = {}
+        units_used = []
+        for i, sv in enumerate(root.find("ModelVariables"), 1):
+            name = sv.get("name")
+            index[name] = i
+            var = vars_by_name[name]
+            typed = sv[0]
+            if var.type == "Real" and var.unit:
+                typed.set("unit", var.unit)
+                if var.unit not in units_used:
+                    units_used.append(var.unit)
+            if var.min is not None and var.type in ("Real", "Integer"):
+                typed.set("min", _num(var.min, var.type))
+            if var.max is not None and var.type in ("Real", "Integer"):
+                typed.set("max", _num(var.max, var.type))
+        # UnitDefinitions sit right after CoSimulation in the schema's element order.
+        units = Element("UnitDefinitions")
+        for u in sorted(units_used):
+            unit = SubElement(units, "Unit", name=u)
+            d = UNIT_DEFINITIONS[u]
+            if d is not None:
+                exps, factor, offset = d
+                attrib = {k: str(exps[k]) for k in _BASE_ORDER if exps.get(k)}
+                if factor != 1.0:
+                    attrib["factor"] = repr(factor)
+                if offset != 0.0:
+                    attrib["offset"] = repr(offset)
+                SubElement(unit, "BaseUnit", attrib)
+        cs = list(root).index(root.find("CoSimulation"))
+        root.insert(cs + 1, units)
+        structure = root.find("ModelStructure")
+        for child in list(structure):
+            structure.remove(child)
+        outputs = [v for v in self.model.variables if v.causality == "output"]
+        if outputs:
+            out_node = SubElement(structure, "Outputs")
+            init_node = Element("InitialUnknowns")
+            for v in outputs:
+                deps = " ".join(str(index[d]) for d in v.depends)
+                attrib = {"index": str(index[v.name]), "dependencies": deps}
+                if deps:
+                    attrib["dependenciesKind"] = " ".join("dependent" for _ in v.depends)
+                SubElement(out_node, "Unknown", attrib)
+                SubElement(init_node, "Unknown", dict(attrib))
+            structure.append(init_node)
+        return root
+
+
+def _num(value, kind: str) -> str:
+    return str(int(value)) if kind == "Integer" else repr(float(value))

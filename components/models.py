@@ -1,0 +1,754 @@
+"""Co-simulation component models: the physics classes behind a stepping interface, one per FMU.
+
+Each model declares its variables (inputs, outputs, parameters, with type, unit, description and, for the
+outputs, the inputs they depend on directly) next to the attributes that hold them, and steps its states
+across a communication step. The FMU skins (``components/fmu``) only map FMI calls onto these models, so a
+model driven directly and its FMU driven by any FMI master give the same numbers.
+
+Contract of :class:`ComponentModel` (subclasses implement the methods marked "subclass"):
+
+* ``parameter_values`` (flat ``"section.key" -> value``, lists as ``"section.key[i]"`` 1-based) are set
+  before ``initialize()``; ``initialize()`` builds the physics objects from them (``_build``, subclass) and
+  sets the initial state from the ``initial.*`` parameters (``_initial_state``, subclass). Setting a
+  parameter after initialization rebuilds the physics objects and keeps the states.
+* inputs are attributes named like the variable; ``set_input`` marks the outputs stale.
+* ``outputs()`` returns the output values at the current time for the current inputs (computed lazily by
+  ``_compute_outputs``, subclass): outputs with declared dependencies react to inputs set at the same
+  instant (direct feedthrough), which lets a master exchange values in dependency order.
+* ``do_step(t, h)`` advances from t to t + h with the inputs held (zero-order hold) by ``_advance``
+  (subclass): continuous states by classical Runge-Kutta 4 in ``ceil(h / integrator.max_step)`` equal
+  sub-steps (variable communication steps are fine), discrete decisions (gear shifts, clutch stick/slip,
+  controller samples) at the start of the step with the inputs of that instant.
+* ``get_state()`` / ``set_state()`` capture everything (states, discrete modes, inputs, parameters, time)
+  as JSON-serialisable plain values.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, replace
+from typing import Any, Callable
+
+from .body import N_STATES as N_BODY, STATE_NAMES as BODY_STATE_NAMES, STATE_UNITS as BODY_STATE_UNITS, Body
+from .clutch_transmission import ClutchTransmission
+from .controllers import Follower, LeaderDriver
+from .engine import RPM, Engine
+from .errors import InputRangeError, ParameterError
+from .parameters import load_parameters
+from .steering import Steering
+from .units import PARAMETER_UNITS
+
+VERSION = "0.1.0"
+
+
+@dataclass(frozen=True)
+class Var:
+    """One interface variable of a component model."""
+
+    name: str
+    type: str  # "Real" | "Integer" | "Boolean" | "String"
+    causality: str  # "input" | "output" | "parameter"
+    unit: str | None
+    description: str
+    start: Any = None
+    depends: tuple[str, ...] = ()  # outputs: the inputs they depend on directly
+    variability: str | None = None  # None: continuous for Real, discrete otherwise; parameters tunable/fixed
+    min: float | None = None
+    max: float | None = None
+
+
+def _real_in(name, unit, description, start=0.0, **kw):
+    return Var(name, "Real", "input", unit, description, start, **kw)
+
+
+def _real_out(name, unit, description, depends=(), **kw):
+    return Var(name, "Real", "output", unit, description, depends=tuple(depends), **kw)
+
+
+class _Recorder(dict):
+    """A parameter section that records which keys a physics constructor reads."""
+
+    def __init__(self, section: str, data: dict, used: list):
+        super().__init__(data)
+        self._section, self._used = section, used
+
+    def __getitem__(self, key):
+        self._used.append((self._section, key))
+        return super().__getitem__(key)
+
+    def get(self, key, default=None):
+        if key in self:
+            self._used.append((self._section, key))
+        return super().get(key, default)
+
+
+def used_parameters(build: Callable[[dict], Any], params: dict) -> list[tuple[str, str]]:
+    """(section, key) pairs that ``build(params)`` reads, in first-read order (no duplicates)."""
+    used: list[tuple[str, str]] = []
+    rec = {s: _Recorder(s, v, used) if isinstance(v, dict) else v for s, v in params.items()}
+    build(rec)
+    seen: dict[tuple[str, str], None] = {}
+    for k in used:
+        seen.setdefault(k, None)
+    return list(seen)
+
+
+def flatten(params: dict, keys: list[tuple[str, str]]) -> dict[str, Any]:
+    """Flat parameter values for ``keys``; list values become 1-based ``key[i]`` entries."""
+    flat: dict[str, Any] = {}
+    for section, key in keys:
+        value = params[section][key]
+        if isinstance(value, list):
+            for i, v in enumerate(value, 1):
+                flat[f"{section}.{key}[{i}]"] = v
+        else:
+            flat[f"{section}.{key}"] = value
+    return flat
+
+
+def unflatten(flat: dict[str, Any], base: dict) -> dict:
+    """Nested parameters: ``base`` (deep-copied) with every flat value written back."""
+    params = copy.deepcopy(base)
+    lists: dict[tuple[str, str], dict[int, Any]] = {}
+    for name, value in flat.items():
+        section, _, key = name.partition(".")
+        if section not in params:
+            continue  # model-specific parameters (initial.*, integrator.*, driver.*)
+        if key.endswith("]"):
+            key, _, idx = key[:-1].partition("[")
+            lists.setdefault((section, key), {})[int(idx)] = value
+        else:
+            params[section][key] = value
+    for (section, key), entries in lists.items():
+        params[section][key] = [entries[i] for i in sorted(entries)]
+    return params
+
+
+def _param_var(name: str, value: Any, description: str) -> Var:
+    base = name.split("[")[0]
+    if isinstance(value, bool):
+        return Var(name, "Boolean", "parameter", None, description, value, variability="fixed")
+    if isinstance(value, int) and PARAMETER_UNITS.get(base) == "1":
+        return Var(name, "Integer", "parameter", None, description, value, variability="fixed")
+    if isinstance(value, (int, float)):
+        unit = PARAMETER_UNITS.get(base)
+        if unit is None:
+            raise ParameterError(f"parameter {name!r} has no unit in components/units.py PARAMETER_UNITS")
+        return Var(name, "Real", "parameter", unit, description, float(value), variability="tunable")
+    return Var(name, "String", "parameter", None, description, str(value), variability="fixed")
+
+
+def parameter_descriptions(path=None) -> dict[str, str]:
+    """``"section.key" -> comment`` from the parameter file's trailing comments (its sources and meaning)."""
+    from .parameters import DEFAULT_PARAMETER_FILE
+
+    text = open(path or DEFAULT_PARAMETER_FILE, encoding="utf-8").read().splitlines()
+    section, out = None, {}
+    for line in text:
+        s = line.strip()
+        if s.startswith("[") and not s.startswith("[["):
+            section = s.strip("[]").strip()
+            continue
+        if "=" in s and not s.startswith("#") and section:
+            key = s.split("=", 1)[0].strip()
+            comment = s.split("#", 1)[1].strip() if "#" in s else ""
+            out[f"{section}.{key}"] = comment
+    return out
+
+
+class ComponentModel:
+    """Base class: owns the variables, parameter values, inputs, lazy outputs, time and sub-stepping."""
+
+    name = ""  # slot name (engine, clutch_transmission, steering, body, controller)
+    model_name = ""  # FMU model name
+    description = ""
+    INPUTS: tuple[Var, ...] = ()
+    OUTPUTS: tuple[Var, ...] = ()
+    EXTRA_PARAMETERS: tuple[Var, ...] = ()  # initial.*, integrator.*, driver.* (beyond the parameter file)
+    DEFAULT_MAX_STEP = 1e-3  # s, RK4 sub-step bound (integrator.max_step)
+    N_STATES = 0
+
+    def __init__(self, params: dict | None = None):
+        self.base_params = params if params is not None else load_parameters()
+        keys = used_parameters(self._build_physics, self.base_params)
+        descr = parameter_descriptions()
+        flat = flatten(self.base_params, keys)
+        parameters = tuple(_param_var(n, v, descr.get(n.split("[")[0]) or n) for n, v in flat.items())
+        parameters += tuple(self.EXTRA_PARAMETERS)
+        if self.N_STATES:
+            parameters += (Var("integrator.max_step", "Real", "parameter", "s",
+                               "Largest internal Runge-Kutta 4 sub-step; a communication step h is split into "
+                               "ceil(h/max_step) equal sub-steps", self.DEFAULT_MAX_STEP, variability="tunable",
+                               min=1e-9),)
+        self.PARAMETERS = parameters
+        self.parameter_values: dict[str, Any] = {v.name: v.start for v in self.PARAMETERS}
+        for v in self.INPUTS:
+            setattr(self, v.name, v.start)
+        self.time = 0.0
+        self.initialized = False
+        self._out: dict[str, Any] | None = None
+        self.states = [0.0] * self.N_STATES
+        self._k1 = [0.0] * self.N_STATES
+        self._k2 = [0.0] * self.N_STATES
+        self._k3 = [0.0] * self.N_STATES
+        self._k4 = [0.0] * self.N_STATES
+        self._xt = [0.0] * self.N_STATES
+
+    @property
+    def variables(self) -> tuple[Var, ...]:
+        return tuple(self.INPUTS) + tuple(self.OUTPUTS) + tuple(self.PARAMETERS)
+
+    # --- subclass hooks -----------------------------------------------------------------------------
+    def _build_physics(self, params: dict):  # subclass: physics objects from nested parameters
+        raise NotImplementedError
+
+    def _initial_state(self) -> None:  # subclass: states from initial.* parameters
+        pass
+
+    def _compute_outputs(self) -> dict[str, Any]:  # subclass
+        raise NotImplementedError
+
+    def _derivatives(self, x, dx) -> None:  # subclass with continuous states
+        raise NotImplementedError
+
+    def _advance(self, t: float, h: float) -> None:
+        """Default: RK4 over the continuous states; subclasses add discrete decisions around it."""
+        self.integrate(h)
+
+    # --- parameters, inputs, outputs -------------------------------------------------------------------
+    def set_parameter(self, name: str, value: Any) -> None:
+        if name not in self.parameter_values:
+            raise ParameterError(f"{self.model_name}: no parameter {name!r}")
+        self.parameter_values[name] = value
+        if self.initialized:
+            self._rebuild()
+        self._out = None
+
+    def _rebuild(self) -> None:
+        params = unflatten(self.parameter_values, self.base_params)
+        self._build_physics(params)
+        self.max_step = float(self.parameter_values.get("integrator.max_step", self.DEFAULT_MAX_STEP))
+        if self.max_step <= 0:
+            raise ParameterError(f"{self.model_name}: integrator.max_step must be positive, got {self.max_step}")
+
+    def initialize(self, start_time: float = 0.0) -> None:
+        self.time = float(start_time)
+        self._rebuild()
+        self._initial_state()
+        self.initialized = True
+        self._out = None
+
+    def set_input(self, name: str, value: Any) -> None:
+        setattr(self, name, value)
+        self._out = None
+
+    def outputs(self) -> dict[str, Any]:
+        if self._out is None:
+            self._out = self._compute_outputs()
+        return self._out
+
+    # --- stepping ------------------------------------------------------------------------------------
+    def do_step(self, t: float, h: float) -> None:
+        if h < 0 or not math.isfinite(h):
+            raise InputRangeError(f"{self.model_name}: communication step must be finite and >= 0, got {h!r}")
+        self._advance(t, h)
+        self.time = t + h
+        self._out = None
+
+    def integrate(self, h: float) -> None:
+        """Classical RK4 over ``self.states`` in ceil(h / max_step) equal sub-steps, inputs held."""
+        n = self.N_STATES
+        if n == 0 or h == 0.0:
+            return
+        m = max(1, math.ceil(h / self.max_step - 1e-9))
+        dt = h / m
+        x, xt, k1, k2, k3, k4 = self.states, self._xt, self._k1, self._k2, self._k3, self._k4
+        f = self._derivatives
+        r = range(n)
+        for _ in range(m):
+            f(x, k1)
+            for i in r:
+                xt[i] = x[i] + 0.5 * dt * k1[i]
+            f(xt, k2)
+            for i in r:
+                xt[i] = x[i] + 0.5 * dt * k2[i]
+            f(xt, k3)
+            for i in r:
+                xt[i] = x[i] + dt * k3[i]
+            f(xt, k4)
+            for i in r:
+                x[i] += dt / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+        for i in r:
+            if not math.isfinite(x[i]):
+                raise InputRangeError(f"{self.model_name}: state {i} became {x[i]} (diverged)")
+
+    # --- state ---------------------------------------------------------------------------------------
+    def _discrete_state(self) -> dict:
+        return {}
+
+    def _set_discrete_state(self, state: dict) -> None:
+        pass
+
+    def get_state(self) -> dict:
+        return {
+            "time": self.time,
+            "x": list(self.states),
+            "inputs": {v.name: getattr(self, v.name) for v in self.INPUTS},
+            "parameters": dict(self.parameter_values),
+            "initialized": self.initialized,
+            "discrete": self._discrete_state(),
+        }
+
+    def set_state(self, state: dict) -> None:
+        self.parameter_values = dict(state["parameters"])
+        if state["initialized"]:
+            self._rebuild()
+        self.initialized = state["initialized"]
+        self.time = float(state["time"])
+        self.states[:] = [float(v) for v in state["x"]]
+        for name, value in state["inputs"].items():
+            setattr(self, name, value)
+        self._set_discrete_state(copy.deepcopy(state["discrete"]))
+        self._out = None
+
+
+# ------------------------------------------------------------------------------------------------------
+# engine
+
+class EngineModel(ComponentModel):
+    """Paper's polynomial diesel engine (eqs. 34-37, 40); see components/engine.py."""
+
+    name = "engine"
+    model_name = "TraverseEngine"
+    description = "MT865 diesel engine: polynomial torque demand with governor taper (Cook et al. 2017, eqs. 34-37, 40)"
+    N_STATES = 1
+    INPUTS = (
+        _real_in("throttle", "1", "Throttle command Pi, clamped to [0, 1]", 0.0, min=0.0, max=1.0),
+        _real_in("clutch_torque", "N.m", "Torque the clutch takes from the engine shaft (slip state)"),
+        _real_in("pump_torque", "N.m", "Steering pump load reflected to the engine shaft, g_P tau_P"),
+        Var("clutch_locked", "Boolean", "input", None,
+            "True while the clutch sticks: the engine speed is then the transmission input speed (eq. 41)", True),
+        _real_in("transmission_input_speed", "rad/s", "Transmission input shaft speed omega_t,in (followed while locked)"),
+    )
+    _LOCK = ("clutch_locked", "transmission_input_speed")
+    OUTPUTS = (
+        _real_out("speed", "rad/s", "Engine shaft speed omega_e", _LOCK),
+        _real_out("speed_rpm", "rpm", "Engine shaft speed Omega", _LOCK),
+        _real_out("torque", "N.m", "Engine torque tau_e after the governor taper (eqs. 36-37)", ("throttle",) + _LOCK),
+        _real_out("power", "W", "Engine power tau_e omega_e", ("throttle",) + _LOCK),
+    )
+    EXTRA_PARAMETERS = (
+        Var("initial.speed", "Real", "parameter", "rad/s", "Engine speed at the start time", 230.0, variability="fixed"),
+    )
+
+    def _build_physics(self, params):
+        self.engine = Engine(params)
+
+    def _initial_state(self):
+        self.states[0] = float(self.parameter_values["initial.speed"])
+
+    def _speed(self) -> float:
+        return self.transmission_input_speed if self.clutch_locked else self.states[0]
+
+    def _compute_outputs(self):
+        w = self._speed()
+        tau = self.engine.torque(w, self.engine.check_throttle(self.throttle))
+        return {"speed": w, "speed_rpm": w / RPM, "torque": tau, "power": tau * w}
+
+    def _derivatives(self, x, dx):
+        e = self.engine
+        tau = e.torque(x[0], self._throttle)
+        dx[0] = e.acceleration(x[0], tau, self.clutch_torque, self.pump_torque)
+
+    def _advance(self, t, h):
+        if self.clutch_locked:
+            self.states[0] = self.transmission_input_speed  # slaved to the shaft (eq. 41), no inertia of its own
+            return
+        self._throttle = self.engine.check_throttle(self.throttle)
+        self.integrate(h)
+
+
+# ------------------------------------------------------------------------------------------------------
+# clutch + transmission
+
+class ClutchTransmissionModel(ComponentModel):
+    """Stick/slip wet clutch and 16-speed power shift (Table 1, eqs. 38-55); see clutch_transmission.py."""
+
+    name = "clutch_transmission"
+    model_name = "TraverseClutchTransmission"
+    description = "Wet clutch with stick/slip states and 16-speed power-shift transmission (Cook et al. 2017, Table 1, eqs. 38-55)"
+    N_STATES = 0  # the shift deviation decays exactly: d(t + h) = d(t) exp(-h / delta_t)
+    _SPEEDS = ("sprocket_speed_left", "sprocket_speed_right")
+    _TORQUE_IN = ("engine_speed", "engine_torque", "pump_torque", "clutch_command") + _SPEEDS
+    INPUTS = (
+        _real_in("engine_speed", "rad/s", "Engine shaft speed omega_e", 230.0),
+        _real_in("engine_torque", "N.m", "Engine torque tau_e"),
+        _real_in("pump_torque", "N.m", "Steering pump load at the engine shaft (eq. 49 when locked)"),
+        Var("gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9, min=1, max=16),
+        _real_in("clutch_command", "1", "Clutch engagement Gamma, clamped to [0, 1]", 1.0, min=0.0, max=1.0),
+        _real_in("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
+        _real_in("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
+        _real_in("traction_force_left", "N", "Left track traction F_L (load torque of eq. 45)"),
+        _real_in("traction_force_right", "N", "Right track traction F_R (load torque of eq. 45)"),
+    )
+    OUTPUTS = (
+        _real_out("clutch_torque", "N.m", "Torque into the transmission tau_t,in (eq. 46/48 slipping, eq. 49 locked)", _TORQUE_IN),
+        _real_out("output_torque", "N.m", "Transmission output torque tau_t,out = g tau_t,in + d", _TORQUE_IN),
+        Var("gear", "Integer", "output", None, "Engaged gear 1..16", variability="discrete"),
+        Var("locked", "Boolean", "output", None, "True while the clutch sticks", variability="discrete"),
+        _real_out("input_speed", "rad/s", "Transmission input speed omega_t,in = g 1/2 g_FD (omega_L + omega_R)", _SPEEDS),
+        _real_out("lock_torque", "N.m", "Torque a locked clutch must carry, eq. 47 (stick -> slip above Gamma tau_f,max,s)",
+                  ("engine_speed", "engine_torque", "pump_torque", "traction_force_left", "traction_force_right")),
+    )
+    EXTRA_PARAMETERS = (
+        Var("initial.gear", "Integer", "parameter", None, "Engaged gear at the start time", 9, variability="fixed"),
+        Var("initial.locked", "Boolean", "parameter", None, "Clutch sticking at the start time", True, variability="fixed"),
+        Var("initial.shift_deviation", "Real", "parameter", "N.m", "Shift torque deviation d at the start time", 0.0,
+            variability="fixed"),
+    )
+
+    def _build_physics(self, params):
+        old = getattr(self, "ct", None)
+        self.ct = ClutchTransmission(params)
+        if old is not None:  # a parameter changed after initialization: keep gear and clutch state
+            self.ct.set_state(old.get_state())
+
+    def _initial_state(self):
+        pv = self.parameter_values
+        self.ct.set_state({"gear": self.ct.check_gear(pv["initial.gear"]), "locked": bool(pv["initial.locked"]) and
+                           self.ct.model == "stick_slip", "armed": False})
+        self.d = float(pv["initial.shift_deviation"])
+
+    def _quantities(self):
+        ct = self.ct
+        gamma = ct.check_clutch_command(self.clutch_command)
+        w_in = ct.input_speed(self.sprocket_speed_left, self.sprocket_speed_right)
+        tau_in = ct.input_torque(self.engine_torque, self.pump_torque, self.engine_speed, w_in, gamma)
+        return gamma, w_in, tau_in
+
+    def _compute_outputs(self):
+        ct = self.ct
+        gamma, w_in, tau_in = self._quantities()
+        return {
+            "clutch_torque": tau_in, "output_torque": ct.output_torque(tau_in, self.d), "gear": ct.gear,
+            "locked": ct.locked, "input_speed": w_in,
+            "lock_torque": ct.lock_torque(self.engine_torque, self.pump_torque, self.engine_speed,
+                                          self.traction_force_left, self.traction_force_right),
+        }
+
+    def _advance(self, t, h):
+        ct = self.ct
+        gamma, w_in, tau_in = self._quantities()
+        self.d = ct.shift(self.gear_command, tau_in, self.d)
+        tau47 = ct.lock_torque(self.engine_torque, self.pump_torque, self.engine_speed,
+                               self.traction_force_left, self.traction_force_right)
+        ct.update_mode(self.engine_speed, w_in, tau47, gamma)
+        self.d *= math.exp(-h / ct.delta_t)
+
+    def _discrete_state(self):
+        return {"ct": self.ct.get_state(), "d": self.d}
+
+    def _set_discrete_state(self, state):
+        self.ct.set_state(state["ct"])
+        self.d = float(state["d"])
+
+
+# ------------------------------------------------------------------------------------------------------
+# steering
+
+class SteeringModel(ComponentModel):
+    """Hydraulic differential steering (eqs. 56-64); see components/steering.py."""
+
+    name = "steering"
+    model_name = "TraverseSteering"
+    description = "Hydraulic differential steering: variable pump, hose, steer motor (Cook et al. 2017, eqs. 56-64)"
+    N_STATES = 1
+    INPUTS = (
+        _real_in("steering_angle", "deg", "Steering angle alpha, saturated at +-alpha_max (positive turns left)"),
+        _real_in("engine_speed", "rad/s", "Engine shaft speed omega_e (drives the pump through g_P)", 230.0),
+        _real_in("transmission_torque", "N.m", "Transmission output torque tau_t,out"),
+        _real_in("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
+        _real_in("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
+    )
+    OUTPUTS = (
+        _real_out("pump_torque", "N.m", "Pump load on the engine shaft g_P tau_P = g_P D_P P_h", ("steering_angle",)),
+        _real_out("sprocket_torque_left", "N.m", "Left driver torque tau_L = 1/2 g_FD tau_t,out - f g_ST tau_M",
+                  ("transmission_torque",)),
+        _real_out("sprocket_torque_right", "N.m", "Right driver torque tau_R = 1/2 g_FD tau_t,out + f g_ST tau_M",
+                  ("transmission_torque",)),
+        _real_out("pressure", "Pa", "Hose pressure P_h"),
+    )
+    EXTRA_PARAMETERS = (
+        Var("initial.pressure", "Real", "parameter", "Pa", "Hose pressure at the start time", 0.0, variability="fixed"),
+    )
+
+    def _build_physics(self, params):
+        self.steering = Steering(params)
+
+    def _initial_state(self):
+        self.states[0] = float(self.parameter_values["initial.pressure"])
+
+    def _compute_outputs(self):
+        s = self.steering
+        D_P = s.pump_displacement(self.steering_angle)
+        tau_L, tau_R = s.sprocket_torques(self.transmission_torque, self.states[0])
+        return {"pump_torque": s.pump_torque(D_P, self.states[0]), "sprocket_torque_left": tau_L,
+                "sprocket_torque_right": tau_R, "pressure": self.states[0]}
+
+    def _derivatives(self, x, dx):
+        dx[0] = self.steering.pressure_rate(self._D_P, self.engine_speed, self.sprocket_speed_left,
+                                            self.sprocket_speed_right)
+
+    def _advance(self, t, h):
+        self._D_P = self.steering.pump_displacement(self.steering_angle)
+        self.integrate(h)
+
+
+# ------------------------------------------------------------------------------------------------------
+# body
+
+_BODY_OUTPUTS = (
+    ("x", "m", "Tractor CG position X in the inertial frame"),
+    ("y", "m", "Tractor CG position Y in the inertial frame"),
+    ("heading", "rad", "Tractor heading theta (counter-clockwise from X)"),
+    ("vx", "m/s", "Tractor CG velocity along its own axis i1"),
+    ("vy", "m/s", "Tractor CG velocity along j1 (to the left)"),
+    ("speed", "m/s", "Tractor CG speed |v_T|"),
+    ("yaw_rate", "rad/s", "Yaw rate theta_dot"),
+    ("drawbar_angle", "rad", "Drawbar angle phi relative to the tractor"),
+    ("sled_angle", "rad", "Sled angle psi relative to the tractor"),
+    ("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
+    ("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
+    ("slip_left", "1", "Left track slip ratio i_L"),
+    ("slip_right", "1", "Right track slip ratio i_R"),
+    ("sinkage", "m", "Track sinkage z (eq. 24)"),
+    ("traction_force_left", "N", "Left track traction F_L (eq. 22)"),
+    ("traction_force_right", "N", "Right track traction F_R (eq. 22)"),
+)
+
+
+class BodyModel(ComponentModel):
+    """Tractor-drawbar-sled body on snow, 12 states (eq. 20, Appendix A); see components/body.py."""
+
+    name = "body"
+    model_name = "TraverseBody"
+    description = ("Tractor, drawbar and sled on snow: 7-DOF Lagrange model with Bekker-Wong track forces "
+                   "and sled resistance (Cook et al. 2017, sections 2.2-2.3, Appendix A)")
+    N_STATES = N_BODY
+    DEFAULT_MAX_STEP = 1e-3
+    INPUTS = (
+        _real_in("sprocket_torque_left", "N.m", "Left driver torque tau_L"),
+        _real_in("sprocket_torque_right", "N.m", "Right driver torque tau_R"),
+    )
+    OUTPUTS = tuple(_real_out(n, u, d) for n, u, d in _BODY_OUTPUTS)
+    EXTRA_PARAMETERS = tuple(
+        Var(f"initial.{n}", "Real", "parameter", u, f"Initial state: {n.replace('_', ' ')}", 0.0, variability="fixed")
+        for n, u in zip(BODY_STATE_NAMES, BODY_STATE_UNITS)
+    )
+
+    def _build_physics(self, params):
+        self.body = Body(params)
+
+    def _initial_state(self):
+        pv = self.parameter_values
+        self.states[:] = [float(pv[f"initial.{n}"]) for n in BODY_STATE_NAMES]
+
+    def _compute_outputs(self):
+        x, b = self.states, self.body
+        b.forces(x)
+        return {
+            "x": x[0], "y": x[1], "heading": x[2], "vx": x[5], "vy": x[6], "speed": math.hypot(x[5], x[6]),
+            "yaw_rate": x[7], "drawbar_angle": x[3], "sled_angle": x[4], "sprocket_speed_left": x[10],
+            "sprocket_speed_right": x[11], "slip_left": b.slip_left, "slip_right": b.slip_right,
+            "sinkage": b.terrain.sinkage, "traction_force_left": b.F_L, "traction_force_right": b.F_R,
+        }
+
+    def _derivatives(self, x, dx):
+        b = self.body
+        b.forces(x)
+        b.derivatives(x, self.sprocket_torque_left, self.sprocket_torque_right, dx)
+
+
+# ------------------------------------------------------------------------------------------------------
+# controllers
+
+def parse_table(text: str, columns: int, name: str) -> list[list[float]]:
+    """A compact numeric table: rows separated by ';', values by spaces or commas."""
+    rows = []
+    for i, row in enumerate(r for r in str(text).split(";") if r.strip()):
+        values = row.replace(",", " ").split()
+        if len(values) != columns:
+            raise ParameterError(f"{name}: row {i + 1} {row.strip()!r} has {len(values)} values, expected {columns}")
+        try:
+            rows.append([float(v) for v in values])
+        except ValueError:
+            raise ParameterError(f"{name}: row {i + 1} {row.strip()!r} is not numeric") from None
+    if not rows:
+        raise ParameterError(f"{name}: empty table")
+    return rows
+
+
+def format_table(rows) -> str:
+    return "; ".join(" ".join(f"{v:.17g}" for v in row) for row in rows)
+
+
+class _SampledController(ComponentModel):
+    """A discrete-time controller sampled at t_k = k Ts (integer k).
+
+    At a sample instant the outputs are the commands computed from the inputs currently set (direct
+    feedthrough: a master that exchanges values in dependency order hands them on without delay); the
+    controller's memory is committed at the following ``do_step`` with the same inputs. Between sample
+    instants the outputs hold the last committed commands (zero-order hold). Several samples inside one
+    communication step all use the inputs of the step's start.
+    """
+
+    N_STATES = 0
+    _OUT = (
+        Var("throttle", "Real", "output", "1", "Throttle command Pi", depends=()),
+        Var("gear_command", "Integer", "output", None, "Gear command 1..16", variability="discrete"),
+        Var("steering_angle", "Real", "output", "deg", "Steering angle alpha (positive turns left)"),
+        Var("clutch_command", "Real", "output", "1", "Clutch engagement command Gamma"),
+    )
+
+    def _initial_state(self):
+        self.ctl.reset()
+        self.k_next = math.ceil(self.time / self.Ts - 1e-9)
+        self.held: dict | None = None
+
+    def _due(self) -> bool:
+        return self.k_next * self.Ts <= self.time + 1e-9 * self.Ts
+
+    def _commands(self):  # subclass: the controller's update() with the current inputs
+        raise NotImplementedError
+
+    def _sample_outputs(self) -> dict:
+        out = self._commands()
+        return {"throttle": out.throttle, "gear_command": out.gear_command, "steering_angle": out.steering_angle_deg,
+                "clutch_command": out.clutch_command}
+
+    def _compute_outputs(self):
+        if self._due():
+            snapshot = self.ctl.get_state()
+            out = self._sample_outputs()
+            self.ctl.set_state(snapshot)
+            return out
+        if self.held is None:
+            raise InputRangeError(f"{self.model_name}: no sample taken yet at t = {self.time}")
+        return self.held
+
+    def _advance(self, t, h):
+        while self.k_next * self.Ts < t + h - 1e-9 * self.Ts:
+            self.held = self._sample_outputs()
+            self.k_next += 1
+
+    def _discrete_state(self):
+        return {"ctl": self.ctl.get_state(), "k_next": self.k_next, "held": self.held}
+
+    def _set_discrete_state(self, state):
+        self.ctl.set_state(state["ctl"])
+        self.k_next = int(state["k_next"])
+        self.held = state["held"]
+
+
+def _driver_tables(params) -> tuple[str, str]:
+    sc = params["scenario"]
+    sched = format_table(zip(sc["schedule_t"], sc["schedule_throttle"], sc["schedule_gear"]))
+    sw = sc["leader_wp_switch"]
+    sw = [sw] if not isinstance(sw, list) else sw
+    starts = [0.0] + list(sw) if len(sw) == len(sc["leader_wp"]) - 1 else list(sw)
+    wps = format_table([t] + list(p) for t, p in zip(starts, sc["leader_wp"]))
+    return sched, wps
+
+
+class LeaderDriverModel(_SampledController):
+    """Manned leader: open-loop throttle/gear schedule, PI heading to way points (section 4)."""
+
+    name = "controller"
+    model_name = "TraverseLeaderDriver"
+    description = ("Manned leader driver: open-loop throttle and gear schedule, Tustin PI heading control to a way "
+                   "point sequence at 10 Hz (Cook et al. 2017, sections 3.2, 4)")
+    _POSE = ("x", "y", "heading", "speed")
+    INPUTS = (
+        _real_in("x", "m", "Own tractor position X"),
+        _real_in("y", "m", "Own tractor position Y"),
+        _real_in("heading", "rad", "Own tractor heading theta"),
+        _real_in("speed", "m/s", "Own tractor speed |v_T|"),
+    )
+    OUTPUTS = tuple(replace(v, depends=("x", "y", "heading") if v.name == "steering_angle" else ())
+                    for v in _SampledController._OUT)
+
+    def __init__(self, params=None):
+        params = params if params is not None else load_parameters()
+        self._default_tables = sched, wps = _driver_tables(params)
+        self.EXTRA_PARAMETERS = (
+            Var("driver.schedule", "String", "parameter", None,
+                "Open-loop schedule 'time[s] throttle[1] gear; ...': each row holds from its time on", sched,
+                variability="fixed"),
+            Var("driver.waypoints", "String", "parameter", None,
+                "Way points 'start_time[s] X[m] Y[m]; ...': each is steered to from its start time on", wps,
+                variability="fixed"),
+        )
+        super().__init__(params)
+
+    def _build_physics(self, params):
+        pv = getattr(self, "parameter_values", None)
+        if pv is None:  # recording which parameter-file keys the driver reads (tables come separately)
+            sched, wps = self._default_tables
+        else:
+            sched, wps = pv["driver.schedule"], pv["driver.waypoints"]
+        s = parse_table(sched, 3, "driver.schedule")
+        w = parse_table(wps, 3, "driver.waypoints")
+        self.ctl = LeaderDriver(params, schedule_t=[r[0] for r in s], schedule_throttle=[r[1] for r in s],
+                                schedule_gear=[int(r[2]) if r[2] == int(r[2]) else r[2] for r in s],
+                                waypoints=[r[1:] for r in w], switch_times=[r[0] for r in w])
+        self.Ts = self.ctl.Ts
+
+    def _commands(self):
+        return self.ctl.update(self.k_next * self.Ts, self.x, self.y, self.heading, self.speed)
+
+
+_FOLLOWER_INPUTS = ("x", "y", "heading", "speed", "leader_x", "leader_y", "leader_heading", "leader_speed",
+                    "leader_throttle", "leader_gear")
+
+
+class FollowerModel(_SampledController):
+    """Autonomous follower: Algorithm 1 way points, PI heading and formation speed control (section 3)."""
+
+    name = "controller"
+    model_name = "TraverseFollower"
+    description = ("Autonomous follower: look-ahead way point following (Algorithm 1, 1 Hz), Tustin PI heading and "
+                   "speed control with the leader's throttle and gear fed forward (Cook et al. 2017, section 3)")
+    INPUTS = (
+        _real_in("x", "m", "Own tractor position X"),
+        _real_in("y", "m", "Own tractor position Y"),
+        _real_in("heading", "rad", "Own tractor heading theta"),
+        _real_in("speed", "m/s", "Own tractor speed |v_T|"),
+        _real_in("leader_x", "m", "Leader position X"),
+        _real_in("leader_y", "m", "Leader position Y"),
+        _real_in("leader_heading", "rad", "Leader heading"),
+        _real_in("leader_speed", "m/s", "Leader speed |v_T|"),
+        _real_in("leader_throttle", "1", "Leader throttle command (fed forward)"),
+        Var("leader_gear", "Integer", "input", None, "Leader gear command (fed forward)", 9, min=1, max=16),
+    )
+    OUTPUTS = tuple(replace(v, depends=() if v.name == "clutch_command" else _FOLLOWER_INPUTS)
+                    for v in _SampledController._OUT) + (
+        _real_out("longitudinal_error", "m", "Formation error x_e = D_long - d (positive: too close)", _FOLLOWER_INPUTS),
+        _real_out("lateral_error", "m", "Lateral position in the leader frame minus D_lat (positive: too far left)",
+                  _FOLLOWER_INPUTS),
+        _real_out("speed_reference", "m/s", "Speed reference v_ref = -k x_e + v_leader (eq. 76)", _FOLLOWER_INPUTS),
+    )
+
+    def _build_physics(self, params):
+        self.ctl = Follower(params)
+        self.Ts = self.ctl.Ts
+
+    def _commands(self):
+        return self.ctl.update(self.k_next * self.Ts, self.x, self.y, self.heading, self.speed, self.leader_x,
+                               self.leader_y, self.leader_heading, self.leader_speed, self.leader_throttle,
+                               self.leader_gear)
+
+    def _sample_outputs(self):
+        d = super()._sample_outputs()
+        c = self.ctl
+        d.update(longitudinal_error=c.x_e, lateral_error=c.lateral_error, speed_reference=c.v_ref)
+        return d
