@@ -80,7 +80,7 @@ class ClutchTransmission:
 
     # --- inputs -------------------------------------------------------------------------------------
     def check_gear(self, gear_command) -> int:
-        g = int(round(gear_command)) if gear_command == gear_command else 0
+        g = int(round(gear_command)) if math.isfinite(gear_command) else 0  # NaN, +-inf: no gear
         if not 1 <= g <= self.n_gears or g != gear_command:
             raise InputRangeError(
                 f"clutch_transmission input 'gear_command' = {gear_command!r}; expected an integer 1..{self.n_gears}"

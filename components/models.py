@@ -52,6 +52,7 @@ class Var:
     description: str
     start: Any = None
     depends: tuple[str, ...] = ()  # outputs: the inputs they depend on directly
+    initial_depends: tuple[str, ...] | None = None  # at initialization, if different from ``depends``
     variability: str | None = None  # None: continuous for Real, discrete otherwise; parameters tunable/fixed
     min: float | None = None
     max: float | None = None
@@ -593,30 +594,29 @@ def format_table(rows) -> str:
 
 
 class _SampledController(ComponentModel):
-    """A discrete-time controller sampled at t_k = k Ts (integer k).
+    """A discrete-time controller sampled at t_k = k Ts (integer k) with a zero-order hold.
 
-    At a sample instant the outputs are the commands computed from the inputs currently set (direct
-    feedthrough: a master that exchanges values in dependency order hands them on without delay); the
-    controller's memory is committed at the following ``do_step`` with the same inputs. Between sample
-    instants the outputs hold the last committed commands (zero-order hold). Several samples inside one
-    communication step all use the inputs of the step's start.
+    A sample is taken at the start of every ``do_step`` that contains a sample instant, from the inputs
+    set for that instant; its commands are the outputs after that step and are held until the next
+    sample (so the outputs do not depend directly on the inputs: no direct feedthrough). Several sample
+    instants inside one communication step all use the inputs of the step's start. Before the first
+    step the outputs are the commands the first sample would give with the current inputs (initial
+    values; they do depend on the inputs).
     """
 
     N_STATES = 0
     _OUT = (
-        Var("throttle", "Real", "output", "1", "Throttle command Pi", depends=()),
+        Var("throttle", "Real", "output", "1", "Throttle command Pi", variability="discrete"),
         Var("gear_command", "Integer", "output", None, "Gear command 1..16", variability="discrete"),
-        Var("steering_angle", "Real", "output", "deg", "Steering angle alpha (positive turns left)"),
-        Var("clutch_command", "Real", "output", "1", "Clutch engagement command Gamma"),
+        Var("steering_angle", "Real", "output", "deg", "Steering angle alpha (positive turns left)",
+            variability="discrete"),
+        Var("clutch_command", "Real", "output", "1", "Clutch engagement command Gamma", variability="discrete"),
     )
 
     def _initial_state(self):
         self.ctl.reset()
         self.k_next = math.ceil(self.time / self.Ts - 1e-9)
         self.held: dict | None = None
-
-    def _due(self) -> bool:
-        return self.k_next * self.Ts <= self.time + 1e-9 * self.Ts
 
     def _commands(self):  # subclass: the controller's update() with the current inputs
         raise NotImplementedError
@@ -627,13 +627,11 @@ class _SampledController(ComponentModel):
                 "clutch_command": out.clutch_command}
 
     def _compute_outputs(self):
-        if self._due():
+        if self.held is None:
             snapshot = self.ctl.get_state()
             out = self._sample_outputs()
             self.ctl.set_state(snapshot)
             return out
-        if self.held is None:
-            raise InputRangeError(f"{self.model_name}: no sample taken yet at t = {self.time}")
         return self.held
 
     def _advance(self, t, h):
@@ -674,7 +672,7 @@ class LeaderDriverModel(_SampledController):
         _real_in("heading", "rad", "Own tractor heading theta"),
         _real_in("speed", "m/s", "Own tractor speed |v_T|"),
     )
-    OUTPUTS = tuple(replace(v, depends=("x", "y", "heading") if v.name == "steering_angle" else ())
+    OUTPUTS = tuple(replace(v, initial_depends=("x", "y", "heading") if v.name == "steering_angle" else ())
                     for v in _SampledController._OUT)
 
     def __init__(self, params=None):
@@ -730,12 +728,13 @@ class FollowerModel(_SampledController):
         _real_in("leader_throttle", "1", "Leader throttle command (fed forward)"),
         Var("leader_gear", "Integer", "input", None, "Leader gear command (fed forward)", 9, min=1, max=16),
     )
-    OUTPUTS = tuple(replace(v, depends=() if v.name == "clutch_command" else _FOLLOWER_INPUTS)
-                    for v in _SampledController._OUT) + (
-        _real_out("longitudinal_error", "m", "Formation error x_e = D_long - d (positive: too close)", _FOLLOWER_INPUTS),
-        _real_out("lateral_error", "m", "Lateral position in the leader frame minus D_lat (positive: too far left)",
-                  _FOLLOWER_INPUTS),
-        _real_out("speed_reference", "m/s", "Speed reference v_ref = -k x_e + v_leader (eq. 76)", _FOLLOWER_INPUTS),
+    OUTPUTS = tuple(replace(v, initial_depends=() if v.name == "clutch_command" else _FOLLOWER_INPUTS)
+                    for v in _SampledController._OUT) + tuple(
+        Var(n, "Real", "output", "m" if n != "speed_reference" else "m/s", d, variability="discrete",
+            initial_depends=_FOLLOWER_INPUTS) for n, d in (
+            ("longitudinal_error", "Formation error x_e = D_long - d at the last sample (positive: too close)"),
+            ("lateral_error", "Lateral position in the leader frame minus D_lat at the last sample (positive: too far left)"),
+            ("speed_reference", "Speed reference v_ref = -k x_e + v_leader at the last sample (eq. 76)"))
     )
 
     def _build_physics(self, params):

@@ -93,6 +93,21 @@ def cmd_reference(args) -> int:
     return EXIT_OK
 
 
+def cmd_build(args) -> int:
+    from components.fmu.build import build_all, stale_fmus
+
+    if args.check:
+        stale = stale_fmus(args.out)
+        for _, reason in stale:
+            print(reason)
+        if not stale:
+            print(f"all FMUs in {args.out} are current")
+        return EXIT_FAILED if stale else EXIT_OK
+    for path in build_all(args.out, only_stale=args.stale_only):
+        print(f"built {path}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="traverse", description=__doc__.splitlines()[0])
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
@@ -105,6 +120,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-plots", action="store_true", help="write the CSV only")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     r.set_defaults(func=cmd_reference)
+
+    from components.fmu.build import DEFAULT_FMU_DIR
+
+    b = sub.add_parser("build", help="build the project's FMUs (reproducibly) into fmus/")
+    b.add_argument("--out", default=str(DEFAULT_FMU_DIR), help=f"FMU directory (default: {DEFAULT_FMU_DIR})")
+    b.add_argument("--check", action="store_true", help="only list missing or stale FMUs (exit 1 if any)")
+    b.add_argument("--stale-only", action="store_true", help="rebuild only missing or stale FMUs")
+    b.set_defaults(func=cmd_build)
     return p
 
 

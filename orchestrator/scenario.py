@@ -16,8 +16,11 @@ from typing import Any, Mapping
 from components.errors import ScenarioError
 
 CONTROLLERS = ("leader_driver", "follower")
+_TOP_KEYS = ("simulation", "parameters", "vehicles", "parameter_file", "components", "connections", "events")
 _SIM_KEYS = {"start": 0.0, "stop": None, "output_interval": 0.02, "step": 1e-3, "algorithm": "jacobi"}
-_VEHICLE_KEYS = ("controller", "leader", "position", "heading", "parameters", "driver")
+_VEHICLE_KEYS = ("controller", "leader", "position", "heading", "parameters", "driver", "fmus", "components")
+_SLOTS = ("engine", "clutch_transmission", "steering", "body", "controller")
+_COMPONENT_KEYS = ("fmu", "parameters", "start_values", "step_multiple")
 _DRIVER_KEYS = {
     "schedule_time": "schedule_t",
     "schedule_throttle": "schedule_throttle",
@@ -36,6 +39,34 @@ class VehicleEntry:
     leader: str | None = None
     parameters: Mapping[str, Any] = field(default_factory=dict)
     driver: Mapping[str, Any] = field(default_factory=dict)  # LeaderDriver keyword arguments
+    fmus: Mapping[str, str] = field(default_factory=dict)  # slot -> project FMU key or path
+    slot_parameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)  # slot -> FMU name -> value
+
+
+@dataclass(frozen=True)
+class ComponentEntry:
+    """A component written out explicitly (``[components.<name>]``)."""
+
+    name: str
+    fmu: str
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+    start_values: Mapping[str, Any] = field(default_factory=dict)
+    step_multiple: int = 1
+
+
+@dataclass(frozen=True)
+class ConnectionEntry:
+    source: str  # "<instance>.<variable>"
+    target: str
+    location: str
+
+
+@dataclass(frozen=True)
+class EventEntry:
+    time: float
+    target: str  # "<instance>.<variable>"
+    value: Any
+    location: str
 
 
 @dataclass(frozen=True)
@@ -49,6 +80,9 @@ class Scenario:
     parameter_file: Path | None
     parameters: Mapping[str, Any]
     vehicles: tuple[VehicleEntry, ...]
+    components: tuple[ComponentEntry, ...] = ()
+    connections: tuple[ConnectionEntry, ...] = ()
+    events: tuple[EventEntry, ...] = ()
 
     def vehicle(self, name: str) -> VehicleEntry:
         return next(v for v in self.vehicles if v.name == name)
@@ -82,8 +116,8 @@ def load_scenario(path: str | Path) -> Scenario:
     at = lambda key: f"{path}: {key}"  # noqa: E731
 
     for key in doc:
-        if key not in ("simulation", "parameters", "vehicles", "parameter_file"):
-            problems.append(f"{at(key)}: unknown table{_suggest(key, ['simulation', 'parameters', 'vehicles', 'parameter_file'])}")
+        if key not in _TOP_KEYS:
+            problems.append(f"{at(key)}: unknown table{_suggest(key, _TOP_KEYS)}")
     sim = doc.get("simulation", {})
     if "simulation" not in doc:
         problems.append(f"{at('simulation')}: missing table [simulation] (needs at least 'stop')")
@@ -112,8 +146,8 @@ def load_scenario(path: str | Path) -> Scenario:
         overrides = {}
 
     vehicles_doc = doc.get("vehicles", {})
-    if not vehicles_doc:
-        problems.append(f"{at('vehicles')}: no vehicle declared ([vehicles.<name>])")
+    if not vehicles_doc and not doc.get("components"):
+        problems.append(f"{at('vehicles')}: nothing to simulate: declare [vehicles.<name>] or [components.<name>]")
     names = list(vehicles_doc)
     vehicles = []
     for name, v in vehicles_doc.items():
@@ -150,12 +184,65 @@ def load_scenario(path: str | Path) -> Scenario:
                 problems.append(f"{at(where + '.driver.' + key)}: unknown key{_suggest(key, _DRIVER_KEYS)}")
             else:
                 kwargs[_DRIVER_KEYS[key]] = value
+        fmus = v.get("fmus", {})
+        for slot, ref in fmus.items():
+            if slot not in _SLOTS:
+                problems.append(f"{at(where + '.fmus.' + slot)}: unknown slot{_suggest(slot, _SLOTS)}; slots are {list(_SLOTS)}")
+            elif not isinstance(ref, str):
+                problems.append(f"{at(where + '.fmus.' + slot)}: expected a project FMU name or a path to a .fmu")
+        slot_params = {}
+        for slot, table in v.get("components", {}).items():
+            if slot not in _SLOTS:
+                problems.append(f"{at(where + '.components.' + slot)}: unknown slot{_suggest(slot, _SLOTS)}")
+                continue
+            for key in table:
+                if key != "parameters":
+                    problems.append(f"{at(where + '.components.' + slot + '.' + key)}: unknown key (only 'parameters')")
+            slot_params[slot] = MappingProxyType(dict(table.get("parameters", {})))
         vehicles.append(VehicleEntry(
             name=name, controller=ctl, position=pos, heading=heading, leader=leader,
             parameters=MappingProxyType(dict(v.get("parameters", {}))), driver=MappingProxyType(kwargs),
+            fmus=MappingProxyType(dict(fmus)), slot_parameters=MappingProxyType(slot_params),
         ))
+
+    components = []
+    for name, c in doc.get("components", {}).items():
+        where = f"components.{name}"
+        if not isinstance(c, dict):
+            problems.append(f"{at(where)}: expected a table")
+            continue
+        for key in c:
+            if key not in _COMPONENT_KEYS:
+                problems.append(f"{at(where + '.' + key)}: unknown key{_suggest(key, _COMPONENT_KEYS)}")
+        if not isinstance(c.get("fmu"), str):
+            problems.append(f"{at(where + '.fmu')}: expected the path of the FMU (or a project FMU name)")
+        mult = c.get("step_multiple", 1)
+        if isinstance(mult, bool) or not isinstance(mult, int) or mult < 1:
+            problems.append(f"{at(where + '.step_multiple')}: expected a positive integer, got {mult!r}")
+        if name in vehicles_doc or any(name.startswith(f"{v}.") for v in vehicles_doc):
+            problems.append(f"{at(where)}: name collides with the instances of a vehicle")
+        components.append(ComponentEntry(name=name, fmu=str(c.get("fmu")),
+                                         parameters=MappingProxyType(dict(c.get("parameters", {}))),
+                                         start_values=MappingProxyType(dict(c.get("start_values", {}))),
+                                         step_multiple=mult if isinstance(mult, int) else 1))
+    connections = []
+    for i, c in enumerate(doc.get("connections", [])):
+        where = f"connections[{i}]"
+        if not isinstance(c, dict) or set(c) != {"from", "to"} or not all(isinstance(c[k], str) for k in ("from", "to")):
+            problems.append(f"{at(where)}: expected {{ from = \"<instance>.<output>\", to = \"<instance>.<input>\" }}")
+            continue
+        connections.append(ConnectionEntry(c["from"], c["to"], at(where)))
+    events = []
+    for i, e in enumerate(doc.get("events", [])):
+        where = f"events[{i}]"
+        if not isinstance(e, dict) or set(e) != {"time", "set", "value"}:
+            problems.append(f"{at(where)}: expected {{ time = <s>, set = \"<instance>.<variable>\", value = ... }}")
+            continue
+        t = _number(e["time"], at(where + ".time"), problems)
+        events.append(EventEntry(t, str(e["set"]), e["value"], at(where)))
     if problems:
         raise ScenarioError(f"{path}: {len(problems)} problem(s)\n  " + "\n  ".join(problems), problems=problems)
     return Scenario(path=path, start=start, stop=stop, output_interval=out_iv, step=step, algorithm=algorithm,
                     parameter_file=parameter_file, parameters=MappingProxyType(dict(overrides)),
-                    vehicles=tuple(vehicles))
+                    vehicles=tuple(vehicles), components=tuple(components), connections=tuple(connections),
+                    events=tuple(events))

@@ -104,7 +104,7 @@ def _script(spec: FmuSpec, digest: str) -> str:
         f"{cls.description}.\n"
         f'The physics lives in the bundled `components` package; this file only names the model.\n"""\n'
         f"from components.fmu.skin import ModelSlave\n"
-        f"from components.models import {cls.__name__}\n\n\n"
+        f"from {cls.__module__} import {cls.__name__}\n\n\n"
         f"class {spec.class_name}(ModelSlave):\n"
         f"    model_class = {cls.__name__}\n"
         f'    source_hash = "{digest}"\n'

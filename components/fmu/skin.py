@@ -195,14 +195,19 @@ class ModelSlave(Fmi2Slave):
             out_node = SubElement(structure, "Outputs")
             init_node = Element("InitialUnknowns")
             for v in outputs:
-                deps = " ".join(str(index[d]) for d in v.depends)
-                attrib = {"index": str(index[v.name]), "dependencies": deps}
-                if deps:
-                    attrib["dependenciesKind"] = " ".join("dependent" for _ in v.depends)
-                SubElement(out_node, "Unknown", attrib)
-                SubElement(init_node, "Unknown", dict(attrib))
+                SubElement(out_node, "Unknown", _unknown(index, v.name, v.depends))
+                initial = v.depends if v.initial_depends is None else v.initial_depends
+                SubElement(init_node, "Unknown", _unknown(index, v.name, initial))
             structure.append(init_node)
         return root
+
+
+def _unknown(index: dict[str, int], name: str, depends) -> dict[str, str]:
+    deps = sorted(index[d] for d in depends)
+    attrib = {"index": str(index[name]), "dependencies": " ".join(map(str, deps))}
+    if deps:
+        attrib["dependenciesKind"] = " ".join("dependent" for _ in deps)
+    return attrib
 
 
 def _num(value, kind: str) -> str:
