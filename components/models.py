@@ -145,14 +145,25 @@ def parameter_descriptions(path=None) -> dict[str, str]:
 
     text = open(path or DEFAULT_PARAMETER_FILE, encoding="utf-8").read().splitlines()
     section, out = None, {}
+    block: list[str] = []  # the last comment block of the section: explains the keys below it
+    in_block = False
     for line in text:
         s = line.strip()
         if s.startswith("[") and not s.startswith("[["):
             section = s.strip("[]").strip()
+            block, in_block = [], False
             continue
-        if "=" in s and not s.startswith("#") and section:
+        if s.startswith("#"):
+            if not in_block:
+                block, in_block = [], True
+            block.append(s.lstrip("#").strip())
+            continue
+        in_block = False
+        if "=" in s and section:
             key = s.split("=", 1)[0].strip()
             comment = s.split("#", 1)[1].strip() if "#" in s else ""
+            if len(comment.split()) < 2 and block:  # no comment, or only a unit: the block above explains it
+                comment = "; ".join(c for c in (comment, " ".join(block)) if c)
             out[f"{section}.{key}"] = comment
     return out
 
@@ -174,7 +185,9 @@ class ComponentModel:
         keys = used_parameters(self._build_physics, self.base_params)
         descr = parameter_descriptions()
         flat = flatten(self.base_params, keys)
-        parameters = tuple(_param_var(n, v, descr.get(n.split("[")[0]) or n) for n, v in flat.items())
+        parameters = tuple(_param_var(n, v, descr.get(n.split("[")[0])
+                                      or f"{n.split('[')[0]} of the parameter file (components/parameters.toml)")
+                           for n, v in flat.items())
         parameters += tuple(self.EXTRA_PARAMETERS)
         if self.N_STATES:
             parameters += (Var("integrator.max_step", "Real", "parameter", "s",
@@ -613,6 +626,12 @@ class _SampledController(ComponentModel):
         Var("clutch_command", "Real", "output", "1", "Clutch engagement command Gamma", variability="discrete"),
     )
 
+    def _rebuild(self):
+        old = getattr(self, "ctl", None) if self.initialized else None
+        super()._rebuild()
+        if old is not None:  # a parameter changed after initialization: keep PI memories, way points, k
+            self.ctl.set_state(old.get_state())
+
     def _initial_state(self):
         self.ctl.reset()
         self.k_next = math.ceil(self.time / self.Ts - 1e-9)
@@ -707,6 +726,18 @@ class LeaderDriverModel(_SampledController):
 
 _FOLLOWER_INPUTS = ("x", "y", "heading", "speed", "leader_x", "leader_y", "leader_heading", "leader_speed",
                     "leader_throttle", "leader_gear")
+# What the first sample reads (the outputs' values before the first step): the distance to the leader along
+# the own axis (x, y, heading, leader_x, leader_y), Algorithm 1's new way point (leader pose, laid only while
+# leader_speed exceeds its threshold), the lateral error in the leader frame (leader_heading).
+_FOLLOWER_INITIAL_DEPENDS = {
+    "throttle": ("x", "y", "heading", "speed", "leader_x", "leader_y", "leader_speed", "leader_throttle"),
+    "gear_command": ("leader_gear",),
+    "steering_angle": ("x", "y", "heading", "leader_x", "leader_y", "leader_heading", "leader_speed"),
+    "clutch_command": (),
+    "longitudinal_error": ("x", "y", "heading", "leader_x", "leader_y"),
+    "lateral_error": ("x", "y", "leader_x", "leader_y", "leader_heading"),
+    "speed_reference": ("x", "y", "heading", "leader_x", "leader_y", "leader_speed"),
+}
 
 
 class FollowerModel(_SampledController):
@@ -728,10 +759,10 @@ class FollowerModel(_SampledController):
         _real_in("leader_throttle", "1", "Leader throttle command (fed forward)"),
         Var("leader_gear", "Integer", "input", None, "Leader gear command (fed forward)", 9, min=1, max=16),
     )
-    OUTPUTS = tuple(replace(v, initial_depends=() if v.name == "clutch_command" else _FOLLOWER_INPUTS)
+    OUTPUTS = tuple(replace(v, initial_depends=_FOLLOWER_INITIAL_DEPENDS[v.name])
                     for v in _SampledController._OUT) + tuple(
         Var(n, "Real", "output", "m" if n != "speed_reference" else "m/s", d, variability="discrete",
-            initial_depends=_FOLLOWER_INPUTS) for n, d in (
+            initial_depends=_FOLLOWER_INITIAL_DEPENDS[n]) for n, d in (
             ("longitudinal_error", "Formation error x_e = D_long - d at the last sample (positive: too close)"),
             ("lateral_error", "Lateral position in the leader frame minus D_lat at the last sample (positive: too far left)"),
             ("speed_reference", "Speed reference v_ref = -k x_e + v_leader at the last sample (eq. 76)"))

@@ -14,7 +14,7 @@ import pytest
 from scipy.integrate import quad
 from scipy.optimize import brentq
 
-from components.errors import ParameterError
+from components.errors import ParameterError, SimulationError
 from components.parameters import load_parameters
 from components.terramechanics import Terramechanics
 from components.tractor import trim
@@ -275,7 +275,7 @@ def test_snow_us_cannot_tow_the_sled():
     p = load_parameters(terrain="snow_us")
     try:
         x = trim(p, gear=9, throttle=0.9)
-    except Exception:  # no steady state at all is also "cannot tow"
+    except SimulationError:  # no steady state at all is also "cannot tow"
         return
     assert x[5] < 0.1
     assert 1.0 - x[5] / (R * x[10]) > 0.95

@@ -103,6 +103,11 @@ def _script(spec: FmuSpec, digest: str) -> str:
         f'"""FMU model script of {spec.class_name} (Traverse {VERSION}), written by `traverse build`.\n\n'
         f"{cls.description}.\n"
         f'The physics lives in the bundled `components` package; this file only names the model.\n"""\n'
+        # pythonfmu 0.7.0's fmi2Instantiate re-executes this script in the module's namespace, then
+        # Py_DECREFs that namespace (a borrowed reference): each instantiation drops one reference it never
+        # owned, and the second instance of an FMU whose script defines no function frees the module dict
+        # and segfaults the host. Every execution of the script gives one reference back.
+        f'globals().setdefault("_pythonfmu_instantiate_refs", []).append(globals())\n'
         f"from components.fmu.skin import ModelSlave\n"
         f"from {cls.__module__} import {cls.__name__}\n\n\n"
         f"class {spec.class_name}(ModelSlave):\n"
