@@ -654,9 +654,14 @@ class _SampledController(ComponentModel):
         return self.held
 
     def _advance(self, t, h):
-        while self.k_next * self.Ts < t + h - 1e-9 * self.Ts:
+        # A sample instant within a thousandth of the step before its end belongs to the next step: a master's
+        # accumulated float time drifts (by 1e-9 s after 60 s of 0.1 ms steps), the sample count must not.
+        end = t + h - max(1e-9 * self.Ts, 1e-3 * h)
+        while self.k_next * self.Ts < end:
             self.held = self._sample_outputs()
             self.k_next += 1
+        if self.held is None:  # started off the sample grid: hold the initial values until the first sample
+            self.held = self._compute_outputs()
 
     def _discrete_state(self):
         return {"ctl": self.ctl.get_state(), "k_next": self.k_next, "held": self.held}

@@ -119,6 +119,23 @@ def _controller_order(vehicles: Sequence[VehicleSpec]) -> list[int]:
     return order
 
 
+def initial_trims(vehicles: Sequence[VehicleSpec]) -> list[tuple[int, np.ndarray]]:
+    """(gear, 15-state vector) per vehicle: the straight-line steady state of the gear and throttle its
+    convoy starts with (a leader's first commands; a follower takes its leader's), at its position and
+    heading (paper-notes item 32). The co-simulation starts from the same states."""
+    index = {v.name: i for i, v in enumerate(vehicles)}
+    first: dict[int, tuple[int, float]] = {}
+    for i in _controller_order(vehicles):
+        v = vehicles[i]
+        if v.controller == "leader_driver":
+            out = LeaderDriver(v.params, **v.driver).update(0.0, *v.position, v.heading, 0.0)
+            first[i] = (out.gear_command, out.throttle)
+        else:
+            first[i] = first[index[v.leader]]
+    return [(first[i][0], trim(v.params, gear=first[i][0], throttle=first[i][1], x0=v.position[0],
+                               y0=v.position[1], heading=v.heading)) for i, v in enumerate(vehicles)]
+
+
 class MonolithicConvoy:
     """N tractors with their controllers as one sampled-data system; ``run()`` produces the reference."""
 
@@ -136,20 +153,10 @@ class MonolithicConvoy:
             if abs(float(p["scenario"]["Ts"]) - self.Ts) > 1e-12:
                 raise ScenarioError(f"vehicle {v.name!r}: scenario.Ts = {p['scenario']['Ts']} differs from the sample time {self.Ts}")
             self.controllers.append(LeaderDriver(p, **v.driver) if v.controller == "leader_driver" else Follower(p))
-        # Initial state: each tractor trimmed in the gear and throttle its convoy starts with.
-        first = {}
-        for i in self.order:
-            v = self.vehicles[i]
-            if v.controller == "leader_driver":
-                out = LeaderDriver(v.params, **v.driver).update(0.0, *v.position, v.heading, 0.0)
-                first[i] = (out.gear_command, out.throttle)
-            else:
-                first[i] = first[self.index[v.leader]]
         self.tractors = []
         x0 = []
-        for i, v in enumerate(self.vehicles):
-            gear, throttle = first[i]
-            x0.append(trim(v.params, gear=gear, throttle=throttle, x0=v.position[0], y0=v.position[1], heading=v.heading))
+        for v, (gear, state) in zip(self.vehicles, initial_trims(self.vehicles)):
+            x0.append(state)
             self.tractors.append(Tractor(v.params, gear=gear, locked=True))
         self.x0 = np.concatenate(x0)
         self.n = N_STATES * len(self.vehicles)
