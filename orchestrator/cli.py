@@ -6,6 +6,7 @@ parameter file, arguments: every problem is listed).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
@@ -41,6 +42,34 @@ def _vehicle_specs(scenario):
     if problems:
         raise ScenarioError("\n".join(problems), problems=problems)
     return specs
+
+
+def prepare_system(scenario_path, *, fmu_dir=None, build_stale=True, step=None):
+    """Scenario file -> (scenario, validated SystemStructure): FMUs built if stale, tractors trimmed."""
+    from components.fmu.build import DEFAULT_FMU_DIR, build_all
+    from components.monolithic import initial_trims
+    from components.tractor import STATE_NAMES
+    from orchestrator.expand import expand_scenario
+    from orchestrator.scenario import load_scenario
+    from orchestrator.structure import build_structure
+    from orchestrator.vehicles import trim_parameters
+
+    scenario = load_scenario(scenario_path)
+    if step is not None:
+        scenario = dataclasses.replace(scenario, step=step)
+    fmu_dir = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
+    if build_stale and fmu_dir == DEFAULT_FMU_DIR:
+        for path in build_all(fmu_dir, only_stale=True):
+            print(f"built {path}", file=sys.stderr)
+    specs = _vehicle_specs(scenario) if scenario.vehicles else []
+    initial = {}
+    if specs:
+        for spec, (gear, state) in zip(specs, initial_trims(specs)):
+            initial[spec.name] = trim_parameters(dict(zip(STATE_NAMES, state.tolist())), gear)
+    Ts = float(specs[0].params["scenario"]["Ts"]) if specs else 0.1
+    comps, conns, events = expand_scenario(scenario, fmu_dir=fmu_dir, vehicle_params={s.name: s.params for s in specs},
+                                           initial_values=initial, sample_time=Ts)
+    return scenario, build_structure(comps, conns, events)
 
 
 class _Progress:

@@ -1,0 +1,151 @@
+"""Scenario -> system structure: the vehicle short form expanded, explicit components and events resolved.
+
+Instance names of a vehicle are ``<vehicle>.<slot>``; variable names may contain dots too
+(``initial.speed``), so ``"<instance>.<variable>"`` references are split at the longest instance name
+that prefixes them.
+"""
+from __future__ import annotations
+
+import difflib
+from pathlib import Path
+from typing import Any, Mapping
+
+from fmpy import read_model_description
+
+from components.errors import ScenarioError
+
+from .scenario import Scenario
+from .structure import Component, Connection, Event
+from .vehicles import (CONTROLLER_FMUS, INTERNAL_WIRING, LEADER_WIRING, SLOTS, controller_step_multiple,
+                       driver_parameters, flat_overrides, resolve_fmu)
+
+
+def _parameter_starts(path: Path) -> dict[str, Any]:
+    md = read_model_description(str(path))
+    out = {}
+    for v in md.modelVariables:
+        if v.causality == "parameter":
+            out[v.name] = v.start
+    return out
+
+
+def _coerce(start: Any, value: Any) -> Any:
+    """The parameter-file value in the FMU variable's type (fmpy gives starts as strings)."""
+    if isinstance(value, bool) or isinstance(start, bool):
+        return bool(value)
+    return value
+
+
+def split_reference(ref: str, instances, location: str) -> tuple[tuple[str, str] | None, str | None]:
+    """("inst", "var") for "inst.var" by the longest matching instance name, or (None, problem)."""
+    best = max((i for i in instances if ref.startswith(i + ".")), key=len, default=None)
+    if best is None:
+        hint = difflib.get_close_matches(ref.rsplit(".", 1)[0], list(instances), n=1)
+        return None, (f"{location}: {ref!r} names no instance of the system"
+                      + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+    return (best, ref[len(best) + 1:]), None
+
+
+def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mapping[str, dict],
+                    initial_values: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None,
+                    sample_time: float = 0.1) -> tuple[list[Component], list[Connection], list[Event]]:
+    """Components, connections and events of the scenario, ready for ``build_structure``.
+
+    ``vehicle_params`` are each vehicle's nested parameters (parameter file + overrides): every value an FMU
+    of the vehicle has as a parameter, and that differs from the FMU's default, is set on it.
+    ``initial_values`` are per vehicle and slot ``initial.*`` parameter values (e.g. the trim).
+    """
+    problems: list[str] = []
+    components: list[Component] = []
+    connections: list[Connection] = []
+    fmu_dir = Path(fmu_dir)
+    base_dir = scenario.path.parent
+    for v in scenario.vehicles:
+        where = f"{scenario.path}: vehicles.{v.name}"
+        refs = {slot: v.fmus.get(slot, slot) for slot in SLOTS if slot != "controller"}
+        refs["controller"] = v.fmus.get("controller", CONTROLLER_FMUS[v.controller])
+        paths = {slot: resolve_fmu(ref, fmu_dir, base_dir) for slot, ref in refs.items()}
+        starts = {}
+        for slot, path in paths.items():
+            if not path.exists():
+                problems.append(f"{where}.fmus.{slot}: FMU {path} not found"
+                                + (" (run `traverse build`)" if path.parent == fmu_dir else ""))
+                continue
+            try:
+                starts[slot] = _parameter_starts(path)
+            except Exception as exc:  # fmpy raises plain exceptions for unreadable archives
+                problems.append(f"{where}.fmus.{slot}: {path} is not a readable FMU ({exc})")
+        if len(starts) != len(paths):
+            continue
+        flat = flat_overrides({s: t for s, t in vehicle_params[v.name].items()
+                               if isinstance(t, dict) and s != "terrain_presets"})
+        explicit = flat_overrides({**scenario.parameters, **v.parameters})
+        per_slot: dict[str, dict[str, Any]] = {slot: {} for slot in paths}
+        for name, value in flat.items():
+            for slot, st in starts.items():
+                if name in st and _differs(st[name], value):
+                    per_slot[slot][name] = _coerce(st[name], value)
+        for name in explicit:
+            if name.split("[")[0] in ("terrain.preset",):
+                continue
+            if not any(name in st for st in starts.values()):
+                every = sorted(set().union(*map(set, starts.values())))
+                hint = difflib.get_close_matches(name, every, n=1)
+                problems.append(f"{where}.parameters: {name!r} is used by no FMU of this vehicle"
+                                + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+        if v.controller == "leader_driver":
+            per_slot["controller"].update(driver_parameters(v.driver))
+        for slot, values in (initial_values or {}).get(v.name, {}).items():
+            per_slot[slot].update(values)
+        for slot, values in v.slot_parameters.items():
+            for name, value in flat_overrides(values).items():
+                if name not in starts[slot]:
+                    hint = difflib.get_close_matches(name, list(starts[slot]), n=1)
+                    problems.append(f"{where}.components.{slot}.parameters: {paths[slot].name} has no parameter "
+                                    f"{name!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+                per_slot[slot][name] = value
+        for slot in SLOTS:
+            mult = controller_step_multiple(sample_time, scenario.step) if slot == "controller" else 1
+            components.append(Component(name=f"{v.name}.{slot}", fmu=paths[slot], parameters=per_slot[slot],
+                                        step_multiple=mult, location=f"{where} (slot {slot})"))
+        for a, av, b, bv in INTERNAL_WIRING:
+            connections.append(Connection((f"{v.name}.{a}", av), (f"{v.name}.{b}", bv),
+                                          location=f"{where} (tractor template)"))
+        if v.controller == "follower":
+            for a, av, bv in LEADER_WIRING:
+                connections.append(Connection((f"{v.leader}.{a}", av), (f"{v.name}.controller", bv),
+                                              location=f"{where}.leader = {v.leader!r}"))
+    for c in scenario.components:
+        path = resolve_fmu(c.fmu, fmu_dir, base_dir)
+        components.append(Component(name=c.name, fmu=path, parameters=dict(c.parameters),
+                                    start_values=dict(c.start_values), step_multiple=c.step_multiple,
+                                    location=f"{scenario.path}: components.{c.name}"))
+    names = [c.name for c in components]
+    for c in scenario.connections:
+        src, p1 = split_reference(c.source, names, c.location + ".from")
+        dst, p2 = split_reference(c.target, names, c.location + ".to")
+        problems += [p for p in (p1, p2) if p]
+        if src and dst:
+            connections.append(Connection(src, dst, location=c.location))
+    events = []
+    for e in scenario.events:
+        target, p = split_reference(e.target, names, e.location + ".set")
+        if p:
+            problems.append(p)
+        else:
+            events.append(Event(time=e.time, target=target, value=e.value, location=e.location))
+    if problems:
+        raise ScenarioError(f"{scenario.path}: {len(problems)} problem(s)\n  " + "\n  ".join(problems),
+                            problems=problems)
+    return components, connections, events
+
+
+def _differs(start: Any, value: Any) -> bool:
+    if isinstance(value, bool):
+        return str(start).lower() != str(value).lower()
+    if isinstance(value, (int, float)):
+        try:
+            return float(start) != float(value)
+        except (TypeError, ValueError):
+            return True
+    return str(start) != str(value)

@@ -1,0 +1,236 @@
+"""Observers: told about a run at its set-up, after every communication point, at its end and on failure.
+
+They record (a CSV file, arrays in memory) or report progress through a callback; none prints. An observer
+reads the values the master has published at the communication point (see ``Algorithm``: a slow
+component's outputs are those of its last communication point) through the reader it gets at set-up.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from time import perf_counter
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .errors import OrchestratorError
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What an observer learns at set-up."""
+
+    structure: Any  # SystemStructure
+    algorithm: str
+    start_time: float
+    stop_time: float
+    step_size: float
+    n_stop: int
+    output_names: tuple[str, ...]  # every output, "<instance>.<variable>"
+    reader: Callable[[Sequence[str]], Callable[[], list]]  # names -> function returning their values
+    output_type: Callable[[str], str]  # name -> "Real" | "Integer" | "Boolean" | "String"
+
+
+class Observer:
+    """Base class; every method does nothing unless overridden.
+
+    ``on_step(n, t)`` follows communication point n (n = 0 right after initialization) with t = t_n;
+    ``on_end`` follows the last one; ``on_failure(n, t, error)`` is called instead when the run stops
+    early, with the point at which it stopped (the step that failed starts at t_n, or the exchange at
+    t_n failed), after which the error is raised to the caller.
+    """
+
+    def on_setup(self, run: RunInfo) -> None:
+        pass
+
+    def on_step(self, n: int, t: float) -> None:
+        pass
+
+    def on_end(self, n: int, t: float) -> None:
+        pass
+
+    def on_failure(self, n: int, t: float, error: BaseException) -> None:
+        pass
+
+
+def _interval(value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise OrchestratorError(f"recording interval {value!r}: expected a positive integer number of base steps")
+    return value
+
+
+def _reason(error: BaseException) -> str:
+    return " ".join(str(error).split()) or type(error).__name__
+
+
+class _Recorder(Observer):
+    def __init__(self, variables: Sequence[str] | None, interval: int):
+        self.variables = None if variables is None else list(variables)
+        self.interval = _interval(interval)
+        self.columns: list[str] = []
+        self._read: Callable[[], list] | None = None
+        self._last = -1
+        self.completed: bool | None = None
+
+    def on_setup(self, run: RunInfo) -> None:
+        self.columns = list(run.output_names if self.variables is None else self.variables)
+        self._read = run.reader(self.columns)
+        self._last = -1
+        self.completed = None
+
+    def on_step(self, n: int, t: float) -> None:
+        if n % self.interval == 0:
+            self._row(n, t)
+
+    def on_end(self, n: int, t: float) -> None:
+        if self._last != n:  # the end is recorded even off the recording interval
+            self._row(n, t)
+        self.completed = True
+
+    def _row(self, n: int, t: float) -> None:
+        raise NotImplementedError
+
+
+class CsvRecorder(_Recorder):
+    """Rows ``time, <instance>.<variable>, ...`` every ``interval`` base steps (and at the end), flushed
+    as written. Booleans are written 0/1.
+
+    The sidecar ``<path>.status.json`` says how the run ended: ``{"completed": true, "stopped_at": t,
+    ...}``; after a failure the CSV keeps every row written, then a line ``# run stopped at t = ... s (step
+    n): <reason>``, and the sidecar says ``"completed": false`` with the reason.
+    """
+
+    def __init__(self, path: str | Path, variables: Sequence[str] | None = None, interval: int = 1):
+        super().__init__(variables, interval)
+        self.path = Path(path)
+        self.status_path = self.path.with_name(self.path.name + ".status.json")
+        self._file = None
+        self._writer = None
+        self.rows = 0
+
+    def on_setup(self, run: RunInfo) -> None:
+        super().on_setup(run)
+        self._bools = [i for i, c in enumerate(self.columns) if run.output_type(c) == "Boolean"]
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.status_path.exists():
+            self.status_path.unlink()  # a sidecar from an earlier run would describe the wrong file
+        self._file = open(self.path, "w", newline="", encoding="utf-8")
+        self._writer = csv.writer(self._file, lineterminator="\n")
+        self._writer.writerow(["time"] + self.columns)
+        self._file.flush()
+        self.rows = 0
+
+    def _row(self, n: int, t: float) -> None:
+        values = self._read()
+        for i in self._bools:
+            values[i] = int(values[i])
+        self._writer.writerow([t] + values)
+        self._file.flush()
+        self._last = n
+        self.rows += 1
+
+    def _status(self, completed: bool, n: int, t: float, reason: str | None) -> None:
+        status = {"completed": completed, "stopped_at": t, "step": n, "rows": self.rows, "reason": reason,
+                  "csv": self.path.name}
+        self.status_path.write_text(json.dumps(status, indent=1) + "\n", encoding="utf-8")
+
+    def on_end(self, n: int, t: float) -> None:
+        super().on_end(n, t)
+        self._file.close()
+        self._status(True, n, t, None)
+
+    def on_failure(self, n: int, t: float, error: BaseException) -> None:
+        self.completed = False
+        reason = _reason(error)
+        if self._file is not None and not self._file.closed:
+            self._file.write(f"# run stopped at t = {t!r} s (step {n}): {reason}\n")
+            self._file.close()
+        self._status(False, n, t, reason)
+
+
+class MemoryRecorder(_Recorder):
+    """The same rows in memory: ``recorder["A.y"]`` and ``recorder.time`` are numpy arrays."""
+
+    def __init__(self, variables: Sequence[str] | None = None, interval: int = 1):
+        super().__init__(variables, interval)
+        self._rows: list[list] = []
+        self.error: BaseException | None = None
+
+    def on_setup(self, run: RunInfo) -> None:
+        super().on_setup(run)
+        self._rows = []
+        self.error = None
+
+    def _row(self, n: int, t: float) -> None:
+        self._rows.append([t] + self._read())
+        self._last = n
+
+    def on_failure(self, n: int, t: float, error: BaseException) -> None:
+        self.completed = False
+        self.error = error
+
+    @property
+    def time(self) -> np.ndarray:
+        return np.array([r[0] for r in self._rows], dtype=float)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            j = self.columns.index(name) + 1
+        except ValueError:
+            raise KeyError(name) from None
+        return np.array([r[j] for r in self._rows])
+
+    @property
+    def data(self) -> dict[str, np.ndarray]:
+        return {name: self[name] for name in self.columns}
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+
+@dataclass(frozen=True)
+class Progress:
+    time: float  # simulated time reached
+    start_time: float
+    stop_time: float
+    wall_time: float  # since initialization started
+    real_time_factor: float  # simulated seconds per wall second
+    eta: float  # wall seconds left at the current pace
+    done: bool
+
+    @property
+    def fraction(self) -> float:
+        span = self.stop_time - self.start_time
+        return (self.time - self.start_time) / span if span > 0 else 1.0
+
+
+class ProgressObserver(Observer):
+    """Calls ``callback(Progress)`` at most every ``min_interval`` wall seconds, and at the end."""
+
+    def __init__(self, callback: Callable[[Progress], None], min_interval: float = 0.5):
+        self.callback = callback
+        self.min_interval = float(min_interval)
+
+    def on_setup(self, run: RunInfo) -> None:
+        self.start, self.stop = run.start_time, run.stop_time
+        self.t0 = perf_counter()
+        self.last = -math.inf
+
+    def _report(self, t: float, done: bool) -> None:
+        wall = perf_counter() - self.t0
+        simulated = t - self.start
+        rtf = simulated / wall if wall > 0 else math.inf
+        eta = 0.0 if done else ((self.stop - t) / rtf if rtf > 0 else math.inf)
+        self.callback(Progress(t, self.start, self.stop, wall, rtf, eta, done))
+
+    def on_step(self, n: int, t: float) -> None:
+        now = perf_counter()
+        if now - self.last >= self.min_interval:
+            self.last = now
+            self._report(t, False)
+
+    def on_end(self, n: int, t: float) -> None:
+        self._report(t, True)

@@ -1,0 +1,166 @@
+"""The Python API of the co-simulation master: a validated structure in, a run with observers out.
+
+    structure = build_structure(components, connections, events)
+    with Simulation(structure, step_size=1e-3, algorithm="jacobi", observers=[CsvRecorder("out.csv")]) as sim:
+        result = sim.run(stop_time=10.0)
+
+``run`` instantiates every component (each FMU file is extracted once per simulation and shared by its
+instances), sets the algorithm up, initializes, steps to the stop time, terminates and frees the
+instances. When an FMU call fails or a non-finite value appears, the observers are told where the run
+stopped, the instances are freed (without fmi2Terminate, which FMI does not allow after an error) and the
+typed error is raised. Leaving the ``with`` block removes the extracted files.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from time import perf_counter
+from typing import Sequence
+
+from .algorithms import ALGORITHMS, NS_PER_S, Algorithm, GaussSeidel, Profile, to_ns
+from .errors import OrchestratorError
+from .fmi import Extractions, Instance
+from .observers import Observer, RunInfo
+from .structure import SystemStructure
+
+_LOG = logging.getLogger("traverse.orchestrator")
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """How a completed run went."""
+
+    algorithm: str
+    start_time: float
+    stop_time: float  # the time reached: exactly the requested stop time
+    step_size: float
+    steps: int  # base steps taken
+    order: tuple[str, ...]  # the order the components step in (Gauss-Seidel order, or the structure's)
+    wall_time: float  # seconds, initialization and stepping
+    profile: Profile
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.profile.real_time_factor
+
+    @property
+    def stats(self) -> dict[str, object]:
+        p = self.profile
+        return {"steps": self.steps, "do_step_calls": dict(p.do_step_calls),
+                "do_step_s": dict(p.do_step), "exchange_s": p.exchange, "master_s": p.master,
+                "wall_s": self.wall_time, "real_time_factor": self.real_time_factor}
+
+
+class Simulation:
+    """Runs a :class:`SystemStructure` with a master algorithm ("jacobi" or "gauss-seidel") and observers.
+
+    ``step_size`` is the base communication step in seconds (a whole number of nanoseconds); each
+    component steps every ``step_multiple`` base steps. ``logging_on`` is passed to fmi2Instantiate.
+    """
+
+    def __init__(self, structure: SystemStructure, step_size: float, algorithm: str = "jacobi",
+                 observers: Sequence[Observer] = (), *, logging_on: bool = True):
+        if not isinstance(structure, SystemStructure):
+            raise OrchestratorError(f"Simulation: expected a SystemStructure (see build_structure), got "
+                                    f"{type(structure).__name__}")
+        if algorithm not in ALGORITHMS:
+            raise OrchestratorError(f"Simulation: unknown algorithm {algorithm!r}; expected one of {sorted(ALGORITHMS)}")
+        self.structure = structure
+        self.step_size_ns = to_ns(step_size, "step size")
+        if self.step_size_ns <= 0:
+            raise OrchestratorError(f"step size {step_size!r}: expected a positive number of seconds")
+        self.step_size = self.step_size_ns / NS_PER_S
+        self.algorithm_name = algorithm
+        self.observers = tuple(observers)
+        self.logging_on = logging_on
+        self._extractions = Extractions()
+        self._instances: dict[str, Instance] = {}
+        self.algorithm: Algorithm | None = None
+
+    # --- context ---------------------------------------------------------------------------------------
+    def __enter__(self) -> "Simulation":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Free any instance still alive and remove the extracted FMU files."""
+        self._free()
+        self._extractions.close()
+
+    # --- running ---------------------------------------------------------------------------------------
+    def _instantiate(self) -> dict[str, Instance]:
+        for c in self.structure.components:
+            info = self.structure.fmus[c.name]
+            inst = Instance(info, c.name, self._extractions.directory(info))
+            inst.instantiate(logging_on=self.logging_on)
+            self._instances[c.name] = inst
+        return dict(self._instances)
+
+    def _free(self) -> None:
+        for name, inst in list(self._instances.items()):
+            try:
+                inst.free()
+            except Exception:  # noqa: BLE001 - freeing the others matters more than this one's complaint
+                _LOG.exception("freeing instance %r failed", name)
+        self._instances.clear()
+
+    def run(self, stop_time: float, start_time: float = 0.0) -> RunResult:
+        """Run from ``start_time`` to ``stop_time`` (start plus a whole number of base steps)."""
+        start_ns, stop_ns = to_ns(start_time, "start time"), to_ns(stop_time, "stop time")
+        span = stop_ns - start_ns
+        if span <= 0 or span % self.step_size_ns:
+            raise OrchestratorError(
+                f"stop time {stop_time!r} s is not start {start_time!r} s plus a positive whole number of base "
+                f"steps of {self.step_size!r} s")
+        n_stop = span // self.step_size_ns
+        alg = ALGORITHMS[self.algorithm_name]()
+        self.algorithm = alg
+        notified: list[Observer] = []
+        wall0 = perf_counter()
+        try:
+            instances = self._instantiate()
+            alg.setup(self.structure, instances, self.step_size_ns, start_ns, stop_ns)
+            info = RunInfo(structure=self.structure, algorithm=alg.name, start_time=start_ns / NS_PER_S,
+                           stop_time=stop_ns / NS_PER_S, step_size=self.step_size, n_stop=n_stop,
+                           output_names=alg.output_names, reader=alg.reader, output_type=alg.output_type)
+            for ob in self.observers:
+                ob.on_setup(info)
+                notified.append(ob)
+            wall0 = perf_counter()
+            alg.initialize()
+            observers = self.observers
+            for ob in observers:
+                ob.on_step(0, alg.time)
+            do_step = alg.do_step
+            for n in range(n_stop):
+                do_step(n)
+                t = alg.time
+                for ob in observers:
+                    ob.on_step(n + 1, t)
+            alg.terminate()
+            wall = perf_counter() - wall0
+            for ob in observers:
+                ob.on_end(n_stop, alg.time)
+        except BaseException as exc:
+            # where it stopped: the error's own step and time when it has them (a non-finite value read
+            # during a Gauss-Seidel sweep belongs to t_{n+1}), else the algorithm's current point
+            n = getattr(exc, "step", None)
+            if n is None:
+                n = alg.n
+            t = getattr(exc, "time", None)
+            if t is None:
+                t = alg.time_of(n) if hasattr(alg, "h_ns") else start_ns / NS_PER_S
+            for ob in notified:
+                try:
+                    ob.on_failure(n, t, exc)
+                except Exception:  # noqa: BLE001 - the run's own error is the one to raise
+                    _LOG.exception("observer %r failed while recording the failure", ob)
+            raise
+        finally:
+            self._free()
+        order = alg.order if isinstance(alg, GaussSeidel) else self.structure.names
+        return RunResult(algorithm=alg.name, start_time=start_ns / NS_PER_S, stop_time=alg.time,
+                         step_size=self.step_size, steps=n_stop, order=tuple(order), wall_time=wall,
+                         profile=alg.profile(wall))
