@@ -13,67 +13,14 @@ import sys
 import time
 from pathlib import Path
 
-from components.errors import ParameterError, ScenarioError, SimulationError, TraverseError
+from components.errors import ScenarioError, SimulationError, TraverseError
+from orchestrator.api import prepare_system, vehicle_specs
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
-def _vehicle_specs(scenario):
-    """Scenario vehicles -> the monolithic reference's VehicleSpecs (parameter file + overrides)."""
-    from components.monolithic import VehicleSpec
-    from components.parameters import apply_overrides, load_parameters
-
-    specs, problems = [], []
-    base = load_parameters(scenario.parameter_file)
-    try:
-        apply_overrides(base, scenario.parameters, source=f"{scenario.path}: parameters")
-    except TraverseError as exc:
-        problems += exc.problems
-    import copy
-
-    for v in scenario.vehicles:
-        params = copy.deepcopy(base)
-        try:
-            apply_overrides(params, v.parameters, source=f"{scenario.path}: vehicles.{v.name}.parameters")
-        except TraverseError as exc:
-            problems += exc.problems
-        specs.append(VehicleSpec(name=v.name, params=params, controller=v.controller, position=v.position,
-                                 heading=v.heading, leader=v.leader, driver=dict(v.driver)))
-    if problems:
-        raise ScenarioError("\n".join(problems), problems=problems)
-    return specs
-
-
-def prepare_system(scenario_path, *, fmu_dir=None, build_stale=True, step=None):
-    """Scenario file -> (scenario, validated SystemStructure): FMUs built if stale, tractors trimmed."""
-    from components.fmu.build import DEFAULT_FMU_DIR, build_all
-    from components.monolithic import initial_trims
-    from components.tractor import STATE_NAMES
-    from orchestrator.expand import expand_scenario
-    from orchestrator.scenario import load_scenario
-    from orchestrator.structure import build_structure
-    from orchestrator.vehicles import trim_parameters
-
-    scenario = load_scenario(scenario_path)
-    if step is not None:
-        scenario = dataclasses.replace(scenario, step=step)
-    fmu_dir = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
-    if build_stale and fmu_dir == DEFAULT_FMU_DIR:
-        for path in build_all(fmu_dir, only_stale=True):
-            print(f"built {path}", file=sys.stderr)
-    specs = _vehicle_specs(scenario) if scenario.vehicles else []
-    initial = {}
-    if specs:
-        for spec, (gear, state) in zip(specs, initial_trims(specs)):
-            initial[spec.name] = trim_parameters(dict(zip(STATE_NAMES, state.tolist())), gear)
-    Ts = float(specs[0].params["scenario"]["Ts"]) if specs else 0.1
-    comps, conns, events = expand_scenario(scenario, fmu_dir=fmu_dir, vehicle_params={s.name: s.params for s in specs},
-                                           initial_values=initial, sample_time=Ts)
-    return scenario, build_structure(comps, conns, events)
-
-
 class _Progress:
-    """One self-overwriting line on a terminal: simulated time, real-time factor, ETA."""
+    """One self-overwriting line on a terminal (a line per update otherwise): time, real-time factor, ETA."""
 
     def __init__(self, stream=sys.stderr):
         self.stream = stream
@@ -81,19 +28,101 @@ class _Progress:
         self.last = 0.0
         self.tty = stream.isatty()
 
-    def __call__(self, t: float, stop: float) -> None:
+    def __call__(self, t: float, stop: float, done: bool = False) -> None:
         now = time.perf_counter()
-        if now - self.last < 0.5 and t < stop:
+        if now - self.last < 0.5 and not done and t < stop:
             return
         self.last = now
         wall = now - self.t0
         rtf = t / wall if wall > 0 else float("inf")
         eta = (stop - t) / rtf if rtf > 0 else float("inf")
-        msg = f"t = {t:7.2f} / {stop:g} s   {rtf:6.2f}x real time   ETA {eta:5.0f} s"
+        width = 30
+        filled = int(width * min(1.0, t / stop)) if stop > 0 else width
+        bar = "#" * filled + "-" * (width - filled)
+        msg = f"[{bar}] t = {t:7.2f} / {stop:g} s  {rtf:6.2f}x real time  ETA {eta:5.0f} s"
         self.stream.write(("\r" + msg) if self.tty else (msg + "\n"))
-        if t >= stop and self.tty:
+        if (done or t >= stop) and self.tty:
             self.stream.write("\n")
         self.stream.flush()
+
+    def observe(self, p) -> None:
+        """Adapter for orchestrator.observers.ProgressObserver."""
+        self(p.time - p.start_time, p.stop_time - p.start_time, p.done)
+
+
+def cmd_run(args) -> int:
+    from orchestrator.observers import CsvRecorder, ProgressObserver
+    from orchestrator.plots import plot_results
+    from orchestrator.simulation import Simulation
+
+    scenario, structure = prepare_system(args.scenario, step=args.step)
+    stop = args.stop if args.stop is not None else scenario.stop
+    algorithm = args.algorithm or scenario.algorithm
+    step = scenario.step
+    interval = max(1, round(scenario.output_interval / step))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "results.csv"
+    observers = [CsvRecorder(csv_path, interval=interval)]
+    if not args.quiet:
+        observers.append(ProgressObserver(_Progress().observe))
+    with Simulation(structure, step, algorithm, observers) as sim:
+        result = sim.run(stop, scenario.start)
+    prof = result.profile
+    print(f"wrote {csv_path}: {scenario.path.name}, {algorithm}, step {step:g} s, {stop - scenario.start:g} s "
+          f"simulated in {result.wall_time:.1f} s wall ({result.real_time_factor:.1f}x real time)")
+    busiest = sorted(prof.do_step.items(), key=lambda kv: -kv[1])
+    print("  time: " + ", ".join(f"{name} {t:.2f} s" for name, t in busiest[:6])
+          + f"; exchange {prof.exchange:.2f} s; master {prof.master:.2f} s")
+    if not args.no_plots:
+        for path in plot_results(csv_path, out):
+            print(f"wrote {path}")
+    return EXIT_OK
+
+
+def cmd_expand(args) -> int:
+    from orchestrator.structure import describe
+
+    _, structure = prepare_system(args.scenario, build_stale=not args.no_build)
+    print(describe(structure))
+    return EXIT_OK
+
+
+def cmd_validate(args) -> int:
+    scenario, structure = prepare_system(args.scenario, build_stale=not args.no_build)
+    n_conn = len(structure.connections)
+    print(f"{scenario.path}: valid ({len(structure.components)} components, {n_conn} connections, "
+          f"{len(structure.events)} events, {len(structure.unconnected_inputs())} unconnected inputs)")
+    return EXIT_OK
+
+
+def cmd_inspect(args) -> int:
+    from orchestrator.fmi import read_fmu
+
+    info = read_fmu(args.fmu, strict=False)
+    print(f"{info.path}: {info.model_name} (FMI {info.fmi_version} co-simulation, {info.generation_tool})")
+    if info.description:
+        print(f"  {info.description}")
+    rows = [("name", "causality", "variability", "type", "unit", "start", "description")]
+    for v in info.variables.values():
+        if args.causality and v.causality != args.causality:
+            continue
+        rows.append((v.name, v.causality, v.variability, v.type, v.unit or "", "" if v.start is None else str(v.start),
+                     v.description or ""))
+    widths = [min(40, max(len(r[i]) for r in rows)) for i in range(6)]
+    for r in rows:
+        print("  " + "  ".join(c.ljust(w) for c, w in zip(r[:6], widths)) + "  " + r[6])
+    for p in info.problems:
+        print(f"  problem: {p}")
+    return EXIT_OK
+
+
+def cmd_plot(args) -> int:
+    from orchestrator.plots import plot_results
+
+    for path in plot_results(args.results, args.out or Path(args.results).parent):
+        print(f"wrote {path}")
+    return EXIT_OK
 
 
 def cmd_reference(args) -> int:
@@ -101,7 +130,7 @@ def cmd_reference(args) -> int:
     from components.monolithic import run_reference
 
     scenario = load_scenario(args.scenario)
-    specs = _vehicle_specs(scenario)
+    specs = vehicle_specs(scenario)
     stop = args.stop if args.stop is not None else scenario.stop
     if scenario.start != 0.0:
         raise ScenarioError(f"{scenario.path}: simulation.start = {scenario.start}: the reference starts at 0")
@@ -138,9 +167,23 @@ def cmd_build(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="traverse", description=__doc__.splitlines()[0])
+    from components.fmu.build import DEFAULT_FMU_DIR
+
+    p = argparse.ArgumentParser(prog="traverse", description="FMI co-simulation of tracked tractors towing polar "
+                                "sleds. " + __doc__.split("\n\n", 1)[1].replace("\n", " "))
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="co-simulate a scenario with the FMUs; CSV and plots into --out")
+    r.add_argument("scenario", help="scenario file (TOML)")
+    r.add_argument("--out", default="results", help="output directory (default: results)")
+    r.add_argument("--stop", type=float, help="stop time [s] (default: the scenario's)")
+    r.add_argument("--step", type=float, help="base communication step [s] (default: the scenario's)")
+    r.add_argument("--algorithm", choices=("jacobi", "gauss-seidel"), help="master algorithm (default: the scenario's)")
+    r.add_argument("--no-plots", action="store_true", help="write the CSV only")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
     r = sub.add_parser("reference", help="monolithic reference solve of a scenario (scipy Radau)")
     r.add_argument("scenario", help="scenario file (TOML)")
     r.add_argument("--out", default="results", help="output directory (default: results)")
@@ -150,7 +193,23 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     r.set_defaults(func=cmd_reference)
 
-    from components.fmu.build import DEFAULT_FMU_DIR
+    for name, func, text in (("expand", cmd_expand, "print the fully expanded system of a scenario"),
+                             ("validate", cmd_validate, "check a scenario and its FMUs without running")):
+        e = sub.add_parser(name, help=text)
+        e.add_argument("scenario", help="scenario file (TOML)")
+        e.add_argument("--no-build", action="store_true", help="do not build stale project FMUs first")
+        e.set_defaults(func=func)
+
+    i = sub.add_parser("inspect", help="list an FMU's variables")
+    i.add_argument("fmu", help="FMU file")
+    i.add_argument("--causality", choices=("input", "output", "parameter", "local", "calculatedParameter",
+                                           "independent"), help="only variables of this causality")
+    i.set_defaults(func=cmd_inspect)
+
+    pl = sub.add_parser("plot", help="the paper's Figs. 14-15 from a results CSV")
+    pl.add_argument("results", help="results CSV (traverse run or reference)")
+    pl.add_argument("--out", help="output directory (default: the CSV's directory)")
+    pl.set_defaults(func=cmd_plot)
 
     b = sub.add_parser("build", help="build the project's FMUs (reproducibly) into fmus/")
     b.add_argument("--out", default=str(DEFAULT_FMU_DIR), help=f"FMU directory (default: {DEFAULT_FMU_DIR})")

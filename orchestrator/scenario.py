@@ -102,8 +102,42 @@ def _number(value, where: str, problems: list[str], *, positive: bool = False) -
     return float(value)
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file; raises ScenarioError listing every problem with its key."""
+def apply_document_overrides(doc: dict, overrides: Mapping[str, Any], source: str) -> None:
+    """Set dotted keys of a scenario document in place (``"vehicles.follower.parameters.control.D_LA"``).
+
+    Tables on the way are created; a key that runs into a value that is not a table is an error. A key may
+    quote a segment that itself contains dots: ``'parameters."terrain.phi_deg"'``.
+    """
+    for key, value in overrides.items():
+        parts = _split_dotted(key)
+        node = doc
+        for i, part in enumerate(parts[:-1]):
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ScenarioError(f"{source}: override {key!r}: {'.'.join(parts[:i + 1])} is not a table")
+            node = nxt
+        node[parts[-1]] = value
+
+
+def _split_dotted(key: str) -> list[str]:
+    parts, buf, quoted = [], "", False
+    for ch in key:
+        if ch == '"':
+            quoted = not quoted
+        elif ch == "." and not quoted:
+            parts.append(buf)
+            buf = ""
+        else:
+            buf += ch
+    parts.append(buf)
+    return parts
+
+
+def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Read and validate a scenario file; raises ScenarioError listing every problem with its key.
+
+    ``overrides`` (dotted keys of the document, see apply_document_overrides) apply before validation.
+    """
     path = Path(path)
     try:
         with open(path, "rb") as fh:
@@ -112,6 +146,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: scenario file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    if overrides:
+        apply_document_overrides(doc, overrides, str(path))
     problems: list[str] = []
     at = lambda key: f"{path}: {key}"  # noqa: E731
 

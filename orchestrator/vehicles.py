@@ -126,9 +126,16 @@ def route_parameters(vehicle: str, overrides: Mapping[str, Any], fmu_parameters:
 
 
 def controller_step_multiple(sample_time: float, base_step: float) -> int:
-    """Controllers step once per sample period when it is a whole number of base steps, else every step."""
-    k = sample_time / base_step
-    return max(1, round(k)) if abs(k - round(k)) < 1e-9 * max(1.0, k) else 1
+    """The controllers step every base step (multiple 1), although they sample only every Ts.
+
+    A controller FMU samples at the start of the step that contains t_k and publishes its commands at the
+    end of that step; a master reads a decimated component's outputs only at its own communication points
+    (see orchestrator.algorithms), so with multiple Ts/h the plant would act on every command one whole
+    sample period late. Stepping every base step delays the commands by one base step h, which vanishes as
+    h shrinks (the monolithic reference applies them at t_k). The extra calls cost little: between samples
+    a controller step only compares its sample counter.
+    """
+    return 1
 
 
 def trim_parameters(state: Mapping[str, float], gear: int) -> dict[str, dict[str, Any]]:

@@ -114,24 +114,85 @@ class ModelSlave(Fmi2Slave):
             return False
         return True
 
-    def _get(self, kind, vrs):
+    # The pythonfmu base class calls one Python lambda per value reference; a master exchanges dozens of
+    # values per step, so gets and sets go through one table lookup per value instead (same checks).
+    def _tables(self):
+        kinds, names, types = [], [], []
+        for var in self.vars.values():
+            kinds.append({"input": 0, "output": 1}.get(var.causality.name, 2))
+            names.append(var.name)
+            types.append(type(var).__name__)
+        self._kinds, self._names, self._vtypes = kinds, names, types
+
+    def _get(self, kind: str, vrs, convert):
         try:
-            return getattr(super(), f"get_{kind}")(vrs)
+            if not hasattr(self, "_kinds"):
+                self._tables()
+            model, kinds, names, types = self.model, self._kinds, self._names, self._vtypes
+            out = None
+            values = []
+            for vr in vrs:
+                if types[vr] != kind:
+                    raise TypeError(f"variable with valueReference={vr} ({names[vr]}) is not of type {kind}")
+                k = kinds[vr]
+                if k == 1:
+                    if out is None:
+                        if not model.initialized:
+                            model.initialize(self._start_time)
+                        out = model.outputs()
+                    values.append(convert(out[names[vr]]))
+                elif k == 0:
+                    values.append(convert(getattr(model, names[vr])))
+                else:
+                    values.append(convert(model.parameter_values[names[vr]]))
+            return values
         except Exception as exc:
-            self._report(f"fmi2Get{kind.capitalize()}", self.model.time, exc)
+            self._report(f"fmi2Get{kind}", self.model.time, exc)
+            raise
+
+    def _set(self, kind: str, vrs, values):
+        try:
+            if not hasattr(self, "_kinds"):
+                self._tables()
+            model, kinds, names, types = self.model, self._kinds, self._names, self._vtypes
+            for vr, value in zip(vrs, values):
+                if types[vr] != kind:
+                    raise TypeError(f"variable with valueReference={vr} ({names[vr]}) is not of type {kind}")
+                k = kinds[vr]
+                if k == 0:
+                    setattr(model, names[vr], value)
+                    model._out = None
+                elif k == 2:
+                    self._set_parameter(names[vr], value)
+                else:
+                    raise TypeError(f"{names[vr]} is an output: it cannot be set")
+        except Exception as exc:
+            self._report(f"fmi2Set{kind}", self.model.time, exc)
             raise
 
     def get_real(self, vrs):
-        return self._get("real", vrs)
+        return self._get("Real", vrs, float)
 
     def get_integer(self, vrs):
-        return self._get("integer", vrs)
+        return self._get("Integer", vrs, int)
 
     def get_boolean(self, vrs):
-        return self._get("boolean", vrs)
+        return self._get("Boolean", vrs, bool)
 
     def get_string(self, vrs):
-        return self._get("string", vrs)
+        return self._get("String", vrs, str)
+
+    def set_real(self, vrs, values):
+        self._set("Real", vrs, values)
+
+    def set_integer(self, vrs, values):
+        self._set("Integer", vrs, values)
+
+    def set_boolean(self, vrs, values):
+        self._set("Boolean", vrs, values)
+
+    def set_string(self, vrs, values):
+        self._set("String", vrs, values)
 
     def _report(self, call: str, t: float, exc: Exception, step: float | None = None) -> None:
         inputs = ", ".join(f"{v.name}={getattr(self.model, v.name)!r}" for v in self.model.INPUTS)

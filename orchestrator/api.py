@@ -1,0 +1,105 @@
+"""Python API mirroring the ``traverse`` command line: prepare, run and compare scenarios from a notebook.
+
+Like the CLI (and unlike the orchestrator's core, which sees only FMUs) it may reach the physics: the
+straight-line trim that starts every tractor and the monolithic reference come from ``components``.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import sys
+from pathlib import Path
+
+from components.errors import ScenarioError, TraverseError
+
+
+def vehicle_specs(scenario):
+    """Scenario vehicles -> the monolithic reference's VehicleSpecs (parameter file + overrides)."""
+    from components.monolithic import VehicleSpec
+    from components.parameters import apply_overrides, load_parameters
+
+    specs, problems = [], []
+    base = load_parameters(scenario.parameter_file)
+    try:
+        apply_overrides(base, scenario.parameters, source=f"{scenario.path}: parameters")
+    except TraverseError as exc:
+        problems += exc.problems
+    for v in scenario.vehicles:
+        params = copy.deepcopy(base)
+        try:
+            apply_overrides(params, v.parameters, source=f"{scenario.path}: vehicles.{v.name}.parameters")
+        except TraverseError as exc:
+            problems += exc.problems
+        specs.append(VehicleSpec(name=v.name, params=params, controller=v.controller, position=v.position,
+                                 heading=v.heading, leader=v.leader, driver=dict(v.driver)))
+    if problems:
+        raise ScenarioError("\n".join(problems), problems=problems)
+    return specs
+
+
+def prepare_system(scenario_path, *, fmu_dir=None, build_stale=True, step=None, overrides=None):
+    """Scenario file -> (scenario, validated SystemStructure): FMUs built if stale, tractors trimmed.
+
+    ``overrides`` change the scenario document before it is validated: dotted keys of the TOML file
+    (``"simulation.stop"``, ``"vehicles.follower.parameters.control.D_LA"``, ``"parameters.terrain.preset"``).
+    """
+    from components.fmu.build import DEFAULT_FMU_DIR, build_all
+    from components.monolithic import initial_trims
+    from components.tractor import STATE_NAMES
+    from orchestrator.expand import expand_scenario
+    from orchestrator.scenario import load_scenario
+    from orchestrator.structure import build_structure
+    from orchestrator.vehicles import trim_parameters
+
+    scenario = load_scenario(scenario_path, overrides=overrides)
+    if step is not None:
+        scenario = dataclasses.replace(scenario, step=step)
+    fmu_dir = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
+    if build_stale and fmu_dir == DEFAULT_FMU_DIR:
+        for path in build_all(fmu_dir, only_stale=True):
+            print(f"built {path}", file=sys.stderr)
+    specs = vehicle_specs(scenario) if scenario.vehicles else []
+    initial = {}
+    if specs:
+        for spec, (gear, state) in zip(specs, initial_trims(specs)):
+            initial[spec.name] = trim_parameters(dict(zip(STATE_NAMES, state.tolist())), gear)
+    Ts = float(specs[0].params["scenario"]["Ts"]) if specs else 0.1
+    comps, conns, events = expand_scenario(scenario, fmu_dir=fmu_dir, vehicle_params={s.name: s.params for s in specs},
+                                           initial_values=initial, sample_time=Ts)
+    return scenario, build_structure(comps, conns, events)
+
+
+
+
+def run_scenario(scenario_path, *, out=None, stop=None, step=None, algorithm=None, overrides=None,
+                 variables=None, progress=None, fmu_dir=None):
+    """Co-simulate a scenario; returns (RunResult, MemoryRecorder) and writes ``out/results.csv`` if given."""
+    from orchestrator.observers import CsvRecorder, MemoryRecorder, ProgressObserver
+    from orchestrator.simulation import Simulation
+
+    scenario, structure = prepare_system(scenario_path, step=step, overrides=overrides, fmu_dir=fmu_dir)
+    interval = max(1, round(scenario.output_interval / scenario.step))
+    memory = MemoryRecorder(variables, interval=interval)
+    observers = [memory]
+    if out is not None:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        observers.append(CsvRecorder(Path(out) / "results.csv", variables, interval=interval))
+    if progress is not None:
+        observers.append(ProgressObserver(progress))
+    with Simulation(structure, scenario.step, algorithm or scenario.algorithm, observers) as sim:
+        result = sim.run(stop if stop is not None else scenario.stop, scenario.start)
+    return result, memory
+
+
+def run_reference_scenario(scenario_path, *, stop=None, rtol=1e-7, overrides=None, progress=None):
+    """The monolithic reference of a scenario (components.monolithic); returns its ReferenceResult."""
+    from components.monolithic import run_reference
+    from orchestrator.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path, overrides=overrides)
+    specs = vehicle_specs(scenario)
+    if not specs:
+        raise ScenarioError(f"{scenario.path}: the monolithic reference needs [vehicles]")
+    Ts = float(specs[0].params["scenario"]["Ts"])
+    return run_reference(specs, stop if stop is not None else scenario.stop, sample_time=Ts,
+                         output_interval=scenario.output_interval, rtol=rtol, progress=progress)
