@@ -22,6 +22,7 @@ sprocket_speed_left/right [rad/s], slip_left/right [1], sinkage [m], traction_fo
 from __future__ import annotations
 
 import math
+import types
 
 from . import body_equations as eq
 from .errors import ParameterError
@@ -33,6 +34,12 @@ STATE_NAMES = (
 )
 STATE_UNITS = ("m", "m", "rad", "rad", "rad", "m/s", "m/s", "rad/s", "rad/s", "rad/s", "rad/s", "rad/s")
 N_STATES = len(STATE_NAMES)
+
+
+def _bind(fn, constants):
+    """``fn`` with its trailing parameters fixed to ``constants`` (as defaults of a copy of the function)."""
+    return types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, tuple(float(c) for c in constants),
+                              fn.__closure__)
 
 
 def solve_spd5(m, b0, b1, b2, b3, b4):
@@ -89,6 +96,11 @@ class Body:
             raise ParameterError(f"body.lateral_lever: expected 'l/4' or 'l/2', got {lever!r}")
         self.x_lat = self.l / 4.0 if lever == "l/4" else self.l / 2.0
         self._geom = (self.L_TA, self.L_A, self.L_SD, self.L_TS)
+        # The generated functions with this body's constants bound as their trailing defaults: the same code,
+        # without passing eight constant arguments on each of the ~10^5 calls per simulated minute.
+        self._mass_matrix = _bind(eq.mass_matrix, (self.m_T, self.m_SD, self.J_T, self.J_SD, *self._geom))
+        self._force_vector = _bind(eq.force_vector, (self.m_T, self.m_SD, *self._geom, self.b, self.x_lat))
+        self._sled_velocity = _bind(eq.sled_velocity_frame3, self._geom)
         # Last evaluated forces (outputs and the clutch's eq. 47 read them).
         self.slip_left = self.slip_right = 0.0
         self.F_L = self.F_R = self.R_L = self.R_R = 0.0
@@ -111,7 +123,7 @@ class Body:
         # Left and right segments at the same longitudinal position slide sideways at the same speed.
         self.R_lF = t.lateral_force(vy + thd * self.x_lat, mu)
         self.R_lR = t.lateral_force(vy - thd * self.x_lat, mu)
-        v3x, v3y = eq.sled_velocity_frame3(s[3], s[4], vx, vy, thd, s[8], s[9], *self._geom)
+        v3x, v3y = self._sled_velocity(s[3], s[4], vx, vy, thd, s[8], s[9])
         self.R_SDx, self.R_SDy = t.sled_resistance(v3x, v3y)
 
     def derivatives(self, s, tau_L: float, tau_R: float, out, offset: int = 0) -> None:
@@ -119,13 +131,10 @@ class Body:
         th, phi, psi = s[2], s[3], s[4]
         vx, vy, thd = s[5], s[6], s[7]
         c, sn = math.cos(th), math.sin(th)
-        m = eq.mass_matrix(phi, psi, self.m_T, self.m_SD, self.J_T, self.J_SD, *self._geom)
-        B = eq.force_vector(
-            phi, psi, vx, vy, thd, s[8], s[9],
-            self.F_L, self.F_R, self.R_L, self.R_R, self.R_lF, self.R_lR, self.R_lF, self.R_lR,
-            self.R_SDx, self.R_SDy, self.m_T, self.m_SD, *self._geom, self.b, self.x_lat,
-        )
-        a = solve_spd5(m, *B)
+        R_lF, R_lR = self.R_lF, self.R_lR
+        B = self._force_vector(phi, psi, vx, vy, thd, s[8], s[9], self.F_L, self.F_R, self.R_L, self.R_R,
+                               R_lF, R_lR, R_lF, R_lR, self.R_SDx, self.R_SDy)
+        a = solve_spd5(self._mass_matrix(phi, psi), *B)
         out[offset] = vx * c - vy * sn  # eq. 16
         out[offset + 1] = vy * c + vx * sn  # eq. 17
         out[offset + 2] = thd
