@@ -196,7 +196,7 @@ class MonolithicConvoy:
     # --- sampled-data loop --------------------------------------------------------------------------
     def _sample(self, k: int, x: list[float]) -> None:
         """Controller update at t_k: read outputs, compute commands in leader-first order, apply them."""
-        t = k * self.Ts
+        t = self._t(k * self._m)
         for i in self.order:
             tr, ctl, v = self.tractors[i], self.controllers[i], self.vehicles[i]
             o = i * N_STATES
@@ -256,7 +256,8 @@ class MonolithicConvoy:
         m = round(self.Ts / output_interval)
         if m < 1 or abs(m * output_interval - self.Ts) > 1e-12:
             raise ScenarioError(f"output interval {output_interval} s must divide the sample time {self.Ts} s")
-        dt_out = self.Ts / m
+        self._m = m
+        self._out_ns = round(self.Ts / m * 1e9)
         wall0 = _time.perf_counter()
         names = self.column_names()
         sink: dict[str, list] = {n: [] for n in names}
@@ -264,11 +265,11 @@ class MonolithicConvoy:
         x = self.x0.tolist()
         for k in range(n_samples + 1):
             self._sample(k, x)
-            times.append(k * self.Ts)
+            times.append(self._t(k * m))
             self._record(x, sink)
             if k == n_samples:
                 break
-            x = self._integrate_period(k, m, dt_out, x, times, sink)
+            x = self._integrate_period(k, m, x, times, sink)
             if progress is not None:
                 progress((k + 1) * self.Ts, stop_time)
         return ReferenceResult(
@@ -280,13 +281,17 @@ class MonolithicConvoy:
             stats=dict(self.stats),
         )
 
-    def _integrate_period(self, k: int, m: int, dt_out: float, x: list[float], times: list[float],
+    def _t(self, i: int) -> float:
+        """Time of output instant i: i whole output intervals of integer nanoseconds (as the orchestrator)."""
+        return i * self._out_ns / 1e9
+
+    def _integrate_period(self, k: int, m: int, x: list[float], times: list[float],
                           sink: dict[str, list]) -> list[float]:
         """Integrate [t_k, t_k+1], restarting at every clutch event; records the inner output points."""
-        t_start = k * self.Ts
-        t_end = (k + 1) * self.Ts
-        # Output instants inside the period, by integer index: t = (k m + j) dt_out, j = 1..m-1.
-        pending = [(k * m + j) * dt_out for j in range(1, m)]
+        t_start = self._t(k * m)
+        t_end = self._t((k + 1) * m)
+        # Output instants inside the period, by integer index k m + j, j = 1..m-1.
+        pending = [self._t(k * m + j) for j in range(1, m)]
         t0 = t_start
         y = np.array(x)
         while True:

@@ -95,10 +95,16 @@ def _log(_env, instance, status, category, message):
 # One callback structure for every instance (FMPy's variadic-formatting proxy is installed on it once);
 # messages are told apart by instance name, and every instance gets a unique one.
 _CALLBACKS = fmi2CallbackFunctions()
-_CALLBACKS.logger = fmi2CallbackLoggerTYPE(_log)
+_LOG_FUNCTION = fmi2CallbackLoggerTYPE(_log)
 _CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
 _CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-addLoggerProxy(byref(_CALLBACKS))
+
+
+def _install_logger():
+    # FMPy's proxy keeps ONE Python logger for the whole process: whoever instantiated last (the
+    # orchestrator, in other test modules) receives every message. Re-install ours before each instance.
+    _CALLBACKS.logger = _LOG_FUNCTION
+    addLoggerProxy(byref(_CALLBACKS))
 _COUNT = [0]
 
 
@@ -130,6 +136,7 @@ class Slave:
                         for t in ("Real", "Integer", "Boolean")}
         self.fmu = FMU2Slave(guid=fmu.md.guid, unzipDirectory=fmu.unzipped,
                              modelIdentifier=fmu.md.coSimulation.modelIdentifier, instanceName=self.name)
+        _install_logger()
         self.fmu.instantiate(callbacks=_CALLBACKS, loggingOn=logging_on)
         self.fmu.setupExperiment(startTime=start)
         self.fmu.enterInitializationMode()
@@ -837,10 +844,12 @@ def test_twelve_instances_side_by_side_are_independent(fmus):
         assert rec[c] == single[c], c
     for key in KEYS:
         assert rec[key, 0] != rec[key, 1], f"{key}: the two variants should differ"
-    # each FMU's script is its own module, loaded from its own resources
-    for key in KEYS:
-        module = sys.modules[SPEC[key].script_name]
-        assert Path(module.__file__).resolve().is_relative_to(Path(fmus[key].unzipped).resolve())
+    # each FMU's script is its own module (pythonfmu caches modules by file stem, so an earlier test of the
+    # session may have loaded the same FMU version from another folder: the name is what must not collide)
+    modules = {key: sys.modules[SPEC[key].script_name] for key in KEYS}
+    assert len({id(m) for m in modules.values()}) == len(KEYS)
+    for key, module in modules.items():
+        assert Path(module.__file__).name == f"{SPEC[key].script_name}.py"
         assert getattr(module, SPEC[key].class_name).model_class.__name__ == SPEC[key].model_class.__name__
     for s in slaves.values():
         s.free()

@@ -9,7 +9,10 @@ and InitialUnknowns with their direct dependencies, and a deterministic GUID (a 
 Errors: an exception inside a step or a get/set is logged through the FMU logger (and the instance's
 Python logger ``traverse.fmu.<model>.<instance>``) with the model, time and inputs involved; ``do_step``
 then returns a failed step (fmi2Discard) instead of a silent wrong value. pythonfmu would otherwise turn
-it into a bare "unknown error".
+it into a bare "unknown error". No exception is ever raised into pythonfmu: its exception path corrupts
+reference counts and the host crashes later. A failed get returns NaN (Integer 0, Boolean false, String
+"") after logging the error, a failed set or initialization keeps the old value; either way the next
+doStep refuses to run and repeats the message.
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ from ..models import VERSION, ComponentModel, Var
 from ..units import UNIT_DEFINITIONS
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+_BAD = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}  # returned by a failed get
 _BASE_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 # Filled in by the build (components/fmu/build.py writes it into the script as SOURCE_HASH).
 GUID_NAMESPACE = uuid.UUID("6f1f2c1e-3a4b-4d5e-9f60-7a8b9c0d1e2f")
@@ -53,6 +57,7 @@ class ModelSlave(Fmi2Slave):
         self.logger = logging.getLogger(f"traverse.fmu.{self.modelName}.{self.instance_name}")
         self._start_time = 0.0
         self._running = False
+        self._error: str | None = None  # a failed set/get/initialization: the next doStep fails
         for var in self.model.variables:
             self._register(var)
 
@@ -99,11 +104,20 @@ class ModelSlave(Fmi2Slave):
         try:
             self.model.initialize(self._start_time)
         except Exception as exc:
-            self._report("fmi2ExitInitializationMode", self._start_time, exc)
-            raise
+            self._fail("fmi2ExitInitializationMode", exc)
         self._running = True
 
+    def _fail(self, call: str, exc: Exception) -> None:
+        self._report(call, self.model.time, exc)
+        if self._error is None:
+            self._error = f"{call} failed earlier: {exc}"
+
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._error is not None:
+            msg = f"{self.modelName} '{self.instance_name}': fmi2DoStep at t = {current_time!r} s refused: {self._error}"
+            self.logger.error(msg)
+            self.log(msg, Fmi2Status.error)
+            return False
         try:
             if not self._running:
                 self._ensure_initialized()
@@ -147,8 +161,11 @@ class ModelSlave(Fmi2Slave):
                     values.append(convert(model.parameter_values[names[vr]]))
             return values
         except Exception as exc:
-            self._report(f"fmi2Get{kind}", self.model.time, exc)
-            raise
+            # Never raise into pythonfmu: its exception path corrupts reference counts (the host crashes
+            # later, in garbage collection). The error is logged, the values are NaN (a master's check on
+            # non-finite values stops at this very point) and the next doStep fails with the message.
+            self._fail(f"fmi2Get{kind}", exc)
+            return [_BAD[kind]] * len(vrs)
 
     def _set(self, kind: str, vrs, values):
         try:
@@ -167,8 +184,7 @@ class ModelSlave(Fmi2Slave):
                 else:
                     raise TypeError(f"{names[vr]} is an output: it cannot be set")
         except Exception as exc:
-            self._report(f"fmi2Set{kind}", self.model.time, exc)
-            raise
+            self._fail(f"fmi2Set{kind}", exc)  # logged now; the next doStep fails (see _get)
 
     def get_real(self, vrs):
         return self._get("Real", vrs, float)
