@@ -742,6 +742,10 @@ _FOLLOWER_INITIAL_DEPENDS = {
     "longitudinal_error": ("x", "y", "heading", "leader_x", "leader_y"),
     "lateral_error": ("x", "y", "leader_x", "leader_y", "leader_heading"),
     "speed_reference": ("x", "y", "heading", "leader_x", "leader_y", "leader_speed"),
+    # the first way point is the leader's offset position (eqs. 65-66), laid while the leader moves; before
+    # it the output is the own position
+    "waypoint_x": ("x", "leader_x", "leader_heading", "leader_speed"),
+    "waypoint_y": ("y", "leader_y", "leader_heading", "leader_speed"),
 }
 
 
@@ -770,7 +774,9 @@ class FollowerModel(_SampledController):
             initial_depends=_FOLLOWER_INITIAL_DEPENDS[n]) for n, d in (
             ("longitudinal_error", "Formation error x_e = D_long - d at the last sample (positive: too close)"),
             ("lateral_error", "Lateral position in the leader frame minus D_lat at the last sample (positive: too far left)"),
-            ("speed_reference", "Speed reference v_ref = -k x_e + v_leader at the last sample (eq. 76)"))
+            ("speed_reference", "Speed reference v_ref = -k x_e + v_leader at the last sample (eq. 76)"),
+            ("waypoint_x", "X of the way point steered to (Algorithm 1's selection; own X before the first)"),
+            ("waypoint_y", "Y of the way point steered to (Algorithm 1's selection; own Y before the first)"))
     )
 
     def _build_physics(self, params):
@@ -785,5 +791,7 @@ class FollowerModel(_SampledController):
     def _sample_outputs(self):
         d = super()._sample_outputs()
         c = self.ctl
-        d.update(longitudinal_error=c.x_e, lateral_error=c.lateral_error, speed_reference=c.v_ref)
+        sel = c.waypoints.selected or (self.x, self.y)
+        d.update(longitudinal_error=c.x_e, lateral_error=c.lateral_error, speed_reference=c.v_ref,
+                 waypoint_x=float(sel[0]), waypoint_y=float(sel[1]))
         return d

@@ -63,9 +63,15 @@ def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict |
         for i in (0, len(t) - 1):  # snapshots of the tractor at the start and the end, as in Fig. 14
             ax.plot(x[i], y[i], marker=(3, 0, math.degrees(th[i]) - 90), markersize=12, color=c)
         wps = waypoints.get(v)
+        if not wps and f"{v}.controller.waypoint_x" in col:
+            # the way points the follower steered to, in the order it selected them (co-simulation results)
+            pts = np.column_stack([col[f"{v}.controller.waypoint_x"], col[f"{v}.controller.waypoint_y"]])
+            keep = np.r_[True, np.any(np.diff(pts, axis=0) != 0, axis=1)]
+            wps = pts[keep][1:].tolist()  # the first entry is the own start position
         if wps:
             w = np.asarray(wps)
             ax.plot(w[:, 0], w[:, 1], "o", mfc="none", color=c, markersize=5, label=f"{v} way points")
+            ax.plot(w[-1, 0], w[-1, 1], "x", color=c, markersize=9)
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
     ax.set_aspect("equal", adjustable="datalim")
