@@ -13,8 +13,6 @@ instance of the vehicle has is an error, with a suggestion.
 """
 from __future__ import annotations
 
-import difflib
-import math
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -108,23 +106,6 @@ def resolve_fmu(ref: str, fmu_dir: Path, base_dir: Path) -> Path:
     return fmu_dir / f"{ref}.fmu"
 
 
-def route_parameters(vehicle: str, overrides: Mapping[str, Any], fmu_parameters: Mapping[str, set[str]],
-                     location: str) -> tuple[dict[str, dict[str, Any]], list[str]]:
-    """Send each override to every slot whose FMU has it; returns (slot -> {name: value}, problems)."""
-    routed: dict[str, dict[str, Any]] = {slot: {} for slot in fmu_parameters}
-    problems = []
-    every = set().union(*fmu_parameters.values()) if fmu_parameters else set()
-    for name, value in flat_overrides(overrides).items():
-        hits = [slot for slot, names in fmu_parameters.items() if name in names]
-        if not hits:
-            hint = difflib.get_close_matches(name, sorted(every), n=1)
-            problems.append(f"{location}: {name!r}: no FMU of vehicle {vehicle!r} has this parameter"
-                            + (f" (did you mean {hint[0]!r}?)" if hint else ""))
-        for slot in hits:
-            routed[slot][name] = value
-    return routed, problems
-
-
 def controller_step_multiple(sample_time: float, base_step: float) -> int:
     """The controllers step every base step (multiple 1), although they sample only every Ts.
 
@@ -149,6 +130,3 @@ def trim_parameters(state: Mapping[str, float], gear: int) -> dict[str, dict[str
                                 "initial.shift_deviation": float(state.get("shift_deviation", 0.0))},
     }
 
-
-def is_finite_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
