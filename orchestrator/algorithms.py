@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from time import perf_counter_ns
 from typing import Any, Mapping, Sequence
 
+from components.errors import SimulationError
+
 from .errors import AlgebraicLoopError, NonFiniteValueError, OrchestratorError, StructureError
 from .fmi import CALL_TYPES, Instance, ValueBatch, decode_value
 from .structure import SystemStructure
@@ -20,7 +22,9 @@ from .structure import SystemStructure
 Node = tuple[str, str]  # (component, variable)
 NS_PER_S = 1_000_000_000
 _LOG = logging.getLogger("traverse.orchestrator")
-_PHASE_TABLE_LIMIT = 4096  # step-multiple patterns repeating within this many steps get a table lookup
+_PHASE_TABLE_LIMIT = 4096
+_EVENT_STEP = 1e-6  # s: the micro-step that takes an iterated group's discrete decisions at t_n
+_MAX_FLIPS = 3  # discrete decisions flipping between evaluations of one step before the step is held  # step-multiple patterns repeating within this many steps get a table lookup
 
 
 def to_ns(seconds: float, what: str) -> int:
@@ -213,6 +217,55 @@ def gauss_seidel_order(structure: SystemStructure) -> tuple[str, ...]:
     return tuple(order)
 
 
+def sampled_components(structure: SystemStructure) -> frozenset[str]:
+    """Components whose every output is of discrete variability (sampled controllers): they read their
+    inputs at an instant rather than integrate them over a step, so the coupling options below leave
+    them alone (no extrapolated inputs, never in an iterated group). A component without outputs is not
+    sampled."""
+    out = set()
+    for c in structure.components:
+        outputs = structure.fmus[c.name].outputs
+        if outputs and all(v.variability == "discrete" for v in outputs):
+            out.add(c.name)
+    return frozenset(out)
+
+
+def _continuous_coupling(structure: SystemStructure, target: Node, sampled: frozenset[str]) -> bool:
+    """A connection carrying a continuous Real signal between two non-sampled components of step
+    multiple 1 (the connections the coupling options act on)."""
+    cn = structure.connections[target]
+    src = cn.source
+    sv, tv = structure.variable(*src), structure.variable(*target)
+    if sv.call_type != "Real" or sv.variability != "continuous" or tv.variability != "continuous":
+        return False
+    if src[0] in sampled or target[0] in sampled:
+        return False
+    return structure.component(src[0]).step_multiple == 1 and structure.component(target[0]).step_multiple == 1
+
+
+def extrapolated_connections(structure: SystemStructure) -> tuple[Node, ...]:
+    """Target inputs whose held value the extrapolating algorithms estimate at mid-step (in connection
+    order): continuous Real signals between components that are not sampled (see
+    :func:`sampled_components`), both of step multiple 1. Every other input keeps the zero-order hold."""
+    sampled = sampled_components(structure)
+    return tuple(t for t in structure.connections if _continuous_coupling(structure, t, sampled))
+
+
+def coupling_groups(structure: SystemStructure) -> tuple[tuple[str, ...], ...]:
+    """Components coupled both ways through continuous Real signals (strongly connected components of
+    the graph of :func:`extrapolated_connections`, components in structure order), groups of two or
+    more only, ordered by their first member: what the iterative algorithms iterate."""
+    names = structure.names
+    succ: dict[str, list[str]] = {n: [] for n in names}
+    for target in extrapolated_connections(structure):
+        a, b = structure.connections[target].source[0], target[0]
+        if a != b and b not in succ[a]:
+            succ[a].append(b)
+    pos = {n: i for i, n in enumerate(names)}
+    groups = [tuple(sorted(g, key=pos.__getitem__)) for g in _sccs(succ) if len(g) > 1]
+    return tuple(sorted(groups, key=lambda g: pos[g[0]]))
+
+
 # ------------------------------------------------------------------------------------------------------
 # plan vocabulary
 
@@ -246,13 +299,18 @@ class Profile:
     master: float
     total: float
     simulated: float
+    state: float = 0.0  # saving and restoring FMU states (iterative algorithms)
+    iterations: int = 0  # evaluations of iterated coupling groups (each: restore, step, exchange)
+    iterated_steps: int = 0  # group steps iterated to convergence
+    held_steps: int = 0  # group steps taken once with every input held at t_n (decisions kept flipping)
+    event_steps: int = 0  # group steps begun with a micro-step for a discrete input change
 
     @property
     def real_time_factor(self) -> float:
         return self.simulated / self.total if self.total > 0 else math.inf
 
 
-_GET, _SET, _STEP, _EXCH = 0, 1, 2, 3
+_GET, _SET, _STEP, _EXCH, _XSET = 0, 1, 2, 3, 4
 
 
 class Algorithm:
@@ -297,9 +355,10 @@ class Algorithm:
 
     name = ""
 
-    def __init__(self):
+    def __init__(self, *, extrapolate: bool = False):
         self._phase = "new"
         self.n = 0
+        self.extrapolate = bool(extrapolate)
 
     # --- subclass hook ----------------------------------------------------------------------------------
     def _plan_step(self, due: tuple[bool, ...]) -> list[Step | Exchange]:
@@ -346,6 +405,7 @@ class Algorithm:
         self._period = math.lcm(*self.multiples) if self.multiples else 1
         self._cache: dict[tuple[bool, ...], tuple[tuple, tuple]] = {}
         all_due = (True,) * len(self.names)
+        self._setup_extrapolation()
         self._final_exchange = self._compile_exchange(self._exchange_plan(all_due))
         if self._period <= _PHASE_TABLE_LIMIT:
             self._phases = [self._compiled(self._due(r)) for r in range(self._period)]
@@ -374,7 +434,7 @@ class Algorithm:
         """(step program, exchange) for a due pattern: the step from t_n, and the point-n exchange."""
         if due not in self._cache:
             self._cache[due] = (self._compile_program(self._plan_step(due), due),
-                                self._compile_exchange(self._exchange_plan(due)))
+                                self._compile_exchange(self._exchange_plan(due), held="point"))
         return self._cache[due]
 
     def _setup_buffers(self) -> None:
@@ -496,7 +556,9 @@ class Algorithm:
                 raise OrchestratorError("exchange cannot be ordered: cyclic dependencies")
         return calls
 
-    def _compile_exchange(self, ex: Exchange, initial: bool = False) -> tuple:
+    def _compile_exchange(self, ex: Exchange, initial: bool = False, held: str | None = None) -> tuple:
+        """The FMI calls of an exchange; ``held`` ("point": at a communication point, "sweep": inside a
+        Gauss-Seidel sweep) adds the extrapolated held inputs when the algorithm extrapolates."""
         s = self.structure
         ops = []
         for comp, direction, kind, names in self._schedule(ex, initial):
@@ -529,6 +591,10 @@ class Algorithm:
                     else:
                         plains.append((j, src_values, sj))
                 ops.append((_SET, b.fn, b.component, b.vrs, b.n, b.values, i, b.call, tuple(reals), tuple(plains)))
+        if held is not None and self._extrapolated:
+            xop = self._compile_held(ex, held)
+            if xop is not None:
+                ops.append(xop)
         return tuple(ops)
 
     def _compile_program(self, plan: Sequence[Step | Exchange], due: tuple[bool, ...],
@@ -545,12 +611,72 @@ class Algorithm:
                 inst = self.instances[i]
                 program.append((_STEP, inst.function("fmi2DoStep"), inst.component, h, i))
             elif isinstance(item, Exchange):
-                ops = self._compile_exchange(item)
+                ops = self._compile_exchange(item, held="sweep")
                 if ops:
                     program.append((_EXCH, ops))
             else:
                 raise OrchestratorError(f"{type(self).__name__}: unknown plan item {item!r}")
         return tuple(program)
+
+    # --- extrapolated held inputs -----------------------------------------------------------------------
+    def _setup_extrapolation(self) -> None:
+        """Which inputs get an extrapolated held value: see :func:`extrapolated_connections`."""
+        self._extrapolated: dict[Node, int] = {}  # target input -> slot of its source in self._prev
+        self._prev: list[float] = []
+        if not self.extrapolate:
+            return
+        slots: dict[Node, int] = {}
+        for target in extrapolated_connections(self.structure):
+            src = self.structure.connections[target].source
+            self._extrapolated[target] = slots.setdefault(src, len(slots))
+        self._prev = [math.nan] * len(slots)  # NaN: no earlier value yet, the first step holds the value
+        self._prev_sources = tuple((slot, self._out_batch[self._index[src[0]]][self._out_pos[src][0]].values,
+                                    self._out_pos[src][1]) for src, slot in slots.items())
+
+    def _compile_held(self, ex: Exchange, held: str) -> tuple | None:
+        """The extra set of held inputs after an exchange: each extrapolated input gets the mid-step value
+        of the line through its source's last two values, cur + s (cur - prev): s = +1/2 at a
+        communication point (cur of t_n, prev of t_n-1: extrapolation), s = -1/2 inside a Gauss-Seidel
+        sweep (cur of t_n+1 from a source that has stepped, prev of t_n: interpolation). At a
+        communication point the sources' values then become the new ``prev``."""
+        s = self.structure
+        by_comp: dict[str, list[str]] = {}
+        for node in ex.inputs:
+            if node in self._extrapolated:
+                by_comp.setdefault(node[0], []).append(node[1])
+        sets = []
+        for comp, names in by_comp.items():
+            i = self._index[comp]
+            info = s.fmus[comp]
+            b = self.instances[i].batch("set", "Real", [info.variables[v].value_reference for v in names], names)
+            items = []
+            for j, v in enumerate(names):
+                src = s.connections[(comp, v)].source
+                sk, sj = self._out_pos[src]
+                gain, offset = s.conversions[(comp, v)]
+                items.append((j, self._out_batch[self._index[src[0]]][sk].values, sj, self._extrapolated[(comp, v)],
+                              gain, offset))
+            sets.append((b.fn, b.component, b.vrs, b.n, b.values, i, b.call, tuple(items)))
+        updates = self._prev_sources if held == "point" else ()
+        if not sets and not updates:
+            return None
+        return (_XSET, 0.5 if held == "point" else -0.5, tuple(sets), updates)
+
+    def _set_held(self, op: tuple, t: float) -> None:
+        _, factor, sets, updates = op
+        prev = self._prev
+        for fn, comp, vrs, count, values, i, call, items in sets:
+            for j, src, k, p, gain, offset in items:
+                v = src[k]  # finite: the exchange before this op has checked it on the same connection
+                pv = prev[p]
+                if pv == pv:
+                    v += factor * (v - pv)
+                values[j] = v * gain + offset
+            status = fn(comp, vrs, count, values)
+            if status > 1:
+                raise self.instances[i].call_failed(call, status, t)
+        for p, src, k in updates:
+            prev[p] = src[k]
 
     # --- running -----------------------------------------------------------------------------------------
     def time_of(self, n: int) -> float:
@@ -643,6 +769,9 @@ class Algorithm:
 
     def _exchange(self, ops: tuple, t: float, n: int) -> None:
         for op in ops:
+            if op[0] == _XSET:
+                self._set_held(op, t)
+                continue
             if op[0] == _GET:
                 _, fn, comp, vrs, count, values, i, call, copies = op
                 status = fn(comp, vrs, count, values)
@@ -725,9 +854,12 @@ class Algorithm:
         """The profile of the run so far, ``total_s`` being the wall time of the step loop."""
         steps = {n: ns / NS_PER_S for n, ns in zip(self.names, self._step_ns)}
         exchange = self._exchange_ns / NS_PER_S
+        state = getattr(self, "_state_ns", 0) / NS_PER_S
         return Profile(do_step=steps, do_step_calls=dict(zip(self.names, self._step_calls)), exchange=exchange,
-                       master=max(0.0, total_s - exchange - sum(steps.values())), total=total_s,
-                       simulated=(self.n * self.h_ns) / NS_PER_S)
+                       master=max(0.0, total_s - exchange - state - sum(steps.values())), total=total_s,
+                       simulated=(self.n * self.h_ns) / NS_PER_S, state=state,
+                       iterations=getattr(self, "_iterations", 0), iterated_steps=getattr(self, "_iterated_steps", 0),
+                       held_steps=getattr(self, "_held_steps", 0), event_steps=getattr(self, "_event_steps", 0))
 
 
 class Jacobi(Algorithm):
@@ -781,4 +913,491 @@ class GaussSeidel(Algorithm):
         return plan
 
 
-ALGORITHMS: dict[str, type[Algorithm]] = {"jacobi": Jacobi, "gauss-seidel": GaussSeidel}
+class JacobiExtrapolated(Jacobi):
+    """Jacobi with extrapolated held inputs.
+
+    A connected input is held constant over a step whichever the algorithm (FMI 2.0 without input
+    derivatives); zero-order hold holds it at y_n, the source's value at the step's start. Here every
+    input of :func:`extrapolated_connections` is held at y_n + (y_n - y_n-1) / 2, the mid-step value of
+    the line through the source's last two communication values: the mean of a linearly changing signal
+    over the step. The first step, and every other input (discrete signals, sampled controllers, other
+    step multiples), keep the zero-order hold.
+    """
+
+    name = "jacobi-extrapolated"
+
+    def __init__(self, *, extrapolate: bool = True):
+        super().__init__(extrapolate=extrapolate)
+
+
+class GaussSeidelExtrapolated(GaussSeidel):
+    """Gauss-Seidel with mid-step held inputs: an input of :func:`extrapolated_connections` whose source
+    has already stepped in the sweep is held at (y_n + y_n+1) / 2 (interpolated), any other at
+    y_n + (y_n - y_n-1) / 2 (extrapolated, as in :class:`JacobiExtrapolated`).
+
+    The interpolation is second order only where the stepped source's new value does not depend on
+    components still to step: a source publishing an output through direct feedthrough from such a
+    component's value of t_n (a spring-damper between two masses) leaves an O(h) error in y_n+1, and the
+    scheme stays first order, as plain Gauss-Seidel is."""
+
+    name = "gauss-seidel-extrapolated"
+
+    def __init__(self, *, extrapolate: bool = True):
+        super().__init__(extrapolate=extrapolate)
+
+
+class IterationError(OrchestratorError, SimulationError):
+    """The coupling iteration of a group did not converge within ``max_iterations`` evaluations.
+
+    A SimulationError: the run stops there (the step is too large for the coupling, or a discrete
+    decision inside the group flips between evaluations). ``time`` and ``step`` are those of the step's
+    start; ``variable`` is the source with the largest scaled residual.
+    """
+
+    def __init__(self, group: Sequence[str], time: float, step: int, evaluations: int, residual: float,
+                 variable: str):
+        self.group = tuple(group)
+        self.time = time
+        self.step = step
+        self.evaluations = evaluations
+        self.residual = residual
+        self.variable = variable
+        super().__init__(f"coupling iteration of {', '.join(self.group)} did not converge in {evaluations} "
+                         f"evaluations of the step from t = {time!r} s (step {step}): largest scaled residual "
+                         f"{residual:.3g} on {variable}")
+
+
+class _Group:
+    """One iterated coupling group, compiled at setup."""
+
+    __slots__ = ("names", "indices", "instances", "steps", "micro", "source_names", "sources", "discrete_in",
+                 "discrete_out", "held", "exchange", "refresh", "nominal", "last", "last_in", "last_out",
+                 "history_v", "history_w")
+
+
+def _unit_order(structure: SystemStructure, groups: Sequence[tuple[str, ...]]) -> list[tuple[str, ...]]:
+    """Groups and the remaining single components in Gauss-Seidel order of the collapsed graph
+    (:func:`component_graph` with each group one node); ties and cycles keep the structure's order."""
+    names = structure.names
+    pos = {n: i for i, n in enumerate(names)}
+    grouped = {n for g in groups for n in g}
+    units = list(groups) + [(n,) for n in names if n not in grouped]
+    unit_of = {n: u for u, members in enumerate(units) for n in members}
+    succ: dict[int, list[int]] = {u: [] for u in range(len(units))}
+    for a, targets in component_graph(structure).items():
+        for b in targets:
+            ua, ub = unit_of[a], unit_of[b]
+            if ua != ub and ub not in succ[ua]:
+                succ[ua].append(ub)
+    first = [min(pos[n] for n in members) for members in units]
+    sccs = _sccs(succ)
+    scc_of = {u: si for si, members in enumerate(sccs) for u in members}
+    indeg = [0] * len(sccs)
+    ssucc: list[set[int]] = [set() for _ in sccs]
+    for a, targets in succ.items():
+        for b in targets:
+            sa, sb = scc_of[a], scc_of[b]
+            if sa != sb and sb not in ssucc[sa]:
+                ssucc[sa].add(sb)
+                indeg[sb] += 1
+    key = [min(first[u] for u in members) for members in sccs]
+    heap = [(key[si], si) for si in range(len(sccs)) if indeg[si] == 0]
+    heapq.heapify(heap)
+    order: list[tuple[str, ...]] = []
+    while heap:
+        _, si = heapq.heappop(heap)
+        order.extend(units[u] for u in sorted(sccs[si], key=first.__getitem__))
+        for sj in ssucc[si]:
+            indeg[sj] -= 1
+            if indeg[sj] == 0:
+                heapq.heappush(heap, (key[sj], sj))
+    return order
+
+
+class JacobiIterative(Algorithm):
+    """Implicit coupling of tightly coupled groups: each step of a group is repeated until the values
+    exchanged across it agree.
+
+    The groups are :func:`coupling_groups` (for a tractor: engine, clutch-transmission, steering and
+    body). The other components (the sampled controllers) step once, first, from the values of t_n as
+    under :class:`Jacobi`. For each group, per step from t_n:
+
+    1. save every member's FMU state (fmi2GetFMUstate);
+    2. guess U, the group's coupling sources (the outputs feeding :func:`extrapolated_connections` inside
+       the group) at t_n+1: ``predictor`` "extrapolate" y_n + (y_n - y_n-1), or "hold" y_n;
+    3. hold each coupling input at (1 - theta) y_n + theta U (converted along its connection): theta = 1
+       (the default) holds the end value, as implicit Euler does, and damps the modes the step does not
+       resolve; theta = 1/2 averages the step's two ends (trapezoidal: second order for smooth
+       couplings, but unresolved stiff modes keep ringing, which costs iterations). Every other input
+       keeps its value of t_n. Step every member over h;
+    4. exchange the group's values at t_n+1 in feedthrough order: F(U), the sources' values after the step;
+    5. if every |F - U| is within ``rtol`` of the source's scale (its largest magnitude so far, at least 1
+       in SI units) the step is accepted; else restore the saved states, update U and go to 3. The
+       update is the interface quasi-Newton IQN-ILS (``acceleration="iqn-ils"``, Degroote et al. 2009:
+       a least-squares secant model of the residual from this step's and the last ``reuse`` steps'
+       evaluations), or under-relaxed fixed point U + relaxation (F - U) (``"none"``). More than
+       ``max_iterations`` evaluations raise :class:`IterationError`.
+
+    Discrete decisions. FMUs take them at the start of a step from the inputs they hold (a shift and its
+    torque deviation, the clutch sticking or slipping), and those are held values here, not the values
+    of t_n. So: when a discrete input of the group changed at t_n (a gear command, the clutch state
+    reaching the engine) every member first takes a micro-step of 1 us with every input at its value of
+    t_n, which takes the decisions as zero-order hold would, and the iteration covers the rest of the
+    step (if every member declares canHandleVariableCommunicationStepSize; otherwise that step is taken
+    once with every input held at t_n). A decision that differs between two evaluations of a step
+    (the clutch breaking away under one guess and not the next) restarts the secant model; after three
+    such flips the step is taken once with every input held at t_n.
+
+    With the iteration converged, the coupling inside a group no longer lags by a step, so the group's
+    stiff modes (which make zero-order hold diverge above some step) stay stable; the price is one state
+    save per member per step and a restore plus a step per extra evaluation. Every component must have
+    step multiple 1, and every group member's FMU must declare canGetAndSetFMUstate.
+    """
+
+    name = "jacobi-iterative"
+    gauss_seidel = False
+
+    def __init__(self, *, rtol: float = 1e-4, max_iterations: int = 40, theta: float = 1.0,
+                 predictor: str = "extrapolate", acceleration: str = "iqn-ils", reuse: int = 4,
+                 relaxation: float = 0.5):
+        super().__init__(extrapolate=False)
+        problems = []
+        if not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
+            problems.append(f"rtol {rtol!r}: expected a number in (0, 1)")
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
+            problems.append(f"max_iterations {max_iterations!r}: expected a positive integer")
+        if not (isinstance(theta, (int, float)) and 0.5 <= theta <= 1):
+            problems.append(f"theta {theta!r}: expected a number in [0.5, 1]")
+        if predictor not in ("extrapolate", "hold"):
+            problems.append(f"predictor {predictor!r}: expected 'extrapolate' or 'hold'")
+        if acceleration not in ("iqn-ils", "none"):
+            problems.append(f"acceleration {acceleration!r}: expected 'iqn-ils' or 'none'")
+        if isinstance(reuse, bool) or not isinstance(reuse, int) or reuse < 0:
+            problems.append(f"reuse {reuse!r}: expected a non-negative integer (time steps)")
+        if not (isinstance(relaxation, (int, float)) and 0 < relaxation <= 1):
+            problems.append(f"relaxation {relaxation!r}: expected a number in (0, 1]")
+        if problems:
+            raise OrchestratorError(f"{type(self).__name__}: " + "; ".join(problems))
+        self.rtol, self.max_iterations, self.theta = float(rtol), max_iterations, float(theta)
+        self.predictor, self.acceleration, self.reuse = predictor, acceleration, reuse
+        self.relaxation = float(relaxation)
+
+    def _plan_step(self, due):  # compiled by the base class; the iterated step is run by do_step below
+        return [Step(n) for n, d in zip(self.names, due) if d]
+
+    @property
+    def groups(self) -> tuple[tuple[str, ...], ...]:
+        """The iterated groups (after setup)."""
+        return tuple(g.names for g in self._groups)
+
+    @property
+    def order(self) -> tuple[str, ...]:
+        """The order the components step in (after setup): units of :func:`_unit_order`."""
+        return tuple(n for unit in self._unit_names for n in unit)
+
+    def setup(self, structure: SystemStructure, instances: Mapping[str, Instance], step_size_ns: int,
+              start_ns: int = 0, stop_ns: int | None = None) -> None:
+        multi = [c.name for c in structure.components if c.step_multiple != 1]
+        if multi:
+            raise OrchestratorError(f"{type(self).__name__}: every component must step every base step; "
+                                    f"{', '.join(multi)} {'has' if len(multi) == 1 else 'have'} a step multiple")
+        groups = coupling_groups(structure)
+        unable = [n for g in groups for n in g if not structure.fmus[n].can_get_and_set_state]
+        if unable:
+            raise OrchestratorError(f"{type(self).__name__}: the FMUs of {', '.join(unable)} do not declare "
+                                    f"canGetAndSetFMUstate, which an iterated step needs (restoring the state)")
+        super().setup(structure, instances, step_size_ns, start_ns, stop_ns)
+        s = structure
+        self._state_ns = 0
+        self._iterations = 0
+        self._iterated_steps = 0
+        self._held_steps = 0
+        self._event_steps = 0
+        units = _unit_order(s, groups)
+        self._unit_names = units
+        group_set = {g: True for g in groups}
+        advanced: set[str] = set()
+        reread: set[str] = set()
+        self._units = []
+        self._groups = []
+        couplings = set(extrapolated_connections(s))
+        later_sources_ok = True
+        for unit in units:
+            members = set(unit)
+            refresh = ()
+            if self.gauss_seidel:
+                inputs = tuple((n, u) for n in unit for u in self._inputs_connected[self._index[n]]
+                               if s.connections[(n, u)].source[0] in advanced)
+                sources = []
+                for node in inputs:
+                    src = s.connections[node].source[0]
+                    if src not in reread and src not in sources:
+                        sources.append(src)
+                outputs = tuple((src, o) for src in sources for names in self._outputs[self._index[src]].values()
+                                for o in names)
+                reread.update(sources)
+                refresh = self._compile_exchange(Exchange(inputs, outputs)) if inputs else ()
+            if unit not in group_set:
+                i = self._index[unit[0]]
+                inst = self.instances[i]
+                self._units.append((False, refresh, (inst.function("fmi2DoStep"), inst.component, self._h[i], i)))
+                advanced.update(unit)
+                continue
+            g = _Group()
+            g.names = unit
+            g.indices = tuple(self._index[n] for n in unit)
+            g.instances = tuple(self.instances[i] for i in g.indices)
+            g.steps = tuple((self.instances[i].function("fmi2DoStep"), self.instances[i].component, self._h[i], i)
+                            for i in g.indices)
+            slots: dict[Node, int] = {}
+            held = []
+            ext_outputs: list[Node] = []
+            for n in unit:
+                i = self._index[n]
+                info = s.fmus[n]
+                names, items = [], []
+                for u in self._inputs_connected[i]:
+                    src = s.connections[(n, u)].source
+                    if src[0] not in members:
+                        if src[0] in advanced and src not in ext_outputs:
+                            ext_outputs.append(src)
+                        elif src[0] not in advanced:
+                            later_sources_ok = False  # read at t_n+1 only by the full exchange
+                        if src[0] in advanced and self._ft[src]:
+                            later_sources_ok = False  # its value at t_n+1 needs its own inputs of t_n+1
+                        continue
+                    if (n, u) not in couplings:
+                        continue
+                    gain, offset = s.conversions[(n, u)]
+                    items.append((len(names), slots.setdefault(src, len(slots)), gain, offset))
+                    names.append(u)
+                if names:
+                    b = self.instances[i].batch("set", "Real", [info.variables[u].value_reference for u in names], names)
+                    held.append((b.fn, b.component, b.vrs, b.n, b.values, i, b.call, tuple(items)))
+            g.source_names = tuple(f"{c}.{v}" for c, v in slots)
+            g.sources = tuple((self._out_batch[self._index[c]][self._out_pos[(c, v)][0]].values,
+                               self._out_pos[(c, v)][1]) for c, v in slots)
+            g.held = tuple(held)
+            g.micro = all(s.fmus[n].can_handle_variable_step for n in unit)
+            g.discrete_out = tuple((batch.values, j) for i in g.indices for kind, batch in self._out_batch[i].items()
+                                   if kind in ("Integer", "Boolean") for j in range(batch.n))
+            d_sources = []
+            for n in unit:
+                for u in self._inputs_connected[self._index[n]]:
+                    src = s.connections[(n, u)].source
+                    kind, j = self._out_pos[src]
+                    if kind in ("Integer", "Boolean") and src not in d_sources:
+                        d_sources.append(src)
+            g.discrete_in = tuple((self._out_batch[self._index[c]][self._out_pos[(c, v)][0]].values,
+                                   self._out_pos[(c, v)][1]) for c, v in d_sources)
+            g.last_in = g.last_out = None
+            inputs = tuple((n, u) for n in unit for u in self._inputs_connected[self._index[n]])
+            outputs = tuple((n, o) for n in unit for names in self._outputs[self._index[n]].values() for o in names)
+            g.exchange = self._compile_exchange(Exchange(inputs, outputs + tuple(ext_outputs)))
+            g.refresh = refresh
+            g.nominal = [1.0] * len(slots)
+            g.last = None
+            g.history_v, g.history_w = [], []
+            self._units.append((True, refresh, g))
+            self._groups.append(g)
+            advanced.update(unit)
+        singles = [n for unit in units if unit not in group_set for n in unit]
+        rest_inputs = tuple((n, u) for n in singles for u in self._inputs_connected[self._index[n]])
+        rest_outputs = tuple((n, o) for n in singles for names in self._outputs[self._index[n]].values()
+                             for o in names)
+        # After the groups' own exchanges only the single components' values are missing at t_n+1, unless
+        # a group reads a source that only the full exchange brings up to date.
+        self._rest = self._compile_exchange(Exchange(rest_inputs, rest_outputs)) if later_sources_ok else None
+
+    def do_step(self, n: int) -> None:
+        """Advance from t_n to t_n+1 (groups iterated), then perform communication point n + 1."""
+        if self._phase != "stepping" or n != self.n:
+            raise OrchestratorError(f"{type(self).__name__}.do_step({n}): expected step {self.n} in state "
+                                    f"'stepping' (state: {self._phase})")
+        if self.n_stop is not None and n >= self.n_stop:
+            raise OrchestratorError(f"{type(self).__name__}.do_step({n}): the stop is step {self.n_stop}")
+        self._phase = "failed"  # until the step completes
+        t, t1 = self.time_of(n), self.time_of(n + 1)
+        step_ns, calls = self._step_ns, self._step_calls
+        for is_group, refresh, what in self._units:
+            if refresh:
+                t0 = perf_counter_ns()
+                self._exchange(refresh, t1, n + 1)
+                self._exchange_ns += perf_counter_ns() - t0
+            if is_group:
+                self._iterate(what, n, t, t1)
+            else:
+                fn, comp, h, i = what
+                t0 = perf_counter_ns()
+                status = fn(comp, t, h, 1)
+                step_ns[i] += perf_counter_ns() - t0
+                calls[i] += 1
+                if status > 1:
+                    raise self.instances[i].call_failed("fmi2DoStep", status, t)
+        self.n = n + 1
+        m = n + 1
+        if self._rest is not None and m != self._next_event and m != self.n_stop:
+            t0 = perf_counter_ns()
+            self._exchange(self._rest, t1, m)
+            self._exchange_ns += perf_counter_ns() - t0
+        else:
+            self._communication_point(m)
+        self._phase = "stepping"
+
+    def _iterate(self, g: _Group, n: int, t: float, t1: float) -> None:
+        import numpy as np  # numpy only for the small least-squares problems of the iteration
+
+        d_in = [src[j] for src, j in g.discrete_in]
+        d_out = [src[j] for src, j in g.discrete_out]
+        h = (self.time_of(n + 1) - t)
+        start = t
+        event = g.last_in is not None and d_in != g.last_in
+        if event and g.micro:
+            # A discrete input changed at t_n (a gear command; the clutch state reaching the engine). The
+            # members take their discrete decisions (a shift and its torque deviation, stick or slip) at
+            # the start of a step from the inputs they hold, which must be those of t_n: a micro-step with
+            # every input at its value of t_n takes them, the iteration then covers the rest of the step.
+            eps = min(_EVENT_STEP, 1e-3 * h)
+            for fn, comp, _, i in g.steps:
+                t0 = perf_counter_ns()
+                status = fn(comp, t, eps, 0)
+                self._step_ns[i] += perf_counter_ns() - t0
+                self._step_calls[i] += 1
+                if status > 1:
+                    raise self.instances[i].call_failed("fmi2DoStep", status, t)
+            start, h = t + eps, h - eps
+            self._event_steps += 1
+            d_out = [src[j] for src, j in g.discrete_out]  # the decisions just taken
+        t0 = perf_counter_ns()
+        states = [inst.get_state() for inst in g.instances]
+        self._state_ns += perf_counter_ns() - t0
+        try:
+            y_n = np.array([src[k] for src, k in g.sources])
+            nominal = g.nominal
+            for j, v in enumerate(y_n.tolist()):
+                a = abs(v)
+                if a > nominal[j]:
+                    nominal[j] = a
+            scale = np.array(nominal)
+            # After a jump the line through the last two values predicts nothing, and the secant pairs of
+            # earlier steps belong to another map.
+            fresh = (g.last_in is not None and d_in != g.last_in) or (g.last_out is not None and d_out != g.last_out)
+            if fresh:
+                g.history_v, g.history_w = [], []
+            if self.predictor == "extrapolate" and g.last is not None and not fresh:
+                u = 2.0 * y_n - g.last
+            else:
+                u = y_n
+            g.last, g.last_in, g.last_out = y_n, d_in, d_out
+            old_v = [c for cols in g.history_v for c in cols]
+            old_w = [c for cols in g.history_w for c in cols]
+            new_v: list = []
+            new_w: list = []
+            r_prev = f_prev = None
+            modes_prev = d_out
+            flips = 0
+            held_step = event and not g.micro  # no micro-step possible: the whole step holds the values of t_n
+            if held_step:
+                u = y_n
+            k = 0
+            while True:
+                self._evaluate(g, states if k > 0 else None, y_n, u, n, start, h, t1)
+                if held_step:
+                    self._held_steps += 1
+                    break
+                modes = [src[j] for src, j in g.discrete_out]
+                if modes != modes_prev:
+                    # A decision inside the step (stick or slip, taken from held values) differs from the
+                    # last evaluation's: the secant pairs so far mix two maps.
+                    new_v, new_w, old_v, old_w, r_prev = [], [], [], [], None
+                    modes_prev = modes
+                    flips += 1
+                    if flips > _MAX_FLIPS:  # it keeps flipping: no fixed point; hold every input at t_n
+                        held_step = True
+                        u = y_n
+                        k += 1
+                        continue
+                f = np.array([src[j] for src, j in g.sources]) / scale
+                us = u / scale
+                r = f - us
+                err = float(np.max(np.abs(r))) if len(r) else 0.0
+                if err <= self.rtol:
+                    self._iterated_steps += 1
+                    break
+                k += 1
+                if k >= self.max_iterations:
+                    worst = int(np.argmax(np.abs(r)))
+                    raise IterationError(g.names, t, n, k, err, g.source_names[worst])
+                if r_prev is not None:
+                    new_v.insert(0, r - r_prev)
+                    new_w.insert(0, f - f_prev)
+                cols_v = (new_v + old_v)[:len(r)]
+                if self.acceleration == "iqn-ils" and cols_v:
+                    V = np.column_stack(cols_v)
+                    W = np.column_stack((new_w + old_w)[:len(r)])
+                    alpha = np.linalg.lstsq(V, -r, rcond=1e-12)[0]
+                    us_next = f + W @ alpha
+                else:
+                    us_next = us + self.relaxation * r
+                r_prev, f_prev = r, f
+                u = us_next * scale
+            if self.reuse and new_v:
+                g.history_v = ([new_v] + g.history_v)[:self.reuse]
+                g.history_w = ([new_w] + g.history_w)[:self.reuse]
+        finally:
+            t0 = perf_counter_ns()
+            for inst, st in zip(g.instances, states):
+                inst.free_state(st)
+            self._state_ns += perf_counter_ns() - t0
+
+    def _evaluate(self, g: _Group, states, y_n, u, n: int, t: float, h: float, t1: float) -> None:
+        """One evaluation of a group's step from ``t`` over ``h``: restore (unless first), hold the coupling
+        inputs at (1 - theta) y_n + theta u, step every member, exchange the group's values at t_n+1."""
+        step_ns, calls = self._step_ns, self._step_calls
+        if states is not None:
+            t0 = perf_counter_ns()
+            for inst, st in zip(g.instances, states):
+                inst.set_state(st)  # the inputs too: every input is back at its value of t_n
+            self._state_ns += perf_counter_ns() - t0
+        if u is not y_n:
+            t0 = perf_counter_ns()
+            hold = ((1.0 - self.theta) * y_n + self.theta * u).tolist()
+            for fn, comp, vrs, count, values, i, call, items in g.held:
+                for j, p, gain, offset in items:
+                    values[j] = hold[p] * gain + offset
+                status = fn(comp, vrs, count, values)
+                if status > 1:
+                    raise self.instances[i].call_failed(call, status, t)
+            self._exchange_ns += perf_counter_ns() - t0
+        for fn, comp, _, i in g.steps:
+            t0 = perf_counter_ns()
+            status = fn(comp, t, h, 0)  # 0: a state before this point may be set again
+            step_ns[i] += perf_counter_ns() - t0
+            calls[i] += 1
+            if status > 1:
+                raise self.instances[i].call_failed("fmi2DoStep", status, t)
+        t0 = perf_counter_ns()
+        self._exchange(g.exchange, t1, n + 1)
+        self._exchange_ns += perf_counter_ns() - t0
+        self._iterations += 1
+
+
+class GaussSeidelIterative(JacobiIterative):
+    """:class:`JacobiIterative` with the groups and the other components stepped one after another in
+    Gauss-Seidel order of the graph with each group collapsed to one node: before a unit steps, its inputs
+    whose sources have already stepped are refreshed from their new values (for a tractor: the controller
+    samples first and its commands reach the iterated plant in the same step; a follower's controller
+    hears its leader's commands of the same step)."""
+
+    name = "gauss-seidel-iterative"
+    gauss_seidel = True
+
+
+ALGORITHMS: dict[str, type[Algorithm]] = {
+    "jacobi": Jacobi,
+    "gauss-seidel": GaussSeidel,
+    "jacobi-extrapolated": JacobiExtrapolated,
+    "gauss-seidel-extrapolated": GaussSeidelExtrapolated,
+    "jacobi-iterative": JacobiIterative,
+    "gauss-seidel-iterative": GaussSeidelIterative,
+}

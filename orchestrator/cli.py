@@ -55,7 +55,12 @@ def cmd_run(args) -> int:
     from orchestrator.plots import plot_results
     from orchestrator.simulation import Simulation
 
-    scenario, structure = prepare_system(args.scenario, step=args.step)
+    if Path(args.scenario).suffix in (".ssp", ".ssd") or Path(args.scenario).is_dir():
+        from orchestrator.ssp import import_ssp  # an SSP system instead of a scenario file
+
+        scenario, structure = import_ssp(args.scenario, step=args.step, stop=args.stop)
+    else:
+        scenario, structure = prepare_system(args.scenario, step=args.step)
     stop = args.stop if args.stop is not None else scenario.stop
     algorithm = args.algorithm or scenario.algorithm
     step = scenario.step
@@ -74,17 +79,65 @@ def cmd_run(args) -> int:
     busiest = sorted(prof.do_step.items(), key=lambda kv: -kv[1])
     print("  time: " + ", ".join(f"{name} {t:.2f} s" for name, t in busiest[:6])
           + f"; exchange {prof.exchange:.2f} s; master {prof.master:.2f} s")
-    if not args.no_plots:
+    if not args.no_plots and any(n.endswith(".body") for n in structure.names):  # an SSP may hold no tractor
         for path in plot_results(csv_path, out):
             print(f"wrote {path}")
     return EXIT_OK
 
 
+def cmd_export_ssp(args) -> int:
+    from orchestrator.ssp import export_scenario
+
+    result = export_scenario(args.scenario, args.out, stop=args.stop, step=args.step)
+    print(f"wrote {result.path}: {len(result.elements)} components (SSP 1.0; element names: '.' -> '__')")
+    for w in result.warnings:
+        print(f"  warning: {w}")
+    return EXIT_OK
+
+
 def cmd_expand(args) -> int:
+    from orchestrator.slots import conversion_report
     from orchestrator.structure import describe
 
-    _, structure = prepare_system(args.scenario, build_stale=not args.no_build)
+    scenario, structure = prepare_system(args.scenario, build_stale=not args.no_build)
     print(describe(structure))
+    conversions = conversion_report(scenario, structure)
+    print(f"unit conversions ({len(conversions)}):")
+    for line in conversions:
+        print(f"  {line}")
+    return EXIT_OK
+
+
+def cmd_check_slot(args) -> int:
+    from orchestrator.fmi import read_fmu
+    from orchestrator.slots import check_slot, contract, conversions, roles
+
+    c = contract(args.slot, args.role)
+    problems = check_slot(args.fmu, args.slot, args.role)
+    if problems:
+        print(f"{args.fmu}: does not fit slot {c.label}: {len(problems)} problem(s)")
+        for p in problems:
+            print(f"  {p}")
+        return EXIT_BAD_INPUT
+    print(f"{args.fmu}: fits slot {c.label}")
+    for line in conversions(read_fmu(args.fmu, strict=False), args.slot, args.role):
+        print(f"  converted on its connections: {line}")
+    if args.role is None and roles(args.slot):
+        print(f"  (checked the part every role needs; --role {' | '.join(roles(args.slot))} checks a role)")
+    return EXIT_OK
+
+
+def cmd_compare_followers(args) -> int:
+    from orchestrator.compare import DEFAULT_SCENARIO, compare_followers, table_rows
+
+    numbers, paths = compare_followers(args.scenario or DEFAULT_SCENARIO, args.out, stop=args.stop, step=args.step,
+                                       progress=None if args.quiet else _Progress().observe)
+    for path in paths:
+        print(f"wrote {path}")
+    rows = table_rows(numbers)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    for r in rows:
+        print("  " + "  ".join(c.rjust(w) if i > 1 else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))))
     return EXIT_OK
 
 
@@ -125,6 +178,28 @@ def cmd_plot(args) -> int:
     return EXIT_OK
 
 
+def cmd_study_step(args) -> int:
+    from orchestrator.study import DEFAULT_ALGORITHMS, DEFAULT_STEPS, parse_budget, run_step_study
+
+    budget = parse_budget(args.budget)
+    if not args.verbose:  # a diverging run is an expected outcome of the study: its FMU's error log is noise
+        for name in ("traverse.instance", "traverse.fmu"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+    result = run_step_study(args.scenario, steps=args.steps or DEFAULT_STEPS,
+                            algorithms=args.algorithms or DEFAULT_ALGORITHMS, budget=budget, stop=args.stop,
+                            out=args.out, jobs=args.jobs, fmu_dir=args.fmu_dir,
+                            progress=None if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True)))
+    for path in result.files:
+        print(f"wrote {path}")
+    rec = result.recommendation
+    if rec is None:
+        print("no step of any algorithm meets the budget (" + ", ".join(lim.label for lim in budget) + ")")
+        return EXIT_OK
+    print(f"recommended: {rec['algorithm']} at h = {rec['step']:g} s ({rec['cpu_time']:.1f} s CPU, {rec['wall_time']:.1f} s wall, "
+          f"{rec['real_time_factor']:.2f}x real time; worst error {rec['budget_ratio']:.2f} of its budget)")
+    return EXIT_OK
+
+
 def cmd_reference(args) -> int:
     from orchestrator.scenario import load_scenario
     from components.monolithic import run_reference
@@ -152,10 +227,10 @@ def cmd_reference(args) -> int:
 
 
 def cmd_build(args) -> int:
-    from components.fmu.build import build_all, stale_fmus
+    from components.fmu.build import ALL_FMUS, build_all, stale_fmus
 
     if args.check:
-        stale = stale_fmus(args.out)
+        stale = stale_fmus(args.out, ALL_FMUS)
         for _, reason in stale:
             print(reason)
         if not stale:
@@ -166,8 +241,64 @@ def cmd_build(args) -> int:
     return EXIT_OK
 
 
+def cmd_sweep(args) -> int:
+    from orchestrator.sweep import STATUS_ERROR, STATUS_LOST, STATUS_OK, load_sweep, run_sweep
+
+    sweep = load_sweep(args.sweep)
+    out = Path(args.out) if args.out else Path("results") / sweep.path.stem
+    stream = sys.stderr
+    tty = stream.isatty()
+
+    if not args.verbose:  # the cluster's own INFO chatter would bury the progress bar
+        import distributed  # noqa: F401 - its import configures its loggers; quieten them after that
+
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+
+    def progress(p) -> None:
+        if args.quiet or p.total == 0:
+            return
+        total = max(p.total, 1)
+        width = 30
+        filled = int(width * p.done / total)
+        rate = p.throughput * 60.0
+        eta = f"ETA {p.eta:5.0f} s" if p.done else "ETA     ? s"
+        msg = (f"[{'#' * filled}{'-' * (width - filled)}] {p.done}/{p.total} cases ({p.failed} not ok, "
+               f"{p.skipped} done before)  {rate:6.1f} cases/min  {eta}")
+        stream.write(("\r" + msg) if tty else (msg + "\n"))
+        if tty and p.done == p.total:
+            stream.write("\n")
+        stream.flush()
+
+    t0 = time.perf_counter()
+    try:
+        table = run_sweep(sweep, out=out, workers=args.workers, scheduler=args.scheduler, progress=progress,
+                          retry_failed=args.retry_failed, fmu_dir=args.fmu_dir)
+    except KeyboardInterrupt:
+        print(f"\ntraverse sweep: interrupted; the cases finished so far are in {out / 'results.csv'}, "
+              f"rerun the same command to run the rest", file=sys.stderr)
+        return 130
+    wall = time.perf_counter() - t0
+    counts = table["status"].value_counts().to_dict()
+    ran = len(table.attrs["ran"])
+    print(f"wrote {table.attrs['path']}: {len(table)} cases ("
+          + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) + f"); ran {ran} in {wall:.1f} s"
+          + (f" ({ran / wall * 60:.1f} cases/min)" if ran else "") + f", {len(table.attrs['skipped'])} done before")
+    for _, row in table[table["status"] != STATUS_OK].iterrows():
+        print(f"  case {row['case']} ({row['case_id']}) {row['status']}: {row['error']}")
+    return EXIT_FAILED if table["status"].isin((STATUS_LOST, STATUS_ERROR)).any() else EXIT_OK
+
+
+def cmd_plot_sweep(args) -> int:
+    from orchestrator.plot_sweep import plot_sweep
+
+    for path in plot_sweep(args.results, metric=args.metric, x=args.x, y=args.y, out=args.out):
+        print(f"wrote {path}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     from components.fmu.build import DEFAULT_FMU_DIR
+    from orchestrator.algorithms import ALGORITHMS
 
     p = argparse.ArgumentParser(prog="traverse", description="FMI co-simulation of tracked tractors towing polar "
                                 "sleds. " + __doc__.split("\n\n", 1)[1].replace("\n", " "))
@@ -175,14 +306,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="co-simulate a scenario with the FMUs; CSV and plots into --out")
-    r.add_argument("scenario", help="scenario file (TOML)")
+    r.add_argument("scenario", help="scenario file (TOML), or an SSP system (.ssp archive, .ssd file or SSP directory)")
     r.add_argument("--out", default="results", help="output directory (default: results)")
     r.add_argument("--stop", type=float, help="stop time [s] (default: the scenario's)")
     r.add_argument("--step", type=float, help="base communication step [s] (default: the scenario's)")
-    r.add_argument("--algorithm", choices=("jacobi", "gauss-seidel"), help="master algorithm (default: the scenario's)")
+    r.add_argument("--algorithm", choices=tuple(ALGORITHMS), help="master algorithm (default: the scenario's)")
     r.add_argument("--no-plots", action="store_true", help="write the CSV only")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
+
+    r = sub.add_parser("export-ssp", help="write a scenario's expanded system as an SSP 1.0 archive for other tools")
+    r.add_argument("scenario", help="scenario file (TOML)")
+    r.add_argument("out", help="SSP archive to write (.ssp)")
+    r.add_argument("--stop", type=float, help="stop time of the default experiment [s] (default: the scenario's)")
+    r.add_argument("--step", type=float, help="base step [s] (default: the scenario's)")
+    r.set_defaults(func=cmd_export_ssp)
 
     r = sub.add_parser("reference", help="monolithic reference solve of a scenario (scipy Radau)")
     r.add_argument("scenario", help="scenario file (TOML)")
@@ -193,12 +331,45 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     r.set_defaults(func=cmd_reference)
 
+    r = sub.add_parser("study-step", help="co-simulation error and wall time against the monolithic reference "
+                       "over a range of steps and algorithms; table, plots and the recommended step into --out")
+    r.add_argument("scenario", help="scenario file (TOML)")
+    r.add_argument("--steps", type=float, nargs="+", metavar="H",
+                   help="base communication steps [s] (default: 0.00025 0.0005 0.001 0.002 0.005 0.01 0.02)")
+    r.add_argument("--algorithms", nargs="+", choices=tuple(ALGORITHMS), metavar="NAME",
+                   help=f"master algorithms (default: all of {', '.join(ALGORITHMS)})")
+    r.add_argument("--budget", help="error budget over the default, e.g. 'follower_position=0.05,engine_speed.rms=10' "
+                   "(signals: leader_position, follower_position, heading, speed, engine_speed, drawbar, pressure; "
+                   "see orchestrator/study.py for the defaults and why)")
+    r.add_argument("--stop", type=float, default=30.0, help="end of the window [s] (default: 30, after the turn at 20 s)")
+    r.add_argument("--out", default="results/study", help="output directory (default: results/study)")
+    r.add_argument("--jobs", type=int, default=1, help="co-simulations run in parallel (default 1: undisturbed wall times)")
+    r.add_argument("--fmu-dir", help="FMU directory (default: the project's fmus/, stale FMUs built first)")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    r.set_defaults(func=cmd_study_step)
+
     for name, func, text in (("expand", cmd_expand, "print the fully expanded system of a scenario"),
                              ("validate", cmd_validate, "check a scenario and its FMUs without running")):
         e = sub.add_parser(name, help=text)
         e.add_argument("scenario", help="scenario file (TOML)")
         e.add_argument("--no-build", action="store_true", help="do not build stale project FMUs first")
         e.set_defaults(func=func)
+
+    cs = sub.add_parser("check-slot", help="check an FMU against a slot's contract (orchestrator/slot_contracts.toml)")
+    cs.add_argument("fmu", help="FMU file")
+    cs.add_argument("slot", help="engine, clutch_transmission, steering, body or controller")
+    cs.add_argument("--role", help="the controller's role: leader_driver or follower")
+    cs.set_defaults(func=cmd_check_slot)
+
+    cf = sub.add_parser("compare-followers", help="the paper's case with the flexible and the rigid follower: "
+                        "figure and numbers")
+    cf.add_argument("scenario", nargs="?", help="comparison scenario (default: scenarios/compare_followers.toml)")
+    cf.add_argument("--out", default="results/compare_followers", help="output directory "
+                    "(default: results/compare_followers)")
+    cf.add_argument("--stop", type=float, help="stop time [s] (default: the scenario's)")
+    cf.add_argument("--step", type=float, help="base communication step [s] (default: the scenario's)")
+    cf.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    cf.set_defaults(func=cmd_compare_followers)
 
     i = sub.add_parser("inspect", help="list an FMU's variables")
     i.add_argument("fmu", help="FMU file")
@@ -216,6 +387,25 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--check", action="store_true", help="only list missing or stale FMUs (exit 1 if any)")
     b.add_argument("--stale-only", action="store_true", help="rebuild only missing or stale FMUs")
     b.set_defaults(func=cmd_build)
+
+    sw = sub.add_parser("sweep", help="run a parameter sweep (each case a Dask task in a worker process)")
+    sw.add_argument("sweep", help="sweep file (TOML, see scenarios/sweeps/)")
+    sw.add_argument("--workers", type=int, help="worker processes of the local cluster (default: one per core)")
+    sw.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://host:8786), used unchanged")
+    sw.add_argument("--out", help="output directory (default: results/<sweep file name>); a rerun skips its "
+                    "finished cases")
+    sw.add_argument("--fmu-dir", help="project FMUs built here (and read by the workers) instead of fmus/")
+    sw.add_argument("--retry-failed", action="store_true", help="also rerun cases that failed or were invalid")
+    sw.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
+
+    ps = sub.add_parser("plot-sweep", help="plot a sweep's results: a metric against one axis or over two")
+    ps.add_argument("results", help="results.csv of a sweep (or its directory)")
+    ps.add_argument("--metric", help="metric column (default: the sweep's first metric)")
+    ps.add_argument("--x", help="axis column along x (default: the sweep's first axis)")
+    ps.add_argument("--y", help="second axis column: a heat map (default: the sweep's second axis, if any)")
+    ps.add_argument("--out", help="PNG file (default: <metric>.png beside the results)")
+    ps.set_defaults(func=cmd_plot_sweep)
     return p
 
 

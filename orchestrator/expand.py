@@ -14,7 +14,9 @@ from fmpy import read_model_description
 
 from components.errors import ScenarioError
 
+from .fmi import read_fmu
 from .scenario import Scenario
+from .slots import check_info, template_parameter, wired
 from .structure import Component, Connection, Event
 from .vehicles import (CONTROLLER_FMUS, INTERNAL_WIRING, LEADER_WIRING, SLOTS, controller_step_multiple,
                        driver_parameters, flat_overrides, resolve_fmu)
@@ -66,6 +68,9 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
         refs["controller"] = v.fmus.get("controller", CONTROLLER_FMUS[v.controller])
         paths = {slot: resolve_fmu(ref, fmu_dir, base_dir) for slot, ref in refs.items()}
         starts = {}
+        infos = {}
+        role = {slot: v.controller if slot == "controller" else None for slot in paths}
+        misfits = []
         for slot, path in paths.items():
             if not path.exists():
                 problems.append(f"{where}.fmus.{slot}: FMU {path} not found"
@@ -73,9 +78,14 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
                 continue
             try:
                 starts[slot] = _parameter_starts(path)
-            except Exception as exc:  # fmpy raises plain exceptions for unreadable archives
+                infos[slot] = read_fmu(path, strict=False)
+            except Exception as exc:  # fmpy (and read_fmu: FmuLoadError) for unreadable archives
                 problems.append(f"{where}.fmus.{slot}: {path} is not a readable FMU ({exc})")
-        if len(starts) != len(paths):
+                continue
+            # every mismatch with the slot contract at once (orchestrator/slot_contracts.toml)
+            misfits += [f"{where}.fmus.{slot}: {p}" for p in check_info(infos[slot], slot, role[slot])]
+        problems += misfits
+        if len(starts) != len(paths) or misfits:
             continue
         flat = flat_overrides({s: t for s, t in vehicle_params[v.name].items()
                                if isinstance(t, dict) and s != "terrain_presets"})
@@ -96,7 +106,10 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
         if v.controller == "leader_driver":
             per_slot["controller"].update(driver_parameters(v.driver))
         for slot, values in (initial_values or {}).get(v.name, {}).items():
-            per_slot[slot].update(values)
+            # the template's values are in the slot's units; an optional one the FMU lacks is not set
+            for name, value in values.items():
+                if wired(infos[slot], slot, role[slot], name, "parameter"):
+                    per_slot[slot][name] = template_parameter(infos[slot], slot, role[slot], name, value)
         for slot, values in v.slot_parameters.items():
             for name, value in flat_overrides(values).items():
                 if name not in starts[slot]:
@@ -109,12 +122,14 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
             components.append(Component(name=f"{v.name}.{slot}", fmu=paths[slot], parameters=per_slot[slot],
                                         step_multiple=mult, location=f"{where} (slot {slot})"))
         for a, av, b, bv in INTERNAL_WIRING:
-            connections.append(Connection((f"{v.name}.{a}", av), (f"{v.name}.{b}", bv),
-                                          location=f"{where} (tractor template)"))
+            if wired(infos[a], a, role[a], av, "output") and wired(infos[b], b, role[b], bv, "input"):
+                connections.append(Connection((f"{v.name}.{a}", av), (f"{v.name}.{b}", bv),
+                                              location=f"{where} (tractor template)"))
         if v.controller == "follower":
-            for a, av, bv in LEADER_WIRING:
-                connections.append(Connection((f"{v.leader}.{a}", av), (f"{v.name}.controller", bv),
-                                              location=f"{where}.leader = {v.leader!r}"))
+            for a, av, bv in LEADER_WIRING:  # the leader's ends are required by every contract
+                if wired(infos["controller"], "controller", "follower", bv, "input"):
+                    connections.append(Connection((f"{v.leader}.{a}", av), (f"{v.name}.controller", bv),
+                                                  location=f"{where}.leader = {v.leader!r}"))
     for c in scenario.components:
         path = resolve_fmu(c.fmu, fmu_dir, base_dir)
         components.append(Component(name=c.name, fmu=path, parameters=dict(c.parameters),

@@ -167,8 +167,11 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
     out_iv = _number(sim.get("output_interval", 0.02), at("simulation.output_interval"), problems, positive=True)
     step = _number(sim.get("step", 1e-3), at("simulation.step"), problems, positive=True)
     algorithm = sim.get("algorithm", "jacobi")
-    if algorithm not in ("jacobi", "gauss-seidel"):
-        problems.append(f"{at('simulation.algorithm')}: expected 'jacobi' or 'gauss-seidel', got {algorithm!r}")
+    from orchestrator.algorithms import ALGORITHMS  # here: reading a scenario needs no FMI machinery otherwise
+
+    if algorithm not in ALGORITHMS:
+        problems.append(f"{at('simulation.algorithm')}: expected one of {', '.join(map(repr, ALGORITHMS))}, "
+                        f"got {algorithm!r}{_suggest(str(algorithm), ALGORITHMS)}")
     if not math.isnan(stop) and not math.isnan(start) and stop <= start:
         problems.append(f"{at('simulation.stop')}: {stop} must be after start {start}")
 

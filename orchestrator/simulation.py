@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from time import perf_counter
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 from .algorithms import ALGORITHMS, NS_PER_S, Algorithm, GaussSeidel, Profile, to_ns
 from .errors import OrchestratorError
@@ -52,14 +52,18 @@ class RunResult:
 
 
 class Simulation:
-    """Runs a :class:`SystemStructure` with a master algorithm ("jacobi" or "gauss-seidel") and observers.
+    """Runs a :class:`SystemStructure` with a master algorithm (a name of ``orchestrator.algorithms.ALGORITHMS``:
+    "jacobi", "gauss-seidel", their "-extrapolated" and "-iterative" variants) and observers.
 
     ``step_size`` is the base communication step in seconds (a whole number of nanoseconds); each
-    component steps every ``step_multiple`` base steps. ``logging_on`` is passed to fmi2Instantiate.
+    component steps every ``step_multiple`` base steps. ``algorithm_options`` are keyword arguments of the
+    algorithm's class (e.g. ``{"rtol": 1e-8}`` for an iterative one). ``logging_on`` is passed to
+    fmi2Instantiate.
     """
 
     def __init__(self, structure: SystemStructure, step_size: float, algorithm: str = "jacobi",
-                 observers: Sequence[Observer] = (), *, logging_on: bool = True):
+                 observers: Sequence[Observer] = (), *, logging_on: bool = True,
+                 algorithm_options: Mapping[str, Any] | None = None):
         if not isinstance(structure, SystemStructure):
             raise OrchestratorError(f"Simulation: expected a SystemStructure (see build_structure), got "
                                     f"{type(structure).__name__}")
@@ -71,6 +75,12 @@ class Simulation:
             raise OrchestratorError(f"step size {step_size!r}: expected a positive number of seconds")
         self.step_size = self.step_size_ns / NS_PER_S
         self.algorithm_name = algorithm
+        self.algorithm_options = dict(algorithm_options or {})
+        try:  # bad options fail here, before any FMU is loaded
+            ALGORITHMS[algorithm](**self.algorithm_options)
+        except TypeError as exc:
+            raise OrchestratorError(f"Simulation: algorithm {algorithm!r} does not take the options "
+                                    f"{sorted(self.algorithm_options)} ({exc})") from None
         self.observers = tuple(observers)
         self.logging_on = logging_on
         self._extractions = Extractions()
@@ -115,7 +125,7 @@ class Simulation:
                 f"stop time {stop_time!r} s is not start {start_time!r} s plus a positive whole number of base "
                 f"steps of {self.step_size!r} s")
         n_stop = span // self.step_size_ns
-        alg = ALGORITHMS[self.algorithm_name]()
+        alg = ALGORITHMS[self.algorithm_name](**self.algorithm_options)
         self.algorithm = alg
         notified: list[Observer] = []
         wall0 = perf_counter()

@@ -25,7 +25,7 @@ from xml.etree.ElementTree import tostring
 
 import pythonfmu
 
-from .. import models
+from .. import alternatives, models
 from ..models import VERSION
 
 COMPONENTS_DIR = Path(__file__).resolve().parents[1]
@@ -68,6 +68,16 @@ FMUS: tuple[FmuSpec, ...] = (
     FmuSpec("leader_driver", models.LeaderDriverModel, "controller"),
     FmuSpec("follower", models.FollowerModel, "controller"),
 )
+
+# Alternative models, one per slot beside the paper's (components/alternatives.py). Kept out of FMUS, the
+# paper's six (tests and docs/fmu-interfaces.md iterate over those), but built, and checked for staleness,
+# with them: ALL_FMUS is what `traverse build` and the scenario runs use.
+ALTERNATIVE_FMUS: tuple[FmuSpec, ...] = (
+    FmuSpec("engine_table", alternatives.TableEngineModel, "engine"),
+    FmuSpec("clutch_tanh", alternatives.TanhClutchTransmissionModel, "clutch_transmission"),
+    FmuSpec("follower_rigid", alternatives.RigidFollowerModel, "controller"),
+)
+ALL_FMUS: tuple[FmuSpec, ...] = FMUS + ALTERNATIVE_FMUS
 
 
 def _component_files() -> list[Path]:
@@ -172,10 +182,10 @@ def built_hash(path: str | Path) -> str | None:
         return None
 
 
-def stale_fmus(fmu_dir: str | Path = DEFAULT_FMU_DIR) -> list[tuple[FmuSpec, str]]:
-    """(spec, reason) for every project FMU that is missing or older than its sources."""
+def stale_fmus(fmu_dir: str | Path = DEFAULT_FMU_DIR, specs=FMUS) -> list[tuple[FmuSpec, str]]:
+    """(spec, reason) for every FMU of ``specs`` (default: the paper's six) that is missing or older than its sources."""
     out = []
-    for spec in FMUS:
+    for spec in specs:
         path = spec.path(fmu_dir)
         if not path.exists():
             out.append((spec, f"{path} is missing"))
@@ -184,9 +194,9 @@ def stale_fmus(fmu_dir: str | Path = DEFAULT_FMU_DIR) -> list[tuple[FmuSpec, str
     return out
 
 
-def build_all(fmu_dir: str | Path = DEFAULT_FMU_DIR, *, only_stale: bool = False) -> list[Path]:
-    """Build every project FMU (or only the missing/stale ones); returns the paths written."""
-    todo = [s for s, _ in stale_fmus(fmu_dir)] if only_stale else list(FMUS)
+def build_all(fmu_dir: str | Path = DEFAULT_FMU_DIR, *, only_stale: bool = False, specs=ALL_FMUS) -> list[Path]:
+    """Build every FMU of ``specs`` (default: all, alternatives too), or only the missing/stale ones."""
+    todo = [s for s, _ in stale_fmus(fmu_dir, specs)] if only_stale else list(specs)
     return [build_fmu(spec, fmu_dir) for spec in todo]
 
 
@@ -198,7 +208,7 @@ def main(argv=None) -> int:
     p.add_argument("--check", action="store_true", help="only report stale FMUs (exit 1 if any)")
     a = p.parse_args(argv)
     if a.check:
-        stale = stale_fmus(a.out)
+        stale = stale_fmus(a.out, ALL_FMUS)
         for _, reason in stale:
             print(reason)
         return 1 if stale else 0

@@ -1,0 +1,681 @@
+"""The step study: how wrong and how fast co-simulation is, against the monolithic reference, per step.
+
+``traverse study-step SCENARIO`` (and :func:`run_step_study`) runs a scenario in co-simulation at a range of
+base communication steps with each master algorithm, and the monolithic reference
+(``orchestrator.api.run_reference_scenario``, scipy Radau at rtol 1e-7) once over the same window. For each
+run it records the error of every key signal against the reference, the wall time, and whether the coupling
+stayed stable; then the observed convergence order of each algorithm, where it becomes unstable, and the
+largest step that meets an error budget.
+
+Signals (each the error against the reference on the output grid of the scenario, ``output_interval``):
+
+* ``leader_position``, ``follower_position``: the distance between the co-simulated and the reference
+  position of the tractor, max over the vehicles with that role (``leader_driver`` or ``follower``);
+* ``heading`` [rad], ``speed`` [m/s], ``engine_speed`` [rpm], ``drawbar`` [rad] (drawbar angle) and
+  ``pressure`` [Pa] (steering hose): over every vehicle.
+
+Each has a max and an RMS over the window. The comparison grid leaves out the controller sample
+instants t_k = k Ts: there the commands switch (a gear shift makes the locked engine's speed jump by some
+250 rpm), the reference records the value just after the switch and the co-simulation the value of its
+communication point, which precedes the step in which the switch acts. Kept in, that one point per shift
+is an error of the full jump at every step size and swamps the convergence of the engine speed (its RMS
+would stall near 11 rpm over 30 s whatever the step); every other instant is compared.
+
+A run whose coupling diverges (an FMU reports a non-finite state, a NaN reaches a connection, or a coupling
+iteration fails to converge) is recorded as ``unstable`` with the time it failed, not as an error of the
+study.
+
+The default error budget (:data:`DEFAULT_BUDGET`, ``--budget`` to change it) is what the co-simulation may
+cost against the reference for the paper's section-4 questions (formation keeping 50 m behind and 1 m to
+the side, Figs. 14-15):
+
+* positions max 0.1 m: a tenth of the 1 m lateral offset D_lat the follower keeps, 0.2 % of the 50 m
+  spacing D_long;
+* heading max 1e-3 rad: 5 cm of lateral drift over the 50 m to the next tractor;
+* speed max 0.02 m/s: 0.5 % of the ~4 m/s cruising speed, finer than Fig. 15 can show;
+* engine speed RMS 20 rpm: 1 % of the ~2100 rpm operating speed; RMS because right after a shift the
+  co-simulation lags the reference's jump by one step, a max would only measure that step;
+* drawbar angle max 0.005 rad (0.3 deg): a tenth of the drawbar swing in the turn;
+* hose pressure RMS 5e4 Pa: 4 % of the ~1.3 MPa the turn builds; RMS because the pressure rises at
+  ~1e8 Pa/s when the steering angle steps, where any delay is a large instantaneous error.
+
+The recommendation is, per algorithm, the largest step whose run is stable and within budget, and overall
+the fastest of those (CPU time of the run: on a shared machine the wall time also measures the
+neighbours), which is what the shipped scenarios use.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from components.errors import ScenarioError, SimulationError, TraverseError
+
+log = logging.getLogger("traverse.study")
+
+DEFAULT_STEPS = (0.25e-3, 0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3)
+DEFAULT_ALGORITHMS = ("jacobi", "gauss-seidel", "jacobi-extrapolated", "gauss-seidel-extrapolated",
+                      "jacobi-iterative", "gauss-seidel-iterative")
+DEFAULT_STOP = 30.0  # s: the leader's turn at 20 s is inside, where the hose-driver coupling is stiffest
+
+# (key, label, unit)
+SIGNALS = (
+    ("leader_position", "leader position", "m"),
+    ("follower_position", "follower position", "m"),
+    ("heading", "heading", "rad"),
+    ("speed", "speed", "m/s"),
+    ("engine_speed", "engine speed", "rpm"),
+    ("drawbar", "drawbar angle", "rad"),
+    ("pressure", "hose pressure", "Pa"),
+)
+SIGNAL_KEYS = tuple(k for k, _, _ in SIGNALS)
+_COLUMNS = {  # signal -> result column suffixes of one vehicle
+    "heading": "body.heading",
+    "speed": "body.speed",
+    "engine_speed": "engine.speed_rpm",
+    "drawbar": "body.drawbar_angle",
+    "pressure": "steering.pressure",
+}
+# Which base algorithm an option is measured against (zero-order hold at the same step).
+BASELINE = {"jacobi-extrapolated": "jacobi", "jacobi-iterative": "jacobi",
+            "gauss-seidel-extrapolated": "gauss-seidel", "gauss-seidel-iterative": "gauss-seidel"}
+
+
+@dataclass(frozen=True)
+class Limit:
+    signal: str
+    metric: str  # "max" | "rms"
+    value: float
+
+    @property
+    def label(self) -> str:
+        return f"{self.signal}.{self.metric} <= {self.value:g}"
+
+
+DEFAULT_BUDGET = (
+    Limit("leader_position", "max", 0.1),
+    Limit("follower_position", "max", 0.1),
+    Limit("heading", "max", 1e-3),
+    Limit("speed", "max", 0.02),
+    Limit("engine_speed", "rms", 20.0),
+    Limit("drawbar", "max", 5e-3),
+    Limit("pressure", "rms", 5e4),
+)
+
+
+def parse_budget(text: str | None, base: Sequence[Limit] = DEFAULT_BUDGET) -> tuple[Limit, ...]:
+    """``"follower_position=0.05,engine_speed.rms=10"``: limits over the default budget.
+
+    A key is a signal (its default metric kept) or ``signal.max`` / ``signal.rms``; ``signal=off`` drops
+    the signal from the budget.
+    """
+    limits = {lim.signal: lim for lim in base}
+    if not text:
+        return tuple(limits.values())
+    problems = []
+    for item in (x.strip() for x in text.split(",")):
+        if not item:
+            continue
+        key, sep, value = item.partition("=")
+        signal, _, metric = key.strip().partition(".")
+        if not sep:
+            problems.append(f"budget item {item!r}: expected <signal>[.max|.rms]=<limit>")
+            continue
+        if signal not in SIGNAL_KEYS:
+            import difflib
+
+            hint = difflib.get_close_matches(signal, SIGNAL_KEYS, n=1)
+            problems.append(f"budget item {item!r}: unknown signal {signal!r}; signals are {', '.join(SIGNAL_KEYS)}"
+                            + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+            continue
+        if value.strip() == "off":
+            limits.pop(signal, None)
+            continue
+        if metric and metric not in ("max", "rms"):
+            problems.append(f"budget item {item!r}: metric must be 'max' or 'rms', got {metric!r}")
+            continue
+        try:
+            limit = float(value)
+        except ValueError:
+            problems.append(f"budget item {item!r}: limit {value!r} is not a number")
+            continue
+        if not limit > 0 or not math.isfinite(limit):
+            problems.append(f"budget item {item!r}: the limit must be a positive number")
+            continue
+        default_metric = limits[signal].metric if signal in limits else "max"
+        limits[signal] = Limit(signal, metric or default_metric, limit)
+    if problems:
+        raise ScenarioError("--budget: " + "; ".join(problems), problems=problems)
+    return tuple(limits.values())
+
+
+# ------------------------------------------------------------------------------------------------------
+# errors against the reference
+
+
+def vehicle_roles(scenario) -> dict[str, str]:
+    """vehicle name -> "leader" (a leader_driver) or "follower"."""
+    return {v.name: ("leader" if v.controller == "leader_driver" else "follower") for v in scenario.vehicles}
+
+
+def sample_mask(time: np.ndarray, sample_time: float) -> np.ndarray:
+    """True where ``time`` is not a controller sample instant k Ts (the points compared)."""
+    k = np.round(time / sample_time)
+    return np.abs(time - k * sample_time) > 1e-9 * max(1.0, float(np.max(np.abs(time))) if len(time) else 1.0)
+
+
+def signal_errors(cosim: Mapping[str, np.ndarray], cosim_time: np.ndarray, reference: Mapping[str, np.ndarray],
+                  reference_time: np.ndarray, roles: Mapping[str, str], sample_time: float
+                  ) -> dict[str, dict[str, float]]:
+    """{signal: {"max": e, "rms": e}} of the co-simulation against the reference (see the module doc).
+
+    Both runs must cover the same output grid; the controller sample instants are left out.
+    """
+    n = min(len(cosim_time), len(reference_time))
+    if n == 0:
+        raise SimulationError("no common output points between the co-simulation and the reference")
+    if np.max(np.abs(cosim_time[:n] - reference_time[:n])) > 1e-9:
+        raise SimulationError("the co-simulation and the reference do not share their output times "
+                              "(output_interval must be a multiple of the step)")
+    keep = sample_mask(reference_time[:n], sample_time)
+    out: dict[str, dict[str, float]] = {}
+
+    def stats(err_rows: list[np.ndarray]) -> dict[str, float]:
+        if not err_rows:
+            return {"max": math.nan, "rms": math.nan}
+        e = np.concatenate([np.abs(r[:n][keep]) for r in err_rows])
+        return {"max": float(np.max(e)), "rms": float(np.sqrt(np.mean(e * e)))}
+
+    for role in ("leader", "follower"):
+        rows = []
+        for v, r in roles.items():
+            if r == role:
+                dx = cosim[f"{v}.body.x"][:n] - reference[f"{v}.body.x"][:n]
+                dy = cosim[f"{v}.body.y"][:n] - reference[f"{v}.body.y"][:n]
+                rows.append(np.hypot(dx, dy))
+        out[f"{role}_position"] = stats(rows)
+    for key, suffix in _COLUMNS.items():
+        out[key] = stats([cosim[f"{v}.{suffix}"][:n] - reference[f"{v}.{suffix}"][:n] for v in roles])
+    return out
+
+
+def recorded_columns(roles: Mapping[str, str]) -> list[str]:
+    cols = []
+    for v in roles:
+        cols += [f"{v}.body.x", f"{v}.body.y"] + [f"{v}.{s}" for s in _COLUMNS.values()]
+    return cols
+
+
+# ------------------------------------------------------------------------------------------------------
+# runs
+
+
+@dataclass
+class CaseResult:
+    """One co-simulation run of the study."""
+
+    algorithm: str
+    step: float
+    status: str  # "ok" | "unstable"
+    failed_at: float | None = None  # s, where an unstable run stopped
+    reason: str = ""
+    wall_time: float = math.nan  # s, initialization and stepping
+    cpu_time: float = math.nan  # s, this process's CPU time over the run (steadier on a shared machine)
+    real_time_factor: float = math.nan
+    errors: dict[str, dict[str, float]] = field(default_factory=dict)
+    evaluations_per_step: float = math.nan  # iterative algorithms: mean group evaluations per group step
+    profile: dict[str, Any] = field(default_factory=dict)
+
+    def error(self, signal: str, metric: str) -> float:
+        return self.errors.get(signal, {}).get(metric, math.nan)
+
+    def budget_ratio(self, budget: Sequence[Limit]) -> float:
+        """The largest error / limit over the budget (<= 1: within budget); inf if unstable."""
+        if self.status != "ok":
+            return math.inf
+        ratios = [self.error(lim.signal, lim.metric) / lim.value for lim in budget
+                  if not math.isnan(self.error(lim.signal, lim.metric))]
+        return max(ratios) if ratios else math.nan
+
+    def meets(self, budget: Sequence[Limit]) -> bool:
+        return self.status == "ok" and self.budget_ratio(budget) <= 1.0
+
+
+_PREPARED: dict = {}
+
+
+def _prepared(scenario_path: str, overrides, fmu_dir):
+    key = (scenario_path, json.dumps(overrides, sort_keys=True, default=str), str(fmu_dir))
+    if key not in _PREPARED:
+        from orchestrator.api import prepare_system
+
+        _PREPARED[key] = prepare_system(scenario_path, overrides=overrides, fmu_dir=fmu_dir, build_stale=False)
+    return _PREPARED[key]
+
+
+def run_case(scenario_path: str, algorithm: str, step: float, stop: float, *, overrides=None, fmu_dir=None,
+             reference=None, algorithm_options=None) -> tuple[CaseResult, dict[str, np.ndarray] | None]:
+    """Co-simulate one (algorithm, step) to ``stop``; with ``reference`` = (time, columns, roles, Ts) the
+    errors are filled in. Returns the result and the recorded columns (None if unstable)."""
+    from orchestrator.observers import MemoryRecorder
+    from orchestrator.simulation import Simulation
+
+    scenario, structure = _prepared(scenario_path, overrides, fmu_dir)
+    roles = vehicle_roles(scenario)
+    interval = round(scenario.output_interval / step)
+    if interval < 1 or abs(interval * step - scenario.output_interval) > 1e-9 * scenario.output_interval:
+        raise ScenarioError(f"step {step!r} s: the output interval {scenario.output_interval!r} s of "
+                            f"{scenario.path} is not a whole number of steps")
+    rec = MemoryRecorder(recorded_columns(roles), interval=interval)
+    case = CaseResult(algorithm=algorithm, step=step, status="ok")
+    try:
+        with Simulation(structure, step, algorithm, [rec], algorithm_options=algorithm_options) as sim:
+            cpu0 = time.process_time()
+            result = sim.run(stop, scenario.start)
+            case.cpu_time = time.process_time() - cpu0
+    except SimulationError as exc:
+        case.status = "unstable"
+        case.failed_at = float(getattr(exc, "time", math.nan))
+        case.reason = " ".join(str(exc).split())[:300]
+        return case, None
+    p = result.profile
+    case.wall_time = result.wall_time
+    case.real_time_factor = result.real_time_factor
+    group_steps = p.iterated_steps + p.held_steps
+    if group_steps:
+        case.evaluations_per_step = p.iterations / group_steps
+    case.profile = {"do_step": dict(p.do_step), "exchange": p.exchange, "master": p.master, "state": p.state,
+                    "total": p.total, "iterations": p.iterations, "iterated_steps": p.iterated_steps,
+                    "held_steps": p.held_steps}
+    data = {name: rec[name] for name in rec.columns}
+    data["time"] = rec.time
+    if reference is not None:
+        ref_time, ref_cols, ref_roles, Ts = reference
+        case.errors = signal_errors(data, data["time"], ref_cols, ref_time, ref_roles, Ts)
+    return case, data
+
+
+def _worker(args):
+    scenario_path, algorithm, step, stop, overrides, fmu_dir, reference, options = args
+    case, _ = run_case(scenario_path, algorithm, step, stop, overrides=overrides, fmu_dir=fmu_dir,
+                       reference=reference, algorithm_options=options)
+    return case
+
+
+# ------------------------------------------------------------------------------------------------------
+# the study
+
+
+@dataclass
+class StudyResult:
+    scenario: str
+    stop: float
+    steps: tuple[float, ...]
+    algorithms: tuple[str, ...]
+    budget: tuple[Limit, ...]
+    cases: list[CaseResult]
+    reference_wall_time: float
+    reference_cpu_time: float
+    orders: dict[str, dict[str, float]]  # algorithm -> signal -> observed order
+    stability_limit: dict[str, dict[str, Any]]  # algorithm -> largest stable step, smallest unstable step
+    recommended: dict[str, float | None]  # algorithm -> largest step within budget
+    recommendation: dict[str, Any] | None  # {"algorithm", "step", "wall_time", ...} or None
+    machine: str = ""
+    files: list[str] = field(default_factory=list)
+
+    def case(self, algorithm: str, step: float) -> CaseResult | None:
+        return next((c for c in self.cases if c.algorithm == algorithm and abs(c.step - step) < 1e-15), None)
+
+
+# Errors below these are at the accuracy of the reference itself (its absolute tolerances, components/
+# monolithic.py): no convergence order is read from them.
+NOISE_FLOOR = {"leader_position": 1e-5, "follower_position": 1e-5, "heading": 1e-7, "speed": 1e-5,
+               "engine_speed": 1e-3, "drawbar": 1e-7, "pressure": 10.0}
+
+
+def observed_orders(cases: Sequence[CaseResult], metric_of: Mapping[str, str], points: int = 4
+                    ) -> dict[str, float]:
+    """Least-squares slope of log(error) over log(step) per signal, from the smallest stable steps of one
+    algorithm (at most ``points`` of them); NaN where fewer than two errors stand above
+    :data:`NOISE_FLOOR` (a signal the window does not excite, such as the pressure before the turn)."""
+    stable = sorted((c for c in cases if c.status == "ok"), key=lambda c: c.step)
+    out = {}
+    for signal in SIGNAL_KEYS:
+        metric = metric_of.get(signal, "max")
+        pts = [(c.step, c.error(signal, metric)) for c in stable[:points]]
+        pts = [(h, e) for h, e in pts if e > NOISE_FLOOR[signal] and math.isfinite(e)]
+        if len(pts) < 2:
+            out[signal] = math.nan
+            continue
+        x = np.log([h for h, _ in pts])
+        y = np.log([e for _, e in pts])
+        out[signal] = float(np.polyfit(x, y, 1)[0])
+    return out
+
+
+def _machine() -> str:
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAULT_STEPS,
+                   algorithms: Sequence[str] = DEFAULT_ALGORITHMS, budget: Sequence[Limit] = DEFAULT_BUDGET,
+                   stop: float | None = DEFAULT_STOP, out: str | Path | None = None, jobs: int = 1,
+                   overrides: Mapping[str, Any] | None = None, fmu_dir=None,
+                   algorithm_options: Mapping[str, Mapping[str, Any]] | None = None,
+                   progress: Callable[[str], None] | None = None) -> StudyResult:
+    """Run the study (see the module docstring); with ``out`` write its table, plots and recommendation.
+
+    ``jobs`` > 1 runs the co-simulations in that many processes (wall times then share the machine).
+    ``algorithm_options`` maps an algorithm name to its class's keyword arguments.
+    """
+    from components.fmu.build import DEFAULT_FMU_DIR, build_all
+    from orchestrator.algorithms import ALGORITHMS
+    from orchestrator.api import run_reference_scenario
+    from orchestrator.scenario import load_scenario
+
+    problems = [f"algorithm {a!r}: unknown; expected one of {sorted(ALGORITHMS)}" for a in algorithms
+                if a not in ALGORITHMS]
+    steps = tuple(sorted({float(h) for h in steps}))
+    problems += [f"step {h!r}: expected a positive number of seconds" for h in steps if not h > 0]
+    if not algorithms or not steps:
+        problems.append("the study needs at least one algorithm and one step")
+    if problems:
+        raise ScenarioError("; ".join(problems), problems=problems)
+    scenario_path = str(scenario_path)
+    scenario = load_scenario(scenario_path, overrides=overrides)
+    stop = scenario.stop if stop is None else float(stop)
+    if scenario.start != 0.0:
+        raise ScenarioError(f"{scenario.path}: simulation.start = {scenario.start}: the reference starts at 0")
+    if not scenario.vehicles:
+        raise ScenarioError(f"{scenario.path}: the step study compares vehicles with the monolithic reference; "
+                            f"the scenario has none")
+    say = progress or (lambda text: None)
+    fmu_dir = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
+    if fmu_dir == DEFAULT_FMU_DIR:
+        for path in build_all(fmu_dir, only_stale=True):
+            say(f"built {path}")
+    say(f"reference: {scenario.path.name} to {stop:g} s")
+    cpu0 = time.process_time()
+    ref = run_reference_scenario(scenario_path, stop=stop, overrides=overrides)
+    ref_cpu = time.process_time() - cpu0
+    roles = vehicle_roles(scenario)
+    from orchestrator.api import vehicle_specs
+
+    Ts = float(vehicle_specs(scenario)[0].params["scenario"]["Ts"])
+    reference = (ref.time, {k: np.asarray(v) for k, v in ref.columns.items()}, roles, Ts)
+    say(f"reference: {ref.wall_time:.1f} s wall")
+    tasks = [(scenario_path, a, h, stop, dict(overrides or {}), str(fmu_dir), reference,
+              dict((algorithm_options or {}).get(a, {}))) for a in algorithms for h in steps]
+    cases: list[CaseResult] = []
+
+    def report(case: CaseResult) -> None:
+        if case.status == "ok":
+            say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: {case.wall_time:6.1f} s wall, "
+                f"{case.real_time_factor:5.2f}x real time, worst error/budget {case.budget_ratio(budget):.3g}")
+        else:
+            say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: unstable at t = {case.failed_at:.3f} s")
+
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for case in pool.map(_worker, tasks):
+                report(case)
+                cases.append(case)
+    else:
+        for task in tasks:
+            case = _worker(task)
+            report(case)
+            cases.append(case)
+    metric_of = {lim.signal: lim.metric for lim in budget}
+    orders, limits, recommended = {}, {}, {}
+    for a in algorithms:
+        mine = [c for c in cases if c.algorithm == a]
+        orders[a] = observed_orders(mine, metric_of)
+        stable = [c.step for c in mine if c.status == "ok"]
+        unstable = [c for c in mine if c.status != "ok"]
+        first_bad = min(unstable, key=lambda c: c.step) if unstable else None
+        limits[a] = {"largest_stable": max(stable) if stable else None,
+                     "smallest_unstable": first_bad.step if first_bad else None,
+                     "failed_at": first_bad.failed_at if first_bad else None}
+        good = [c for c in mine if c.meets(budget)]
+        recommended[a] = max(c.step for c in good) if good else None
+    picks = [c for a in algorithms for c in cases if c.algorithm == a and recommended[a] is not None
+             and abs(c.step - recommended[a]) < 1e-15]
+    best = min(picks, key=lambda c: c.cpu_time) if picks else None
+    recommendation = None if best is None else {
+        "algorithm": best.algorithm, "step": best.step, "wall_time": best.wall_time, "cpu_time": best.cpu_time,
+        "real_time_factor": best.real_time_factor, "budget_ratio": best.budget_ratio(budget)}
+    result = StudyResult(scenario=scenario_path, stop=stop, steps=steps, algorithms=tuple(algorithms),
+                         budget=tuple(budget), cases=cases, reference_wall_time=ref.wall_time,
+                         reference_cpu_time=ref_cpu, orders=orders,
+                         stability_limit=limits, recommended=recommended, recommendation=recommendation,
+                         machine=_machine())
+    if out is not None:
+        result.files = [str(p) for p in write_study(result, out)]
+    return result
+
+
+# ------------------------------------------------------------------------------------------------------
+# output
+
+
+def _fmt(x: float, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return ""
+    return f"{x:.{digits}g}"
+
+
+def table_rows(result: StudyResult) -> list[list[str]]:
+    """The study table: one row per (algorithm, step)."""
+    head = ["algorithm", "step_s", "status", "failed_at_s", "wall_s", "cpu_s", "real_time_factor", "cpu_vs_reference",
+            "evaluations_per_step", "budget_ratio"]
+    for key in SIGNAL_KEYS:
+        head += [f"{key}_max", f"{key}_rms"]
+    rows = [head]
+    for a in result.algorithms:
+        for h in result.steps:
+            c = result.case(a, h)
+            if c is None:
+                continue
+            row = [a, repr(h), c.status, "" if c.failed_at is None else repr(c.failed_at),
+                   _fmt(c.wall_time, 4), _fmt(c.cpu_time, 4), _fmt(c.real_time_factor, 4),
+                   _fmt(c.cpu_time / result.reference_cpu_time, 4) if c.status == "ok" else "",
+                   _fmt(c.evaluations_per_step, 3), _fmt(c.budget_ratio(result.budget), 4)]
+            for key in SIGNAL_KEYS:
+                row += [_fmt(c.error(key, "max"), 4), _fmt(c.error(key, "rms"), 4)]
+            rows.append(row)
+    return rows
+
+
+def markdown(result: StudyResult) -> str:
+    lines = [f"# Step study: {Path(result.scenario).name}, 0-{result.stop:g} s",
+             "",
+             f"Reference: monolithic Radau (rtol 1e-7), {result.reference_wall_time:.1f} s wall, "
+             f"{result.reference_cpu_time:.1f} s CPU. Machine: {result.machine}.",
+             "",
+             "Budget: " + ", ".join(lim.label for lim in result.budget) + ".",
+             ""]
+    if result.recommendation:
+        r = result.recommendation
+        lines += [f"**Recommended: {r['algorithm']} at h = {r['step'] * 1e3:g} ms** ({r['cpu_time']:.1f} s CPU, "
+                  f"{r['wall_time']:.1f} s wall, {r['real_time_factor']:.2f}x real time; worst error "
+                  f"{r['budget_ratio']:.2f} of its budget).", ""]
+    else:
+        lines += ["**No step of any algorithm meets the budget.**", ""]
+    lines += ["| algorithm | largest step within budget | largest stable step | unstable from (fails at) |"
+              + " observed order (" + ", ".join(SIGNAL_KEYS) + ") |",
+              "|---|---|---|---|---|"]
+    for a in result.algorithms:
+        lim = result.stability_limit[a]
+        rec = result.recommended[a]
+        unstable = (f"{lim['smallest_unstable'] * 1e3:g} ms (t = {lim['failed_at']:.2f} s)"
+                    if lim["smallest_unstable"] is not None else "none tried")
+        stable = f"{lim['largest_stable'] * 1e3:g} ms" if lim["largest_stable"] is not None else "none"
+        orders = ", ".join(_fmt(result.orders[a][k], 2) or "-" for k in SIGNAL_KEYS)
+        lines.append(f"| {a} | {f'{rec * 1e3:g} ms' if rec else 'none'} | {stable} | {unstable} | {orders} |")
+    lines += ["", "Errors against the reference (the budget's metric; bold: over budget), CPU and wall time of "
+              "the run, real-time factor (wall), mean evaluations per iterated group step; `unstable` rows say "
+              "where the coupling diverged:", ""]
+    metric_of = {lim.signal: lim.metric for lim in result.budget}
+    head = ["algorithm", "h [ms]", "cpu [s]", "wall [s]", "x real time", "evals/step"] + [
+        f"{k} {metric_of.get(k, 'max')} [{u}]" for k, _, u in SIGNALS]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for a in result.algorithms:
+        for h in result.steps:
+            c = result.case(a, h)
+            if c is None:
+                continue
+            if c.status != "ok":
+                lines.append(f"| {a} | {h * 1e3:g} | unstable at t = {c.failed_at:.3f} s |" + " |" * (len(head) - 3))
+                continue
+            cells = [a, f"{h * 1e3:g}", f"{c.cpu_time:.1f}", f"{c.wall_time:.1f}", f"{c.real_time_factor:.2f}",
+                     _fmt(c.evaluations_per_step, 3)]
+            for k in SIGNAL_KEYS:
+                m = metric_of.get(k, "max")
+                e = c.error(k, m)
+                lim = next((x for x in result.budget if x.signal == k), None)
+                cell = f"{e:.2e}"
+                if lim is not None and e > lim.value:
+                    cell = f"**{cell}**"
+                cells.append(cell)
+            lines.append("| " + " | ".join(cells) + " |")
+    comp = [a for a in result.algorithms if BASELINE.get(a) in result.algorithms]
+    if comp:
+        lines += ["", "Each coupling option against zero-order hold at the same step (worst error / budget, "
+                  "option vs its base; CPU time ratio option / base):", "",
+                  "| option | " + " | ".join(f"{h * 1e3:g} ms" for h in result.steps) + " |",
+                  "|---|" + "---|" * len(result.steps)]
+        for a in comp:
+            cells = []
+            for h in result.steps:
+                c, b = result.case(a, h), result.case(BASELINE[a], h)
+                if c is None or b is None:
+                    cells.append("")
+                    continue
+                rc, rb = c.budget_ratio(result.budget), b.budget_ratio(result.budget)
+                txt = f"{_fmt(rc, 2) if math.isfinite(rc) else 'unstable'} vs {_fmt(rb, 2) if math.isfinite(rb) else 'unstable'}"
+                if c.status == "ok" and b.status == "ok":
+                    txt += f"; cpu x{c.cpu_time / b.cpu_time:.2f}"
+                cells.append(txt)
+            lines.append(f"| {a} vs {BASELINE[a]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_study(result: StudyResult, out: str | Path) -> list[Path]:
+    """study.csv, study.md, study.json, errors.png, wall_time.png into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    csv_path = out / "study.csv"
+    with open(csv_path, "w", newline="") as fh:
+        csv.writer(fh).writerows(table_rows(result))
+    paths.append(csv_path)
+    md = out / "study.md"
+    md.write_text(markdown(result))
+    paths.append(md)
+    js = out / "study.json"
+    doc = {"scenario": result.scenario, "stop": result.stop, "steps": list(result.steps),
+           "algorithms": list(result.algorithms), "budget": [asdict(b) for b in result.budget],
+           "reference_wall_time": result.reference_wall_time, "reference_cpu_time": result.reference_cpu_time,
+           "orders": result.orders,
+           "stability_limit": result.stability_limit, "recommended": result.recommended,
+           "recommendation": result.recommendation, "machine": result.machine,
+           "cases": [asdict(c) for c in result.cases]}
+    js.write_text(json.dumps(doc, indent=1, default=lambda x: None))
+    paths.append(js)
+    paths += plot_study(result, out)
+    return paths
+
+
+def plot_study(result: StudyResult, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    metric_of = {lim.signal: lim.metric for lim in result.budget}
+    limit_of = {lim.signal: lim.value for lim in result.budget}
+    markers = "osD^v<>"
+    fig, axes = plt.subplots(2, 4, figsize=(17, 8.5))
+    axes = axes.ravel()
+    hs = np.array(result.steps)
+    for ax, (key, label, unit) in zip(axes, SIGNALS):
+        metric = metric_of.get(key, "max")
+        for j, a in enumerate(result.algorithms):
+            cases = [result.case(a, h) for h in result.steps]
+            ok = [(c.step, c.error(key, metric)) for c in cases if c is not None and c.status == "ok"]
+            bad = [c.step for c in cases if c is not None and c.status != "ok"]
+            line = None
+            if ok:
+                line, = ax.loglog([p[0] * 1e3 for p in ok], [p[1] for p in ok], marker=markers[j % len(markers)],
+                                  label=f"{a} (order {_fmt(result.orders[a][key], 2) or '-'})")
+            if bad:
+                color = line.get_color() if line is not None else None
+                ax.scatter([h * 1e3 for h in bad], [0.92] * len(bad), marker="x", color=color,
+                           transform=ax.get_xaxis_transform(), zorder=5)
+        if key in limit_of:
+            ax.axhline(limit_of[key], color="k", ls="--", lw=1)
+        ax.plot(hs * 1e3, 0.8 * ax.get_ylim()[1] * hs / hs.max(), color="0.7", lw=0.8, ls=":")
+        ax.set_title(f"{label} ({metric}) [{unit}]", fontsize=10)
+        ax.set_xlabel("step h [ms]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=6.5)
+    ax = axes[-1]
+    for j, a in enumerate(result.algorithms):
+        ok = [(h, result.case(a, h)) for h in result.steps]
+        ok = [(h, c.cpu_time) for h, c in ok if c is not None and c.status == "ok"]
+        if ok:
+            ax.loglog([h * 1e3 for h, _ in ok], [w for _, w in ok], marker=markers[j % len(markers)], label=a)
+    ax.axhline(result.reference_cpu_time, color="k", ls="--", lw=1, label="monolithic reference")
+    ax.axhline(result.stop, color="r", ls=":", lw=1, label="real time")
+    ax.set_title("CPU time of the run [s]", fontsize=10)
+    ax.set_xlabel("step h [ms]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=6.5)
+    fig.suptitle(f"Co-simulation against the monolithic reference: {Path(result.scenario).name}, 0-{result.stop:g} s "
+                 f"(x: unstable; dashed: budget; dotted: first order)", fontsize=11)
+    fig.tight_layout()
+    errors = out / "errors.png"
+    fig.savefig(errors, dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for j, a in enumerate(result.algorithms):
+        pts = [result.case(a, h) for h in result.steps]
+        pts = [c for c in pts if c is not None and c.status == "ok"]
+        if pts:
+            ax.loglog([c.cpu_time for c in pts], [c.budget_ratio(result.budget) for c in pts],
+                      marker=markers[j % len(markers)], label=a)
+            for c in pts:
+                ax.annotate(f"{c.step * 1e3:g}", (c.cpu_time, c.budget_ratio(result.budget)), fontsize=6)
+    ax.axhline(1.0, color="k", ls="--", lw=1, label="budget")
+    ax.axvline(result.reference_cpu_time, color="0.5", ls=":", lw=1, label="reference")
+    ax.set_xlabel("CPU time of the run [s]")
+    ax.set_ylabel("worst error / budget")
+    ax.set_title("Accuracy against cost (labels: step in ms)", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    wall = out / "wall_time.png"
+    fig.savefig(wall, dpi=110)
+    plt.close(fig)
+    return [errors, wall]
