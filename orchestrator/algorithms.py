@@ -24,7 +24,12 @@ NS_PER_S = 1_000_000_000
 _LOG = logging.getLogger("traverse.orchestrator")
 _PHASE_TABLE_LIMIT = 4096
 _EVENT_STEP = 1e-6  # s: the micro-step that takes an iterated group's discrete decisions at t_n
-_MAX_FLIPS = 3  # discrete decisions flipping between evaluations of one step before the step is held  # step-multiple patterns repeating within this many steps get a table lookup
+_MAX_FLIPS = 3
+# Default tolerance of an iterated step: what the iteration leaves is an input error of up to rtol per step,
+# whose effect on the states does not shrink with h; proportional to h it stays below the coupling's own
+# O(h) error, so the scheme still converges (1e-4 at 20 ms, 5e-6 at 1 ms).
+_RTOL_PER_SECOND = 5e-3
+_RTOL_MAX = 1e-4  # discrete decisions flipping between evaluations of one step before the step is held  # step-multiple patterns repeating within this many steps get a table lookup
 
 
 def to_ns(seconds: float, what: str) -> int:
@@ -632,6 +637,15 @@ class Algorithm:
         self._prev = [math.nan] * len(slots)  # NaN: no earlier value yet, the first step holds the value
         self._prev_sources = tuple((slot, self._out_batch[self._index[src[0]]][self._out_pos[src][0]].values,
                                     self._out_pos[src][1]) for src, slot in slots.items())
+        # Every output of discrete variability (gears, clutch states, controller commands): when one changes
+        # the continuous signals jump with it (a shift makes the locked engine's speed jump), and a line
+        # through a value before and one after the jump extrapolates nonsense, so that step holds.
+        s = self.structure
+        self._discrete_watch = tuple(
+            (self._out_batch[self._index[c]][self._out_pos[(c, v.name)][0]].values, self._out_pos[(c, v.name)][1])
+            for c in self.names for v in s.fmus[c].outputs if v.variability == "discrete")
+        self._discrete_last: list | None = None
+        self._hold_step = False
 
     def _compile_held(self, ex: Exchange, held: str) -> tuple | None:
         """The extra set of held inputs after an exchange: each extrapolated input gets the mid-step value
@@ -664,6 +678,12 @@ class Algorithm:
 
     def _set_held(self, op: tuple, t: float) -> None:
         _, factor, sets, updates = op
+        if updates:  # a communication point: does the coming step hold?
+            now = [src[j] for src, j in self._discrete_watch]
+            self._hold_step = self._discrete_last is not None and now != self._discrete_last
+            self._discrete_last = now
+        if self._hold_step:
+            factor = 0.0
         prev = self._prev
         for fn, comp, vrs, count, values, i, call, items in sets:
             for j, src, k, p, gain, offset in items:
@@ -920,8 +940,10 @@ class JacobiExtrapolated(Jacobi):
     derivatives); zero-order hold holds it at y_n, the source's value at the step's start. Here every
     input of :func:`extrapolated_connections` is held at y_n + (y_n - y_n-1) / 2, the mid-step value of
     the line through the source's last two communication values: the mean of a linearly changing signal
-    over the step. The first step, and every other input (discrete signals, sampled controllers, other
-    step multiples), keep the zero-order hold.
+    over the step. The first step, a step after a discrete output anywhere in the system changed (a
+    shift, the clutch sticking, a controller command: the continuous signals jump with it, and a line
+    across a jump extrapolates nonsense), and every other input (discrete signals, sampled controllers,
+    other step multiples) keep the zero-order hold.
     """
 
     name = "jacobi-extrapolated"
@@ -971,7 +993,7 @@ class _Group:
     """One iterated coupling group, compiled at setup."""
 
     __slots__ = ("names", "indices", "instances", "steps", "micro", "source_names", "sources", "discrete_in",
-                 "discrete_out", "held", "exchange", "refresh", "nominal", "last", "last_in", "last_out",
+                 "discrete_out", "held", "exchange", "refresh", "nominal", "last", "last2", "last_in", "last_out",
                  "history_v", "history_w")
 
 
@@ -1024,7 +1046,8 @@ class JacobiIterative(Algorithm):
 
     1. save every member's FMU state (fmi2GetFMUstate);
     2. guess U, the group's coupling sources (the outputs feeding :func:`extrapolated_connections` inside
-       the group) at t_n+1: ``predictor`` "extrapolate" y_n + (y_n - y_n-1), or "hold" y_n;
+       the group) at t_n+1: ``predictor`` "extrapolate" y_n + (y_n - y_n-1), "quadratic"
+       3 y_n - 3 y_n-1 + y_n-2, or "hold" y_n (after a discrete change: y_n);
     3. hold each coupling input at (1 - theta) y_n + theta U (converted along its connection): theta = 1
        (the default) holds the end value, as implicit Euler does, and damps the modes the step does not
        resolve; theta = 1/2 averages the step's two ends (trapezoidal: second order for smooth
@@ -1032,7 +1055,8 @@ class JacobiIterative(Algorithm):
        keeps its value of t_n. Step every member over h;
     4. exchange the group's values at t_n+1 in feedthrough order: F(U), the sources' values after the step;
     5. if every |F - U| is within ``rtol`` of the source's scale (its largest magnitude so far, at least 1
-       in SI units) the step is accepted; else restore the saved states, update U and go to 3. The
+       in SI units) the step is accepted (default rtol: 5e-3 times the step in seconds, at most 1e-4: what
+       the iteration leaves behind must shrink with h, or the scheme would stop converging); else restore the saved states, update U and go to 3. The
        update is the interface quasi-Newton IQN-ILS (``acceleration="iqn-ils"``, Degroote et al. 2009:
        a least-squares secant model of the residual from this step's and the last ``reuse`` steps'
        evaluations), or under-relaxed fixed point U + relaxation (F - U) (``"none"``). More than
@@ -1057,19 +1081,19 @@ class JacobiIterative(Algorithm):
     name = "jacobi-iterative"
     gauss_seidel = False
 
-    def __init__(self, *, rtol: float = 1e-4, max_iterations: int = 40, theta: float = 1.0,
+    def __init__(self, *, rtol: float | None = None, max_iterations: int = 40, theta: float = 1.0,
                  predictor: str = "extrapolate", acceleration: str = "iqn-ils", reuse: int = 4,
                  relaxation: float = 0.5):
         super().__init__(extrapolate=False)
         problems = []
-        if not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
-            problems.append(f"rtol {rtol!r}: expected a number in (0, 1)")
+        if rtol is not None and not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
+            problems.append(f"rtol {rtol!r}: expected a number in (0, 1), or None for the default")
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
             problems.append(f"max_iterations {max_iterations!r}: expected a positive integer")
         if not (isinstance(theta, (int, float)) and 0.5 <= theta <= 1):
             problems.append(f"theta {theta!r}: expected a number in [0.5, 1]")
-        if predictor not in ("extrapolate", "hold"):
-            problems.append(f"predictor {predictor!r}: expected 'extrapolate' or 'hold'")
+        if predictor not in ("extrapolate", "quadratic", "hold"):
+            problems.append(f"predictor {predictor!r}: expected 'extrapolate', 'quadratic' or 'hold'")
         if acceleration not in ("iqn-ils", "none"):
             problems.append(f"acceleration {acceleration!r}: expected 'iqn-ils' or 'none'")
         if isinstance(reuse, bool) or not isinstance(reuse, int) or reuse < 0:
@@ -1078,7 +1102,8 @@ class JacobiIterative(Algorithm):
             problems.append(f"relaxation {relaxation!r}: expected a number in (0, 1]")
         if problems:
             raise OrchestratorError(f"{type(self).__name__}: " + "; ".join(problems))
-        self.rtol, self.max_iterations, self.theta = float(rtol), max_iterations, float(theta)
+        self.rtol = None if rtol is None else float(rtol)
+        self.max_iterations, self.theta = max_iterations, float(theta)
         self.predictor, self.acceleration, self.reuse = predictor, acceleration, reuse
         self.relaxation = float(relaxation)
 
@@ -1108,6 +1133,8 @@ class JacobiIterative(Algorithm):
                                     f"canGetAndSetFMUstate, which an iterated step needs (restoring the state)")
         super().setup(structure, instances, step_size_ns, start_ns, stop_ns)
         s = structure
+        h = step_size_ns / NS_PER_S
+        self._rtol = self.rtol if self.rtol is not None else min(_RTOL_MAX, _RTOL_PER_SECOND * h)
         self._state_ns = 0
         self._iterations = 0
         self._iterated_steps = 0
@@ -1196,7 +1223,7 @@ class JacobiIterative(Algorithm):
             g.exchange = self._compile_exchange(Exchange(inputs, outputs + tuple(ext_outputs)))
             g.refresh = refresh
             g.nominal = [1.0] * len(slots)
-            g.last = None
+            g.last = g.last2 = None
             g.history_v, g.history_w = [], []
             self._units.append((True, refresh, g))
             self._groups.append(g)
@@ -1284,11 +1311,15 @@ class JacobiIterative(Algorithm):
             fresh = (g.last_in is not None and d_in != g.last_in) or (g.last_out is not None and d_out != g.last_out)
             if fresh:
                 g.history_v, g.history_w = [], []
-            if self.predictor == "extrapolate" and g.last is not None and not fresh:
+            if fresh:
+                g.last = g.last2 = None
+            if self.predictor == "quadratic" and g.last2 is not None:
+                u = 3.0 * (y_n - g.last) + g.last2
+            elif self.predictor != "hold" and g.last is not None:
                 u = 2.0 * y_n - g.last
             else:
                 u = y_n
-            g.last, g.last_in, g.last_out = y_n, d_in, d_out
+            g.last2, g.last, g.last_in, g.last_out = g.last, y_n, d_in, d_out
             old_v = [c for cols in g.history_v for c in cols]
             old_w = [c for cols in g.history_w for c in cols]
             new_v: list = []
@@ -1321,7 +1352,7 @@ class JacobiIterative(Algorithm):
                 us = u / scale
                 r = f - us
                 err = float(np.max(np.abs(r))) if len(r) else 0.0
-                if err <= self.rtol:
+                if err <= self._rtol:
                     self._iterated_steps += 1
                     break
                 k += 1

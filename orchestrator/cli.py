@@ -244,6 +244,8 @@ def cmd_build(args) -> int:
 def cmd_sweep(args) -> int:
     from orchestrator.sweep import STATUS_ERROR, STATUS_LOST, STATUS_OK, load_sweep, run_sweep
 
+    if args.workers is not None and args.scheduler is not None:
+        raise TraverseError("--workers sizes a local cluster; an existing cluster (--scheduler) is used as it is")
     sweep = load_sweep(args.sweep)
     out = Path(args.out) if args.out else Path("results") / sweep.path.stem
     stream = sys.stderr
@@ -282,9 +284,13 @@ def cmd_sweep(args) -> int:
     ran = len(table.attrs["ran"])
     print(f"wrote {table.attrs['path']}: {len(table)} cases ("
           + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) + f"); ran {ran} in {wall:.1f} s"
-          + (f" ({ran / wall * 60:.1f} cases/min)" if ran else "") + f", {len(table.attrs['skipped'])} done before")
-    for _, row in table[table["status"] != STATUS_OK].iterrows():
+          + (f" ({ran / wall * 60:.1f} cases/min)" if ran else "") + f", {len(table.attrs['skipped'])} done before"
+          + (f", {len(table.attrs['stale'])} rerun because their FMUs changed" if table.attrs["stale"] else ""))
+    bad = table[table["status"] != STATUS_OK]
+    for _, row in bad.head(20).iterrows():
         print(f"  case {row['case']} ({row['case_id']}) {row['status']}: {row['error']}")
+    if len(bad) > 20:
+        print(f"  ... and {len(bad) - 20} more cases not ok (column 'error' of the table)")
     return EXIT_FAILED if table["status"].isin((STATUS_LOST, STATUS_ERROR)).any() else EXIT_OK
 
 

@@ -511,10 +511,11 @@ def output_names(structure) -> list[str]:
     return [f"{c.name}.{v.name}" for c in structure.components for v in structure.fmus[c.name].outputs]
 
 
+PROJECT_DIR = Path(__file__).resolve().parents[1]
+
+
 def _scenario_ref(path: Path):
     """A project scenario travels as a project-relative path, so workers installed elsewhere find theirs."""
-    from components.fmu.build import PROJECT_DIR
-
     try:
         return ("project", Path(path).resolve().relative_to(PROJECT_DIR).as_posix())
     except ValueError:
@@ -522,10 +523,36 @@ def _scenario_ref(path: Path):
 
 
 def _resolve_ref(ref) -> Path:
-    from components.fmu.build import PROJECT_DIR
-
     kind, p = ref
     return PROJECT_DIR / p if kind == "project" else Path(p)
+
+
+def drop_fmu_resource_paths() -> int:
+    """Remove from ``sys.path`` the FMU resource folders that pythonfmu instantiations left there.
+
+    Each holds a copy of ``components``: a worker process spawned by a local cluster inherits the
+    client's ``sys.path``, and after the client has run an FMU in-process (a notebook that called
+    run_scenario, the tests) such a worker would import that copy (or a deleted one) instead of the
+    project. Returns how many entries were removed.
+    """
+    keep = []
+    for entry in sys.path:
+        p = Path(entry) if entry else None
+        if p is not None and p.name == "resources" and (not p.exists() or (p.parent / "modelDescription.xml").exists()):
+            continue
+        keep.append(entry)
+    removed = len(sys.path) - len(keep)
+    sys.path[:] = keep
+    return removed
+
+
+def _check_imports() -> None:
+    import components
+
+    where = Path(components.__file__).resolve().parents[1]
+    if where != PROJECT_DIR:
+        raise RuntimeError(f"this worker imports 'components' from {where}, not from the project at {PROJECT_DIR} "
+                           f"(an FMU's resources folder on sys.path?)")
 
 
 class _Deadline:
@@ -582,6 +609,7 @@ def run_case(spec: Mapping[str, Any]) -> dict:
     # worker that runs thousands of cases the path would grow without bound (and point at deleted folders)
     saved_path = list(sys.path)
     try:
+        _check_imports()
         scenario_path = _resolve_ref(spec["scenario"])
         row["scenario_hash"] = file_hash(scenario_path, "scenario file on the worker")
         # never build here: workers building the same FMUs at once would overwrite each other's files
@@ -762,7 +790,8 @@ def local_cluster(workers: int | None = None, **kwargs):
     """A dask LocalCluster of single-threaded worker *processes* (pythonfmu FMUs share their interpreter)."""
     from dask.distributed import LocalCluster
 
-    kwargs.setdefault("dashboard_address", None)
+    kwargs.setdefault("dashboard_address", ":0")  # a free port: sweeps side by side do not fight over 8787
+    drop_fmu_resource_paths()  # the workers start with this process's sys.path
     kwargs.setdefault("silence_logs", logging.ERROR)
     return LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True, **kwargs)
 
@@ -889,6 +918,8 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
                 else:
                     own_cluster = local_cluster(workers)
                     own_client = client = Client(own_cluster)
+            # a local cluster's nannies restart dead workers from this process: with its sys.path as it is then
+            drop_fmu_resource_paths()
             _execute(client, sweep, todo, record, fmu_dir)
     finally:
         if results is not None:
