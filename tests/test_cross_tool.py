@@ -39,7 +39,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "leader_follower.toml"
 STOP, STEP, EVERY = 10.0, 1e-3, 20  # s, s, base steps between samples
-OVERRIDES = {"simulation.stop": STOP, "vehicles.leader.driver.waypoint_switch_times": [5.0]}
+# The comparison is with Jacobi at 1 ms, the master libcosim and ecos run (the scenario's own default differs).
+OVERRIDES = {"simulation.stop": STOP, "simulation.step": STEP, "simulation.algorithm": "jacobi",
+             "vehicles.leader.driver.waypoint_switch_times": [5.0]}
 SIGNALS = [f"{v}.{s}" for v in ("leader", "follower") for s in (
     "body.x", "body.y", "body.heading", "body.speed", "body.drawbar_angle", "engine.speed", "steering.pressure")]
 GEARS = ["leader.clutch_transmission.gear", "follower.clutch_transmission.gear"]

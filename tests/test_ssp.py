@@ -28,7 +28,9 @@ import test_cross_tool as cross
 ROOT = Path(__file__).resolve().parents[1]
 HAND = ROOT / "scenarios" / "ssp"
 SCENARIO = ROOT / "scenarios" / "leader_follower.toml"
-OVERRIDES = {"simulation.stop": 2.0, "vehicles.leader.driver.waypoint_switch_times": [1.0]}
+# Pinned to Jacobi at 1 ms, the step and master these export/import checks were written for.
+OVERRIDES = {"simulation.stop": 2.0, "simulation.step": 1e-3, "simulation.algorithm": "jacobi",
+             "vehicles.leader.driver.waypoint_switch_times": [1.0]}
 C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
