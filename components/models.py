@@ -16,9 +16,11 @@ Contract of :class:`ComponentModel` (subclasses implement the methods marked "su
   ``_compute_outputs``, subclass): outputs with declared dependencies react to inputs set at the same
   instant (direct feedthrough), which lets a master exchange values in dependency order.
 * ``do_step(t, h)`` advances from t to t + h with the inputs held (zero-order hold) by ``_advance``
-  (subclass): continuous states by classical Runge-Kutta 4 in ``ceil(h / integrator.max_step)`` equal
-  sub-steps (variable communication steps are fine), discrete decisions (gear shifts, clutch stick/slip,
-  controller samples) at the start of the step with the inputs of that instant.
+  (subclass): continuous states in ``ceil(h / integrator.max_step)`` equal sub-steps (variable
+  communication steps are fine) by classical Runge-Kutta 4, or, for a model that names the states its
+  stiff modes live on (``STIFF_STATES``, subclass), by the linearly implicit two-stage Rosenbrock W-method
+  ROS2 (``integrator.method``); discrete decisions (gear shifts, clutch stick/slip, controller samples) at
+  the start of the step with the inputs of that instant.
 * ``get_state()`` / ``set_state()`` capture everything (states, discrete modes, inputs, parameters, time)
   as JSON-serialisable plain values.
 """
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import copy
 import math
+import operator
 from dataclasses import dataclass, replace
 from typing import Any, Callable
 
@@ -39,6 +42,16 @@ from .steering import Steering
 from .units import PARAMETER_UNITS
 
 VERSION = "0.1.0"
+_ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+
+
+def _plain_copy(value):
+    """A copy of nested dicts and lists of plain values (what copy.deepcopy does here, at a fraction of its cost)."""
+    if isinstance(value, dict):
+        return {k: _plain_copy(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain_copy(v) for v in value]
+    return value
 
 
 @dataclass(frozen=True)
@@ -177,8 +190,12 @@ class ComponentModel:
     INPUTS: tuple[Var, ...] = ()
     OUTPUTS: tuple[Var, ...] = ()
     EXTRA_PARAMETERS: tuple[Var, ...] = ()  # initial.*, integrator.*, driver.* (beyond the parameter file)
-    DEFAULT_MAX_STEP = 1e-3  # s, RK4 sub-step bound (integrator.max_step)
+    DEFAULT_MAX_STEP = 1e-3  # s, sub-step bound (integrator.max_step)
     N_STATES = 0
+    # ROS2 (integrator.method = "ros2"): the states whose columns of the Jacobian carry the stiffness
+    STIFF_STATES: tuple[int, ...] = ()
+    JACOBIAN_OF_INPUTS = True  # false where the inputs enter the derivatives additively (df/dx without them)
+    DEFAULT_METHOD = "rk4"
 
     def __init__(self, params: dict | None = None):
         self.base_params = params if params is not None else load_parameters()
@@ -191,11 +208,18 @@ class ComponentModel:
         parameters += tuple(self.EXTRA_PARAMETERS)
         if self.N_STATES:
             parameters += (Var("integrator.max_step", "Real", "parameter", "s",
-                               "Largest internal Runge-Kutta 4 sub-step; a communication step h is split into "
+                               "Largest internal integrator sub-step; a communication step h is split into "
                                "ceil(h/max_step) equal sub-steps", self.DEFAULT_MAX_STEP, variability="tunable",
                                min=1e-9),)
+        if self.STIFF_STATES:
+            parameters += (Var("integrator.method", "String", "parameter", None,
+                               "Internal integrator: 'rk4' (classical Runge-Kutta 4, explicit: the sub-step "
+                               "must resolve the stiff states) or 'ros2' (linearly implicit Rosenbrock "
+                               "W-method of order 2, stable for the stiff states at any sub-step)",
+                               self.DEFAULT_METHOD, variability="tunable"),)
         self.PARAMETERS = parameters
         self.parameter_values: dict[str, Any] = {v.name: v.start for v in self.PARAMETERS}
+        self._parameter_snapshot: dict | None = None  # see get_state
         for v in self.INPUTS:
             setattr(self, v.name, v.start)
         self.time = 0.0
@@ -234,6 +258,7 @@ class ComponentModel:
         if name not in self.parameter_values:
             raise ParameterError(f"{self.model_name}: no parameter {name!r}")
         self.parameter_values[name] = value
+        self._parameter_snapshot = None
         if self.initialized:
             self._rebuild()
         self._out = None
@@ -244,6 +269,12 @@ class ComponentModel:
         self.max_step = float(self.parameter_values.get("integrator.max_step", self.DEFAULT_MAX_STEP))
         if self.max_step <= 0:
             raise ParameterError(f"{self.model_name}: integrator.max_step must be positive, got {self.max_step}")
+        method = self.parameter_values.get("integrator.method", "rk4")
+        if method not in ("rk4", "ros2"):
+            raise ParameterError(f"{self.model_name}: integrator.method must be 'rk4' or 'ros2', got {method!r}")
+        self._ros2 = method == "ros2"
+        self._jacobian = None  # ROS2: (time, gamma dt, columns, stiff block inverse, inputs) in force
+        self._w_memo = None  # ROS2: the last matrices computed and the point they belong to
 
     def initialize(self, start_time: float = 0.0) -> None:
         self.time = float(start_time)
@@ -270,12 +301,15 @@ class ComponentModel:
         self._out = None
 
     def integrate(self, h: float) -> None:
-        """Classical RK4 over ``self.states`` in ceil(h / max_step) equal sub-steps, inputs held."""
+        """``self.states`` over h in ceil(h / max_step) equal sub-steps, inputs held (RK4 or ROS2)."""
         n = self.N_STATES
         if n == 0 or h == 0.0:
             return
         m = max(1, math.ceil(h / self.max_step - 1e-9))
         dt = h / m
+        if self._ros2:
+            self._integrate_ros2(m, dt)
+            return
         x, xt, k1, k2, k3, k4 = self.states, self._xt, self._k1, self._k2, self._k3, self._k4
         f = self._derivatives
         r = range(n)
@@ -292,9 +326,94 @@ class ComponentModel:
             f(xt, k4)
             for i in r:
                 x[i] += dt / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
-        for i in r:
-            if not math.isfinite(x[i]):
-                raise InputRangeError(f"{self.model_name}: state {i} became {x[i]} (diverged)")
+        self._check_finite()
+
+    def _check_finite(self) -> None:
+        for i, v in enumerate(self.states):
+            if not math.isfinite(v):
+                raise InputRangeError(f"{self.model_name}: state {i} became {v} (diverged)")
+
+    def _ros2_matrices(self, x, gdt: float, f0, work, inputs) -> tuple[list, list]:
+        """gamma dt J in the stiff columns (forward differences of the derivatives about ``x``, whose
+        derivatives are ``f0``) and the inverse of the stiff block of W; remembered for the last ``x``:
+        a master iterating a step restores the state and steps again from the same point."""
+        key = (gdt, tuple(x), inputs)
+        if self._w_memo is not None and self._w_memo[0] == key:
+            return self._w_memo[1], self._w_memo[2]
+        f0 = list(f0)
+        cols = []  # cols[c][i] = gamma dt df_i/dx_j, j = stiff[c]
+        for j in self.STIFF_STATES:
+            d = 1e-7 * (1.0 + abs(x[j]))
+            xj = x[j]
+            x[j] = xj + d
+            self._derivatives(x, work)
+            x[j] = xj
+            s = gdt / d
+            cols.append([(a - b) * s for a, b in zip(work, f0)])
+        import numpy as np  # one small inverse per Jacobian
+
+        stiff = self.STIFF_STATES
+        minv = np.linalg.inv(np.eye(len(stiff)) - np.array([[col[i] for col in cols] for i in stiff])).tolist()
+        self._w_memo = (key, cols, minv)
+        return cols, minv
+
+    def _integrate_ros2(self, m: int, dt: float) -> None:
+        """m sub-steps of ROS2 (Verwer, Spee, Blom, Hundsdorfer 1999, SIAM J. Sci. Comput. 20):
+
+            W k1 = f(x_n),  W k2 = f(x_n + dt k1) - 2 k1,  x_n+1 = x_n + dt (3/2 k1 + 1/2 k2),
+            W = I - gamma dt J,  gamma = 1 + 1/sqrt(2).
+
+        It is of order 2 for any W (a W-method), and L-stable where J is the exact Jacobian. J here is
+        df/dx in the columns of the stiff states only (``STIFF_STATES``: the states the stiff modes live
+        on and those coupled to them strongly), by forward differences, kept for ``max_step`` of simulated
+        time: a few derivative evaluations per Jacobian, a small dense solve for the stiff states and a
+        substitution for the others. The columns must cover the stiff
+        coupling both ways: with the drivers' own rows only, the stiff error term drops the order to 1.
+        Without stiff states it is Heun's method.
+        """
+        n = self.N_STATES
+        x, xt, k1, k2 = self.states, self._xt, self._k1, self._k2
+        f = self._derivatives
+        stiff = self.STIFF_STATES
+        ns = len(stiff)
+        other = [i for i in range(n) if i not in stiff]
+        gdt = _ROS2_GAMMA * dt
+        f(x, k1)
+        # W is kept for max_step of simulated time (a W-method stays of order 2 with any W; the stiff modes
+        # change with the slips, slowly), so short communication steps do not pay for a Jacobian each. It
+        # is part of the model's state: a restored state steps again with the same W.
+        inputs = tuple(getattr(self, v.name) for v in self.INPUTS) if self.JACOBIAN_OF_INPUTS else ()
+        jac = self._jacobian
+        if (jac is None or jac[1] != gdt or self.time - jac[0] >= self.max_step * (1.0 - 1e-9)
+                or tuple(jac[4]) != inputs):
+            cols, minv = self._ros2_matrices(x, gdt, k1, k2, inputs)
+            self._jacobian = jac = (self.time, gdt, cols, minv, inputs)
+        cols, minv = jac[2], jac[3]
+        other_rows = [(i, [col[i] for col in cols]) for i in other]
+        r = range(n)
+        mul = operator.mul
+
+        def solve(k):  # k <- W^-1 k: the stiff block's inverse, then substitution into the other rows
+            b = [k[i] for i in stiff]
+            ks = [sum(map(mul, row, b)) for row in minv]
+            for i, row in other_rows:
+                k[i] += sum(map(mul, row, ks))
+            for i, v in zip(stiff, ks):
+                k[i] = v
+
+        for step in range(m):
+            if step:
+                f(x, k1)
+            solve(k1)
+            for i in r:
+                xt[i] = x[i] + dt * k1[i]
+            f(xt, k2)
+            for i in r:
+                k2[i] -= 2.0 * k1[i]
+            solve(k2)
+            for i in r:
+                x[i] += dt * (1.5 * k1[i] + 0.5 * k2[i])
+        self._check_finite()
 
     # --- state ---------------------------------------------------------------------------------------
     def _discrete_state(self) -> dict:
@@ -304,25 +423,42 @@ class ComponentModel:
         pass
 
     def get_state(self) -> dict:
+        """Everything, as plain values that share nothing mutable with the model.
+
+        The parameters are one snapshot shared by every state taken while they stay unchanged (a master
+        iterating a step saves and restores states thousands of times; the body alone has ~100 parameters).
+        """
+        if self._parameter_snapshot is None:
+            self._parameter_snapshot = dict(self.parameter_values)
         return {
             "time": self.time,
             "x": list(self.states),
             "inputs": {v.name: getattr(self, v.name) for v in self.INPUTS},
-            "parameters": dict(self.parameter_values),
+            "parameters": self._parameter_snapshot,
             "initialized": self.initialized,
-            "discrete": self._discrete_state(),
+            "discrete": _plain_copy(self._discrete_state()),
+            "jacobian": None if getattr(self, "_jacobian", None) is None else _plain_copy(self._jacobian),
         }
 
     def set_state(self, state: dict) -> None:
-        self.parameter_values = dict(state["parameters"])
-        if state["initialized"]:
-            self._rebuild()
+        params = state["parameters"]
+        # Restoring a state with the parameters in force needs no rebuild of the physics objects (they hold
+        # nothing but their parameters; modes are discrete state).
+        same = self.initialized and (params is self._parameter_snapshot or params == self.parameter_values)
+        if not same:
+            self.parameter_values = dict(params)
+            self._parameter_snapshot = None
+            if state["initialized"]:
+                self._rebuild()
         self.initialized = state["initialized"]
         self.time = float(state["time"])
         self.states[:] = [float(v) for v in state["x"]]
         for name, value in state["inputs"].items():
             setattr(self, name, value)
-        self._set_discrete_state(copy.deepcopy(state["discrete"]))
+        self._set_discrete_state(_plain_copy(state["discrete"]))
+        jac = state.get("jacobian")
+        self._jacobian = None if jac is None else (float(jac[0]), float(jac[1]), _plain_copy(jac[2]),
+                                                     _plain_copy(jac[3]), tuple(jac[4]))
         self._out = None
 
 
@@ -477,6 +613,9 @@ class SteeringModel(ComponentModel):
     model_name = "TraverseSteering"
     description = "Hydraulic differential steering: variable pump, hose, steer motor (Cook et al. 2017, eqs. 56-64)"
     N_STATES = 1
+    # With the inputs held over a step, dP_h/dt (eq. 60) does not depend on P_h: one RK4 step of any length
+    # is exact, and sub-steps would only cost.
+    DEFAULT_MAX_STEP = 1e3
     INPUTS = (
         _real_in("steering_angle", "deg", "Steering angle alpha, saturated at +-alpha_max (positive turns left)"),
         _real_in("engine_speed", "rad/s", "Engine shaft speed omega_e (drives the pump through g_P)", 230.0),
@@ -549,7 +688,15 @@ class BodyModel(ComponentModel):
     description = ("Tractor, drawbar and sled on snow: 7-DOF Lagrange model with Bekker-Wong track forces "
                    "and sled resistance (Cook et al. 2017, sections 2.2-2.3, Appendix A)")
     N_STATES = N_BODY
-    DEFAULT_MAX_STEP = 1e-3
+    # The stiff modes of the body are its drivers' (-1370 1/s at the trim, -2700 and -1030 1/s in the
+    # leader's turn: the traction's slope through the slip against the sprocket inertia), coupled through
+    # the slip to v_x and theta_dot, which in the turn carry a third mode of -63 1/s with v_y; the rest are
+    # slower than 3 1/s. RK4 needs a sub-step below 1 ms for them; ROS2 with the Jacobian's columns of these
+    # five states takes 5 ms sub-steps at two derivative evaluations each (README, "Where the time goes").
+    STIFF_STATES = (5, 6, 7, 10, 11)
+    JACOBIAN_OF_INPUTS = False  # the sprocket torques enter A.22-A.23 additively
+    DEFAULT_METHOD = "ros2"
+    DEFAULT_MAX_STEP = 1e-2
     INPUTS = (
         _real_in("sprocket_torque_left", "N.m", "Left driver torque tau_L"),
         _real_in("sprocket_torque_right", "N.m", "Right driver torque tau_R"),

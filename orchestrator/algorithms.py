@@ -22,15 +22,16 @@ from .structure import SystemStructure
 Node = tuple[str, str]  # (component, variable)
 NS_PER_S = 1_000_000_000
 _LOG = logging.getLogger("traverse.orchestrator")
-_PHASE_TABLE_LIMIT = 4096
+_PHASE_TABLE_LIMIT = 4096  # step-multiple patterns repeating within this many steps get a table lookup
 _EVENT_STEP = 1e-6  # s: the micro-step that takes an iterated group's discrete decisions at t_n
-_MAX_FLIPS = 3
+_MAX_FLIPS = 3  # discrete decisions flipping between evaluations of one step before the step is held
+_DIVERGING = 10.0  # a residual this many times the step's best so far: the secant model is dropped
+_MAX_SPLITS = 4  # an iterated step that does not converge is halved, down to 1/2^4 of the base step
 # Default tolerance of an iterated step: what the iteration leaves is an input error of up to rtol per step,
 # whose effect on the states does not shrink with h; proportional to h it stays below the coupling's own
-# O(h) error, so the scheme still converges (1e-4 at 20 ms, 5e-6 at 1 ms).
-_RTOL_PER_SECOND = 5e-3
-_RTOL_MAX = 1e-4  # discrete decisions flipping between evaluations of one step before the step is held  # step-multiple patterns repeating within this many steps get a table lookup
-
+# O(h) error, so the scheme still converges (1e-3 at 20 ms, 5e-5 at 1 ms).
+_RTOL_PER_SECOND = 5e-2
+_RTOL_MAX = 1e-3
 
 def to_ns(seconds: float, what: str) -> int:
     """Seconds as integer nanoseconds; a value that is not a whole number of nanoseconds is an error."""
@@ -309,6 +310,7 @@ class Profile:
     iterated_steps: int = 0  # group steps iterated to convergence
     held_steps: int = 0  # group steps taken once with every input held at t_n (decisions kept flipping)
     event_steps: int = 0  # group steps begun with a micro-step for a discrete input change
+    split_steps: int = 0  # iterated group steps (or halves of them) that did not converge and were halved
 
     @property
     def real_time_factor(self) -> float:
@@ -682,6 +684,10 @@ class Algorithm:
             now = [src[j] for src, j in self._discrete_watch]
             self._hold_step = self._discrete_last is not None and now != self._discrete_last
             self._discrete_last = now
+        elif not self._hold_step and [src[j] for src, j in self._discrete_watch] != self._discrete_last:
+            # inside a Gauss-Seidel sweep a component that has stepped already published a new discrete
+            # value (a controller's new command): the rest of the sweep holds, as at a point
+            self._hold_step = True
         if self._hold_step:
             factor = 0.0
         prev = self._prev
@@ -879,7 +885,8 @@ class Algorithm:
                        master=max(0.0, total_s - exchange - state - sum(steps.values())), total=total_s,
                        simulated=(self.n * self.h_ns) / NS_PER_S, state=state,
                        iterations=getattr(self, "_iterations", 0), iterated_steps=getattr(self, "_iterated_steps", 0),
-                       held_steps=getattr(self, "_held_steps", 0), event_steps=getattr(self, "_event_steps", 0))
+                       held_steps=getattr(self, "_held_steps", 0), event_steps=getattr(self, "_micro_stepped", 0),
+                       split_steps=getattr(self, "_split_steps", 0))
 
 
 class Jacobi(Algorithm):
@@ -977,23 +984,26 @@ class IterationError(OrchestratorError, SimulationError):
     """
 
     def __init__(self, group: Sequence[str], time: float, step: int, evaluations: int, residual: float,
-                 variable: str):
+                 variable: str, first_residual: float = math.nan):
         self.group = tuple(group)
         self.time = time
         self.step = step
         self.evaluations = evaluations
         self.residual = residual
         self.variable = variable
-        super().__init__(f"coupling iteration of {', '.join(self.group)} did not converge in {evaluations} "
-                         f"evaluations of the step from t = {time!r} s (step {step}): largest scaled residual "
-                         f"{residual:.3g} on {variable}")
+        self.diverged = residual > first_residual  # grew over the iteration, rather than stalling
+        how = "diverged (the residual grew)" if self.diverged else "did not converge"
+        super().__init__(f"coupling iteration of {', '.join(self.group)} {how} in {evaluations} evaluations of "
+                         f"the step from t = {time!r} s (step {step}), halved down to 1/{2 ** _MAX_SPLITS} of it: "
+                         f"largest scaled residual {residual:.3g} (first {first_residual:.3g}) on {variable}")
 
 
 class _Group:
     """One iterated coupling group, compiled at setup."""
 
-    __slots__ = ("names", "indices", "instances", "steps", "micro", "source_names", "sources", "discrete_in",
-                 "discrete_out", "held", "exchange", "refresh", "nominal", "last", "last2", "last_in", "last_out",
+    __slots__ = ("names", "indices", "instances", "steps", "micro", "source_names", "sources", "same_unit", "modes_in",
+                 "commands_in", "discrete_out", "held", "exchange", "refresh", "nominal", "last", "last2",
+                 "last_modes", "last_commands", "last_out",
                  "history_v", "history_w")
 
 
@@ -1055,20 +1065,26 @@ class JacobiIterative(Algorithm):
        keeps its value of t_n. Step every member over h;
     4. exchange the group's values at t_n+1 in feedthrough order: F(U), the sources' values after the step;
     5. if every |F - U| is within ``rtol`` of the source's scale (its largest magnitude so far, at least 1
-       in SI units) the step is accepted (default rtol: 5e-3 times the step in seconds, at most 1e-4: what
+       in SI units) the step is accepted (default rtol: 5e-2 times the step in seconds, at most 1e-3: what
        the iteration leaves behind must shrink with h, or the scheme would stop converging); else restore the saved states, update U and go to 3. The
        update is the interface quasi-Newton IQN-ILS (``acceleration="iqn-ils"``, Degroote et al. 2009:
        a least-squares secant model of the residual from this step's and the last ``reuse`` steps'
-       evaluations), or under-relaxed fixed point U + relaxation (F - U) (``"none"``). More than
-       ``max_iterations`` evaluations raise :class:`IterationError`.
+       evaluations), or under-relaxed fixed point U + relaxation (F - U) (``"none"``); a guess whose
+       residual is ten times the step's best drops the secant pairs and relaxes from the best guess,
+       halving the relaxation each time it repeats. A step still not converged after ``max_iterations``
+       evaluations is restored and taken as two halves, each iterated the same way, down to 1/16 of the
+       base step (a stiff transient: a follower starting off its formation place steers hard at once);
+       only then :class:`IterationError` is raised.
 
     Discrete decisions. FMUs take them at the start of a step from the inputs they hold (a shift and its
     torque deviation, the clutch sticking or slipping), and those are held values here, not the values
-    of t_n. So: when a discrete input of the group changed at t_n (a gear command, the clutch state
-    reaching the engine) every member first takes a micro-step of 1 us with every input at its value of
-    t_n, which takes the decisions as zero-order hold would, and the iteration covers the rest of the
-    step (if every member declares canHandleVariableCommunicationStepSize; otherwise that step is taken
-    once with every input held at t_n). A decision that differs between two evaluations of a step
+    of t_n. So: when an input of the group fed by a discrete signal changed at t_n (a command of the
+    controller, the clutch state reaching the engine), the Gauss-Seidel variant first carries the new
+    commands through the group's feedthrough chain (an exchange at t_n: a new throttle changes the
+    engine torque the clutch-transmission sees), then every member takes a micro-step of 1 us with every
+    input at its value of t_n, which takes the decisions as zero-order hold would, and the iteration
+    covers the rest of the step (if every member declares canHandleVariableCommunicationStepSize;
+    otherwise that step is taken once with every input held at t_n). A decision that differs between two evaluations of a step
     (the clutch breaking away under one guess and not the next) restarts the secant model; after three
     such flips the step is taken once with every input held at t_n.
 
@@ -1139,7 +1155,8 @@ class JacobiIterative(Algorithm):
         self._iterations = 0
         self._iterated_steps = 0
         self._held_steps = 0
-        self._event_steps = 0
+        self._micro_stepped = 0
+        self._split_steps = 0
         units = _unit_order(s, groups)
         self._unit_names = units
         group_set = {g: True for g in groups}
@@ -1205,19 +1222,27 @@ class JacobiIterative(Algorithm):
             g.sources = tuple((self._out_batch[self._index[c]][self._out_pos[(c, v)][0]].values,
                                self._out_pos[(c, v)][1]) for c, v in slots)
             g.held = tuple(held)
+            src_units = [s.variable(c, v).unit for c, v in slots]
+            g.same_unit = tuple(tuple(i for i, w in enumerate(src_units) if w == u) for u in src_units)
             g.micro = all(s.fmus[n].can_handle_variable_step for n in unit)
             g.discrete_out = tuple((batch.values, j) for i in g.indices for kind, batch in self._out_batch[i].items()
                                    if kind in ("Integer", "Boolean") for j in range(batch.n))
-            d_sources = []
+            # sources of the members' discrete inputs: modes (Integer, Boolean: a gear, the clutch state) and
+            # commands (Reals of discrete variability: throttle, steering angle, clutch engagement)
+            modes_src, commands_src = [], []
             for n in unit:
                 for u in self._inputs_connected[self._index[n]]:
                     src = s.connections[(n, u)].source
-                    kind, j = self._out_pos[src]
-                    if kind in ("Integer", "Boolean") and src not in d_sources:
-                        d_sources.append(src)
-            g.discrete_in = tuple((self._out_batch[self._index[c]][self._out_pos[(c, v)][0]].values,
-                                   self._out_pos[(c, v)][1]) for c, v in d_sources)
-            g.last_in = g.last_out = None
+                    kind, _ = self._out_pos[src]
+                    if kind in ("Integer", "Boolean"):
+                        if src not in modes_src:
+                            modes_src.append(src)
+                    elif s.variable(*src).variability == "discrete" and src not in commands_src:
+                        commands_src.append(src)
+            g.modes_in, g.commands_in = (tuple((self._out_batch[self._index[c]][self._out_pos[(c, v)][0]].values,
+                                                self._out_pos[(c, v)][1]) for c, v in srcs)
+                                         for srcs in (modes_src, commands_src))
+            g.last_modes = g.last_commands = g.last_out = None
             inputs = tuple((n, u) for n in unit for u in self._inputs_connected[self._index[n]])
             outputs = tuple((n, o) for n in unit for names in self._outputs[self._index[n]].values() for o in names)
             g.exchange = self._compile_exchange(Exchange(inputs, outputs + tuple(ext_outputs)))
@@ -1274,16 +1299,28 @@ class JacobiIterative(Algorithm):
     def _iterate(self, g: _Group, n: int, t: float, t1: float) -> None:
         import numpy as np  # numpy only for the small least-squares problems of the iteration
 
-        d_in = [src[j] for src, j in g.discrete_in]
+        d_modes = [src[j] for src, j in g.modes_in]
+        d_commands = [src[j] for src, j in g.commands_in]
         d_out = [src[j] for src, j in g.discrete_out]
         h = (self.time_of(n + 1) - t)
         start = t
-        event = g.last_in is not None and d_in != g.last_in
-        if event and g.micro:
-            # A discrete input changed at t_n (a gear command; the clutch state reaching the engine). The
-            # members take their discrete decisions (a shift and its torque deviation, stick or slip) at
-            # the start of a step from the inputs they hold, which must be those of t_n: a micro-step with
-            # every input at its value of t_n takes them, the iteration then covers the rest of the step.
+        new_modes = g.last_modes is not None and (d_modes != g.last_modes or d_out != g.last_out)
+        new_commands = g.last_commands is not None and d_commands != g.last_commands
+        event = new_modes or new_commands
+        y_pre = None
+        if event and self.gauss_seidel:
+            y_pre = [src[k] for src, k in g.sources]
+            # New commands, refreshed just now: carry them through the group's feedthrough chain at t_n
+            # (a new throttle changes the engine torque the clutch-transmission sees), as a communication
+            # point would, before any decision is taken from them.
+            t0 = perf_counter_ns()
+            self._exchange(g.exchange, t, n)
+            self._exchange_ns += perf_counter_ns() - t0
+        if new_modes and g.micro:
+            # A new gear command or clutch state at t_n. The members take their discrete decisions (a shift
+            # and its torque deviation, stick or slip) at the start of a step from the inputs they hold,
+            # which must be those of t_n: a micro-step with every input at its value of t_n takes them,
+            # the iteration then covers the rest of the step.
             eps = min(_EVENT_STEP, 1e-3 * h)
             for fn, comp, _, i in g.steps:
                 t0 = perf_counter_ns()
@@ -1293,93 +1330,147 @@ class JacobiIterative(Algorithm):
                 if status > 1:
                     raise self.instances[i].call_failed("fmi2DoStep", status, t)
             start, h = t + eps, h - eps
-            self._event_steps += 1
-            d_out = [src[j] for src, j in g.discrete_out]  # the decisions just taken
+            self._micro_stepped += 1
+        y_n = np.array([src[k] for src, k in g.sources])
+        nominal = g.nominal
+        for j, v in enumerate(y_n.tolist()):
+            a = abs(v)
+            if a > nominal[j]:
+                nominal[j] = a
+        # A source still near zero (the pump torque before any steering) is scaled by a hundredth of the
+        # largest source of its unit, so that its first real values do not read as huge residuals.
+        scale = np.array([max(nominal[j], 1e-2 * max(nominal[i] for i in same)) for j, same in enumerate(g.same_unit)])
+        # A new gear or clutch state: the secant pairs of earlier steps belong to another map. After any
+        # discrete change the signals jumped, and a line through their last two values predicts nothing.
+        if new_modes:
+            g.history_v, g.history_w = [], []
+        if self.predictor == "hold" or g.last is None or new_modes or (new_commands and y_pre is None):
+            u = y_n
+        elif new_commands:  # y_n has the commands' jump already: continue the trend from before it
+            u = y_n + (np.array(y_pre) - g.last)
+        elif self.predictor == "quadratic" and g.last2 is not None:
+            u = 3.0 * (y_n - g.last) + g.last2
+        else:
+            u = 2.0 * y_n - g.last
+        g.last2, g.last = (None if event else g.last), y_n
+        g.last_modes, g.last_commands, g.last_out = d_modes, d_commands, d_out
+        held = new_modes and not g.micro  # no micro-step possible: the step holds the values of t_n
+        self._advance(g, n, t, start, h, t1, y_n, y_n if held else u, scale, held, 0)
+
+    def _advance(self, g: _Group, n: int, t: float, start: float, h: float, t1: float, y_n, u, scale,
+                 held: bool, depth: int) -> None:
+        """Take the group from ``start`` over ``h``: iterated, or, if the iteration fails, as two halves
+        (each iterated from scratch; down to 1/16 of the step)."""
+        import numpy as np
+
         t0 = perf_counter_ns()
         states = [inst.get_state() for inst in g.instances]
         self._state_ns += perf_counter_ns() - t0
         try:
-            y_n = np.array([src[k] for src, k in g.sources])
-            nominal = g.nominal
-            for j, v in enumerate(y_n.tolist()):
-                a = abs(v)
-                if a > nominal[j]:
-                    nominal[j] = a
-            scale = np.array(nominal)
-            # After a jump the line through the last two values predicts nothing, and the secant pairs of
-            # earlier steps belong to another map.
-            fresh = (g.last_in is not None and d_in != g.last_in) or (g.last_out is not None and d_out != g.last_out)
-            if fresh:
-                g.history_v, g.history_w = [], []
-            if fresh:
-                g.last = g.last2 = None
-            if self.predictor == "quadratic" and g.last2 is not None:
-                u = 3.0 * (y_n - g.last) + g.last2
-            elif self.predictor != "hold" and g.last is not None:
-                u = 2.0 * y_n - g.last
-            else:
-                u = y_n
-            g.last2, g.last, g.last_in, g.last_out = g.last, y_n, d_in, d_out
-            old_v = [c for cols in g.history_v for c in cols]
-            old_w = [c for cols in g.history_w for c in cols]
-            new_v: list = []
-            new_w: list = []
-            r_prev = f_prev = None
-            modes_prev = d_out
-            flips = 0
-            held_step = event and not g.micro  # no micro-step possible: the whole step holds the values of t_n
-            if held_step:
-                u = y_n
-            k = 0
-            while True:
-                self._evaluate(g, states if k > 0 else None, y_n, u, n, start, h, t1)
-                if held_step:
-                    self._held_steps += 1
-                    break
-                modes = [src[j] for src, j in g.discrete_out]
-                if modes != modes_prev:
-                    # A decision inside the step (stick or slip, taken from held values) differs from the
-                    # last evaluation's: the secant pairs so far mix two maps.
-                    new_v, new_w, old_v, old_w, r_prev = [], [], [], [], None
-                    modes_prev = modes
-                    flips += 1
-                    if flips > _MAX_FLIPS:  # it keeps flipping: no fixed point; hold every input at t_n
-                        held_step = True
-                        u = y_n
-                        k += 1
-                        continue
-                f = np.array([src[j] for src, j in g.sources]) / scale
-                us = u / scale
-                r = f - us
-                err = float(np.max(np.abs(r))) if len(r) else 0.0
-                if err <= self._rtol:
-                    self._iterated_steps += 1
-                    break
-                k += 1
-                if k >= self.max_iterations:
-                    worst = int(np.argmax(np.abs(r)))
-                    raise IterationError(g.names, t, n, k, err, g.source_names[worst])
-                if r_prev is not None:
-                    new_v.insert(0, r - r_prev)
-                    new_w.insert(0, f - f_prev)
-                cols_v = (new_v + old_v)[:len(r)]
-                if self.acceleration == "iqn-ils" and cols_v:
-                    V = np.column_stack(cols_v)
-                    W = np.column_stack((new_w + old_w)[:len(r)])
-                    alpha = np.linalg.lstsq(V, -r, rcond=1e-12)[0]
-                    us_next = f + W @ alpha
-                else:
-                    us_next = us + self.relaxation * r
-                r_prev, f_prev = r, f
-                u = us_next * scale
-            if self.reuse and new_v:
-                g.history_v = ([new_v] + g.history_v)[:self.reuse]
-                g.history_w = ([new_w] + g.history_w)[:self.reuse]
+            failure = self._solve(g, states, n, t, start, h, t1, y_n, u, scale, held)
+            if failure is None:
+                return
+            if depth >= _MAX_SPLITS:
+                k, err, worst, err0 = failure
+                raise IterationError(g.names, t, n, k, err, g.source_names[worst], err0)
+            # The coupling is too nonlinear over this step (a stiff transient): restore and take it in two
+            # halves, whose coupling sources start from the values at this step's start.
+            t0 = perf_counter_ns()
+            for inst, st in zip(g.instances, states):
+                inst.set_state(st)
+            self._state_ns += perf_counter_ns() - t0
+            self._split_steps += 1
+            g.history_v, g.history_w = [], []
+            self._restore_sources(g, y_n)
+            self._advance(g, n, t, start, 0.5 * h, t1, y_n, y_n, scale, held, depth + 1)
+            y_mid = np.array([src[k] for src, k in g.sources])
+            self._advance(g, n, t, start + 0.5 * h, 0.5 * h, t1, y_mid, y_mid, scale, False, depth + 1)
         finally:
             t0 = perf_counter_ns()
             for inst, st in zip(g.instances, states):
                 inst.free_state(st)
             self._state_ns += perf_counter_ns() - t0
+
+    @staticmethod
+    def _restore_sources(g: _Group, y) -> None:
+        for (src, k), v in zip(g.sources, y.tolist()):
+            src[k] = v
+
+    def _solve(self, g: _Group, states, n: int, t: float, start: float, h: float, t1: float, y_n, u, scale,
+               held_step: bool):
+        """Iterate one interval to agreement; None when done, else (evaluations, residual, worst source)."""
+        import numpy as np
+
+        old_v = [c for cols in g.history_v for c in cols]
+        old_w = [c for cols in g.history_w for c in cols]
+        new_v: list = []
+        new_w: list = []
+        r_prev = f_prev = best = None
+        backtracks = 0
+        modes_prev = None
+        flips = 0
+        err0 = math.nan
+        k = 0
+        while True:
+            self._evaluate(g, states if k > 0 else None, y_n, u, n, start, h, t1)
+            if held_step:
+                self._held_steps += 1
+                break
+            modes = [src[j] for src, j in g.discrete_out]
+            flipped = modes_prev is not None and modes != modes_prev
+            modes_prev = modes
+            if flipped:
+                # A decision inside the step (stick or slip, taken from held values) differs from the
+                # last evaluation's: the secant pairs so far mix two maps.
+                new_v, new_w, old_v, old_w, r_prev, best = [], [], [], [], None, None
+                flips += 1
+                if flips > _MAX_FLIPS:  # it keeps flipping: no fixed point; hold every input at t_n
+                    held_step = True
+                    u = y_n
+                    k += 1
+                    continue
+            f = np.array([src[j] for src, j in g.sources]) / scale
+            us = u / scale
+            r = f - us
+            err = float(np.max(np.abs(r))) if len(r) else 0.0
+            if err <= self._rtol:
+                self._iterated_steps += 1
+                break
+            if k == 0:
+                err0 = err
+            k += 1
+            if k >= self.max_iterations:
+                return k, err, int(np.argmax(np.abs(r))), err0
+            if best is not None and err > _DIVERGING * best[0]:
+                # The guess went far off (the secant pairs describe another state of the plant, or the
+                # map is too nonlinear for the step taken): forget the pairs and step from the best
+                # guess so far by relaxation, halving the step each time this repeats.
+                new_v, new_w, old_v, old_w = [], [], [], []
+                _, us_b, f_b, r_b = best
+                r_prev, f_prev = r_b, f_b
+                backtracks += 1
+                u = (us_b + self.relaxation * 0.5 ** backtracks * r_b) * scale
+                continue
+            if best is None or err < best[0]:
+                best = (err, us, f, r)
+                backtracks = 0
+            if r_prev is not None:
+                new_v.insert(0, r - r_prev)
+                new_w.insert(0, f - f_prev)
+            cols_v = (new_v + old_v)[:len(r)]
+            if self.acceleration == "iqn-ils" and cols_v:
+                V = np.column_stack(cols_v)
+                W = np.column_stack((new_w + old_w)[:len(r)])
+                alpha = np.linalg.lstsq(V, -r, rcond=1e-12)[0]
+                us_next = f + W @ alpha
+            else:
+                us_next = us + self.relaxation * r
+            r_prev, f_prev = r, f
+            u = us_next * scale
+        if self.reuse and new_v:
+            g.history_v = ([new_v] + g.history_v)[:self.reuse]
+            g.history_w = ([new_w] + g.history_w)[:self.reuse]
+        return None
 
     def _evaluate(self, g: _Group, states, y_n, u, n: int, t: float, h: float, t1: float) -> None:
         """One evaluation of a group's step from ``t`` over ``h``: restore (unless first), hold the coupling

@@ -701,8 +701,10 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
         problems.append(f"{label}: no stop time: the DefaultExperiment has no stopTime; give it (traverse run --stop)")
     elif base_step and stop_time <= start:
         problems.append(f"{label}: stop time {stop_time!r} s is not after the start time {start!r} s")
-    if algorithm not in ("jacobi", "gauss-seidel"):
-        problems.append(f"{label}: org.traverse algorithm {algorithm!r}: expected jacobi or gauss-seidel")
+    from .algorithms import ALGORITHMS  # the names only: the import stays apart from the stepping
+
+    if algorithm not in ALGORITHMS:
+        problems.append(f"{label}: org.traverse algorithm {algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
 
     # -- elements
     elements_el = system.find("ssd:Elements", NS)

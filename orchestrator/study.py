@@ -430,8 +430,8 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
 
     def report(case: CaseResult) -> None:
         if case.status == "ok":
-            say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: {case.wall_time:6.1f} s wall, "
-                f"{case.real_time_factor:5.2f}x real time, worst error/budget {case.budget_ratio(budget):.3g}")
+            say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: {case.cpu_time:6.1f} s CPU, {case.wall_time:6.1f} s "
+                f"wall, {case.real_time_factor:5.2f}x real time, worst error/budget {case.budget_ratio(budget):.3g}")
         else:
             say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: unstable at t = {case.failed_at:.3f} s")
 
@@ -445,6 +445,16 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
             case = _worker(task)
             report(case)
             cases.append(case)
+    result = summarize(scenario_path, stop, steps, algorithms, budget, cases, ref.wall_time, ref_cpu)
+    if out is not None:
+        result.files = [str(p) for p in write_study(result, out)]
+    return result
+
+
+def summarize(scenario: str, stop: float, steps: Sequence[float], algorithms: Sequence[str],
+              budget: Sequence[Limit], cases: Sequence[CaseResult], reference_wall_time: float,
+              reference_cpu_time: float) -> StudyResult:
+    """Orders, stability limits and the recommendation from the study's runs."""
     metric_of = {lim.signal: lim.metric for lim in budget}
     orders, limits, recommended = {}, {}, {}
     for a in algorithms:
@@ -464,14 +474,10 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
     recommendation = None if best is None else {
         "algorithm": best.algorithm, "step": best.step, "wall_time": best.wall_time, "cpu_time": best.cpu_time,
         "real_time_factor": best.real_time_factor, "budget_ratio": best.budget_ratio(budget)}
-    result = StudyResult(scenario=scenario_path, stop=stop, steps=steps, algorithms=tuple(algorithms),
-                         budget=tuple(budget), cases=cases, reference_wall_time=ref.wall_time,
-                         reference_cpu_time=ref_cpu, orders=orders,
-                         stability_limit=limits, recommended=recommended, recommendation=recommendation,
-                         machine=_machine())
-    if out is not None:
-        result.files = [str(p) for p in write_study(result, out)]
-    return result
+    return StudyResult(scenario=scenario, stop=stop, steps=tuple(steps), algorithms=tuple(algorithms),
+                       budget=tuple(budget), cases=list(cases), reference_wall_time=reference_wall_time,
+                       reference_cpu_time=reference_cpu_time, orders=orders, stability_limit=limits,
+                       recommended=recommended, recommendation=recommendation, machine=_machine())
 
 
 # ------------------------------------------------------------------------------------------------------

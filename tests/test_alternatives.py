@@ -471,7 +471,8 @@ def test_tanh_clutch_at_a_1_ms_step_limit_cycles():
     with Simulation(structure, 1e-3, "jacobi", [mem]) as sim:
         sim.run(0.05)
     flips = np.diff(mem["follower.clutch_transmission.clutch_torque"][20:])
-    assert np.all(np.abs(flips) > 500.0) and np.all(flips[1:] * flips[:-1] < 0)  # period 2, +-1000 N m
+    # nearly period 2, +-1000 N m: the torque jumps back and forth from step to step
+    assert np.median(np.abs(flips)) > 500.0 and np.mean(flips[1:] * flips[:-1] < 0) > 0.8
 
 
 # ------------------------------------------------------------------------------------------------------

@@ -72,3 +72,33 @@ def test_iterated_coupling_converges_first_order_to_the_reference(reference):
         assert 0.8 < orders[signal] < 1.2, (signal, orders, [c.errors for c in runs])
     assert all(c.meets(DEFAULT_BUDGET) for c in runs)
     assert all(1.0 <= c.evaluations_per_step < 2.0 for c in runs), [c.evaluations_per_step for c in runs]
+
+
+def test_budget_from_the_command_line_overrides_the_default():
+    from components.errors import ScenarioError
+    from orchestrator.study import parse_budget
+
+    budget = {b.signal: (b.metric, b.value) for b in parse_budget("follower_position=0.05,engine_speed.max=100,"
+                                                                 "pressure=off")}
+    assert budget["follower_position"] == ("max", 0.05) and budget["engine_speed"] == ("max", 100.0)
+    assert "pressure" not in budget and budget["heading"] == ("max", 1e-3)
+    with pytest.raises(ScenarioError, match="did you mean 'heading'"):
+        parse_budget("headin=1e-3")
+    with pytest.raises(ScenarioError, match="positive"):
+        parse_budget("speed=-1")
+
+
+def test_the_shipped_default_holds_through_the_turn_where_zero_order_hold_diverges():
+    # The scenario's [simulation] step and algorithm (the study's recommendation) through the leader's turn
+    # at 20 s, where the hose-pressure / driver-speed coupling of the steering and body FMUs is stiffest:
+    # Gauss-Seidel with zero-order hold at 5 ms diverges there; the iterated coupling at 20 ms stays within
+    # the default budget.
+    scenario = load_scenario(SCENARIO)
+    assert (scenario.algorithm, scenario.step) == ("gauss-seidel-iterative", 0.02)
+    stop = 24.0
+    ref = run_reference_scenario(SCENARIO, stop=stop)
+    reference = (ref.time, {k: np.asarray(v) for k, v in ref.columns.items()}, vehicle_roles(scenario), 0.1)
+    shipped = run_case(SCENARIO, scenario.algorithm, scenario.step, stop, reference=reference)[0]
+    assert shipped.status == "ok" and shipped.meets(DEFAULT_BUDGET), (shipped.reason, shipped.errors)
+    held = run_case(SCENARIO, "gauss-seidel", 5e-3, stop)[0]
+    assert held.status == "unstable" and 20.0 < held.failed_at < stop, (held.status, held.failed_at)

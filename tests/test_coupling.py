@@ -120,20 +120,27 @@ def test_iterated_step_is_the_implicit_scheme_of_theta(fmus, theta, name):
     assert result.profile.iterations <= 3 * n
 
 
-def test_fixed_point_iteration_diverges_where_the_coupling_is_too_stiff_and_iqn_ils_does_not(fmus):
+def test_a_step_whose_iteration_fails_is_halved_and_iqn_ils_needs_no_halving(fmus):
     structure = oscillator(fmus)
+    fixed_point = dict(theta=0.5, acceleration="none", relaxation=1.0, rtol=1e-10, max_iterations=200)
     # the trapezoidal fixed point x = x_n + h/2 A (x_n + x) contracts iff h |lambda| / 2 < 1, |lambda| = 1
-    rec, _ = run(structure, 1.5, 15.0, "jacobi-iterative", theta=0.5, acceleration="none", relaxation=1.0,
-                 rtol=1e-10, max_iterations=200)
+    rec, result = run(structure, 1.5, 15.0, "jacobi-iterative", **fixed_point)
     np.testing.assert_allclose(np.hypot(rec["I1.y"], rec["I2.y"]), 1.0, atol=1e-8)
+    assert result.profile.split_steps == 0
+    # at h = 3 it does not: every step is taken as two halves of 1.5, each the trapezoidal rule
+    rec, result = run(structure, 3.0, 30.0, "jacobi-iterative", **fixed_point)
+    assert result.profile.split_steps == result.steps
+    half = np.linalg.solve(np.eye(2) - 0.75 * A_OSC, np.eye(2) + 0.75 * A_OSC)
+    np.testing.assert_allclose([rec["I1.y"][-1], rec["I2.y"][-1]],
+                               np.linalg.matrix_power(half, 2 * result.steps) @ [1.0, 0.0], atol=1e-8)
+    # at h = 64 not even a sixteenth (4 > 2) contracts
     with pytest.raises(IterationError) as info:
-        run(structure, 3.0, 30.0, "jacobi-iterative", theta=0.5, acceleration="none", relaxation=1.0,
-            max_iterations=30)
+        run(structure, 64.0, 640.0, "jacobi-iterative", **{**fixed_point, "max_iterations": 30})
     assert info.value.group == ("I1", "G", "I2") and info.value.time == 0.0 and info.value.step == 0
     # a secant model of three unknowns solves a linear fixed point in at most four evaluations
     rec, result = run(structure, 3.0, 30.0, "jacobi-iterative", theta=0.5, rtol=1e-10)
     np.testing.assert_allclose(np.hypot(rec["I1.y"], rec["I2.y"]), 1.0, atol=1e-8)
-    assert result.profile.iterations <= 5 * result.steps
+    assert result.profile.split_steps == 0 and result.profile.iterations <= 5 * result.steps
 
 
 # ------------------------------------------------------------------------------------------------------

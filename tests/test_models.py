@@ -7,11 +7,13 @@ import copy
 import json
 import math
 
+import numpy as np
 import pytest
 
 from components import models
 from components.controllers import Follower, LeaderDriver
 from components.errors import InputRangeError, ParameterError
+from components.models import BodyModel
 from components.parameters import load_parameters
 
 MODEL_CLASSES = (models.EngineModel, models.ClutchTransmissionModel, models.SteeringModel, models.BodyModel,
@@ -217,6 +219,88 @@ def test_locked_engine_follows_the_shaft_without_integrating():
     m.do_step(0.0, 1e-3)
     assert m.states[0] == 210.0 and not calls
     assert m.outputs()["torque"] == pytest.approx(hand_torque(210.0, 0.8), rel=1e-13)
+
+
+def _body_at_trim(method: str, max_step: float):
+    from components.body import STATE_NAMES
+    from components.tractor import N_BODY, trim
+
+    params = load_parameters()
+    x0 = trim(params, gear=9, throttle=0.8)[:N_BODY]
+    m = BodyModel(params)
+    for name, v in zip(STATE_NAMES, x0):
+        m.parameter_values[f"initial.{name}"] = float(v)
+    m.parameter_values["integrator.method"] = method
+    m.parameter_values["integrator.max_step"] = max_step
+    m.initialize(0.0)
+    return m, x0
+
+
+def _drive_body(m, torques, stop: float, h: float):
+    for k in range(round(stop / h)):
+        left, right = torques(k * h)
+        m.set_input("sprocket_torque_left", left)
+        m.set_input("sprocket_torque_right", right)
+        m.do_step(k * h, h)
+    return np.array(m.states)
+
+
+def test_ros2_body_is_second_order_and_stable_beyond_the_rk4_limit():
+    """The body in a turn (unequal driver torques from 1 s on) against scipy's Radau at rtol 1e-10.
+
+    Its driver modes (-1370 1/s at the trim, -2700 1/s in this turn) bound RK4 to sub-steps below ~1 ms;
+    ROS2 with the stiff columns of the Jacobian is stable at 10 and 20 ms and its error falls as h^2."""
+    from scipy.integrate import solve_ivp
+
+    m, x0 = _body_at_trim("ros2", 1e-3)
+    body = m.body
+    t = body.terrain
+    tau0 = t.traction(t.slip(x0[10], x0[5])) * body.r + body.zeta * x0[10]  # trim: A.22 in balance
+
+    def torques(time):
+        return (1.2 * tau0, 0.5 * tau0) if time >= 1.0 - 1e-12 else (tau0, tau0)
+
+    def rhs(time, x, tl, tr):
+        dx = [0.0] * len(x)
+        body.forces(list(x))
+        body.derivatives(list(x), tl, tr, dx)
+        return dx
+
+    stop = 4.0
+    first = solve_ivp(rhs, (0.0, 1.0), x0, method="Radau", rtol=1e-10, atol=1e-10, args=torques(0.0))
+    ref = solve_ivp(rhs, (1.0, stop), first.y[:, -1], method="Radau", rtol=1e-10, atol=1e-10,
+                    args=torques(1.0)).y[:, -1]
+    errors = {}
+    for max_step in (5e-3, 1e-2, 2e-2):
+        m, _ = _body_at_trim("ros2", max_step)
+        x = _drive_body(m, torques, stop, 0.02)
+        errors[max_step] = np.hypot(x[0] - ref[0], x[1] - ref[1])
+    assert errors[2e-2] < 5e-3  # m, after 3 s of turning at 20 ms sub-steps
+    assert 3.0 < errors[1e-2] / errors[5e-3] < 5.0 and 3.0 < errors[2e-2] / errors[1e-2] < 5.0, errors
+    # the explicit method at 5 ms is past its stability limit (h lambda = -13): the driver speeds jump
+    # about from sub-step to sub-step, held in bounds only by the traction's saturation
+    x = _drive_body(_body_at_trim("rk4", 5e-3)[0], torques, stop, 0.02)
+    assert abs(x[10] - ref[10]) > 100 * abs(_drive_body(_body_at_trim("ros2", 5e-3)[0], torques, stop, 0.02)[10] - ref[10])
+
+
+def test_ros2_keeps_a_steady_state_and_reuses_its_jacobian_for_max_step():
+    m, x0 = _body_at_trim("ros2", 1e-2)
+    body = m.body
+    t = body.terrain
+    tau0 = t.traction(t.slip(x0[10], x0[5])) * body.r + body.zeta * x0[10]
+    calls = count_derivative_calls(m)
+    x = _drive_body(m, lambda _: (tau0, tau0), 0.02, 1e-3)  # 20 steps of 1 ms
+    # a fixed point of f is one of ROS2 (k1 = k2 = 0): the trim holds to rounding
+    assert np.allclose(x[3:], x0[3:], rtol=1e-9, atol=1e-9)
+    # per 1 ms step two derivatives, plus five for the Jacobian every 10 ms (the stiff columns)
+    assert len(calls) == 20 * 2 + 2 * len(BodyModel.STIFF_STATES)
+
+
+def test_ros2_integrator_method_is_checked():
+    m = BodyModel()
+    m.parameter_values["integrator.method"] = "euler"
+    with pytest.raises(ParameterError, match="integrator.method must be 'rk4' or 'ros2'"):
+        m.initialize(0.0)
 
 
 @pytest.mark.parametrize("cls", MODEL_CLASSES, ids=lambda c: c.__name__)

@@ -409,7 +409,7 @@ def test_cli_exports_a_scenario_and_runs_ssps(project_fmus, tmp_path, capsys):
     from orchestrator.cli import main
 
     out = tmp_path / "lf.ssp"
-    assert main(["export-ssp", str(SCENARIO), str(out), "--stop", "0.05"]) == 0
+    assert main(["export-ssp", str(SCENARIO), str(out), "--stop", "0.06"]) == 0  # 3 steps of 20 ms
     assert "10 components" in capsys.readouterr().out
     assert main(["run", str(out), "--out", str(tmp_path / "r1"), "--no-plots", "-q"]) == 0
     header = (tmp_path / "r1" / "results.csv").read_text().splitlines()[0].split(",")

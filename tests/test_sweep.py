@@ -316,7 +316,7 @@ def test_a_killed_workers_case_completes_after_retry(client, tmp_path):
 [sweep]
 scenario = "{SCENARIO}"
 [sweep.overrides]
-"simulation.stop" = 3.0
+"simulation.stop" = 20.0
 [[axes]]
 name = "D_lat"
 key = "vehicles.follower.parameters.control.D_lat"
@@ -334,7 +334,7 @@ variable = "follower.controller.lateral_error"
         while time.monotonic() < deadline and not killed:
             busy = {w: keys for w, keys in client.processing().items() if keys}
             if busy:
-                time.sleep(1.0)  # well inside the case (3 s of simulation)
+                time.sleep(1.0)  # well inside the case (20 s of simulation, ~3 s of wall time)
                 worker, keys = next(iter(busy.items()))
                 killed.update(pid=pids[worker], key=str(keys[0]))
                 os.kill(pids[worker], signal.SIGKILL)

@@ -16,8 +16,6 @@ doStep refuses to run and repeats the message.
 """
 from __future__ import annotations
 
-import copy
-import json
 import logging
 import math
 import uuid
@@ -219,13 +217,12 @@ class ModelSlave(Fmi2Slave):
 
     # --- FMU state -----------------------------------------------------------------------------------
     def _get_fmu_state(self):
-        # A JSON round trip: a deep copy of plain values, exactly what serialisation will store.
-        return json.loads(json.dumps({"model": self.model.get_state(), "running": self._running,
-                                      "start": self._start_time}))
+        # The model's state shares nothing mutable with the model (ComponentModel.get_state) and holds only
+        # plain values, which is what serialisation stores.
+        return {"model": self.model.get_state(), "running": self._running, "start": self._start_time}
 
     def _set_fmu_state(self, state):
-        state = copy.deepcopy(state)
-        self.model.set_state(state["model"])
+        self.model.set_state(state["model"])  # copies what it keeps
         self._running = bool(state["running"])
         self._start_time = float(state["start"])
 
