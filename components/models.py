@@ -196,6 +196,7 @@ class ComponentModel:
     STIFF_STATES: tuple[int, ...] = ()
     JACOBIAN_OF_INPUTS = True  # false where the inputs enter the derivatives additively (df/dx without them)
     DEFAULT_METHOD = "rk4"
+    DEFAULT_JACOBIAN_INTERVAL = 0.0  # s: 0 evaluates it at the start of every communication step
 
     def __init__(self, params: dict | None = None):
         self.base_params = params if params is not None else load_parameters()
@@ -216,7 +217,11 @@ class ComponentModel:
                                "Internal integrator: 'rk4' (classical Runge-Kutta 4, explicit: the sub-step "
                                "must resolve the stiff states) or 'ros2' (linearly implicit Rosenbrock "
                                "W-method of order 2, stable for the stiff states at any sub-step)",
-                               self.DEFAULT_METHOD, variability="tunable"),)
+                               self.DEFAULT_METHOD, variability="tunable"),
+                           Var("integrator.jacobian_interval", "Real", "parameter", "s",
+                               "ROS2: the Jacobian of the stiff states is evaluated again after this much "
+                               "simulated time (order 2 holds with any; stability needs it near the current one)",
+                               self.DEFAULT_JACOBIAN_INTERVAL, variability="tunable", min=0.0),)
         self.PARAMETERS = parameters
         self.parameter_values: dict[str, Any] = {v.name: v.start for v in self.PARAMETERS}
         self._parameter_snapshot: dict | None = None  # see get_state
@@ -273,6 +278,10 @@ class ComponentModel:
         if method not in ("rk4", "ros2"):
             raise ParameterError(f"{self.model_name}: integrator.method must be 'rk4' or 'ros2', got {method!r}")
         self._ros2 = method == "ros2"
+        self.jacobian_interval = float(self.parameter_values.get("integrator.jacobian_interval", 0.0))
+        if not self.jacobian_interval >= 0.0:
+            raise ParameterError(f"{self.model_name}: integrator.jacobian_interval must be >= 0, "
+                                 f"got {self.jacobian_interval}")
         self._jacobian = None  # ROS2: (time, gamma dt, columns, stiff block inverse, inputs) in force
         self._w_memo = None  # ROS2: the last matrices computed and the point they belong to
 
@@ -349,11 +358,12 @@ class ComponentModel:
             self._derivatives(x, work)
             x[j] = xj
             s = gdt / d
-            cols.append([(a - b) * s for a, b in zip(work, f0)])
+            cols.append(tuple([(a - b) * s for a, b in zip(work, f0)]))
         import numpy as np  # one small inverse per Jacobian
 
         stiff = self.STIFF_STATES
-        minv = np.linalg.inv(np.eye(len(stiff)) - np.array([[col[i] for col in cols] for i in stiff])).tolist()
+        minv = tuple(map(tuple, np.linalg.inv(np.eye(len(stiff)) - np.array([[col[i] for col in cols] for i in stiff])).tolist()))
+        cols = tuple(cols)
         self._w_memo = (key, cols, minv)
         return cols, minv
 
@@ -365,9 +375,9 @@ class ComponentModel:
 
         It is of order 2 for any W (a W-method), and L-stable where J is the exact Jacobian. J here is
         df/dx in the columns of the stiff states only (``STIFF_STATES``: the states the stiff modes live
-        on and those coupled to them strongly), by forward differences, kept for ``max_step`` of simulated
-        time: a few derivative evaluations per Jacobian, a small dense solve for the stiff states and a
-        substitution for the others. The columns must cover the stiff
+        on and those coupled to them strongly), by forward differences, kept for
+        ``integrator.jacobian_interval`` of simulated time: a few derivative evaluations per Jacobian, a
+        small dense solve for the stiff states and a substitution for the others. The columns must cover the stiff
         coupling both ways: with the drivers' own rows only, the stiff error term drops the order to 1.
         Without stiff states it is Heun's method.
         """
@@ -379,12 +389,12 @@ class ComponentModel:
         other = [i for i in range(n) if i not in stiff]
         gdt = _ROS2_GAMMA * dt
         f(x, k1)
-        # W is kept for max_step of simulated time (a W-method stays of order 2 with any W; the stiff modes
-        # change with the slips, slowly), so short communication steps do not pay for a Jacobian each. It
-        # is part of the model's state: a restored state steps again with the same W.
+        # W is kept for jacobian_interval of simulated time (a W-method stays of order 2 with any W; the
+        # stiff modes change with the slips, slowly), so communication steps do not pay for a Jacobian
+        # each. It is part of the model's state: a restored state steps again with the same W.
         inputs = tuple(getattr(self, v.name) for v in self.INPUTS) if self.JACOBIAN_OF_INPUTS else ()
         jac = self._jacobian
-        if (jac is None or jac[1] != gdt or self.time - jac[0] >= self.max_step * (1.0 - 1e-9)
+        if (jac is None or jac[1] != gdt or self.time - jac[0] >= self.jacobian_interval * (1.0 - 1e-9)
                 or tuple(jac[4]) != inputs):
             cols, minv = self._ros2_matrices(x, gdt, k1, k2, inputs)
             self._jacobian = jac = (self.time, gdt, cols, minv, inputs)
@@ -437,7 +447,7 @@ class ComponentModel:
             "parameters": self._parameter_snapshot,
             "initialized": self.initialized,
             "discrete": _plain_copy(self._discrete_state()),
-            "jacobian": None if getattr(self, "_jacobian", None) is None else _plain_copy(self._jacobian),
+            "jacobian": getattr(self, "_jacobian", None),  # nested tuples: shared, never changed in place
         }
 
     def set_state(self, state: dict) -> None:
@@ -457,8 +467,9 @@ class ComponentModel:
             setattr(self, name, value)
         self._set_discrete_state(_plain_copy(state["discrete"]))
         jac = state.get("jacobian")
-        self._jacobian = None if jac is None else (float(jac[0]), float(jac[1]), _plain_copy(jac[2]),
-                                                     _plain_copy(jac[3]), tuple(jac[4]))
+        if jac is not None and not isinstance(jac, tuple):  # deserialised: lists again
+            jac = (float(jac[0]), float(jac[1]), tuple(map(tuple, jac[2])), tuple(map(tuple, jac[3])), tuple(jac[4]))
+        self._jacobian = jac
         self._out = None
 
 
@@ -692,11 +703,15 @@ class BodyModel(ComponentModel):
     # leader's turn: the traction's slope through the slip against the sprocket inertia), coupled through
     # the slip to v_x and theta_dot, which in the turn carry a third mode of -63 1/s with v_y; the rest are
     # slower than 3 1/s. RK4 needs a sub-step below 1 ms for them; ROS2 with the Jacobian's columns of these
-    # five states takes 5 ms sub-steps at two derivative evaluations each (README, "Where the time goes").
+    # five states is stable at any sub-step, at two derivative evaluations each. Its error at 20 ms (2 mm
+    # after 3 s of a hard turn, tests/test_models.py) is 3 % of the co-simulation's own at the shipped
+    # 20 ms communication step, and 10 ms sub-steps change the errors at that step by less than 5 %: so
+    # one sub-step per communication step (README, "Co-simulation accuracy and speed").
     STIFF_STATES = (5, 6, 7, 10, 11)
     JACOBIAN_OF_INPUTS = False  # the sprocket torques enter A.22-A.23 additively
     DEFAULT_METHOD = "ros2"
-    DEFAULT_MAX_STEP = 1e-2
+    DEFAULT_MAX_STEP = 2e-2
+    DEFAULT_JACOBIAN_INTERVAL = 0.1  # s: a controller sample; tests/test_models.py checks order and stability with it
     INPUTS = (
         _real_in("sprocket_torque_left", "N.m", "Left driver torque tau_L"),
         _real_in("sprocket_torque_right", "N.m", "Right driver torque tau_R"),

@@ -554,11 +554,26 @@ class Algorithm:
                     progressed = True
             if progressed:
                 continue
-            for key in sorted(keys, key=lambda k: k[1] != "get"):
-                ready = [x for x in remaining[key] if all(p in done for p in needs[x])]
-                if ready:
-                    emit(key, ready)
-                    break
+            # Nothing complete: a partial call, a read before a write. Preferably one that completes what
+            # a pending call waits for; else one of what is waited for; else any: a value not waited for
+            # goes later, with the rest of its call (fewer calls).
+            pending = [x for key in keys for x in remaining[key]]
+            waited = {p for x in pending for p in needs[x]}
+
+            def unblocks(part):
+                after = done | set(part)
+                return any(set(needs[x]) & set(part) and all(p in after for p in needs[x]) for x in pending)
+
+            for rule in ("unblocks", "waited", "any"):
+                for key in sorted(keys, key=lambda k: k[1] != "get"):
+                    ready = [x for x in remaining[key] if all(p in done for p in needs[x])
+                             and (rule == "any" or x in waited)]
+                    if ready and (rule != "unblocks" or unblocks(ready)):
+                        emit(key, ready)
+                        break
+                else:
+                    continue
+                break
             else:  # unreachable after check_algebraic_loops; kept so a bug cannot spin forever
                 raise OrchestratorError("exchange cannot be ordered: cyclic dependencies")
         return calls
@@ -1001,10 +1016,9 @@ class IterationError(OrchestratorError, SimulationError):
 class _Group:
     """One iterated coupling group, compiled at setup."""
 
-    __slots__ = ("names", "indices", "instances", "steps", "micro", "source_names", "sources", "same_unit", "modes_in",
-                 "commands_in", "discrete_out", "held", "exchange", "refresh", "nominal", "last", "last2",
-                 "last_modes", "last_commands", "last_out",
-                 "history_v", "history_w")
+    __slots__ = ("names", "indices", "instances", "steps", "micro", "source_names", "sources", "same_unit",
+                 "unit_sets", "modes_in", "commands_in", "discrete_out", "held", "exchange", "refresh", "nominal",
+                 "last", "last2", "last_modes", "last_commands", "last_out", "history_v", "history_w")
 
 
 def _unit_order(structure: SystemStructure, groups: Sequence[tuple[str, ...]]) -> list[tuple[str, ...]]:
@@ -1224,6 +1238,7 @@ class JacobiIterative(Algorithm):
             g.held = tuple(held)
             src_units = [s.variable(c, v).unit for c, v in slots]
             g.same_unit = tuple(tuple(i for i, w in enumerate(src_units) if w == u) for u in src_units)
+            g.unit_sets = tuple(set(g.same_unit))
             g.micro = all(s.fmus[n].can_handle_variable_step for n in unit)
             g.discrete_out = tuple((batch.values, j) for i in g.indices for kind, batch in self._out_batch[i].items()
                                    if kind in ("Integer", "Boolean") for j in range(batch.n))
@@ -1339,7 +1354,8 @@ class JacobiIterative(Algorithm):
                 nominal[j] = a
         # A source still near zero (the pump torque before any steering) is scaled by a hundredth of the
         # largest source of its unit, so that its first real values do not read as huge residuals.
-        scale = np.array([max(nominal[j], 1e-2 * max(nominal[i] for i in same)) for j, same in enumerate(g.same_unit)])
+        unit_max = {same: 1e-2 * max([nominal[i] for i in same]) for same in g.unit_sets}
+        scale = np.array([max(nominal[j], unit_max[same]) for j, same in enumerate(g.same_unit)])
         # A new gear or clutch state: the secant pairs of earlier steps belong to another map. After any
         # discrete change the signals jumped, and a line through their last two values predicts nothing.
         if new_modes:

@@ -153,11 +153,11 @@ def _main(argv: list[str]) -> int:
 # speed and the steering pressure carry the fast modes (the clutch-locked drivetrain at a shift, the 100 Hz
 # hose mode after the steering step at 5 s), which a 1 ms input delay samples out of phase: their peak
 # differences are bounded by "max", the whole run by "rms". Measured with libcosimpy 0.0.6 and ecospy
-# 0.7.2 (the body integrated by ROS2): x, y 1.8 mm; heading 7.4e-5 rad; speed 1.9e-3 m/s; drawbar
-# 1.4e-4 rad; engine speed max 1.4, rms 0.07 rad/s; pressure max 8.6e5 Pa (of a 4.2 MPa transient), rms
-# 4.8e4 Pa; gears identical.
+# 0.7.2 (the body integrated by ROS2 with a Jacobian kept for 0.1 s, which damps the hose mode less than
+# RK4 did at 1 ms): x, y 1.8 mm; heading 7.4e-5 rad; speed 1.9e-3 m/s; drawbar 1.4e-4 rad; engine speed
+# max 0.45, rms 0.04 rad/s; pressure max 1.6e6 Pa (of a 4.2 MPa transient), rms 8.2e4 Pa; gears identical.
 SMOOTH = {"body.x": 0.01, "body.y": 0.01, "body.heading": 5e-4, "body.speed": 0.01, "body.drawbar_angle": 5e-4}
-FAST = {"engine.speed": (2.0, 0.2), "steering.pressure": (1.2e6, 1e5)}  # (max, rms)
+FAST = {"engine.speed": (2.0, 0.2), "steering.pressure": (2.2e6, 1.5e5)}  # (max, rms)
 
 
 @pytest.fixture(scope="module")

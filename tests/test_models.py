@@ -276,14 +276,15 @@ def test_ros2_body_is_second_order_and_stable_beyond_the_rk4_limit():
         x = _drive_body(m, torques, stop, 0.02)
         errors[max_step] = np.hypot(x[0] - ref[0], x[1] - ref[1])
     assert errors[2e-2] < 5e-3  # m, after 3 s of turning at 20 ms sub-steps
-    assert 3.0 < errors[1e-2] / errors[5e-3] < 5.0 and 3.0 < errors[2e-2] / errors[1e-2] < 5.0, errors
+    # order 2 (ratios of 4 when the step halves; the Jacobian kept for 0.1 s moves them to 3.7 and 5.1)
+    assert 3.0 < errors[1e-2] / errors[5e-3] < 6.0 and 3.0 < errors[2e-2] / errors[1e-2] < 6.0, errors
     # the explicit method at 5 ms is past its stability limit (h lambda = -13): the driver speeds jump
     # about from sub-step to sub-step, held in bounds only by the traction's saturation
     x = _drive_body(_body_at_trim("rk4", 5e-3)[0], torques, stop, 0.02)
     assert abs(x[10] - ref[10]) > 100 * abs(_drive_body(_body_at_trim("ros2", 5e-3)[0], torques, stop, 0.02)[10] - ref[10])
 
 
-def test_ros2_keeps_a_steady_state_and_reuses_its_jacobian_for_max_step():
+def test_ros2_keeps_a_steady_state_and_reuses_its_jacobian():
     m, x0 = _body_at_trim("ros2", 1e-2)
     body = m.body
     t = body.terrain
@@ -292,8 +293,9 @@ def test_ros2_keeps_a_steady_state_and_reuses_its_jacobian_for_max_step():
     x = _drive_body(m, lambda _: (tau0, tau0), 0.02, 1e-3)  # 20 steps of 1 ms
     # a fixed point of f is one of ROS2 (k1 = k2 = 0): the trim holds to rounding
     assert np.allclose(x[3:], x0[3:], rtol=1e-9, atol=1e-9)
-    # per 1 ms step two derivatives, plus five for the Jacobian every 10 ms (the stiff columns)
-    assert len(calls) == 20 * 2 + 2 * len(BodyModel.STIFF_STATES)
+    # per 1 ms step two derivatives, plus one per stiff column for the Jacobian every 0.1 s: once here
+    assert m.jacobian_interval == 0.1
+    assert len(calls) == 20 * 2 + len(BodyModel.STIFF_STATES)
 
 
 def test_ros2_integrator_method_is_checked():
