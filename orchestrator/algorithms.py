@@ -194,14 +194,18 @@ def gauss_seidel_order(structure: SystemStructure) -> tuple[str, ...]:
     """The order in which Gauss-Seidel steps the components.
 
     Topological order of :func:`component_graph`; a strongly connected group of FMUs (possible without a
-    variable-level loop) keeps the structure's order inside the group; ties keep the structure's order.
+    variable-level loop) keeps the structure's order inside the group; ties keep the structure's order,
+    but sampled components (:func:`sampled_components`) step first among those free to: they sample every
+    plant at t_n, as the monolithic reference does, instead of some at t_n and some at t_n+1 (see
+    :func:`_unit_order`).
     """
     names = structure.names
     pos = {n: i for i, n in enumerate(names)}
     succ = component_graph(structure)
     groups = _sccs(succ)
     group_of = {n: gi for gi, g in enumerate(groups) for n in g}
-    first = [min(pos[n] for n in g) for g in groups]
+    sampled = sampled_components(structure)
+    first = [(not all(n in sampled for n in g), min(pos[n] for n in g)) for g in groups]
     indeg = [0] * len(groups)
     gsucc: list[set[int]] = [set() for _ in groups]
     for a, targets in succ.items():
@@ -1023,7 +1027,15 @@ class _Group:
 
 def _unit_order(structure: SystemStructure, groups: Sequence[tuple[str, ...]]) -> list[tuple[str, ...]]:
     """Groups and the remaining single components in Gauss-Seidel order of the collapsed graph
-    (:func:`component_graph` with each group one node); ties and cycles keep the structure's order."""
+    (:func:`component_graph` with each group one node); ties and cycles keep the structure's order.
+
+    Sampled components (:func:`sampled_components`: controllers) come first among the units free to step. A
+    controller samples at the start of its step from the inputs it holds: stepped before every plant, it
+    samples all of them at t_n, as the monolithic reference does, and the plants then step with its new
+    commands. After one plant but before another (the follower's controller between the leader's plant
+    and its own) it would see the leader at t_n+1 and itself at t_n: a gap of v h in the formation that
+    its speed loop reacts to, a first-order error of its own (7 cm after 60 s at 20 ms).
+    """
     names = structure.names
     pos = {n: i for i, n in enumerate(names)}
     grouped = {n for g in groups for n in g}
@@ -1046,7 +1058,9 @@ def _unit_order(structure: SystemStructure, groups: Sequence[tuple[str, ...]]) -
             if sa != sb and sb not in ssucc[sa]:
                 ssucc[sa].add(sb)
                 indeg[sb] += 1
-    key = [min(first[u] for u in members) for members in sccs]
+    sampled = sampled_components(structure)
+    key = [(not all(len(units[u]) == 1 and units[u][0] in sampled for u in members),
+            min(first[u] for u in members)) for members in sccs]
     heap = [(key[si], si) for si in range(len(sccs)) if indeg[si] == 0]
     heapq.heapify(heap)
     order: list[tuple[str, ...]] = []
@@ -1173,6 +1187,7 @@ class JacobiIterative(Algorithm):
         self._split_steps = 0
         units = _unit_order(s, groups)
         self._unit_names = units
+        sampled = sampled_components(s)
         group_set = {g: True for g in groups}
         advanced: set[str] = set()
         reread: set[str] = set()
@@ -1258,9 +1273,15 @@ class JacobiIterative(Algorithm):
                                                 self._out_pos[(c, v)][1]) for c, v in srcs)
                                          for srcs in (modes_src, commands_src))
             g.last_modes = g.last_commands = g.last_out = None
-            inputs = tuple((n, u) for n in unit for u in self._inputs_connected[self._index[n]])
+            # A sampled component that has stepped and been read in this sweep (a controller) does not change
+            # while the group iterates: its outputs are not read again, the inputs it feeds (set by the
+            # refresh, and restored with every saved state) not set again.
+            fixed = {c for c in advanced if c in sampled and c in reread}
+            inputs = tuple((n, u) for n in unit for u in self._inputs_connected[self._index[n]]
+                           if s.connections[(n, u)].source[0] not in fixed)
             outputs = tuple((n, o) for n in unit for names in self._outputs[self._index[n]].values() for o in names)
-            g.exchange = self._compile_exchange(Exchange(inputs, outputs + tuple(ext_outputs)))
+            g.exchange = self._compile_exchange(Exchange(inputs, outputs + tuple(x for x in ext_outputs
+                                                                                 if x[0] not in fixed)))
             g.refresh = refresh
             g.nominal = [1.0] * len(slots)
             g.last = g.last2 = None
@@ -1270,8 +1291,8 @@ class JacobiIterative(Algorithm):
             advanced.update(unit)
         singles = [n for unit in units if unit not in group_set for n in unit]
         rest_inputs = tuple((n, u) for n in singles for u in self._inputs_connected[self._index[n]])
-        rest_outputs = tuple((n, o) for n in singles for names in self._outputs[self._index[n]].values()
-                             for o in names)
+        rest_outputs = tuple((n, o) for n in singles if not (n in sampled and n in reread)
+                             for names in self._outputs[self._index[n]].values() for o in names)
         # After the groups' own exchanges only the single components' values are missing at t_n+1, unless
         # a group reads a source that only the full exchange brings up to date.
         self._rest = self._compile_exchange(Exchange(rest_inputs, rest_outputs)) if later_sources_ok else None

@@ -57,11 +57,12 @@ def test_cosimulation_matches_the_monolithic_reference_over_half_a_second(short_
     assert c1 == 0 and c2 == 0
     a, b = read_results(run / "results.csv"), read_results(ref / "reference.csv")
     assert np.array_equal(a["time"], b["time"])
-    # Both start in the same trim and drive straight. The leader's inputs stay constant: its trim holds
-    # exactly. The follower's controller changes its commands from the first sample, and the iterated
-    # coupling at the scenario's 20 ms is first order: 1.2 mm after 0.5 s (0.12 mm at 2 ms).
-    assert np.max(np.abs(a["leader.body.x"] - b["leader.body.x"])) < 1e-9
-    assert 1e-5 < np.max(np.abs(a["follower.body.x"] - b["follower.body.x"])) < 2e-3
+    # Both start in the same trim and drive straight: the trim holds exactly, in the co-simulation too. The
+    # controllers step first and sample both tractors at t_n, as the reference does; the follower's
+    # controller sampling the leader at t_n+1 and itself at t_n would see a 6 cm gap at 20 ms and
+    # change its throttle from the first sample (1.2 mm after 0.5 s).
+    for name in ("leader.body.x", "follower.body.x"):
+        assert np.max(np.abs(a[name] - b[name])) < 1e-9
     # The co-simulation names every plant signal the reference has.
     plant = [n for n in b if n != "time" and ".controller." not in n]
     assert set(plant) <= set(a)
