@@ -6,6 +6,7 @@ on the structure only, so a tool can show them without instantiating anything.
 """
 from __future__ import annotations
 
+import ctypes
 import heapq
 import logging
 import math
@@ -16,7 +17,7 @@ from typing import Any, Mapping, Sequence
 from components.errors import SimulationError
 
 from .errors import AlgebraicLoopError, NonFiniteValueError, OrchestratorError, StructureError
-from .fmi import CALL_TYPES, Instance, ValueBatch, decode_value
+from .fmi import CALL_TYPES, Instance, ValueBatch, decode_value, fmi2FMUstate
 from .structure import SystemStructure
 
 Node = tuple[str, str]  # (component, variable)
@@ -1022,7 +1023,8 @@ class _Group:
 
     __slots__ = ("names", "indices", "instances", "steps", "micro", "source_names", "sources", "same_unit",
                  "unit_sets", "modes_in", "commands_in", "discrete_out", "held", "exchange", "refresh", "nominal",
-                 "last", "last2", "last_modes", "last_commands", "last_out", "history_v", "history_w")
+                 "last", "last2", "last_modes", "last_commands", "last_out", "history_v", "history_w",
+                 "state_fns")
 
 
 def _unit_order(structure: SystemStructure, groups: Sequence[tuple[str, ...]]) -> list[tuple[str, ...]]:
@@ -1220,6 +1222,7 @@ class JacobiIterative(Algorithm):
             g.names = unit
             g.indices = tuple(self._index[n] for n in unit)
             g.instances = tuple(self.instances[i] for i in g.indices)
+            g.state_fns = tuple(inst.state_functions() + (inst.component,) for inst in g.instances)
             g.steps = tuple((self.instances[i].function("fmi2DoStep"), self.instances[i].component, self._h[i], i)
                             for i in g.indices)
             slots: dict[Node, int] = {}
@@ -1277,8 +1280,13 @@ class JacobiIterative(Algorithm):
             # while the group iterates: its outputs are not read again, the inputs it feeds (set by the
             # refresh, and restored with every saved state) not set again.
             fixed = {c for c in advanced if c in sampled and c in reread}
+            # A held coupling input no output depends on directly (the body's sprocket torques) is set before
+            # every evaluation's steps; setting it again after them would change nothing that is read.
+            overwritten = {(n, u) for n in unit for u in self._inputs_connected[self._index[n]]
+                           if s.connections[(n, u)].source[0] in members and (n, u) in couplings
+                           and not any(u in s.fmus[n].feedthrough(o.name) for o in s.fmus[n].outputs)}
             inputs = tuple((n, u) for n in unit for u in self._inputs_connected[self._index[n]]
-                           if s.connections[(n, u)].source[0] not in fixed)
+                           if s.connections[(n, u)].source[0] not in fixed and (n, u) not in overwritten)
             outputs = tuple((n, o) for n in unit for names in self._outputs[self._index[n]].values() for o in names)
             g.exchange = self._compile_exchange(Exchange(inputs, outputs + tuple(x for x in ext_outputs
                                                                                  if x[0] not in fixed)))
@@ -1358,6 +1366,7 @@ class JacobiIterative(Algorithm):
             # which must be those of t_n: a micro-step with every input at its value of t_n takes them,
             # the iteration then covers the rest of the step.
             eps = min(_EVENT_STEP, 1e-3 * h)
+            self._set_held(g, [src[k] for src, k in g.sources], t)
             for fn, comp, _, i in g.steps:
                 t0 = perf_counter_ns()
                 status = fn(comp, t, eps, 0)
@@ -1400,9 +1409,7 @@ class JacobiIterative(Algorithm):
         (each iterated from scratch; down to 1/16 of the step)."""
         import numpy as np
 
-        t0 = perf_counter_ns()
-        states = [inst.get_state() for inst in g.instances]
-        self._state_ns += perf_counter_ns() - t0
+        states = self._save(g, t)
         try:
             failure = self._solve(g, states, n, t, start, h, t1, y_n, u, scale, held)
             if failure is None:
@@ -1412,10 +1419,7 @@ class JacobiIterative(Algorithm):
                 raise IterationError(g.names, t, n, k, err, g.source_names[worst], err0)
             # The coupling is too nonlinear over this step (a stiff transient): restore and take it in two
             # halves, whose coupling sources start from the values at this step's start.
-            t0 = perf_counter_ns()
-            for inst, st in zip(g.instances, states):
-                inst.set_state(st)
-            self._state_ns += perf_counter_ns() - t0
+            self._restore(g, states, t)
             self._split_steps += 1
             g.history_v, g.history_w = [], []
             self._restore_sources(g, y_n)
@@ -1423,10 +1427,46 @@ class JacobiIterative(Algorithm):
             y_mid = np.array([src[k] for src, k in g.sources])
             self._advance(g, n, t, start + 0.5 * h, 0.5 * h, t1, y_mid, y_mid, scale, False, depth + 1)
         finally:
-            t0 = perf_counter_ns()
-            for inst, st in zip(g.instances, states):
-                inst.free_state(st)
-            self._state_ns += perf_counter_ns() - t0
+            self._free(g, states)
+
+    # FMU states through the raw FMI functions (Instance.state_functions): a few calls per group step
+    def _save(self, g: _Group, t: float) -> list:
+        t0 = perf_counter_ns()
+        states = []
+        for (get, _, _, comp), inst in zip(g.state_fns, g.instances):
+            handle = fmi2FMUstate()
+            status = get(comp, ctypes.byref(handle))
+            if status > 1:
+                self._free(g, states)
+                raise inst.call_failed("fmi2GetFMUstate", status, t)
+            states.append(handle)
+        self._state_ns += perf_counter_ns() - t0
+        return states
+
+    def _restore(self, g: _Group, states: list, t: float) -> None:
+        t0 = perf_counter_ns()
+        for (_, put, _, comp), inst, handle in zip(g.state_fns, g.instances, states):
+            status = put(comp, handle)  # the inputs too: every input is back at its saved value
+            if status > 1:
+                raise inst.call_failed("fmi2SetFMUstate", status, t)
+        self._state_ns += perf_counter_ns() - t0
+
+    def _free(self, g: _Group, states: list) -> None:
+        t0 = perf_counter_ns()
+        for (_, _, free, comp), handle in zip(g.state_fns, states):
+            free(comp, ctypes.byref(handle))
+        self._state_ns += perf_counter_ns() - t0
+
+    def _set_held(self, g: _Group, hold: list, t: float) -> None:
+        """Set the group's coupling inputs to ``hold`` (the sources' values, in slot order)."""
+        t0 = perf_counter_ns()
+        for fn, comp, vrs, count, values, i, call, items in g.held:
+            for j, p, gain, offset in items:
+                values[j] = hold[p] * gain + offset
+            status = fn(comp, vrs, count, values)
+            if status > 1:
+                raise self.instances[i].call_failed(call, status, t)
+        self._exchange_ns += perf_counter_ns() - t0
 
     @staticmethod
     def _restore_sources(g: _Group, y) -> None:
@@ -1514,20 +1554,9 @@ class JacobiIterative(Algorithm):
         inputs at (1 - theta) y_n + theta u, step every member, exchange the group's values at t_n+1."""
         step_ns, calls = self._step_ns, self._step_calls
         if states is not None:
-            t0 = perf_counter_ns()
-            for inst, st in zip(g.instances, states):
-                inst.set_state(st)  # the inputs too: every input is back at its value of t_n
-            self._state_ns += perf_counter_ns() - t0
-        if u is not y_n:
-            t0 = perf_counter_ns()
-            hold = ((1.0 - self.theta) * y_n + self.theta * u).tolist()
-            for fn, comp, vrs, count, values, i, call, items in g.held:
-                for j, p, gain, offset in items:
-                    values[j] = hold[p] * gain + offset
-                status = fn(comp, vrs, count, values)
-                if status > 1:
-                    raise self.instances[i].call_failed(call, status, t)
-            self._exchange_ns += perf_counter_ns() - t0
+            self._restore(g, states, t)
+        # every evaluation, u = y_n too: the exchange leaves the held inputs nothing depends on alone (setup)
+        self._set_held(g, ((1.0 - self.theta) * y_n + self.theta * u).tolist(), t)
         for fn, comp, _, i in g.steps:
             t0 = perf_counter_ns()
             status = fn(comp, t, h, 0)  # 0: a state before this point may be set again

@@ -555,6 +555,12 @@ class Instance:
         if not flag:
             raise OrchestratorError(f"instance '{self.name}' ({self.info.path.name}): the FMU does not declare {what}")
 
+    def state_functions(self) -> tuple:
+        """FMPy's ctypes pointers of fmi2GetFMUstate, fmi2SetFMUstate, fmi2FreeFMUstate, for a master that
+        saves and restores states thousands of times (no checks per call: the caller checks the status)."""
+        self._require(self.info.can_get_and_set_state, "canGetAndSetFMUstate")
+        return tuple(self.function(f) for f in ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate"))
+
     def get_state(self) -> FmuState:
         self._require(self.info.can_get_and_set_state, "canGetAndSetFMUstate")
         handle = fmi2FMUstate()
