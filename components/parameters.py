@@ -24,12 +24,22 @@ DEFAULT_PARAMETER_FILE = Path(__file__).with_name("parameters.toml")
 _PRESET_SECTION = "terrain_presets"
 
 
+_PARSED: dict[tuple, dict[str, Any]] = {}  # (path, mtime, size) -> parsed file: every model instance reads it
+
+
 def load_parameter_file(path: str | Path | None = None) -> dict[str, Any]:
-    """Read a parameter file (TOML) into a nested dict; the project default when ``path`` is None."""
+    """Read a parameter file (TOML) into a nested dict; the project default when ``path`` is None.
+
+    The dict is shared between calls while the file is unchanged: callers copy before changing it
+    (``load_parameters`` does)."""
     path = Path(path) if path is not None else DEFAULT_PARAMETER_FILE
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
+        st = path.stat()
+        key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+        if key not in _PARSED:
+            with open(path, "rb") as fh:
+                _PARSED[key] = tomllib.load(fh)
+        return _PARSED[key]
     except FileNotFoundError:
         raise ParameterError(f"{path}: parameter file not found") from None
     except tomllib.TOMLDecodeError as exc:

@@ -199,6 +199,18 @@ def read_fmu(path: str | Path, *, strict: bool = True) -> FmuInfo:
         raise FmuLoadError(path, "no such file")
     if path.is_dir():
         raise FmuLoadError(path, "is a directory, not an FMU file")
+    # Expanding a scenario reads each FMU once per instance and check; the description is immutable.
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size, strict)
+    if key not in _READ:
+        _READ[key] = _read_fmu(path, strict)
+    return _READ[key]
+
+
+_READ: dict[tuple, "FmuInfo"] = {}
+
+
+def _read_fmu(path: Path, strict: bool) -> FmuInfo:
     try:
         with zipfile.ZipFile(path) as zf:
             names = zf.namelist()
