@@ -284,6 +284,7 @@ class ComponentModel:
                                  f"got {self.jacobian_interval}")
         self._jacobian = None  # ROS2: (time, gamma dt, columns, stiff block inverse, inputs) in force
         self._w_memo = None  # ROS2: the last matrices computed and the point they belong to
+        self._rows_for = None  # ROS2: (columns, their entries in the rows of the non-stiff states)
 
     def initialize(self, start_time: float = 0.0) -> None:
         self.time = float(start_time)
@@ -338,6 +339,8 @@ class ComponentModel:
         self._check_finite()
 
     def _check_finite(self) -> None:
+        if math.isfinite(sum(self.states)):  # one sum: finite unless a state is not (or all overflow)
+            return
         for i, v in enumerate(self.states):
             if not math.isfinite(v):
                 raise InputRangeError(f"{self.model_name}: state {i} became {v} (diverged)")
@@ -381,12 +384,10 @@ class ComponentModel:
         coupling both ways: with the drivers' own rows only, the stiff error term drops the order to 1.
         Without stiff states it is Heun's method.
         """
-        n = self.N_STATES
         x, xt, k1, k2 = self.states, self._xt, self._k1, self._k2
         f = self._derivatives
         stiff = self.STIFF_STATES
-        ns = len(stiff)
-        other = [i for i in range(n) if i not in stiff]
+        other = [i for i in range(self.N_STATES) if i not in stiff]
         gdt = _ROS2_GAMMA * dt
         f(x, k1)
         # W is kept for jacobian_interval of simulated time (a W-method stays of order 2 with any W; the
@@ -399,8 +400,9 @@ class ComponentModel:
             cols, minv = self._ros2_matrices(x, gdt, k1, k2, inputs)
             self._jacobian = jac = (self.time, gdt, cols, minv, inputs)
         cols, minv = jac[2], jac[3]
-        other_rows = [(i, [col[i] for col in cols]) for i in other]
-        r = range(n)
+        if self._rows_for is None or self._rows_for[0] is not cols:  # once per Jacobian, not per step
+            self._rows_for = (cols, [(i, [col[i] for col in cols]) for i in other])
+        other_rows = self._rows_for[1]
         mul = operator.mul
 
         def solve(k):  # k <- W^-1 k: the stiff block's inverse, then substitution into the other rows
@@ -415,14 +417,11 @@ class ComponentModel:
             if step:
                 f(x, k1)
             solve(k1)
-            for i in r:
-                xt[i] = x[i] + dt * k1[i]
+            xt[:] = [a + dt * b for a, b in zip(x, k1)]
             f(xt, k2)
-            for i in r:
-                k2[i] -= 2.0 * k1[i]
+            k2[:] = [b - 2.0 * a for a, b in zip(k1, k2)]
             solve(k2)
-            for i in r:
-                x[i] += dt * (1.5 * k1[i] + 0.5 * k2[i])
+            x[:] = [a + dt * (1.5 * b + 0.5 * c) for a, b, c in zip(x, k1, k2)]
         self._check_finite()
 
     # --- state ---------------------------------------------------------------------------------------

@@ -1190,6 +1190,7 @@ class JacobiIterative(Algorithm):
         units = _unit_order(s, groups)
         self._unit_names = units
         sampled = sampled_components(s)
+        self._sent: dict[int, tuple] = {}  # refresh set -> the values it last sent (see _refresh)
         group_set = {g: True for g in groups}
         advanced: set[str] = set()
         reread: set[str] = set()
@@ -1318,7 +1319,7 @@ class JacobiIterative(Algorithm):
         for is_group, refresh, what in self._units:
             if refresh:
                 t0 = perf_counter_ns()
-                self._exchange(refresh, t1, n + 1)
+                self._refresh(refresh, t1, n + 1)
                 self._exchange_ns += perf_counter_ns() - t0
             if is_group:
                 self._iterate(what, n, t, t1)
@@ -1339,6 +1340,28 @@ class JacobiIterative(Algorithm):
         else:
             self._communication_point(m)
         self._phase = "stepping"
+
+    def _refresh(self, ops: tuple, t: float, n: int) -> None:
+        """A unit's refresh, less the sets whose values the FMU holds already: what a controller holds
+        between its samples reaches each input once, not every step. Only this master sets these inputs
+        (the iterated groups leave them alone, a restored state holds the values set here) but for a
+        scheduled event, which forgets what was sent (``_events_at``)."""
+        sent = self._sent
+        for op in ops:
+            if op[0] == _SET:
+                _, fn, comp, vrs, count, values, i, call, reals, plains = op
+                now = tuple(src[k] * gain + offset for _, src, k, gain, offset, _ in reals) + \
+                    tuple(src[k] for _, src, k in plains)
+                if sent.get(id(op)) == now:
+                    continue
+                self._exchange((op,), t, n)
+                sent[id(op)] = now
+            else:
+                self._exchange((op,), t, n)
+
+    def _events_at(self, m: int) -> None:
+        self._sent.clear()
+        super()._events_at(m)
 
     def _iterate(self, g: _Group, n: int, t: float, t1: float) -> None:
         import numpy as np  # numpy only for the small least-squares problems of the iteration
