@@ -34,6 +34,7 @@ _MAX_SPLITS = 4  # an iterated step that does not converge is halved, down to 1/
 _RTOL_PER_SECOND = 5e-2
 _RTOL_MAX = 1e-3
 
+
 def to_ns(seconds: float, what: str) -> int:
     """Seconds as integer nanoseconds; a value that is not a whole number of nanoseconds is an error."""
     if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not math.isfinite(seconds):
@@ -1096,10 +1097,10 @@ class JacobiIterative(Algorithm):
     4. exchange the group's values at t_n+1 in feedthrough order: F(U), the sources' values after the step;
     5. if every |F - U| is within ``rtol`` of the source's scale (its largest magnitude so far, at least 1
        in SI units) the step is accepted (default rtol: 5e-2 times the step in seconds, at most 1e-3: what
-       the iteration leaves behind must shrink with h, or the scheme would stop converging); else restore the saved states, update U and go to 3. The
-       update is the interface quasi-Newton IQN-ILS (``acceleration="iqn-ils"``, Degroote et al. 2009:
-       a least-squares secant model of the residual from this step's and the last ``reuse`` steps'
-       evaluations), or under-relaxed fixed point U + relaxation (F - U) (``"none"``); a guess whose
+       the iteration leaves behind must shrink with h, or the scheme would stop converging); else restore
+       the saved states, update U and go to 3. The update is the interface quasi-Newton IQN-ILS
+       (``acceleration="iqn-ils"``, Degroote et al. 2009: a least-squares secant model of the residual
+       from this step's and the last ``reuse`` steps' evaluations), or under-relaxed fixed point U + relaxation (F - U) (``"none"``); a guess whose
        residual is ten times the step's best drops the secant pairs and relaxes from the best guess,
        halving the relaxation each time it repeats. A step still not converged after ``max_iterations``
        evaluations is restored and taken as two halves, each iterated the same way, down to 1/16 of the
@@ -1114,9 +1115,9 @@ class JacobiIterative(Algorithm):
     engine torque the clutch-transmission sees), then every member takes a micro-step of 1 us with every
     input at its value of t_n, which takes the decisions as zero-order hold would, and the iteration
     covers the rest of the step (if every member declares canHandleVariableCommunicationStepSize;
-    otherwise that step is taken once with every input held at t_n). A decision that differs between two evaluations of a step
-    (the clutch breaking away under one guess and not the next) restarts the secant model; after three
-    such flips the step is taken once with every input held at t_n.
+    otherwise that step is taken once with every input held at t_n). A decision that differs between two
+    evaluations of a step (the clutch breaking away under one guess and not the next) restarts the secant
+    model; after three such flips the step is taken once with every input held at t_n.
 
     With the iteration converged, the coupling inside a group no longer lags by a step, so the group's
     stiff modes (which make zero-order hold diverge above some step) stay stable; the price is one state
