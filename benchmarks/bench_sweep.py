@@ -109,8 +109,12 @@ def main(argv=None) -> int:
     load_end = os.getloadavg()[0]
     n = args.cases
     med = {k: statistics.median(v) for k, v in walls.items()}
-    print(f"sweep of {n} cases x {args.stop:g} s simulated (section-4 scenario, 1 ms Jacobi), medians of "
-          f"{args.repeats} repeats; one case alone: {statistics.median(case_walls):.2f} s wall")
+    from orchestrator.scenario import load_scenario
+
+    sc = load_scenario(SCENARIO)
+    print(f"sweep of {n} cases x {args.stop:g} s simulated (section-4 scenario, {sc.algorithm} at "
+          f"{sc.step * 1e3:g} ms), medians of {args.repeats} repeats; one case alone: "
+          f"{statistics.median(case_walls):.2f} s wall")
     print(f"  {'':12s} {'wall [s]':>9s} {'cases/min':>10s} {'s/case':>8s}")
     for key, label in (("loop", "plain loop"), (1, "1 worker"), (2, "2 workers")):
         print(f"  {label:12s} {med[key]:9.2f} {60 * n / med[key]:10.1f} {med[key] / n:8.3f}")
