@@ -227,6 +227,12 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
     for group in clashes.values():
         if len(group) > 1:  # archive member names of the .ssv files must not collide on any file system
             problems.append(f"instances {', '.join(map(repr, group))} differ only in letter case: rename one")
+    if step is not None and stop is not None:
+        # an archive whose experiment cannot be stepped to its end is refused here, not by the importer
+        span, h = round((stop - start) * _NS_PER_S), round(step * _NS_PER_S)
+        if h <= 0 or span <= 0 or span % h:
+            problems.append(f"stop time {stop!r} s is not start {start!r} s plus a positive whole number of base "
+                            f"steps of {step!r} s (--stop, or the scenario's simulation.stop and simulation.step)")
     if problems:
         raise SspError(problems, what="export")
 

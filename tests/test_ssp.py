@@ -409,6 +409,9 @@ def test_cli_exports_a_scenario_and_runs_ssps(project_fmus, tmp_path, capsys):
     from orchestrator.cli import main
 
     out = tmp_path / "lf.ssp"
+    # the scenario steps at 20 ms: a stop between two steps is refused at export, the archive not written
+    assert main(["export-ssp", str(SCENARIO), str(out), "--stop", "0.05"]) == 2
+    assert "whole number of base steps of 0.02 s" in capsys.readouterr().err and not out.exists()
     assert main(["export-ssp", str(SCENARIO), str(out), "--stop", "0.06"]) == 0  # 3 steps of 20 ms
     assert "10 components" in capsys.readouterr().out
     assert main(["run", str(out), "--out", str(tmp_path / "r1"), "--no-plots", "-q"]) == 0
