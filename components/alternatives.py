@@ -38,9 +38,10 @@ from bisect import bisect_right
 from typing import Any, Mapping, Sequence
 
 from .controllers import ControlOutput, TustinPI, wrap_angle
-from .engine import RPM
+from .clutch_transmission import ClutchTransmission
+from .engine import RPM, Engine
 from .errors import InputRangeError, ParameterError
-from .models import ComponentModel, Var, _real_in, _real_out, _SampledController
+from .models import ComponentModel, FollowerModel, Var, _real_in, _real_out, _SampledController
 
 __all__ = [
     "MonotoneCubic", "TableEngine", "TableEngineModel", "TanhClutchTransmission", "TanhClutchTransmissionModel",
@@ -173,16 +174,9 @@ class TableEngine:
         """tau_e [N.m] = throttle * T_full(omega) * governor taper."""
         return throttle * self.full_load(omega / RPM) * math.tanh(max(0.0, self.Omega_gov - omega) / self.chi)
 
-    def acceleration(self, omega: float, tau_e: float, clutch_torque: float, pump_torque: float) -> float:
-        """d(omega_e)/dt [rad/s^2] of eq. 40 (slip state)."""
-        return (tau_e - self.zeta_e * omega - clutch_torque - pump_torque) / self.J_e
-
-    @staticmethod
-    def check_throttle(throttle: float) -> float:
-        """Throttle clamped to [0, 1]; NaN is an error naming the input."""
-        if throttle != throttle:
-            raise InputRangeError("engine input 'throttle' is NaN; expected a number in [0, 1]")
-        return 0.0 if throttle < 0.0 else 1.0 if throttle > 1.0 else throttle
+    # the shaft of eq. 40 and the throttle clamp are the paper engine's (only the torque curve differs)
+    acceleration = Engine.acceleration
+    check_throttle = staticmethod(Engine.check_throttle)
 
 
 class TableEngineModel(ComponentModel):
@@ -273,11 +267,7 @@ class TanhClutchTransmission:
                                   f"1..{len(self.ratios)}")
         return g
 
-    @staticmethod
-    def check_clutch_command(gamma: float) -> float:
-        if gamma != gamma:
-            raise InputRangeError("clutch_transmission input 'clutch_command' is NaN; expected a number in [0, 1]")
-        return 0.0 if gamma < 0.0 else 1.0 if gamma > 1.0 else gamma
+    check_clutch_command = staticmethod(ClutchTransmission.check_clutch_command)
 
     def input_speed(self, omega_L: float, omega_R: float) -> float:
         return self.ratios[self.gear - 1] * 0.5 * self.g_FD * (omega_L + omega_R)
@@ -494,18 +484,7 @@ class RigidFollowerModel(_SampledController):
     description = ("Autonomous follower of a rigid rectangular formation (Cook et al. 2017 Fig. 9(a)): tracks the "
                    "point D_long behind and D_lat beside the leader in the leader frame; PI heading and speed "
                    "control with the leader's throttle and gear fed forward; steering angle in rad")
-    INPUTS = (
-        _real_in("x", "m", "Own tractor position X"),
-        _real_in("y", "m", "Own tractor position Y"),
-        _real_in("heading", "rad", "Own tractor heading theta"),
-        _real_in("speed", "m/s", "Own tractor speed |v_T|"),
-        _real_in("leader_x", "m", "Leader position X"),
-        _real_in("leader_y", "m", "Leader position Y"),
-        _real_in("leader_heading", "rad", "Leader heading"),
-        _real_in("leader_speed", "m/s", "Leader speed |v_T|"),
-        _real_in("leader_throttle", "1", "Leader throttle command (fed forward)"),
-        Var("leader_gear", "Integer", "input", None, "Leader gear command (fed forward)", 9, min=1, max=16),
-    )
+    INPUTS = FollowerModel.INPUTS  # the paper follower's interface, so either fits the same wiring
     OUTPUTS = (
         Var("throttle", "Real", "output", "1", "Throttle command Pi", variability="discrete",
             initial_depends=_RIGID_INITIAL_DEPENDS["throttle"]),
@@ -529,10 +508,7 @@ class RigidFollowerModel(_SampledController):
         self.ctl = RigidFormationFollower(params)
         self.Ts = self.ctl.Ts
 
-    def _commands(self):
-        return self.ctl.update(self.k_next * self.Ts, self.x, self.y, self.heading, self.speed, self.leader_x,
-                               self.leader_y, self.leader_heading, self.leader_speed, self.leader_throttle,
-                               self.leader_gear)
+    _commands = FollowerModel._commands  # the same inputs into its controller's update()
 
     def _sample_outputs(self):
         out = self._commands()

@@ -26,6 +26,7 @@ Contract of :class:`ComponentModel` (subclasses implement the methods marked "su
 """
 from __future__ import annotations
 
+import abc
 import copy
 import math
 import operator
@@ -181,7 +182,7 @@ def parameter_descriptions(path=None) -> dict[str, str]:
     return out
 
 
-class ComponentModel:
+class ComponentModel(abc.ABC):
     """Base class: owns the variables, parameter values, inputs, lazy outputs, time and sub-stepping."""
 
     name = ""  # slot name (engine, clutch_transmission, steering, body, controller)
@@ -241,18 +242,24 @@ class ComponentModel:
     def variables(self) -> tuple[Var, ...]:
         return tuple(self.INPUTS) + tuple(self.OUTPUTS) + tuple(self.PARAMETERS)
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # a model with continuous states integrates them through _derivatives(x, dx): say so at definition
+        if cls.N_STATES and not callable(getattr(cls, "_derivatives", None)):
+            raise TypeError(f"{cls.__name__}: N_STATES = {cls.N_STATES} needs a method _derivatives(x, dx) "
+                            "writing dx/dt of the states x into dx")
+
     # --- subclass hooks -----------------------------------------------------------------------------
-    def _build_physics(self, params: dict):  # subclass: physics objects from nested parameters
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _build_physics(self, params: dict):
+        """The physics objects from the nested parameters."""
 
     def _initial_state(self) -> None:  # subclass: states from initial.* parameters
         pass
 
-    def _compute_outputs(self) -> dict[str, Any]:  # subclass
-        raise NotImplementedError
-
-    def _derivatives(self, x, dx) -> None:  # subclass with continuous states
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _compute_outputs(self) -> dict[str, Any]:
+        """Every output at the current time for the current inputs."""
 
     def _advance(self, t: float, h: float) -> None:
         """Default: RK4 over the continuous states; subclasses add discrete decisions around it."""
@@ -387,7 +394,6 @@ class ComponentModel:
         x, xt, k1, k2 = self.states, self._xt, self._k1, self._k2
         f = self._derivatives
         stiff = self.STIFF_STATES
-        other = [i for i in range(self.N_STATES) if i not in stiff]
         gdt = _ROS2_GAMMA * dt
         f(x, k1)
         # W is kept for jacobian_interval of simulated time (a W-method stays of order 2 with any W; the
@@ -401,7 +407,7 @@ class ComponentModel:
             self._jacobian = jac = (self.time, gdt, cols, minv, inputs)
         cols, minv = jac[2], jac[3]
         if self._rows_for is None or self._rows_for[0] is not cols:  # once per Jacobian, not per step
-            self._rows_for = (cols, [(i, [col[i] for col in cols]) for i in other])
+            self._rows_for = (cols, [(i, [col[i] for col in cols]) for i in range(self.N_STATES) if i not in stiff])
         other_rows = self._rows_for[1]
         mul = operator.mul
 
@@ -798,8 +804,9 @@ class _SampledController(ComponentModel):
         self.k_next = math.ceil(self.time / self.Ts - 1e-9)
         self.held: dict | None = None
 
-    def _commands(self):  # subclass: the controller's update() with the current inputs
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _commands(self):
+        """The controller's update() with the current inputs."""
 
     def _sample_outputs(self) -> dict:
         out = self._commands()

@@ -6,6 +6,7 @@ on the structure only, so a tool can show them without instantiating anything.
 """
 from __future__ import annotations
 
+import abc
 import ctypes
 import heapq
 import logging
@@ -198,35 +199,10 @@ def gauss_seidel_order(structure: SystemStructure) -> tuple[str, ...]:
     Topological order of :func:`component_graph`; a strongly connected group of FMUs (possible without a
     variable-level loop) keeps the structure's order inside the group; ties keep the structure's order,
     but sampled components (:func:`sampled_components`) step first among those free to: they sample every
-    plant at t_n, as the monolithic reference does, instead of some at t_n and some at t_n+1 (see
-    :func:`_unit_order`).
+    plant at t_n, as the monolithic reference does, instead of some at t_n and some at t_n+1. It is
+    :func:`_unit_order` without iterated groups.
     """
-    names = structure.names
-    pos = {n: i for i, n in enumerate(names)}
-    succ = component_graph(structure)
-    groups = _sccs(succ)
-    group_of = {n: gi for gi, g in enumerate(groups) for n in g}
-    sampled = sampled_components(structure)
-    first = [(not all(n in sampled for n in g), min(pos[n] for n in g)) for g in groups]
-    indeg = [0] * len(groups)
-    gsucc: list[set[int]] = [set() for _ in groups]
-    for a, targets in succ.items():
-        for b in targets:
-            ga, gb = group_of[a], group_of[b]
-            if ga != gb and gb not in gsucc[ga]:
-                gsucc[ga].add(gb)
-                indeg[gb] += 1
-    heap = [(first[g], g) for g in range(len(groups)) if indeg[g] == 0]
-    heapq.heapify(heap)
-    order: list[str] = []
-    while heap:
-        _, g = heapq.heappop(heap)
-        order.extend(sorted(groups[g], key=pos.__getitem__))
-        for h in gsucc[g]:
-            indeg[h] -= 1
-            if indeg[h] == 0:
-                heapq.heappush(heap, (first[h], h))
-    return tuple(order)
+    return tuple(n for unit in _unit_order(structure, ()) for n in unit)
 
 
 def sampled_components(structure: SystemStructure) -> frozenset[str]:
@@ -326,7 +302,7 @@ class Profile:
 _GET, _SET, _STEP, _EXCH, _XSET = 0, 1, 2, 3, 4
 
 
-class Algorithm:
+class Algorithm(abc.ABC):
     """A fixed-step co-simulation master algorithm over a :class:`SystemStructure`.
 
     Life cycle (the base class enforces it): ``setup`` -> ``initialize`` -> ``do_step(0)``, ``do_step(1)``,
@@ -374,8 +350,9 @@ class Algorithm:
         self.extrapolate = bool(extrapolate)
 
     # --- subclass hook ----------------------------------------------------------------------------------
+    @abc.abstractmethod
     def _plan_step(self, due: tuple[bool, ...]) -> list[Step | Exchange]:
-        raise NotImplementedError
+        """One step's steps and exchanges for the components ``due`` to step."""
 
     # --- set-up ------------------------------------------------------------------------------------------
     def setup(self, structure: SystemStructure, instances: Mapping[str, Instance], step_size_ns: int,

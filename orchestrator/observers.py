@@ -6,6 +6,7 @@ component's outputs are those of its last communication point) through the reade
 """
 from __future__ import annotations
 
+import abc
 import csv
 import json
 import math
@@ -66,7 +67,7 @@ def _reason(error: BaseException) -> str:
     return " ".join(str(error).split()) or type(error).__name__
 
 
-class _Recorder(Observer):
+class _Recorder(Observer, abc.ABC):
     def __init__(self, variables: Sequence[str] | None, interval: int):
         self.variables = None if variables is None else list(variables)
         self.interval = _interval(interval)
@@ -90,8 +91,9 @@ class _Recorder(Observer):
             self._row(n, t)
         self.completed = True
 
+    @abc.abstractmethod
     def _row(self, n: int, t: float) -> None:
-        raise NotImplementedError
+        """Record the values of step ``n`` at time ``t``."""
 
 
 class CsvRecorder(_Recorder):

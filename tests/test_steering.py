@@ -127,3 +127,19 @@ def test_hose_driver_mode_is_about_100_hz(steering):
     assert omega_n / (2 * math.pi) == pytest.approx(100.4, abs=0.1)
     assert max(abs(eig.imag)) == pytest.approx(omega_n, rel=1e-6)
     assert np.all(np.abs(eig.real) < 1e-6 * omega_n)  # undamped without the terrain
+
+
+def test_the_steering_model_steps_its_pressure_exactly_in_one_step(params):
+    # With the inputs held, dP_h/dt (eq. 60) does not depend on P_h: a 20 ms communication step is one
+    # exact step, P_h(h) = P_h(0) + h beta / V_h (D_P g_P omega_e - D_M g_ST (omega_R - omega_L)).
+    from components.models import SteeringModel
+
+    m = SteeringModel(params)
+    m.parameter_values["initial.pressure"] = 1.0e6
+    m.initialize(0.0)
+    for name, value in (("steering_angle", 34.0), ("engine_speed", 220.0), ("sprocket_speed_left", 5.2),
+                        ("sprocket_speed_right", 5.3)):
+        m.set_input(name, value)
+    m.do_step(0.0, 0.02)
+    rate = BETA / V_H * (34.0 / 170.0 * D_P_MAX * G_P * 220.0 - D_M * G_ST * (5.3 - 5.2))
+    assert m.outputs()["pressure"] == pytest.approx(1.0e6 + 0.02 * rate, rel=1e-12)
