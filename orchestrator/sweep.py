@@ -286,6 +286,23 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+def _tables(raw, name: str, allowed, problems: list[str], at, *, empty_ok: bool = True):
+    """(location, table) of each table of the sweep file's array of tables ``name`` ([[axes]], [[metrics]]),
+    with a problem for what is not such an array, not a table, or a key not in ``allowed``."""
+    if not isinstance(raw, list) or (not raw and not empty_ok):
+        problems.append(f"{at(name)}: expected an array of tables [[{name}]]")
+        return
+    for i, table in enumerate(raw):
+        where = f"{name}[{i}]"
+        if not isinstance(table, dict):
+            problems.append(f"{at(where)}: expected a table")
+            continue
+        for key in table:
+            if key not in allowed:
+                problems.append(f"{at(where + '.' + key)}: unknown key (expected one of {', '.join(allowed)})")
+        yield where, table
+
+
 def load_sweep(path: str | Path) -> Sweep:
     """Read and validate a sweep file; raises SweepError listing every problem with its key."""
     from orchestrator.scenario import _split_dotted
@@ -349,18 +366,7 @@ def load_sweep(path: str | Path) -> Sweep:
         problems.append(f"{at('sweep.overrides.scenario')}: the base scenario is sweep.scenario")
 
     axes: list[Axis] = []
-    raw_axes = doc.get("axes", [])
-    if not isinstance(raw_axes, list):
-        problems.append(f"{at('axes')}: expected an array of tables [[axes]]")
-        raw_axes = []
-    for i, a in enumerate(raw_axes):
-        where = f"axes[{i}]"
-        if not isinstance(a, dict):
-            problems.append(f"{at(where)}: expected a table")
-            continue
-        for key in a:
-            if key not in _AXIS_KEYS:
-                problems.append(f"{at(where + '.' + key)}: unknown key (expected one of {', '.join(_AXIS_KEYS)})")
+    for where, a in _tables(doc.get("axes", []), "axes", _AXIS_KEYS, problems, at):
         key = a.get("key")
         if not isinstance(key, str) or not key or any(not p for p in _split_dotted(key)):
             problems.append(f"{at(where + '.key')}: expected a dotted key of the scenario document "
@@ -430,18 +436,8 @@ def load_sweep(path: str | Path) -> Sweep:
         problems.append(f"{at('axes')}: no cases: declare [[axes]] or [[cases]]")
 
     metrics: list[Metric] = []
-    raw_metrics = doc.get("metrics", list(DEFAULT_METRICS))
-    if not isinstance(raw_metrics, list) or not raw_metrics:
-        problems.append(f"{at('metrics')}: expected an array of tables [[metrics]]")
-        raw_metrics = []
-    for i, m in enumerate(raw_metrics):
-        where = f"metrics[{i}]"
-        if not isinstance(m, dict):
-            problems.append(f"{at(where)}: expected a table")
-            continue
-        for key in m:
-            if key not in _METRIC_KEYS:
-                problems.append(f"{at(where + '.' + key)}: unknown key (expected one of {', '.join(_METRIC_KEYS)})")
+    for where, m in _tables(doc.get("metrics", list(DEFAULT_METRICS)), "metrics", _METRIC_KEYS, problems, at,
+                            empty_ok=False):
         mname, kind, var = m.get("name"), m.get("kind"), m.get("variable")
         bad = False
         if not isinstance(mname, str) or not mname:
