@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from time import perf_counter
 from typing import Any, Mapping, Sequence
 
-from .algorithms import ALGORITHMS, NS_PER_S, Algorithm, GaussSeidel, Profile, to_ns
+from .algorithms import ALGORITHMS, NS_PER_S, Algorithm, Profile, to_ns
 from .errors import OrchestratorError
 from .fmi import Extractions, Instance
 from .observers import Observer, RunInfo
@@ -35,7 +35,7 @@ class RunResult:
     stop_time: float  # the time reached: exactly the requested stop time
     step_size: float
     steps: int  # base steps taken
-    order: tuple[str, ...]  # the order the components step in (Gauss-Seidel order, or the structure's)
+    order: tuple[str, ...]  # the order the master stepped the components in (its ``order``)
     wall_time: float  # seconds, initialization and stepping
     profile: Profile
 
@@ -170,7 +170,6 @@ class Simulation:
             raise
         finally:
             self._free()
-        order = alg.order if isinstance(alg, GaussSeidel) else self.structure.names
         return RunResult(algorithm=alg.name, start_time=start_ns / NS_PER_S, stop_time=alg.time,
-                         step_size=self.step_size, steps=n_stop, order=tuple(order), wall_time=wall,
+                         step_size=self.step_size, steps=n_stop, order=tuple(alg.order), wall_time=wall,
                          profile=alg.profile(wall))

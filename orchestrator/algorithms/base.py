@@ -1,0 +1,434 @@
+"""The base of every master: life cycle, integer time grid, events, the compiled step loop, counters."""
+from __future__ import annotations
+
+import abc
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from time import perf_counter_ns
+from typing import Any
+
+from ..errors import OrchestratorError, StructureError
+from ..fmi import Instance
+from ..structure import SystemStructure
+from .graph import check_algebraic_loops
+from .hold import HoldStrategy, ZeroOrderHold
+from .plan import Buffers, Call, Exchange, GetOp, SetOp, Step, StepOp, SweepExchange
+
+NS_PER_S = 1_000_000_000
+_LOG = logging.getLogger("traverse.orchestrator")
+_PHASE_TABLE_LIMIT = 4096  # step-multiple patterns repeating within this many steps get a table lookup
+
+
+def to_ns(seconds: float, what: str) -> int:
+    """Seconds as integer nanoseconds; a value that is not a whole number of nanoseconds is an error."""
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not math.isfinite(seconds):
+        raise OrchestratorError(f"{what} {seconds!r}: expected a finite number of seconds")
+    exact = seconds * NS_PER_S
+    ns = round(exact)
+    if abs(ns - exact) > 1e-3 + 1e-12 * abs(exact):
+        raise OrchestratorError(f"{what} {seconds!r} s is not a whole number of nanoseconds (time is counted in ns)")
+    return ns
+
+
+@dataclass
+class Counters:
+    """What a master counts while it runs (wall times in ns); the iterated masters count more."""
+
+    step_ns: list[int] = field(default_factory=list)  # per component: wall time in doStep
+    step_calls: list[int] = field(default_factory=list)
+    exchange_ns: int = 0
+    state_ns: int = 0  # saving and restoring FMU states (iterative algorithms)
+    iterations: int = 0  # evaluations of iterated coupling groups (each: restore, step, exchange)
+    iterated_steps: int = 0  # group steps iterated to convergence
+    held_steps: int = 0  # group steps taken once with every input held at t_n (decisions kept flipping)
+    event_steps: int = 0  # group steps begun with a micro-step for a discrete input change
+    split_steps: int = 0  # iterated group steps (or halves of them) that did not converge and were halved
+
+
+@dataclass
+class Profile:
+    """Where the wall time of a run went (seconds)."""
+
+    do_step: dict[str, float]
+    do_step_calls: dict[str, int]
+    exchange: float
+    master: float
+    total: float
+    simulated: float
+    state: float = 0.0  # saving and restoring FMU states (iterative algorithms)
+    iterations: int = 0  # evaluations of iterated coupling groups (each: restore, step, exchange)
+    iterated_steps: int = 0  # group steps iterated to convergence
+    held_steps: int = 0  # group steps taken once with every input held at t_n (decisions kept flipping)
+    event_steps: int = 0  # group steps begun with a micro-step for a discrete input change
+    split_steps: int = 0  # iterated group steps (or halves of them) that did not converge and were halved
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.simulated / self.total if self.total > 0 else math.inf
+
+
+class Algorithm(abc.ABC):
+    """A fixed-step co-simulation master algorithm over a :class:`SystemStructure`.
+
+    Life cycle (the base class enforces it): ``setup`` -> ``initialize`` -> ``do_step(0)``, ``do_step(1)``,
+    ... -> ``terminate``. Time is integer: base step h_ns nanoseconds, step counter n, t_n = (start_ns + n
+    h_ns) / 1e9 computed by multiplication (never accumulated), and the stop time is t_{n_stop} exactly.
+
+    * ``setup(structure, instances, step_size_ns, start_ns, stop_ns)`` resolves value references once,
+      allocates every buffer, checks the feedthrough graph for algebraic loops (AlgebraicLoopError) and
+      the events for the time grid, and compiles the step plans.
+    * ``initialize()`` sets parameters and input start values, enters initialization mode, propagates
+      outputs along the connections once in the order of the initialization dependencies
+      (InitialUnknowns), exits initialization mode and performs communication point 0.
+    * ``do_step(n)`` advances from t_n to t_{n+1} and then performs communication point n + 1.
+    * A communication point m applies the events whose time is t_m (an event off the grid is an error at
+      setup), then exchanges: the outputs of the components due at m are read and the inputs of those
+      components set from them, converted along each connection (target = gain source + offset), in the
+      topological order of the variable-level feedthrough graph, so an output depending directly on an
+      input is read after that input got its value of the same instant. A NaN or infinite value crossing a
+      connection raises NonFiniteValueError at the point it appears. After a communication point the
+      buffers hold every component's published outputs (observers read them through ``reader``).
+
+    Multi-rate (a component's ``step_multiple`` k): the component is *due* at step n when n % k == 0, and
+    then steps from t_n over k h (its last step shortened so that it ends at the stop time).
+
+    * its inputs are set only when it is due: it sees its sources' values of t_n and holds them (zero-order
+      hold) over its whole step; values its sources take in between never reach it;
+    * its outputs are read only when it is due, that is when its time equals the communication time: from
+      t_n to t_{n+k} everybody sees its outputs of t_n (a staircase, also in the recorded results), never a
+      value from the end of the step it is taking. At the stop time every component is read.
+
+    An event aimed at a component that is not due is set at once and acts from the component's next step.
+
+    Subclasses implement one method, ``_plan_step(due)``: the operations (:class:`Step` and
+    :class:`Exchange`) that advance the system from t_n to t_{n+1} when the components flagged in ``due``
+    (one bool per component, structure order) are due. It is called once per distinct pattern at setup,
+    never in the step loop; the base class compiles the plans into preallocated FMI calls (one batched
+    get and one set per FMU and type wherever the dependencies allow), runs them and profiles them. The
+    held value of an input over a step is the ``hold`` strategy's (zero-order hold unless a subclass
+    chooses another). A master that advances some components otherwise (the iterated masters) overrides
+    ``_advance(n)``, which runs the compiled plan here, and may add checks of its own in
+    ``_check_structure``; ``order`` says in which order the components step.
+    """
+
+    name = ""
+
+    def __init__(self) -> None:
+        self._phase = "new"
+        self.n = 0
+        self.hold: HoldStrategy = self._hold_strategy()
+        self.counters = Counters()
+
+    # --- subclass hooks ---------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def _plan_step(self, due: tuple[bool, ...]) -> list[Step | Exchange]:
+        """One step's steps and exchanges for the components ``due`` to step."""
+
+    def _hold_strategy(self) -> HoldStrategy:
+        """The value an input holds over a step (see :mod:`.hold`)."""
+        return ZeroOrderHold()
+
+    def _check_structure(self, structure: SystemStructure) -> None:
+        """Refuse a structure this master cannot run (raise OrchestratorError); called first in setup."""
+
+    def _compile(self) -> None:
+        """Compile what the master needs beyond the plans (called at the end of setup)."""
+
+    @property
+    def order(self) -> tuple[str, ...]:
+        """The order the components step in (after setup): the structure's, unless a master says otherwise."""
+        return self.names
+
+    # --- set-up ------------------------------------------------------------------------------------------
+    def setup(self, structure: SystemStructure, instances: Mapping[str, Instance], step_size_ns: int,
+              start_ns: int = 0, stop_ns: int | None = None) -> None:
+        """Prepare to run ``structure`` on ``instances`` (name -> instantiated :class:`Instance`).
+
+        Times are integer nanoseconds; without ``stop_ns`` the run is open-ended (no shortened last steps,
+        no final all-component exchange).
+        """
+        if self._phase != "new":
+            raise OrchestratorError(f"{type(self).__name__}.setup: already set up")
+        self._check_structure(structure)
+        for what, value in (("step_size_ns", step_size_ns), ("start_ns", start_ns)):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise OrchestratorError(f"{what} must be an integer number of nanoseconds, got {value!r}")
+        if step_size_ns <= 0:
+            raise OrchestratorError(f"step size must be positive, got {step_size_ns} ns")
+        if stop_ns is not None:
+            span = stop_ns - start_ns
+            if span <= 0 or span % step_size_ns:
+                raise OrchestratorError(
+                    f"stop time {stop_ns / NS_PER_S!r} s is not start {start_ns / NS_PER_S!r} s plus a positive "
+                    f"whole number of steps of {step_size_ns / NS_PER_S!r} s")
+        missing = [c.name for c in structure.components if c.name not in instances]
+        if missing:
+            raise OrchestratorError(f"no instance for component(s) {', '.join(missing)}")
+        check_algebraic_loops(structure)
+        self.structure = structure
+        self.h_ns, self.start_ns, self.stop_ns = step_size_ns, start_ns, stop_ns
+        self.n_stop = None if stop_ns is None else (stop_ns - start_ns) // step_size_ns
+        self.names = structure.names
+        self._index = {n: i for i, n in enumerate(self.names)}
+        self.instances = [instances[n] for n in self.names]
+        self.multiples = tuple(c.step_multiple for c in structure.components)
+        self._h = [k * step_size_ns / NS_PER_S for k in self.multiples]
+        self.buffers = Buffers(structure, self.names, self.instances)
+        self._setup_events()
+        self.counters = Counters(step_ns=[0] * len(self.names), step_calls=[0] * len(self.names))
+        self._period = math.lcm(*self.multiples) if self.multiples else 1
+        self._cache: dict[tuple[bool, ...], tuple[tuple, tuple]] = {}
+        all_due = (True,) * len(self.names)
+        self.hold.setup(self)
+        self._final_exchange = self._compile_exchange(self.buffers.exchange_plan(all_due))
+        if self._period <= _PHASE_TABLE_LIMIT:
+            self._phases: list[tuple[tuple, tuple]] | None = [self._compiled(self._due(r)) for r in range(self._period)]
+        else:
+            self._phases = None
+        # steps at which a component's step would pass the stop time: it is shortened to end there
+        tails = set()
+        if self.n_stop is not None:
+            for c, k in zip(structure.components, self.multiples, strict=True):
+                last_start = ((self.n_stop - 1) // k) * k
+                if last_start + k > self.n_stop:
+                    if not structure.fmus[c.name].can_handle_variable_step:
+                        raise OrchestratorError(
+                            f"component '{c.name}' (step multiple {k}) would need a shortened last step to end at "
+                            f"the stop time (step {self.n_stop}), but its FMU does not declare "
+                            f"canHandleVariableCommunicationStepSize; choose a stop time at a multiple of {k} steps")
+                    tails.add(last_start)
+        self._tail_steps = frozenset(tails)
+        self._compile()
+        self.n = 0
+        self._phase = "ready"
+
+    def _due(self, n: int) -> tuple[bool, ...]:
+        return tuple(n % k == 0 for k in self.multiples)
+
+    def _compiled(self, due: tuple[bool, ...]) -> tuple[tuple, tuple]:
+        """(step program, exchange) for a due pattern: the step from t_n, and the point-n exchange."""
+        if due not in self._cache:
+            self._cache[due] = (self._compile_program(self._plan_step(due), due),
+                                self._compile_exchange(self.buffers.exchange_plan(due), held="point"))
+        return self._cache[due]
+
+    def _setup_events(self) -> None:
+        problems = []
+        self._events: dict[int, list[tuple[int, str, Any]]] = {}
+        for ev in self.structure.events:
+            where = ev.location or f"event {'.'.join(ev.target)} at t = {ev.time!r} s"
+            try:
+                ns = to_ns(ev.time, "event time")
+            except OrchestratorError as exc:
+                problems.append(f"{where}: {exc}")
+                continue
+            offset = ns - self.start_ns
+            if offset < 0:
+                problems.append(f"{where}: t = {ev.time!r} s is before the start time {self.start_ns / NS_PER_S!r} s")
+                continue
+            if offset % self.h_ns:
+                lo = self.start_ns + (offset // self.h_ns) * self.h_ns
+                problems.append(f"{where}: t = {ev.time!r} s is not on the communication grid (steps of "
+                                f"{self.h_ns / NS_PER_S!r} s from {self.start_ns / NS_PER_S!r} s; nearest "
+                                f"{lo / NS_PER_S!r} s and {(lo + self.h_ns) / NS_PER_S!r} s)")
+                continue
+            n = offset // self.h_ns
+            if self.n_stop is not None and n > self.n_stop:
+                _LOG.info("%s: after the stop time, never applied", where)
+                continue
+            comp, var = ev.target
+            self._events.setdefault(n, []).append((self._index[comp], var, ev.value))
+        if problems:
+            raise StructureError(problems, "event schedule")
+        self._event_steps = sorted(self._events)
+        self._next_event = self._event_steps[0] if self._event_steps else -1
+        self._event_cursor = 0
+
+    # --- plan compilation --------------------------------------------------------------------------------
+    def _compile_exchange(self, ex: Exchange, initial: bool = False, held: str | None = None) -> tuple:
+        """The operations of an exchange; ``held`` ("point": at a communication point, "sweep": inside a
+        Gauss-Seidel sweep) adds what the hold strategy sets after it."""
+        ops: list[Any] = list(self.buffers.compile_exchange(ex, initial))
+        if held is not None:
+            extra = self.hold.compile(ex, held)
+            if extra is not None:
+                ops.append(extra)
+        return tuple(ops)
+
+    def _compile_program(self, plan: Sequence[Step | Exchange], due: tuple[bool, ...],
+                         n_shorten: int | None = None) -> tuple:
+        program: list[StepOp | SweepExchange] = []
+        for item in plan:
+            if isinstance(item, Step):
+                i = self._index[item.component]
+                if not due[i]:
+                    raise OrchestratorError(f"{type(self).__name__}: plan steps {item.component!r}, which is not due")
+                h = self._h[i]
+                if n_shorten is not None and self.n_stop is not None and n_shorten + self.multiples[i] > self.n_stop:
+                    h = (self.n_stop - n_shorten) * self.h_ns / NS_PER_S
+                program.append(StepOp(self.instances[i], h, i))
+            elif isinstance(item, Exchange):
+                ops = self._compile_exchange(item, held="sweep")
+                if ops:
+                    program.append(SweepExchange(ops))
+            else:
+                raise OrchestratorError(f"{type(self).__name__}: unknown plan item {item!r}")
+        return tuple(program)
+
+    # --- running -----------------------------------------------------------------------------------------
+    def time_of(self, n: int) -> float:
+        return (self.start_ns + n * self.h_ns) / NS_PER_S
+
+    @property
+    def time(self) -> float:
+        return self.time_of(self.n)
+
+    def initialize(self) -> None:
+        if self._phase != "ready":
+            raise OrchestratorError(f"{type(self).__name__}.initialize: call setup first (state: {self._phase})")
+        self._phase = "failed"  # until initialization completes
+        t0 = self.time_of(0)
+        stop = None if self.stop_ns is None else self.stop_ns / NS_PER_S
+        for inst in self.instances:
+            inst.setup_experiment(t0, stop)
+        for c, inst in zip(self.structure.components, self.instances, strict=True):
+            values = {**c.parameters, **c.start_values}
+            if values:
+                inst.set(values)
+        for inst in self.instances:
+            inst.enter_initialization_mode()
+        all_due = (True,) * len(self.names)
+        self._exchange(self._compile_exchange(self.buffers.exchange_plan(all_due), initial=True), t0, 0)
+        for inst in self.instances:
+            inst.exit_initialization_mode()
+        self.n = 0
+        self._phase = "stepping"
+        self._communication_point(0)
+
+    def _events_at(self, m: int) -> None:
+        for i, var, value in self._events[m]:
+            inst = self.instances[i]
+            inst.time = self.time_of(m)
+            inst.set({var: value})
+        self._event_cursor += 1
+        self._next_event = self._event_steps[self._event_cursor] if self._event_cursor < len(self._event_steps) else -1
+
+    def _communication_point(self, m: int) -> None:
+        if m == self._next_event:
+            self._events_at(m)
+        if m == self.n_stop:
+            ex = self._final_exchange
+        elif self._phases is not None:
+            ex = self._phases[m % self._period][1]
+        else:
+            ex = self._compiled(self._due(m))[1]
+        t0 = perf_counter_ns()
+        self._exchange(ex, self.time_of(m), m)
+        self.counters.exchange_ns += perf_counter_ns() - t0
+
+    def do_step(self, n: int) -> None:
+        """Advance from t_n to t_{n+1}, then perform communication point n + 1."""
+        if self._phase != "stepping" or n != self.n:
+            raise OrchestratorError(f"{type(self).__name__}.do_step({n}): expected step {self.n} in state "
+                                    f"'stepping' (state: {self._phase})")
+        if self.n_stop is not None and n >= self.n_stop:
+            raise OrchestratorError(f"{type(self).__name__}.do_step({n}): the stop is step {self.n_stop}")
+        self._phase = "failed"  # until the step completes
+        self._advance(n)
+        self.n = n + 1
+        self._communication_point(n + 1)
+        self._phase = "stepping"
+
+    def _advance(self, n: int) -> None:
+        """Advance every component from t_n to t_{n+1} (the compiled plan of step n)."""
+        if n in self._tail_steps:
+            due = self._due(n)
+            program = self._compile_program(self._plan_step(due), due, n_shorten=n)
+        elif self._phases is not None:
+            program = self._phases[n % self._period][0]
+        else:
+            program = self._compiled(self._due(n))[0]
+        self._run(program, self.time_of(n), n)
+
+    def _step(self, op: StepOp, t: float, h: float, no_set_prior: int = 1) -> None:
+        """One counted doStep (``h`` may differ from the op's own: a micro-step, a shortened step)."""
+        counters = self.counters
+        t0 = perf_counter_ns()
+        status = op.fn(op.component, t, h, no_set_prior)
+        counters.step_ns[op.index] += perf_counter_ns() - t0
+        counters.step_calls[op.index] += 1
+        if status:
+            op.instance.check("fmi2DoStep", status, t)
+
+    def _run(self, program: tuple, t: float, n: int) -> None:
+        counters = self.counters
+        step_ns, calls = counters.step_ns, counters.step_calls
+        # an exchange inside a step moves values of components that have advanced: they are of t_{n+1}
+        t_next = self.time_of(n + 1)
+        for item in program:
+            if type(item) is StepOp:
+                t0 = perf_counter_ns()
+                status = item.fn(item.component, t, item.h, 1)
+                step_ns[item.index] += perf_counter_ns() - t0
+                calls[item.index] += 1
+                if status:
+                    item.instance.check("fmi2DoStep", status, t)
+            else:
+                t0 = perf_counter_ns()
+                self._exchange(item.ops, t_next, n + 1)
+                counters.exchange_ns += perf_counter_ns() - t0
+
+    def _exchange(self, ops: tuple, t: float, n: int) -> None:
+        for op in ops:
+            op.run(t, n)
+
+    def terminate(self) -> None:
+        """fmi2Terminate every instance (after the last step)."""
+        if self._phase != "stepping":
+            raise OrchestratorError(f"{type(self).__name__}.terminate: not running (state: {self._phase})")
+        for inst in self.instances:
+            inst.terminate()
+        self._phase = "terminated"
+
+    @property
+    def state(self) -> str:
+        return self._phase
+
+    # --- reading -----------------------------------------------------------------------------------------
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """Every output of every component, "<instance>.<variable>", in structure then description order."""
+        return self.buffers.output_names
+
+    def output_type(self, name: str) -> str:
+        return self.structure.variable(*self.buffers.by_full_name[name]).call_type
+
+    def reader(self, names: Sequence[str]):
+        """A function returning the published values of ``names`` (Python values) in that order."""
+        return self.buffers.reader(names)
+
+    def exchange_schedule(self, due: Sequence[bool] | None = None) -> list[Call]:
+        """The calls of the exchange at a communication point where ``due`` components are due (default:
+        all): (component, "get" | "set", FMI type, variables), in the order they are made."""
+        due = tuple(due) if due is not None else (True,) * len(self.names)
+        return self.buffers.schedule(self.buffers.exchange_plan(due))
+
+    def values(self, names: Sequence[str]) -> dict[str, Any]:
+        return dict(zip(names, self.reader(names)(), strict=True))
+
+    def profile(self, total_s: float) -> Profile:
+        """The profile of the run so far, ``total_s`` being the wall time of the step loop."""
+        c = self.counters
+        steps = {n: ns / NS_PER_S for n, ns in zip(self.names, c.step_ns, strict=True)}
+        exchange = c.exchange_ns / NS_PER_S
+        state = c.state_ns / NS_PER_S
+        return Profile(do_step=steps, do_step_calls=dict(zip(self.names, c.step_calls, strict=True)),
+                       exchange=exchange, master=max(0.0, total_s - exchange - state - sum(steps.values())),
+                       total=total_s, simulated=(self.n * self.h_ns) / NS_PER_S, state=state,
+                       iterations=c.iterations, iterated_steps=c.iterated_steps, held_steps=c.held_steps,
+                       event_steps=c.event_steps, split_steps=c.split_steps)
+
+
+__all__ = ["NS_PER_S", "Algorithm", "Counters", "GetOp", "Profile", "SetOp", "to_ns"]

@@ -1,0 +1,156 @@
+"""What the iterated masters keep per coupling group, and the quasi-Newton update they iterate with."""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from components.errors import SimulationError
+
+from ..errors import OrchestratorError
+from ..fmi import Instance, StateStore
+from .plan import StepOp
+
+MAX_SPLITS = 4  # an iterated step that does not converge is halved, down to 1/2^4 of the base step
+
+
+class IterationError(OrchestratorError, SimulationError):
+    """The coupling iteration of a group did not converge within ``max_iterations`` evaluations.
+
+    A SimulationError: the run stops there (the step is too large for the coupling, or a discrete
+    decision inside the group flips between evaluations). ``time`` and ``step`` are those of the step's
+    start; ``variable`` is the source with the largest scaled residual.
+    """
+
+    def __init__(self, group: Sequence[str], time: float, step: int, evaluations: int, residual: float,
+                 variable: str, first_residual: float = math.nan):
+        self.group = tuple(group)
+        self.time = time
+        self.step = step
+        self.evaluations = evaluations
+        self.residual = residual
+        self.variable = variable
+        self.diverged = residual > first_residual  # grew over the iteration, rather than stalling
+        how = "diverged (the residual grew)" if self.diverged else "did not converge"
+        super().__init__(f"coupling iteration of {', '.join(self.group)} {how} in {evaluations} evaluations of "
+                         f"the step from t = {time!r} s (step {step}), halved down to 1/{2 ** MAX_SPLITS} of it: "
+                         f"largest scaled residual {residual:.3g} (first {first_residual:.3g}) on {variable}")
+
+
+class IqnIls:
+    """Interface quasi-Newton with an inverse Jacobian from a least-squares model (IQN-ILS, Degroote et
+    al. 2009) of one coupling group.
+
+    Within a step, each evaluation gives the scaled guess ``us``, the sources' answer ``f`` and the
+    residual ``r = f - us``; the differences of successive ``r`` and ``f`` are the secant pairs (V, W),
+    newest first, together with those of the last ``reuse`` steps. The next guess is f + W alpha with
+    alpha the least-squares solution of V alpha = -r; without pairs (or ``accelerate`` false) it is the
+    relaxed fixed point us + relaxation r.
+    """
+
+    def __init__(self, reuse: int, accelerate: bool, relaxation: float):
+        self.reuse, self.accelerate, self.relaxation = reuse, accelerate, relaxation
+        self.history_v: list[list[Any]] = []  # per earlier step (newest first): its V columns
+        self.history_w: list[list[Any]] = []
+        self.begin()
+
+    def forget_steps(self) -> None:
+        """Drop the pairs of earlier steps (the map changed: a new gear, another clutch state)."""
+        self.history_v, self.history_w = [], []
+
+    def begin(self) -> None:
+        """Start a step's iteration."""
+        self.old_v = [c for cols in self.history_v for c in cols]
+        self.old_w = [c for cols in self.history_w for c in cols]
+        self.new_v: list[Any] = []
+        self.new_w: list[Any] = []
+        self.r_prev: Any = None
+        self.f_prev: Any = None
+
+    def forget(self, r_prev: Any = None, f_prev: Any = None) -> None:
+        """Drop every pair (of this step and earlier ones) and continue from ``r_prev``, ``f_prev``."""
+        self.new_v, self.new_w, self.old_v, self.old_w = [], [], [], []
+        self.r_prev, self.f_prev = r_prev, f_prev
+
+    def next_guess(self, us: Any, f: Any, r: Any) -> Any:
+        if self.r_prev is not None:
+            self.new_v.insert(0, r - self.r_prev)
+            self.new_w.insert(0, f - self.f_prev)
+        cols_v = (self.new_v + self.old_v)[:len(r)]
+        if self.accelerate and cols_v:
+            V = np.column_stack(cols_v)
+            W = np.column_stack((self.new_w + self.old_w)[:len(r)])
+            alpha = np.linalg.lstsq(V, -r, rcond=1e-12)[0]
+            us_next = f + W @ alpha
+        else:
+            us_next = us + self.relaxation * r
+        self.r_prev, self.f_prev = r, f
+        return us_next
+
+    def end(self) -> None:
+        """The step converged: keep its pairs for the next ``reuse`` steps."""
+        if self.reuse and self.new_v:
+            self.history_v = ([self.new_v] + self.history_v)[:self.reuse]
+            self.history_w = ([self.new_w] + self.history_w)[:self.reuse]
+
+
+class HeldInputs(NamedTuple):
+    """The coupling inputs of one member, set from the guess: input ``j`` = guess[slot] * gain + offset."""
+
+    instance: Instance
+    fn: Any
+    component: Any
+    vrs: Any
+    n: int
+    values: Any
+    call: str
+    items: tuple[tuple[int, int, float, float], ...]  # (j, slot, gain, offset)
+
+
+@dataclass
+class CouplingGroup:
+    """One iterated coupling group, compiled at setup, with what it remembers between steps."""
+
+    names: tuple[str, ...]
+    stores: tuple[StateStore, ...]  # FMU state save/restore per member
+    steps: tuple[StepOp, ...]
+    micro: bool  # every member can take a micro-step (canHandleVariableCommunicationStepSize)
+    source_names: tuple[str, ...]  # the coupling sources, "<instance>.<variable>", in slot order
+    sources: tuple[tuple[Any, int], ...]  # their (buffer, slot)
+    same_unit: tuple[tuple[int, ...], ...]  # per source: the slots of sources with the same unit
+    held: tuple[HeldInputs, ...]
+    modes_in: tuple[tuple[Any, int], ...]  # sources of the members' Integer/Boolean inputs (gear, clutch)
+    commands_in: tuple[tuple[Any, int], ...]  # sources of discrete Real inputs (throttle, steering)
+    discrete_out: tuple[tuple[Any, int], ...]  # the members' Integer/Boolean outputs
+    exchange: tuple  # the group's exchange at t_n+1 (compiled)
+    refresh: tuple  # what a Gauss-Seidel sweep refreshes before the group steps
+    secant: IqnIls
+    nominal: list[float] = field(default_factory=list)  # per source: its largest magnitude so far (>= 1)
+    last: Any = None  # the sources at t_n-1 and t_n-2 (predictors)
+    last2: Any = None
+    last_modes: list | None = None
+    last_commands: list | None = None
+    last_out: list | None = None
+    unit_sets: tuple[tuple[int, ...], ...] = ()
+
+    def __post_init__(self) -> None:
+        self.unit_sets = tuple(set(self.same_unit))
+        self.nominal = [1.0] * len(self.sources)
+
+    def values(self) -> list[float]:
+        return [src[k] for src, k in self.sources]
+
+    def restore_sources(self, y: Any) -> None:
+        for (src, k), v in zip(self.sources, y.tolist(), strict=True):
+            src[k] = v
+
+
+@dataclass
+class SingleUnit:
+    """A component stepped once per step, outside any group (a sampled controller)."""
+
+    step: StepOp
+    refresh: tuple

@@ -1,0 +1,326 @@
+"""Step plans and their compiled form: what a master asks for, and the FMI calls that do it.
+
+A master describes one step with the plan vocabulary, :class:`Step` and :class:`Exchange`. :class:`Buffers`
+owns the published outputs of every component (one preallocated array per FMU and type) and compiles an
+exchange into operations: :class:`GetOp` (a batched read of outputs) and :class:`SetOp` (a batched write of
+inputs from their sources, converted along each connection), in the order :func:`schedule` gives. A step
+compiles to :class:`StepOp`. Each operation is a small slotted object with ``run``; the step loop only
+calls them.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+from ..errors import NonFiniteValueError, OrchestratorError, StructureError
+from ..fmi import CALL_TYPES, Instance, ValueBatch, decode_value
+from ..structure import Connection, SystemStructure
+from .graph import Node
+
+
+@dataclass(frozen=True)
+class Step:
+    """doStep of one due component from t_n over its own step (k h, or shortened to end at the stop)."""
+
+    component: str
+
+
+@dataclass(frozen=True)
+class Exchange:
+    """Read ``outputs`` into the buffers and set ``inputs`` from the buffers along their connections.
+
+    The calls are ordered by the feedthrough dependencies among these variables and batched per FMU and
+    type; sources outside ``outputs`` are taken from the buffers as they are.
+    """
+
+    inputs: tuple[Node, ...] = ()
+    outputs: tuple[Node, ...] = ()
+
+
+class Call(NamedTuple):
+    """One batched call of an exchange's schedule."""
+
+    component: str
+    direction: str  # "get" | "set"
+    type: str  # FMI 2.0 call type: Real, Integer, Boolean, String
+    variables: list[str]
+
+
+class Copy(NamedTuple):
+    """After a partial read: ``buffer[slot] = values[j]``."""
+
+    buffer: Any
+    slot: int
+    j: int
+
+
+class RealLink(NamedTuple):
+    """Input ``j`` of a set takes ``source[slot] * gain + offset`` (checked finite first)."""
+
+    j: int
+    source: Any
+    slot: int
+    gain: float
+    offset: float
+    connection: Connection
+
+
+class PlainLink(NamedTuple):
+    """Input ``j`` of a set takes ``source[slot]`` as it is (Integer, Boolean, String)."""
+
+    j: int
+    source: Any
+    slot: int
+
+
+class GetOp:
+    """A batched read of outputs into the component's buffer (directly, or through ``copies``)."""
+
+    __slots__ = ("instance", "fn", "component", "vrs", "n", "values", "index", "call", "copies")
+
+    def __init__(self, batch: ValueBatch, index: int, copies: tuple[Copy, ...] = ()):
+        self.instance, self.fn, self.component = batch.instance, batch.fn, batch.component
+        self.vrs, self.n, self.values, self.call = batch.vrs, batch.n, batch.values, batch.call
+        self.index = index
+        self.copies = copies
+
+    def run(self, t: float, n: int) -> None:
+        values = self.values
+        status = self.fn(self.component, self.vrs, self.n, values)
+        if status:
+            self.instance.check(self.call, status, t)
+        for dst, slot, j in self.copies:
+            dst[slot] = values[j]
+
+
+class SetOp:
+    """A batched write of inputs from the buffers of their sources."""
+
+    __slots__ = ("instance", "fn", "component", "vrs", "n", "values", "index", "call", "reals", "plains")
+
+    def __init__(self, batch: ValueBatch, index: int, reals: tuple[RealLink, ...], plains: tuple[PlainLink, ...]):
+        self.instance, self.fn, self.component = batch.instance, batch.fn, batch.component
+        self.vrs, self.n, self.values, self.call = batch.vrs, batch.n, batch.values, batch.call
+        self.index = index
+        self.reals, self.plains = reals, plains
+
+    def current(self) -> tuple:
+        """The values this set would send now (converted)."""
+        return tuple(src[k] * gain + offset for _, src, k, gain, offset, _ in self.reals) + \
+            tuple(src[k] for _, src, k in self.plains)
+
+    def run(self, t: float, n: int) -> None:
+        values = self.values
+        for j, src, k, gain, offset, cn in self.reals:
+            v = src[k]
+            if v - v != 0.0:  # NaN or +-inf: x - x is NaN for both, 0.0 for every finite x
+                raise NonFiniteValueError(".".join(cn.source), t, v, ".".join(cn.target), n)
+            values[j] = v * gain + offset
+        for j, src, k in self.plains:
+            values[j] = src[k]
+        status = self.fn(self.component, self.vrs, self.n, values)
+        if status:
+            self.instance.check(self.call, status, t)
+
+
+class StepOp:
+    """doStep of one component over ``h`` from the step's start (counted in the master's counters)."""
+
+    __slots__ = ("instance", "fn", "component", "h", "index")
+
+    def __init__(self, instance: Instance, h: float, index: int):
+        call = instance.step_call(h, index)
+        self.instance, self.fn, self.component, self.h, self.index = instance, call.fn, call.component, h, index
+
+
+class SweepExchange:
+    """An exchange inside a step (Gauss-Seidel): values of components that have advanced, of t_n+1."""
+
+    __slots__ = ("ops",)
+
+    def __init__(self, ops: tuple):
+        self.ops = ops
+
+
+def schedule(structure: SystemStructure, names: Sequence[str], ex: Exchange,
+             feedthrough: dict[Node, tuple[str, ...]]) -> list[Call]:
+    """Batch the exchange into calls (component, "get"|"set", call type, variables) in dependency order.
+
+    Greedy: a call taking every remaining variable of its (component, direction, type) is made as soon
+    as all of them are ready; only when none is complete (FMUs feeding each other without an algebraic
+    loop) does a call take the ready part of one, a read before a write, since reading the outputs that
+    are ready is what unblocks the others.
+    """
+    s = structure
+    gets, sets = set(ex.outputs), set(ex.inputs)
+    needs: dict[tuple[str, Node], list[tuple[str, Node]]] = {}
+    for node in ex.inputs:
+        src = s.connections[node].source
+        needs[("set", node)] = [("get", src)] if src in gets else []
+    for node in ex.outputs:
+        needs[("get", node)] = [("set", (node[0], u)) for u in feedthrough[node] if (node[0], u) in sets]
+    groups: dict[tuple[str, str, str], list[tuple[str, Node]]] = {}
+    for direction, nodes in (("get", ex.outputs), ("set", ex.inputs)):
+        for node in nodes:
+            kind = s.variable(*node).call_type
+            groups.setdefault((node[0], direction, kind), []).append((direction, node))
+    pos = {n: i for i, n in enumerate(names)}
+    keys = sorted(groups, key=lambda k: (pos[k[0]], k[1], CALL_TYPES.index(k[2])))
+    done: set = set()
+    remaining = {key: list(nodes) for key, nodes in groups.items()}
+    calls: list[Call] = []
+
+    def emit(key, nodes):
+        calls.append(Call(key[0], key[1], key[2], [node[1][1] for node in nodes]))
+        done.update(nodes)
+        remaining[key] = [x for x in remaining[key] if x not in done]
+
+    def unblocks(part, pending):
+        after = done | set(part)
+        return any(set(needs[x]) & set(part) and all(p in after for p in needs[x]) for x in pending)
+
+    while any(remaining.values()):
+        progressed = False
+        for key in keys:
+            nodes = remaining[key]
+            if nodes and all(p in done for x in nodes for p in needs[x]):
+                emit(key, list(nodes))
+                progressed = True
+        if progressed:
+            continue
+        # Nothing complete: a partial call, a read before a write. Preferably one that completes what
+        # a pending call waits for; else one of what is waited for; else any: a value not waited for
+        # goes later, with the rest of its call (fewer calls).
+        pending = [x for key in keys for x in remaining[key]]
+        waited = {p for x in pending for p in needs[x]}
+        for rule in ("unblocks", "waited", "any"):
+            for key in sorted(keys, key=lambda k: k[1] != "get"):
+                ready = [x for x in remaining[key] if all(p in done for p in needs[x])
+                         and (rule == "any" or x in waited)]
+                if ready and (rule != "unblocks" or unblocks(ready, pending)):
+                    emit(key, ready)
+                    break
+            else:
+                continue
+            break
+        else:  # unreachable after check_algebraic_loops; kept so a bug cannot spin forever
+            raise OrchestratorError("exchange cannot be ordered: cyclic dependencies")
+    return calls
+
+
+class Buffers:
+    """The published outputs of every component and the compiler of exchanges over them.
+
+    Per component and call type one preallocated array holds the outputs read at the last exchange
+    (``out_batch[i][type].values``); ``out_pos[(component, output)]`` is (type, slot) in it.
+    """
+
+    def __init__(self, structure: SystemStructure, names: Sequence[str], instances: Sequence[Instance]):
+        s = self.structure = structure
+        self.names = tuple(names)
+        self.index = {n: i for i, n in enumerate(self.names)}
+        self.instances = tuple(instances)
+        self.outputs: list[dict[str, list[str]]] = []  # per component: call type -> output names
+        self.out_batch: list[dict[str, ValueBatch]] = []
+        self.out_pos: dict[Node, tuple[str, int]] = {}
+        for i, name in enumerate(self.names):
+            info = s.fmus[name]
+            by_type: dict[str, list[str]] = {}
+            for v in info.outputs:
+                by_type.setdefault(v.call_type, []).append(v.name)
+            batches = {}
+            for kind, outs in by_type.items():
+                vrs = [info.variables[n].value_reference for n in outs]
+                batches[kind] = self.instances[i].batch("get", kind, vrs, outs)
+                for j, n in enumerate(outs):
+                    self.out_pos[(name, n)] = (kind, j)
+            self.outputs.append(by_type)
+            self.out_batch.append(batches)
+        # instance names may contain dots; build_structure has made sure no two outputs share a full name
+        self.by_full_name = {f"{c}.{v}": (c, v) for c, v in self.out_pos}
+        self.inputs_connected: list[list[str]] = [
+            [v.name for v in s.fmus[name].inputs if (name, v.name) in s.connections] for name in self.names]
+        self.ft = {(c, o.name): s.fmus[c].feedthrough(o.name) for c in self.names for o in s.fmus[c].outputs}
+        self.ft_init = {(c, o.name): s.fmus[c].feedthrough(o.name, True) for c in self.names
+                        for o in s.fmus[c].outputs}
+        self._set_cache: dict[tuple, ValueBatch] = {}
+
+    def source(self, node: Node) -> tuple[Any, int]:
+        """(buffer array, slot) holding an output's published value."""
+        kind, j = self.out_pos[node]
+        return self.out_batch[self.index[node[0]]][kind].values, j
+
+    def all_outputs(self, name: str) -> tuple[Node, ...]:
+        return tuple((name, o) for outs in self.outputs[self.index[name]].values() for o in outs)
+
+    def exchange_plan(self, due: Sequence[bool]) -> Exchange:
+        """Every connected input and every output of the components ``due``."""
+        inputs = tuple((n, u) for i, n in enumerate(self.names) if due[i] for u in self.inputs_connected[i])
+        outputs = tuple(node for i, n in enumerate(self.names) if due[i] for node in self.all_outputs(n))
+        return Exchange(inputs, outputs)
+
+    def schedule(self, ex: Exchange, initial: bool = False) -> list[Call]:
+        return schedule(self.structure, self.names, ex, self.ft_init if initial else self.ft)
+
+    def set_batch(self, comp: str, kind: str, variables: Sequence[str]) -> ValueBatch:
+        key = (comp, kind, tuple(variables))
+        if key not in self._set_cache:
+            info = self.structure.fmus[comp]
+            self._set_cache[key] = self.instances[self.index[comp]].batch(
+                "set", kind, [info.variables[n].value_reference for n in variables], variables)
+        return self._set_cache[key]
+
+    def compile_exchange(self, ex: Exchange, initial: bool = False) -> list[GetOp | SetOp]:
+        """The operations of an exchange, in :func:`schedule` order."""
+        s = self.structure
+        ops: list[GetOp | SetOp] = []
+        for comp, direction, kind, names in self.schedule(ex, initial):
+            i = self.index[comp]
+            if direction == "get":
+                full = self.out_batch[i][kind]
+                if names == self.outputs[i][kind]:
+                    ops.append(GetOp(full, i))
+                else:  # a partial read lands in its own arrays, then in the component's buffer
+                    info = s.fmus[comp]
+                    b = self.instances[i].batch("get", kind, [info.variables[n].value_reference for n in names],
+                                                names)
+                    copies = tuple(Copy(full.values, self.out_pos[(comp, n)][1], j) for j, n in enumerate(names))
+                    ops.append(GetOp(b, i, copies))
+                continue
+            b = self.set_batch(comp, kind, names)
+            reals, plains = [], []
+            for j, n in enumerate(names):
+                cn = s.connections[(comp, n)]
+                src_values, sj = self.source(cn.source)
+                if kind == "Real":
+                    gain, offset = s.conversions[(comp, n)]
+                    reals.append(RealLink(j, src_values, sj, gain, offset, cn))
+                else:
+                    plains.append(PlainLink(j, src_values, sj))
+            ops.append(SetOp(b, i, tuple(reals), tuple(plains)))
+        return ops
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """Every output of every component, "<instance>.<variable>", in structure then description order."""
+        return tuple(f"{c}.{o.name}" for c in self.names for o in self.structure.fmus[c].outputs)
+
+    def reader(self, names: Sequence[str]):
+        """A function returning the published values of ``names`` (Python values) in that order."""
+        from components.problems import close_match
+
+        refs = []
+        problems = []
+        for name in names:
+            if name not in self.by_full_name:
+                problems.append(f"{name}: not an output of the system" + close_match(name, self.output_names))
+                continue
+            comp, var = self.by_full_name[name]
+            kind, j = self.out_pos[(comp, var)]
+            refs.append((self.out_batch[self.index[comp]][kind].values, j, kind))
+        if problems:
+            raise StructureError(problems, "list of recorded variables")
+        if all(kind == "Real" for _, _, kind in refs):
+            return lambda: [values[j] for values, j, _ in refs]
+        return lambda: [decode_value(kind, values[j]) for values, j, kind in refs]

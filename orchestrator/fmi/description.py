@@ -1,0 +1,272 @@
+"""What an FMU's modelDescription.xml declares (read with ``fmpy.read_model_description``).
+
+``read_fmu(path)`` parses it into an immutable :class:`FmuInfo`: variables by name with their type,
+causality, variability, unit, start value and, for outputs, the inputs they depend on directly; unit
+definitions by name. Anything that makes the file unusable raises :class:`FmuLoadError` with a one-line
+reason naming the file.
+"""
+from __future__ import annotations
+
+import logging
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+from xml.etree import ElementTree
+
+import fmpy
+from fmpy.model_description import ValidationError, read_model_description
+
+from ..errors import FmuLoadError
+
+BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+CALL_TYPES = ("Real", "Integer", "Boolean", "String")  # the four get/set families of FMI 2.0
+_LIB_SUFFIX = {"linux": ".so", "win": ".dll", "darwin": ".dylib"}
+
+# ------------------------------------------------------------------------------------------------------
+# model description
+
+
+@dataclass(frozen=True)
+class UnitDefinition:
+    """One ``<Unit>``: value in SI base units = factor * value + offset, over ``BASE_UNITS`` exponents."""
+
+    name: str
+    exponents: tuple[int, ...] | None  # None: the unit has no <BaseUnit> (not convertible to anything else)
+    factor: float = 1.0
+    offset: float = 0.0
+
+    def conversion_to(self, other: "UnitDefinition") -> tuple[float, float] | None:
+        """(gain, offset) with value_other = gain * value_self + offset, or None if incompatible."""
+        if self.exponents is None or other.exponents is None or self.exponents != other.exponents:
+            return None
+        return self.factor / other.factor, (self.offset - other.offset) / other.factor
+
+    def base_text(self) -> str:
+        """The base units as text, e.g. 'rad.s-1' ('1' for dimensionless, '?' if undefined)."""
+        if self.exponents is None:
+            return "?"
+        parts = [b if e == 1 else f"{b}{e}" for b, e in zip(BASE_UNITS, self.exponents) if e]
+        return ".".join(parts) or "1"
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One ScalarVariable of a model description."""
+
+    name: str
+    value_reference: int
+    type: str  # "Real" | "Integer" | "Boolean" | "String" | "Enumeration"
+    causality: str
+    variability: str
+    initial: str | None
+    unit: str | None
+    start: Any
+    description: str = ""
+    # outputs: names of the variables they depend on directly (ModelStructure/Outputs); None when the
+    # model description does not say, which FMI reads as "depends on every input"
+    dependencies: tuple[str, ...] | None = None
+    # outputs: the same during initialization (ModelStructure/InitialUnknowns, else as above)
+    initial_dependencies: tuple[str, ...] | None = None
+
+    @property
+    def call_type(self) -> str:
+        """The FMI get/set family: Enumerations travel as Integers."""
+        return "Integer" if self.type == "Enumeration" else self.type
+
+
+@dataclass(frozen=True)
+class FmuInfo:
+    """What an FMU file declares, as far as a co-simulation master needs it."""
+
+    path: Path
+    fmi_version: str
+    model_name: str
+    model_identifier: str
+    guid: str
+    description: str
+    generation_tool: str
+    variables: Mapping[str, Variable]  # by name, in modelDescription order
+    units: Mapping[str, UnitDefinition]
+    can_handle_variable_step: bool
+    can_get_and_set_state: bool
+    can_serialize_state: bool
+    only_one_per_process: bool
+    platforms: tuple[str, ...]  # binaries/<platform>/<modelIdentifier>.<ext> present in the archive
+    problems: tuple[str, ...] = ()  # validation problems accepted by a lenient read
+    model_description: Any = field(default=None, repr=False, compare=False)  # fmpy's ModelDescription
+
+    def _of(self, causality: str) -> tuple[Variable, ...]:
+        return tuple(v for v in self.variables.values() if v.causality == causality)
+
+    @property
+    def inputs(self) -> tuple[Variable, ...]:
+        return self._of("input")
+
+    @property
+    def outputs(self) -> tuple[Variable, ...]:
+        return self._of("output")
+
+    @property
+    def parameters(self) -> tuple[Variable, ...]:
+        return self._of("parameter")
+
+    def unit(self, name: str | None) -> UnitDefinition | None:
+        return None if name is None else self.units.get(name)
+
+    def feedthrough(self, output: str, initial: bool = False) -> tuple[str, ...]:
+        """The inputs ``output`` depends on directly (every input when the FMU does not say)."""
+        var = self.variables[output]
+        deps = var.initial_dependencies if initial else var.dependencies
+        inputs = [v.name for v in self.inputs]
+        if deps is None:
+            return tuple(inputs)
+        known = set(inputs)
+        return tuple(d for d in deps if d in known)
+
+
+def one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def _parse_start(text: str | None, kind: str) -> Any:
+    if text is None:
+        return None
+    try:
+        if kind == "Real":
+            return float(text)
+        if kind in ("Integer", "Enumeration"):
+            return int(text)
+        if kind == "Boolean":
+            return text.strip().lower() in ("true", "1")
+    except ValueError:
+        return text
+    return text
+
+
+def _dependency_names(unknown) -> tuple[str, ...] | None:
+    if unknown is None or unknown.dependencies is None:
+        return None
+    return tuple(v.name for v in unknown.dependencies)
+
+
+def read_fmu(path: str | Path, *, strict: bool = True) -> FmuInfo:
+    """Read an FMI 2.0 co-simulation FMU's model description.
+
+    ``strict=False`` accepts a model description that fails FMPy's validation (pythonfmu's own output,
+    for one, leaves Integer variables 'continuous'); the problems are kept in ``FmuInfo.problems`` and
+    logged as warnings.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FmuLoadError(path, "no such file")
+    if path.is_dir():
+        raise FmuLoadError(path, "is a directory, not an FMU file")
+    # Expanding a scenario reads each FMU once per instance and check; the description is immutable.
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size, strict)
+    if key not in _READ:
+        _READ[key] = _read_fmu(path, strict)
+    return _READ[key]
+
+
+_READ: dict[tuple, "FmuInfo"] = {}
+
+
+def _read_fmu(path: Path, strict: bool) -> FmuInfo:
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+            if "modelDescription.xml" not in names:
+                raise FmuLoadError(path, "not an FMU: the archive has no modelDescription.xml")
+            xml = zf.read("modelDescription.xml")
+    except zipfile.BadZipFile:
+        raise FmuLoadError(path, "not an FMU: not a zip archive") from None
+    except OSError as exc:
+        raise FmuLoadError(path, f"cannot be read ({one_line(exc)})") from None
+    try:
+        root = ElementTree.fromstring(xml)
+    except ElementTree.ParseError as exc:
+        raise FmuLoadError(path, f"modelDescription.xml is not well-formed XML ({one_line(exc)})") from None
+    version = root.get("fmiVersion")
+    if version is None:
+        raise FmuLoadError(path, "modelDescription.xml has no fmiVersion attribute")
+    if version != "2.0":
+        major = version.split(".")[0]
+        label = {"1": "an FMI 1.0", "3": "an FMI 3.0"}.get(major, f"an fmiVersion={version!r}")
+        raise FmuLoadError(path, f"{label} FMU (fmiVersion=\"{version}\"): only FMI 2.0 co-simulation FMUs are supported")
+    if root.find("CoSimulation") is None:
+        kind = "a model-exchange-only FMU" if root.find("ModelExchange") is not None else "an FMU"
+        raise FmuLoadError(path, f"{kind} without <CoSimulation>: only FMI 2.0 co-simulation FMUs are supported")
+    problems: tuple[str, ...] = ()
+    try:
+        md = read_model_description(str(path), validate=True)
+    except ValidationError as exc:
+        found = [one_line(p) for p in exc.problems] or ["(no detail)"]
+        if strict:
+            more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
+            raise FmuLoadError(path, f"modelDescription.xml is not valid FMI 2.0: {found[0]}{more}") from None
+        problems = tuple(found)
+        try:
+            md = read_model_description(str(path), validate=False)
+        except Exception as exc2:  # noqa: BLE001 - fmpy raises bare Exceptions
+            raise FmuLoadError(path, f"modelDescription.xml cannot be read: {one_line(exc2)}") from None
+        logging.getLogger("traverse.orchestrator").warning("%s: accepted despite %d validation problem(s): %s",
+                                                           path, len(problems), "; ".join(problems))
+    except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for malformed descriptions
+        raise FmuLoadError(path, f"modelDescription.xml cannot be read: {one_line(exc)}") from None
+    return _info(path, md, names, problems)
+
+
+def _info(path: Path, md, names: list[str], problems: tuple[str, ...]) -> FmuInfo:
+    cs = md.coSimulation
+    outputs = {u.variable.name: u for u in md.outputs}
+    initial = {u.variable.name: u for u in md.initialUnknowns}
+    variables: dict[str, Variable] = {}
+    for sv in md.modelVariables:
+        variability = sv.variability
+        if variability == "continuous" and sv.type != "Real":
+            variability = "discrete"  # only Reals can be continuous; lenient reads meet this in pythonfmu FMUs
+        deps = init_deps = None
+        if sv.causality == "output":
+            deps = _dependency_names(outputs.get(sv.name))
+            if sv.name in initial:
+                init_deps = _dependency_names(initial[sv.name])
+            elif sv.initial == "exact":
+                init_deps = ()  # not an initial unknown: its value is its start value
+            else:
+                init_deps = deps
+        unit = sv.unit if sv.type == "Real" else None
+        if unit is None and sv.type == "Real" and sv.declaredType is not None:
+            unit = sv.declaredType.unit
+        variables[sv.name] = Variable(
+            name=sv.name, value_reference=int(sv.valueReference), type=sv.type, causality=sv.causality,
+            variability=variability, initial=sv.initial, unit=unit, start=_parse_start(sv.start, sv.type),
+            description=sv.description or "", dependencies=deps, initial_dependencies=init_deps)
+    units = {}
+    for u in md.unitDefinitions:
+        b = u.baseUnit
+        if b is None:
+            units[u.name] = UnitDefinition(u.name, None)
+        else:
+            units[u.name] = UnitDefinition(u.name, tuple(int(getattr(b, k)) for k in BASE_UNITS),
+                                           float(b.factor), float(b.offset))
+    ident = cs.modelIdentifier
+    platforms = tuple(sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") == 2
+                              and n.split("/")[2].rsplit(".", 1)[0] == ident}))
+    return FmuInfo(
+        path=path, fmi_version=md.fmiVersion, model_name=md.modelName or ident, model_identifier=ident,
+        guid=md.guid or "", description=md.description or "", generation_tool=md.generationTool or "",
+        variables=MappingProxyType(variables), units=MappingProxyType(units),
+        can_handle_variable_step=bool(cs.canHandleVariableCommunicationStepSize),
+        can_get_and_set_state=bool(cs.canGetAndSetFMUstate), can_serialize_state=bool(cs.canSerializeFMUstate),
+        only_one_per_process=bool(cs.canBeInstantiatedOnlyOncePerProcess), platforms=platforms,
+        problems=problems, model_description=md)
+
+
+def current_platform() -> str:
+    return fmpy.platform
+

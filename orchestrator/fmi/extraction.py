@@ -1,0 +1,54 @@
+"""FMU files unpacked once per simulation, shared by their instances.
+
+FMUs made with pythonfmu run inside this Python process and every instantiation puts the FMU's resources
+folder on ``sys.path``; :class:`Extractions` removes the folders and those entries when closed (the one
+place that edits ``sys.path``).
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from xml.etree import ElementTree
+
+import fmpy
+
+from ..errors import FmuLoadError
+from .description import FmuInfo, one_line
+
+# extraction
+
+
+class Extractions:
+    """Each FMU file unpacked once into its own temporary folder, shared by all its instances."""
+
+    def __init__(self):
+        self._dirs: dict[Path, Path] = {}
+
+    def directory(self, info: FmuInfo) -> Path:
+        key = info.path.resolve()
+        if key not in self._dirs:
+            target = Path(tempfile.mkdtemp(prefix=f"traverse_{info.model_identifier}_"))
+            try:
+                fmpy.extract(str(info.path), str(target))
+                guid = ElementTree.parse(target / "modelDescription.xml").getroot().get("guid")
+            except Exception as exc:  # noqa: BLE001 - zip and XML errors alike end the extraction
+                shutil.rmtree(target, ignore_errors=True)
+                raise FmuLoadError(info.path, f"cannot be extracted: {one_line(exc)}") from None
+            if guid != info.guid:
+                shutil.rmtree(target, ignore_errors=True)
+                raise FmuLoadError(info.path, f"changed since it was read (guid {info.guid} is now {guid})")
+            self._dirs[key] = target
+        return self._dirs[key]
+
+    def close(self) -> None:
+        """Remove the folders. Call only after every instance made from them has been freed."""
+        for target in self._dirs.values():
+            prefix = str(target)
+            # pythonfmu put each FMU's resources folder on sys.path; the folders are about to disappear
+            sys.path[:] = [p for p in sys.path if p != prefix and not p.startswith(prefix + os.sep)]
+            shutil.rmtree(target, ignore_errors=True)
+        self._dirs.clear()
+

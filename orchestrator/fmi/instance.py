@@ -1,0 +1,374 @@
+"""Instances of FMI 2.0 co-simulation FMUs (``fmpy.fmi2.FMU2Slave`` underneath), every call checked.
+
+Every FMI call checks its status through one function, :meth:`Instance.check`: a warning is logged, discard,
+error and fatal raise :class:`FmuCallError` with the instance, the function, the status, the simulation time
+and the instance's last log message. The hot path of a master goes through precompiled calls
+(:class:`ValueBatch`, :class:`StepCall`, :class:`StateStore`): value-reference and value arrays allocated
+once, FMPy's ctypes function pointers called directly, the status checked only when it is not OK.
+"""
+from __future__ import annotations
+
+import ctypes
+import itertools
+import logging
+import math
+import weakref
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import fmpy
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2Boolean,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2CoSimulation,
+    fmi2FMUstate,
+    fmi2Integer,
+    fmi2Real,
+    fmi2String,
+    fmi2ValueReference,
+)
+
+from ..errors import FmuCallError, FmuLoadError, OrchestratorError, status_name
+from .description import CALL_TYPES, FmuInfo, current_platform, one_line
+
+_CTYPES = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean, "String": fmi2String}
+_LOG_LEVELS = (logging.DEBUG, logging.WARNING, logging.WARNING, logging.ERROR, logging.CRITICAL, logging.INFO)
+
+# instances
+
+# FMPy's native logger proxy (which formats the variadic FMI message) keeps ONE Python callback for the whole
+# process, the last one registered: per-instance callbacks would all receive every instance's messages. So
+# every instance registers the same dispatcher and tells itself apart by its componentEnvironment.
+_BY_ENVIRONMENT: "weakref.WeakValueDictionary[int, Instance]" = weakref.WeakValueDictionary()
+_ENVIRONMENT_IDS = itertools.count(1)
+
+
+def _dispatch_log(env, instance_name, status, category, message) -> None:
+    inst = _BY_ENVIRONMENT.get(env) if env else None
+    if inst is not None:
+        inst._log(status, category, message)
+    else:
+        name = instance_name.decode("utf-8", "replace") if instance_name else "?"
+        text = message.decode("utf-8", "replace") if message else ""
+        logging.getLogger(f"traverse.instance.{name}").log(
+            _LOG_LEVELS[status] if 0 <= status < len(_LOG_LEVELS) else logging.ERROR, "%s", text)
+
+
+_LOGGER_CALLBACK = fmi2CallbackLoggerTYPE(_dispatch_log)
+_ALLOCATE = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+_FREE = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+
+
+class ValueBatch:
+    """A typed get or set of a fixed list of value references, with the arrays allocated once.
+
+    ``values`` is the ctypes array the call reads from (set) or writes into (get); ``__call__`` performs
+    the call at simulation time ``t`` (for the error message) and raises on a failed status.
+    """
+
+    __slots__ = ("instance", "call", "type", "fn", "component", "vrs", "n", "values", "names")
+
+    def __init__(self, instance: "Instance", direction: str, call_type: str, value_references: Sequence[int],
+                 names: Sequence[str] = ()):
+        self.instance = instance
+        self.type = call_type
+        self.call = f"fmi2{direction.capitalize()}{call_type}"
+        self.fn = instance.function(self.call)
+        self.component = instance.component
+        self.n = len(value_references)
+        self.vrs = (fmi2ValueReference * self.n)(*value_references)
+        self.values = (_CTYPES[call_type] * self.n)()
+        self.names = tuple(names)
+
+    def __call__(self, t: float = math.nan) -> None:
+        status = self.fn(self.component, self.vrs, self.n, self.values)
+        if status:
+            self.instance.check(self.call, status, t)
+
+
+class StepCall:
+    """A precompiled fmi2DoStep of one instance over a fixed step ``h`` (seconds).
+
+    ``fn(component, t, h, no_set_prior)`` is the raw call for a master's loop, which checks the status it
+    returns through ``instance.check`` when it is not 0 (``__call__`` does both).
+    """
+
+    __slots__ = ("instance", "fn", "component", "h", "index")
+
+    def __init__(self, instance: "Instance", h: float, index: int = -1):
+        self.instance = instance
+        self.fn = instance.function("fmi2DoStep")
+        self.component = instance.component
+        self.h = h
+        self.index = index  # the master's number for the component (its counters)
+
+    def __call__(self, t: float, h: float | None = None, no_set_prior: bool = True) -> None:
+        status = self.fn(self.component, t, self.h if h is None else h, 1 if no_set_prior else 0)
+        if status:
+            self.instance.check("fmi2DoStep", status, t)
+
+
+class StateStore:
+    """Save, restore and free the FMU states of one instance through the raw FMI functions: for a master
+    that does it thousands of times (an iterated step). Each call checks its status."""
+
+    __slots__ = ("instance", "component", "_get", "_set", "_free")
+
+    def __init__(self, instance: "Instance"):
+        instance._require(instance.info.can_get_and_set_state, "canGetAndSetFMUstate")
+        self.instance = instance
+        self.component = instance.component
+        self._get, self._set, self._free = (instance.function(f) for f in
+                                            ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate"))
+
+    def save(self, t: float) -> Any:
+        handle = fmi2FMUstate()
+        status = self._get(self.component, ctypes.byref(handle))
+        if status:
+            self.instance.check("fmi2GetFMUstate", status, t)
+        return handle
+
+    def restore(self, handle: Any, t: float) -> None:
+        status = self._set(self.component, handle)  # the inputs too: every input is back at its saved value
+        if status:
+            self.instance.check("fmi2SetFMUstate", status, t)
+
+    def free(self, handle: Any) -> None:
+        self._free(self.component, ctypes.byref(handle))
+
+
+class FmuState:
+    """An FMU state captured by ``Instance.get_state`` (free it with ``Instance.free_state``)."""
+
+    __slots__ = ("handle",)
+
+    def __init__(self, handle: fmi2FMUstate):
+        self.handle = handle
+
+
+class Instance:
+    """One instance of an FMI 2.0 co-simulation FMU, every call status-checked.
+
+    Lifecycle: ``instantiate`` -> ``setup_experiment`` -> ``enter_initialization_mode`` ->
+    ``exit_initialization_mode`` -> ``do_step``... -> ``terminate`` -> ``free``. ``free`` may be called in
+    any state (and more than once).
+    """
+
+    def __init__(self, info: FmuInfo, name: str, unzip_dir: str | Path):
+        self.info = info
+        self.name = name
+        self.unzip_dir = Path(unzip_dir)
+        self.logger = logging.getLogger(f"traverse.instance.{name}")
+        self.last_message = ""
+        self.last_status = 0
+        self.time = math.nan  # the master's last time for this instance, for error messages
+        self.component = None
+        self._fmu: FMU2Slave | None = None
+        self._callbacks = None
+        self._environment = next(_ENVIRONMENT_IDS)
+        self.freed = False
+
+    # --- plumbing ------------------------------------------------------------------------------------
+    def function(self, call: str):
+        """FMPy's ctypes function pointer for an FMI function (argument types set, no status check)."""
+        return self._fmu._functions[call]
+
+    def call_failed(self, call: str, status: int | None, t: float) -> FmuCallError:
+        self.last_status = status if status is not None else 3
+        return FmuCallError(self.name, call, status, t, self.last_message, self.info.path)
+
+    def check(self, call: str, status: int, t: float | None = None) -> None:
+        """The one status check of every call: OK passes, a warning is logged (with the FMU's last
+        message), discard, error and fatal raise :class:`FmuCallError`. Hot paths call it only when the
+        status is not OK."""
+        if status > 1:
+            raise self.call_failed(call, status, self.time if t is None else t)
+        if status == 1:
+            self.logger.warning("%s returned warning at t = %r s%s", call, self.time if t is None else t,
+                                f": {self.last_message}" if self.last_message else "")
+
+    def _call(self, call: str, *args, t: float | None = None) -> None:
+        self.check(call, self.function(call)(self.component, *args), t)
+
+    def _log(self, status, category, message) -> None:
+        text = message.decode("utf-8", "replace") if message else ""
+        self.last_message = text
+        self.logger.log(_LOG_LEVELS[status] if 0 <= status < len(_LOG_LEVELS) else logging.ERROR, "[%s] %s",
+                        category.decode("utf-8", "replace") if category else status_name(status), text)
+
+    # --- lifecycle -----------------------------------------------------------------------------------
+    def instantiate(self, *, visible: bool = False, logging_on: bool = True) -> None:
+        """Load the shared library and create the instance.
+
+        ``logging_on`` is FMI's debug-logging switch; pythonfmu FMUs pass nothing to the logger without it,
+        not even their error messages, so it is on unless asked otherwise.
+        """
+        info = self.info
+        if current_platform() not in info.platforms:
+            have = ", ".join(info.platforms) or "none"
+            raise FmuLoadError(info.path, f"no binary for platform {current_platform()} (has: {have})")
+        try:
+            self._fmu = FMU2Slave(guid=info.guid, unzipDirectory=str(self.unzip_dir),
+                                  modelIdentifier=info.model_identifier, instanceName=self.name)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for library problems
+            raise FmuLoadError(info.path, f"cannot load its shared library: {one_line(exc)}") from None
+        cb = fmi2CallbackFunctions()
+        cb.logger = _LOGGER_CALLBACK
+        cb.allocateMemory = _ALLOCATE
+        cb.freeMemory = _FREE
+        cb.componentEnvironment = self._environment
+        _BY_ENVIRONMENT[self._environment] = self
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            # the FMI logger is variadic; FMPy's native proxy formats the message before Python sees it
+            addLoggerProxy(ctypes.byref(cb))
+        except Exception:  # noqa: BLE001 - without the proxy, messages arrive unformatted
+            self.logger.debug("FMPy's logger proxy is unavailable: log messages arrive unformatted")
+        self._callbacks = cb
+        resources = (self.unzip_dir / "resources").as_uri()
+        component = self.function("fmi2Instantiate")(
+            self.name.encode("utf-8"), fmi2CoSimulation, info.guid.encode("utf-8"), resources.encode("utf-8"),
+            ctypes.byref(cb), 1 if visible else 0, 1 if logging_on else 0)
+        if not component:
+            self._fmu.freeLibrary()
+            self._fmu = None
+            raise self.call_failed("fmi2Instantiate", None, self.time)
+        self.component = component
+        self._fmu.component = component
+
+    def setup_experiment(self, start_time: float, stop_time: float | None = None,
+                         tolerance: float | None = None) -> None:
+        self.time = start_time
+        self._call("fmi2SetupExperiment", 0 if tolerance is None else 1, 0.0 if tolerance is None else tolerance,
+                   start_time, 0 if stop_time is None else 1, 0.0 if stop_time is None else stop_time)
+
+    def enter_initialization_mode(self) -> None:
+        self._call("fmi2EnterInitializationMode")
+
+    def exit_initialization_mode(self) -> None:
+        self._call("fmi2ExitInitializationMode")
+
+    def do_step(self, t: float, h: float, no_set_prior: bool = True) -> None:
+        self.check("fmi2DoStep", self.function("fmi2DoStep")(self.component, t, h, 1 if no_set_prior else 0), t)
+        self.time = t + h
+
+    def terminate(self) -> None:
+        self._call("fmi2Terminate")
+
+    def reset(self) -> None:
+        self._call("fmi2Reset")
+
+    def free(self) -> None:
+        """Free the instance and unload its library reference (safe in any state, idempotent)."""
+        if self.freed or self._fmu is None:
+            self.freed = True
+            return
+        try:
+            if self.component:
+                self.function("fmi2FreeInstance")(self.component)
+        finally:
+            self.component = None
+            self._fmu.freeLibrary()
+            self._fmu = None
+            self.freed = True
+            _BY_ENVIRONMENT.pop(self._environment, None)
+
+    # --- values --------------------------------------------------------------------------------------
+    def batch(self, direction: str, call_type: str, value_references: Sequence[int],
+              names: Sequence[str] = ()) -> ValueBatch:
+        """A preallocated typed get ("get") or set ("set") of ``value_references``."""
+        if direction not in ("get", "set") or call_type not in CALL_TYPES:
+            raise OrchestratorError(f"batch: direction must be get/set and type one of {CALL_TYPES}")
+        return ValueBatch(self, direction, call_type, value_references, names)
+
+    def get(self, names: Iterable[str]) -> list[Any]:
+        """Values of variables by name (one call per type; allocates: not for the step loop)."""
+        names = list(names)
+        out: list[Any] = [None] * len(names)
+        for kind, items in self._by_type(names).items():
+            b = self.batch("get", kind, [self.info.variables[n].value_reference for _, n in items])
+            b(self.time)
+            for j, (i, _) in enumerate(items):
+                out[i] = decode_value(kind, b.values[j])
+        return out
+
+    def set(self, values: Mapping[str, Any]) -> None:
+        """Set variables by name (one call per type; allocates: not for the step loop)."""
+        names = list(values)
+        for kind, items in self._by_type(names).items():
+            b = self.batch("set", kind, [self.info.variables[n].value_reference for _, n in items])
+            for j, (_, n) in enumerate(items):
+                b.values[j] = encode_value(kind, values[n])
+            b(self.time)
+
+    def _by_type(self, names: list[str]) -> dict[str, list[tuple[int, str]]]:
+        groups: dict[str, list[tuple[int, str]]] = {}
+        for i, n in enumerate(names):
+            groups.setdefault(self.info.variables[n].call_type, []).append((i, n))
+        return groups
+
+    # --- FMU state -----------------------------------------------------------------------------------
+    def _require(self, flag: bool, what: str) -> None:
+        if not flag:
+            raise OrchestratorError(f"instance '{self.name}' ({self.info.path.name}): the FMU does not declare {what}")
+
+    def state_store(self) -> StateStore:
+        """Precompiled state save/restore for a master's loop (see :class:`StateStore`)."""
+        return StateStore(self)
+
+    def step_call(self, h: float, index: int = -1) -> StepCall:
+        """A precompiled fmi2DoStep over ``h`` (see :class:`StepCall`)."""
+        return StepCall(self, h, index)
+
+    def get_state(self) -> FmuState:
+        self._require(self.info.can_get_and_set_state, "canGetAndSetFMUstate")
+        handle = fmi2FMUstate()
+        self._call("fmi2GetFMUstate", ctypes.byref(handle))
+        return FmuState(handle)
+
+    def set_state(self, state: FmuState) -> None:
+        self._require(self.info.can_get_and_set_state, "canGetAndSetFMUstate")
+        self._call("fmi2SetFMUstate", state.handle)
+
+    def free_state(self, state: FmuState) -> None:
+        self._call("fmi2FreeFMUstate", ctypes.byref(state.handle))
+
+    def serialize_state(self, state: FmuState) -> bytes:
+        self._require(self.info.can_serialize_state, "canSerializeFMUstate")
+        size = ctypes.c_size_t()
+        self._call("fmi2SerializedFMUstateSize", state.handle, ctypes.byref(size))
+        buf = ctypes.create_string_buffer(size.value)
+        self._call("fmi2SerializeFMUstate", state.handle, buf, size)
+        return buf.raw
+
+    def deserialize_state(self, data: bytes) -> FmuState:
+        self._require(self.info.can_serialize_state, "canSerializeFMUstate")
+        handle = fmi2FMUstate()
+        buf = ctypes.create_string_buffer(data, len(data))
+        self._call("fmi2DeSerializeFMUstate", buf, len(data), ctypes.byref(handle))
+        return FmuState(handle)
+
+
+def encode_value(call_type: str, value: Any) -> Any:
+    """A Python value as the ctypes array element of an FMI set of ``call_type``."""
+    if call_type == "Real":
+        return float(value)
+    if call_type == "Integer":
+        return int(value)
+    if call_type == "Boolean":
+        return 1 if value else 0
+    return str(value).encode("utf-8")
+
+
+def decode_value(call_type: str, value: Any) -> Any:
+    if call_type == "Boolean":
+        return bool(value)
+    if call_type == "String":
+        return value.decode("utf-8") if value is not None else ""
+    return value
