@@ -125,7 +125,7 @@ def main() -> int:
     co_wall, co_cpu, ref_wall, ref_cpu, profiles, loops = [], [], [], [], [], []
     last = ref = None
     for i in range(args.repeats):
-        (result, rec), w, c = timed(lambda: cosim(PAPER, args.stop, record=(i == args.repeats - 1)))
+        (result, rec), w, c = timed(lambda i=i: cosim(PAPER, args.stop, record=(i == args.repeats - 1)))
         co_wall.append(w)
         co_cpu.append(c)
         profiles.append(result.profile)
@@ -152,7 +152,8 @@ def main() -> int:
     for lim in DEFAULT_BUDGET:
         e = errors[lim.signal][lim.metric]
         worst = max(worst, e / lim.value)
-        print(f"     {lim.signal:18s} {lim.metric} {e:10.3g}  (budget {lim.value:g}{', OVER' if e > lim.value else ''})")
+        print(f"     {lim.signal:18s} {lim.metric} {e:10.3g}  "
+              f"(budget {lim.value:g}{', OVER' if e > lim.value else ''})")
     print(f"   worst error / budget: {worst:.3f}")
 
     # 2. cost per tractor ----------------------------------------------------------------------------------
@@ -166,10 +167,10 @@ def main() -> int:
         samples = {n: ([], [], [], []) for n in args.sizes}
         for _ in range(args.repeats):
             for n in args.sizes:
-                _, w, c = timed(lambda: cosim(files[n], args.convoy_stop))
+                _, w, c = timed(lambda n=n: cosim(files[n], args.convoy_stop))
                 samples[n][0].append(w)
                 samples[n][1].append(c)
-                _, w, c = timed(lambda: run_reference_scenario(files[n], stop=args.convoy_stop))
+                _, w, c = timed(lambda n=n: run_reference_scenario(files[n], stop=args.convoy_stop))
                 samples[n][2].append(w)
                 samples[n][3].append(c)
     print(f"   {'tractors':>8s}{'co-sim wall':>13s}{'co-sim cpu':>12s}{'x real time':>13s}{'per tractor':>13s}"

@@ -35,10 +35,11 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
-from .controllers import ControlOutput, TustinPI, wrap_angle
 from .clutch_transmission import ClutchTransmission
+from .controllers import ControlOutput, TustinPI, wrap_angle
 from .engine import RPM, Engine
 from .errors import InputRangeError, ParameterError
 from .models import ComponentModel, FollowerModel, Var, _real_in, _real_out, _SampledController
@@ -298,7 +299,8 @@ class TanhClutchTransmissionModel(ComponentModel):
     _TORQUE_IN = ("engine_speed", "clutch_command") + _SPEEDS
     INPUTS = (
         _real_in("engine_speed", "rad/s", "Engine shaft speed omega_e", 230.0),
-        Var("gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9, min=1, max=16),
+        Var("gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9,
+            min=1, max=16),
         _real_in("clutch_command", "1", "Clutch engagement Gamma, clamped to [0, 1]", 1.0, min=0.0, max=1.0),
         _real_in("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
         _real_in("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
@@ -308,8 +310,10 @@ class TanhClutchTransmissionModel(ComponentModel):
                   "tanh((omega_e - omega_t,in)/lambda) (eq. 46)", _TORQUE_IN),
         _real_out("output_torque", "N.m", "Transmission output torque tau_t,out = g tau_c + d", _TORQUE_IN),
         Var("gear", "Integer", "output", None, "Engaged gear 1..16", variability="discrete"),
-        Var("locked", "Boolean", "output", None, "Always false: this clutch has no stick state", variability="discrete"),
-        _real_out("input_speed", "rad/s", "Transmission input speed omega_t,in = g 1/2 g_FD (omega_L + omega_R)", _SPEEDS),
+        Var("locked", "Boolean", "output", None, "Always false: this clutch has no stick state",
+            variability="discrete"),
+        _real_out("input_speed", "rad/s", "Transmission input speed omega_t,in = g 1/2 g_FD (omega_L + omega_R)",
+                  _SPEEDS),
         _real_out("slip_speed", "rad/s", "Clutch slip speed omega_e - omega_t,in", ("engine_speed",) + _SPEEDS),
     )
     EXTRA_PARAMETERS = (

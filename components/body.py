@@ -90,7 +90,8 @@ class Body:
         self.b = float(b["b"])
         self.l = float(b["l"])
         self.r = float(b["r"])
-        self.L_TA, self.L_A, self.L_SD, self.L_TS = float(b["L_TA"]), float(b["L_A"]), float(b["L_SD"]), float(b["L_TS"])
+        self.L_TA, self.L_A, self.L_SD, self.L_TS = (float(b["L_TA"]), float(b["L_A"]), float(b["L_SD"]),
+                                                     float(b["L_TS"]))
         lever = b.get("lateral_lever", "l/4")
         if lever not in ("l/4", "l/2"):
             raise ParameterError(f"body.lateral_lever: expected 'l/4' or 'l/2', got {lever!r}")

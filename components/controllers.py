@@ -285,7 +285,8 @@ class LeaderDriver:
 
         wps = _param(params, "scenario", "leader_wp") if waypoints is None else waypoints
         try:
-            self._wp = [(_finite(p[0], f"leader_wp[{i}][0]"), _finite(p[1], f"leader_wp[{i}][1]")) for i, p in enumerate(wps)]
+            self._wp = [(_finite(p[0], f"leader_wp[{i}][0]"), _finite(p[1], f"leader_wp[{i}][1]"))
+                        for i, p in enumerate(wps)]
         except (TypeError, IndexError):
             raise ParameterError(f"leader way points: expected a list of [X, Y] pairs, got {wps!r}") from None
         except InputRangeError as exc:
@@ -371,7 +372,8 @@ class LeaderDriver:
 
     def set_state(self, state: Mapping[str, Any]) -> None:
         self.heading_pi.set_state(_state_get(state, "heading_pi", "LeaderDriver"))
-        self.heading_error_deg = _finite(_state_get(state, "heading_error_deg", "LeaderDriver"), "state['heading_error_deg']")
+        self.heading_error_deg = _finite(_state_get(state, "heading_error_deg", "LeaderDriver"),
+                                         "state['heading_error_deg']")
         self.waypoint_index = int(_state_get(state, "waypoint_index", "LeaderDriver"))
 
 
@@ -414,7 +416,7 @@ class WaypointManager:
         self.reset()
 
     @classmethod
-    def from_params(cls, params: Mapping[str, Any], *, speed_threshold: float = 1e-3) -> "WaypointManager":
+    def from_params(cls, params: Mapping[str, Any], *, speed_threshold: float = 1e-3) -> WaypointManager:
         """Manager with D_lat, D_LA of params["control"]."""
         return cls(
             _param_float(params, "control", "D_lat"),
@@ -498,7 +500,8 @@ class WaypointManager:
         sel = _state_get(state, "selected", "WaypointManager")
         self.xs = xs
         self.ys = ys
-        self.selected = None if sel is None else (_finite(sel[0], "state['selected']"), _finite(sel[1], "state['selected']"))
+        self.selected = None if sel is None else (_finite(sel[0], "state['selected']"),
+                                                  _finite(sel[1], "state['selected']"))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -557,7 +560,8 @@ class Follower:
         n = round(ratio)
         if n < 1 or abs(ratio - n) > 1e-6 * max(1.0, ratio):
             raise ParameterError(
-                f"[scenario] waypoint_period: must be a positive integer multiple of Ts = {self.Ts!r} s, got {period!r} s"
+                f"[scenario] waypoint_period: must be a positive integer multiple of Ts = {self.Ts!r} s, "
+                f"got {period!r} s"
             )
         self.waypoint_every = int(n)
 

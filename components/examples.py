@@ -305,7 +305,8 @@ class Faulty(_Example):
 
     def _advance(self, t, h):
         if self.mode == 1 and t + h > self.fail_time:
-            raise RuntimeError(f"deliberate failure: the step to t = {t + h:g} s passes fail_time = {self.fail_time:g} s")
+            raise RuntimeError(f"deliberate failure: the step to t = {t + h:g} s passes "
+                               f"fail_time = {self.fail_time:g} s")
 
     def _compute_outputs(self):
         if self.mode == 2 and self.time >= self.fail_time:

@@ -30,10 +30,14 @@ import abc
 import copy
 import math
 import operator
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any, Callable
+from typing import Any
 
-from .body import N_STATES as N_BODY, STATE_NAMES as BODY_STATE_NAMES, STATE_UNITS as BODY_STATE_UNITS, Body
+from .body import N_STATES as N_BODY
+from .body import STATE_NAMES as BODY_STATE_NAMES
+from .body import STATE_UNITS as BODY_STATE_UNITS
+from .body import Body
 from .clutch_transmission import ClutchTransmission
 from .controllers import Follower, LeaderDriver
 from .engine import RPM, Engine
@@ -372,7 +376,8 @@ class ComponentModel(abc.ABC):
         import numpy as np  # one small inverse per Jacobian
 
         stiff = self.STIFF_STATES
-        minv = tuple(map(tuple, np.linalg.inv(np.eye(len(stiff)) - np.array([[col[i] for col in cols] for i in stiff])).tolist()))
+        minv = tuple(map(tuple, np.linalg.inv(np.eye(len(stiff))
+                                              - np.array([[col[i] for col in cols] for i in stiff])).tolist()))
         cols = tuple(cols)
         self._w_memo = (key, cols, minv)
         return cols, minv
@@ -494,7 +499,8 @@ class EngineModel(ComponentModel):
         _real_in("pump_torque", "N.m", "Steering pump load reflected to the engine shaft, g_P tau_P"),
         Var("clutch_locked", "Boolean", "input", None,
             "True while the clutch sticks: the engine speed is then the transmission input speed (eq. 41)", True),
-        _real_in("transmission_input_speed", "rad/s", "Transmission input shaft speed omega_t,in (followed while locked)"),
+        _real_in("transmission_input_speed", "rad/s",
+                 "Transmission input shaft speed omega_t,in (followed while locked)"),
     )
     _LOCK = ("clutch_locked", "transmission_input_speed")
     OUTPUTS = (
@@ -504,7 +510,8 @@ class EngineModel(ComponentModel):
         _real_out("power", "W", "Engine power tau_e omega_e", ("throttle",) + _LOCK),
     )
     EXTRA_PARAMETERS = (
-        Var("initial.speed", "Real", "parameter", "rad/s", "Engine speed at the start time", 230.0, variability="fixed"),
+        Var("initial.speed", "Real", "parameter", "rad/s", "Engine speed at the start time", 230.0,
+            variability="fixed"),
     )
 
     def _build_physics(self, params):
@@ -542,7 +549,8 @@ class ClutchTransmissionModel(ComponentModel):
 
     name = "clutch_transmission"
     model_name = "TraverseClutchTransmission"
-    description = "Wet clutch with stick/slip states and 16-speed power-shift transmission (Cook et al. 2017, Table 1, eqs. 38-55)"
+    description = ("Wet clutch with stick/slip states and 16-speed power-shift transmission "
+                   "(Cook et al. 2017, Table 1, eqs. 38-55)")
     N_STATES = 0  # the shift deviation decays exactly: d(t + h) = d(t) exp(-h / delta_t)
     _SPEEDS = ("sprocket_speed_left", "sprocket_speed_right")
     _TORQUE_IN = ("engine_speed", "engine_torque", "pump_torque", "clutch_command") + _SPEEDS
@@ -550,7 +558,8 @@ class ClutchTransmissionModel(ComponentModel):
         _real_in("engine_speed", "rad/s", "Engine shaft speed omega_e", 230.0),
         _real_in("engine_torque", "N.m", "Engine torque tau_e"),
         _real_in("pump_torque", "N.m", "Steering pump load at the engine shaft (eq. 49 when locked)"),
-        Var("gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9, min=1, max=16),
+        Var("gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9,
+            min=1, max=16),
         _real_in("clutch_command", "1", "Clutch engagement Gamma, clamped to [0, 1]", 1.0, min=0.0, max=1.0),
         _real_in("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
         _real_in("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
@@ -558,17 +567,21 @@ class ClutchTransmissionModel(ComponentModel):
         _real_in("traction_force_right", "N", "Right track traction F_R (load torque of eq. 45)"),
     )
     OUTPUTS = (
-        _real_out("clutch_torque", "N.m", "Torque into the transmission tau_t,in (eq. 46/48 slipping, eq. 49 locked)", _TORQUE_IN),
+        _real_out("clutch_torque", "N.m",
+                  "Torque into the transmission tau_t,in (eq. 46/48 slipping, eq. 49 locked)", _TORQUE_IN),
         _real_out("output_torque", "N.m", "Transmission output torque tau_t,out = g tau_t,in + d", _TORQUE_IN),
         Var("gear", "Integer", "output", None, "Engaged gear 1..16", variability="discrete"),
         Var("locked", "Boolean", "output", None, "True while the clutch sticks", variability="discrete"),
-        _real_out("input_speed", "rad/s", "Transmission input speed omega_t,in = g 1/2 g_FD (omega_L + omega_R)", _SPEEDS),
-        _real_out("lock_torque", "N.m", "Torque a locked clutch must carry, eq. 47 (stick -> slip above Gamma tau_f,max,s)",
+        _real_out("input_speed", "rad/s",
+                  "Transmission input speed omega_t,in = g 1/2 g_FD (omega_L + omega_R)", _SPEEDS),
+        _real_out("lock_torque", "N.m",
+                  "Torque a locked clutch must carry, eq. 47 (stick -> slip above Gamma tau_f,max,s)",
                   ("engine_speed", "engine_torque", "pump_torque", "traction_force_left", "traction_force_right")),
     )
     EXTRA_PARAMETERS = (
         Var("initial.gear", "Integer", "parameter", None, "Engaged gear at the start time", 9, variability="fixed"),
-        Var("initial.locked", "Boolean", "parameter", None, "Clutch sticking at the start time", True, variability="fixed"),
+        Var("initial.locked", "Boolean", "parameter", None, "Clutch sticking at the start time", True,
+            variability="fixed"),
         Var("initial.shift_deviation", "Real", "parameter", "N.m", "Shift torque deviation d at the start time", 0.0,
             variability="fixed"),
     )
@@ -941,7 +954,8 @@ class FollowerModel(_SampledController):
         Var(n, "Real", "output", "m" if n != "speed_reference" else "m/s", d, variability="discrete",
             initial_depends=_FOLLOWER_INITIAL_DEPENDS[n]) for n, d in (
             ("longitudinal_error", "Formation error x_e = D_long - d at the last sample (positive: too close)"),
-            ("lateral_error", "Lateral position in the leader frame minus D_lat at the last sample (positive: too far left)"),
+            ("lateral_error",
+             "Lateral position in the leader frame minus D_lat at the last sample (positive: too far left)"),
             ("speed_reference", "Speed reference v_ref = -k x_e + v_leader at the last sample (eq. 76)"),
             ("waypoint_x", "X of the way point steered to (Algorithm 1's selection; own X before the first)"),
             ("waypoint_y", "Y of the way point steered to (Algorithm 1's selection; own Y before the first)"))

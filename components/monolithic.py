@@ -94,7 +94,8 @@ def _controller_order(vehicles: Sequence[VehicleSpec]) -> list[int]:
             if v.leader is None:
                 problems.append(f"vehicle {v.name!r}: a follower needs a 'leader'")
             elif v.leader not in index:
-                problems.append(f"vehicle {v.name!r}: leader {v.leader!r} is not a vehicle of the scenario ({sorted(index)})")
+                problems.append(f"vehicle {v.name!r}: leader {v.leader!r} is not a vehicle of the scenario "
+                                f"({sorted(index)})")
         elif v.controller != "leader_driver":
             problems.append(f"vehicle {v.name!r}: controller {v.controller!r}; expected 'leader_driver' or 'follower'")
     if problems:
@@ -151,7 +152,8 @@ class MonolithicConvoy:
         for v in self.vehicles:
             p = v.params
             if abs(float(p["scenario"]["Ts"]) - self.Ts) > 1e-12:
-                raise ScenarioError(f"vehicle {v.name!r}: scenario.Ts = {p['scenario']['Ts']} differs from the sample time {self.Ts}")
+                raise ScenarioError(f"vehicle {v.name!r}: scenario.Ts = {p['scenario']['Ts']} differs from the "
+                                    f"sample time {self.Ts}")
             self.controllers.append(LeaderDriver(p, **v.driver) if v.controller == "leader_driver" else Follower(p))
         self.tractors = []
         x0 = []

@@ -18,7 +18,9 @@ import math
 import numpy as np
 from scipy.optimize import root
 
-from .body import N_STATES as N_BODY, STATE_NAMES as BODY_STATES, Body
+from .body import N_STATES as N_BODY
+from .body import STATE_NAMES as BODY_STATES
+from .body import Body
 from .clutch_transmission import ClutchTransmission
 from .engine import RPM, Engine
 from .errors import SimulationError
@@ -173,7 +175,8 @@ def trim(params: dict, *, gear: int, throttle: float, x0: float = 0.0, y0: float
         if sol.success and sol.x[0] > 0:
             break
     if not sol.success or sol.x[0] <= 0:
-        raise SimulationError(f"trim in gear {gear} at throttle {throttle}: no straight-line steady state ({sol.message})")
+        raise SimulationError(f"trim in gear {gear} at throttle {throttle}: no straight-line steady state "
+                              f"({sol.message})")
     residual(sol.x)
     x[0], x[1], x[2] = x0, y0, heading
     x[I_OMEGA_E] = tractor.ct.input_speed(x[10], x[11])

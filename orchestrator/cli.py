@@ -6,7 +6,6 @@ parameter file, arguments: every problem is listed).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import sys
@@ -195,14 +194,15 @@ def cmd_study_step(args) -> int:
     if rec is None:
         print("no step of any algorithm meets the budget (" + ", ".join(lim.label for lim in budget) + ")")
         return EXIT_OK
-    print(f"recommended: {rec['algorithm']} at h = {rec['step']:g} s ({rec['cpu_time']:.1f} s CPU, {rec['wall_time']:.1f} s wall, "
-          f"{rec['real_time_factor']:.2f}x real time; worst error {rec['budget_ratio']:.2f} of its budget)")
+    print(f"recommended: {rec['algorithm']} at h = {rec['step']:g} s ({rec['cpu_time']:.1f} s CPU, "
+          f"{rec['wall_time']:.1f} s wall, {rec['real_time_factor']:.2f}x real time; "
+          f"worst error {rec['budget_ratio']:.2f} of its budget)")
     return EXIT_OK
 
 
 def cmd_reference(args) -> int:
-    from orchestrator.scenario import load_scenario
     from components.monolithic import run_reference
+    from orchestrator.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     specs = vehicle_specs(scenario)
@@ -347,9 +347,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--budget", help="error budget over the default, e.g. 'follower_position=0.05,engine_speed.rms=10' "
                    "(signals: leader_position, follower_position, heading, speed, engine_speed, drawbar, pressure; "
                    "see orchestrator/study.py for the defaults and why)")
-    r.add_argument("--stop", type=float, default=30.0, help="end of the window [s] (default: 30, after the turn at 20 s)")
+    r.add_argument("--stop", type=float, default=30.0,
+                   help="end of the window [s] (default: 30, after the turn at 20 s)")
     r.add_argument("--out", default="results/study", help="output directory (default: results/study)")
-    r.add_argument("--jobs", type=int, default=1, help="co-simulations run in parallel (default 1: undisturbed wall times)")
+    r.add_argument("--jobs", type=int, default=1,
+                   help="co-simulations run in parallel (default 1: undisturbed wall times)")
     r.add_argument("--fmu-dir", help="FMU directory (default: the project's fmus/, stale FMUs built first)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     r.set_defaults(func=cmd_study_step)

@@ -120,7 +120,7 @@ def plot(col: dict, leader: str, followers: list[tuple[str, str]], D_long: float
     ax.set_title("Drawbar angles (the leader's turn starts at the grey line)")
     ax.legend()
     ax = axes[2]
-    for k, (f, fmu) in enumerate(followers):
+    for k, (f, _) in enumerate(followers):
         lon, lat = formation_error(col, leader, f, D_long, D_lat)
         line, = ax.plot(t, np.hypot(lon, lat), ("-", "--", ":")[k % 3], label=f"{f}: |error|")
         ax.plot(t, lat, ("-", "--", ":")[k % 3], lw=0.8, color=line.get_color(), alpha=0.6, label=f"{f}: lateral")

@@ -7,8 +7,9 @@ that prefixes them.
 from __future__ import annotations
 
 import difflib
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from fmpy import read_model_description
 
@@ -18,8 +19,16 @@ from .fmi import read_fmu
 from .scenario import Scenario
 from .slots import check_info, template_parameter, wired
 from .structure import Component, Connection, Event
-from .vehicles import (CONTROLLER_FMUS, INTERNAL_WIRING, LEADER_WIRING, SLOTS, controller_step_multiple,
-                       driver_parameters, flat_overrides, resolve_fmu)
+from .vehicles import (
+    CONTROLLER_FMUS,
+    INTERNAL_WIRING,
+    LEADER_WIRING,
+    SLOTS,
+    controller_step_multiple,
+    driver_parameters,
+    flat_overrides,
+    resolve_fmu,
+)
 
 
 def _parameter_starts(path: Path) -> dict[str, Any]:

@@ -8,10 +8,11 @@ from __future__ import annotations
 import difflib
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
 from components.errors import ScenarioError
 
@@ -199,20 +200,23 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
                 problems.append(f"{at(where + '.' + key)}: unknown key{_suggest(key, _VEHICLE_KEYS)}")
         ctl = v.get("controller")
         if ctl not in CONTROLLERS:
-            problems.append(f"{at(where + '.controller')}: expected one of {list(CONTROLLERS)}, got {ctl!r}{_suggest(str(ctl), CONTROLLERS)}")
+            problems.append(f"{at(where + '.controller')}: expected one of {list(CONTROLLERS)}, "
+                            f"got {ctl!r}{_suggest(str(ctl), CONTROLLERS)}")
         leader = v.get("leader")
         if ctl == "follower":
             if leader is None:
                 problems.append(f"{at(where + '.leader')}: a follower names its leader")
             elif leader not in names or leader == name:
-                problems.append(f"{at(where + '.leader')}: {leader!r} is not another vehicle of the scenario{_suggest(str(leader), names)}")
+                problems.append(f"{at(where + '.leader')}: {leader!r} is not another vehicle of the scenario"
+                                f"{_suggest(str(leader), names)}")
         elif leader is not None:
             problems.append(f"{at(where + '.leader')}: only a follower has a leader")
         pos = v.get("position")
         if not (isinstance(pos, list) and len(pos) == 2):
             problems.append(f"{at(where + '.position')}: expected [X, Y] in m, got {pos!r}")
             pos = [math.nan, math.nan]
-        pos = (_number(pos[0], at(where + ".position[0]"), problems), _number(pos[1], at(where + ".position[1]"), problems))
+        pos = (_number(pos[0], at(where + ".position[0]"), problems),
+               _number(pos[1], at(where + ".position[1]"), problems))
         heading = _number(v.get("heading", 0.0), at(where + ".heading"), problems)
         driver = v.get("driver", {})
         if driver and ctl != "leader_driver":
@@ -226,7 +230,8 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         fmus = v.get("fmus", {})
         for slot, ref in fmus.items():
             if slot not in _SLOTS:
-                problems.append(f"{at(where + '.fmus.' + slot)}: unknown slot{_suggest(slot, _SLOTS)}; slots are {list(_SLOTS)}")
+                problems.append(f"{at(where + '.fmus.' + slot)}: unknown slot{_suggest(slot, _SLOTS)}; "
+                                f"slots are {list(_SLOTS)}")
             elif not isinstance(ref, str):
                 problems.append(f"{at(where + '.fmus.' + slot)}: expected a project FMU name or a path to a .fmu")
         slot_params = {}
@@ -267,7 +272,8 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
     connections = []
     for i, c in enumerate(doc.get("connections", [])):
         where = f"connections[{i}]"
-        if not isinstance(c, dict) or set(c) != {"from", "to"} or not all(isinstance(c[k], str) for k in ("from", "to")):
+        if (not isinstance(c, dict) or set(c) != {"from", "to"}
+                or not all(isinstance(c[k], str) for k in ("from", "to"))):
             problems.append(f"{at(where)}: expected {{ from = \"<instance>.<output>\", to = \"<instance>.<input>\" }}")
             continue
         connections.append(ConnectionEntry(c["from"], c["to"], at(where)))

@@ -13,9 +13,10 @@ typed error is raised. Leaving the ``with`` block removes the extracted files.
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from time import perf_counter
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from .algorithms import ALGORITHMS, NS_PER_S, Algorithm, Profile, to_ns
 from .errors import OrchestratorError
@@ -68,7 +69,8 @@ class Simulation:
             raise OrchestratorError(f"Simulation: expected a SystemStructure (see build_structure), got "
                                     f"{type(structure).__name__}")
         if algorithm not in ALGORITHMS:
-            raise OrchestratorError(f"Simulation: unknown algorithm {algorithm!r}; expected one of {sorted(ALGORITHMS)}")
+            raise OrchestratorError(f"Simulation: unknown algorithm {algorithm!r}; "
+                                    f"expected one of {sorted(ALGORITHMS)}")
         self.structure = structure
         self.step_size_ns = to_ns(step_size, "step size")
         if self.step_size_ns <= 0:
@@ -88,7 +90,7 @@ class Simulation:
         self.algorithm: Algorithm | None = None
 
     # --- context ---------------------------------------------------------------------------------------
-    def __enter__(self) -> "Simulation":
+    def __enter__(self) -> Simulation:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -14,8 +14,9 @@ unconnected inputs. ``export_scenario(path, out)`` does the same for a scenario 
   one ParameterSet name for all (ecos applies the set named at ``init``: ``initialValues``, its examples'
   convention; libcosim applies the first set of each component);
 * the base step as the OSP annotation ``osp:FixedStepAlgorithm baseStepSize`` (libcosim reads it; ecos
-  takes its step from the caller; ``numWorkerThreads="1"`` when every FMU is a pythonfmu FMU), a component stepping slower than the base step as
-  ``osp:StepSizeHint`` (libcosim only: the export warns that ecos would step it every base step);
+  takes its step from the caller; ``numWorkerThreads="1"`` when every FMU is a pythonfmu FMU), a component
+  stepping slower than the base step as ``osp:StepSizeHint`` (libcosim only: the export warns that ecos
+  would step it every base step);
 * a unit conversion on a connection as ``ssc:LinearTransformation`` (neither tool converts units);
 * element names that are C identifiers (libcosim accepts nothing else), see below.
 
@@ -48,9 +49,10 @@ import math
 import re
 import tempfile
 import zipfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
-from typing import Any, Mapping
+from typing import Any
 from urllib.parse import unquote, urlparse
 
 from .errors import OrchestratorError
@@ -210,8 +212,8 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
     from lxml import etree
 
     if not isinstance(structure, SystemStructure):
-        raise SspError([f"export_ssp: expected a SystemStructure (see build_structure), got {type(structure).__name__}"],
-                       what="export")
+        raise SspError([f"export_ssp: expected a SystemStructure (see build_structure), "
+                        f"got {type(structure).__name__}"], what="export")
     out = Path(out)
     problems: list[str] = []
     warnings: list[str] = []
@@ -292,7 +294,8 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
                                        type=OSP_ANNOTATION_TYPE)
                 etree.SubElement(ann, q("osp", "StepSizeHint"), value=_num(c.step_multiple * step_ns / _NS_PER_S))
                 warnings.append(f"instance {c.name!r} steps every {c.step_multiple} base steps: written as "
-                                f"osp:StepSizeHint, which libcosim reads and ecos ignores (ecos steps it every base step)")
+                                f"osp:StepSizeHint, which libcosim reads and ecos ignores "
+                                f"(ecos steps it every base step)")
     if structure.connections:
         xml_conns = etree.SubElement(system, q("ssd", "Connections"))
         for target, cn in structure.connections.items():
@@ -378,8 +381,8 @@ def export_scenario(scenario_path: str | Path, out: str | Path, *, overrides: Ma
 
 
 def _schema(name: str):
-    from lxml import etree
     import fmpy
+    from lxml import etree
 
     return etree.XMLSchema(file=str(Path(fmpy.__file__).parent / "ssp" / "schema" / name))
 
@@ -448,7 +451,7 @@ class SspSystem:
             self._workdir.cleanup()
             self._workdir = None
 
-    def __enter__(self) -> "SspSystem":
+    def __enter__(self) -> SspSystem:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -603,8 +606,8 @@ def import_ssp(path: str | Path, *, step: float | None = None, stop: float | Non
     """
     from lxml import etree
 
-    from .fmi import read_fmu
     from .errors import FmuLoadError
+    from .fmi import read_fmu
 
     path = Path(path)
     workdir = None
@@ -645,7 +648,8 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
     except etree.XMLSyntaxError as exc:
         raise SspError([f"{label}: not well-formed XML ({' '.join(str(exc).split())})"], what="import") from None
     if root.tag != f"{{{NS['ssd']}}}SystemStructureDescription":
-        raise SspError([f"{label}: the root element is {root.tag!r}, not ssd:SystemStructureDescription"], what="import")
+        raise SspError([f"{label}: the root element is {root.tag!r}, not ssd:SystemStructureDescription"],
+                       what="import")
     version = root.get("version")
     if version != "1.0":
         raise SspError([f"{label}: SSP version {version!r}: only SSP 1.0 is supported"], what="import")
@@ -771,8 +775,8 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
         components.append(comp)
     # system-level bindings: hierarchical names "<element>.<variable>", taking precedence
     for b in system.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
-        for name, kind_, text, unit, pwhere in _parameter_sets(b, ssd_dir, label, f"{label}{_line(b)}: System", problems,
-                                                               show):
+        for name, kind_, text, unit, pwhere in _parameter_sets(b, ssd_dir, label, f"{label}{_line(b)}: System",
+                                                               problems, show):
             owner = max((e for e in by_element if name.startswith(e + ".")), key=len, default=None)
             if owner is None:
                 warnings.append(f"{pwhere}: names no element of the system; ignored (SSP ignores unmatched names)")
@@ -845,7 +849,8 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
                                step_multiple=multiple, location=comp["where"]))
     # start values of connected inputs: the connection sets them, as SSP tools do
     connected = {cn.target for cn in connections}
-    built = [dataclasses.replace(c, start_values={k: v for k, v in c.start_values.items() if (c.name, k) not in connected})
+    built = [dataclasses.replace(c, start_values={k: v for k, v in c.start_values.items()
+                                                  if (c.name, k) not in connected})
              for c in built]
     if problems:
         raise SspError(problems, what="import")

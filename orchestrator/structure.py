@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import difflib
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 from .errors import FmuLoadError, StructureError
 from .fmi import FmuInfo, Variable, current_platform, read_fmu
@@ -378,7 +379,8 @@ class _Checker:
             info, var = got
             label = f"event target {'.'.join(ev.target)} ({info.path.name})"
             if var.causality == "parameter" and var.variability != "tunable":
-                self.add(where, f"{label}: a {var.variability} parameter cannot change during a run (only tunable ones)")
+                self.add(where, f"{label}: a {var.variability} parameter cannot change during a run "
+                                f"(only tunable ones)")
                 continue
             if ev.target in by_target:
                 self.add(where, f"{label}: the input is connected ({by_target[ev.target].label}), so the connection "

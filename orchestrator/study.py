@@ -51,14 +51,15 @@ import logging
 import math
 import os
 import time
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from components.errors import ScenarioError, SimulationError, TraverseError
+from components.errors import ScenarioError, SimulationError
 
 log = logging.getLogger("traverse.study")
 
@@ -430,8 +431,9 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
 
     def report(case: CaseResult) -> None:
         if case.status == "ok":
-            say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: {case.cpu_time:6.1f} s CPU, {case.wall_time:6.1f} s "
-                f"wall, {case.real_time_factor:5.2f}x real time, worst error/budget {case.budget_ratio(budget):.3g}")
+            say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: {case.cpu_time:6.1f} s CPU, "
+                f"{case.wall_time:6.1f} s wall, {case.real_time_factor:5.2f}x real time, "
+                f"worst error/budget {case.budget_ratio(budget):.3g}")
         else:
             say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: unstable at t = {case.failed_at:.3f} s")
 
@@ -578,7 +580,8 @@ def markdown(result: StudyResult) -> str:
                     cells.append("")
                     continue
                 rc, rb = c.budget_ratio(result.budget), b.budget_ratio(result.budget)
-                txt = f"{_fmt(rc, 2) if math.isfinite(rc) else 'unstable'} vs {_fmt(rb, 2) if math.isfinite(rb) else 'unstable'}"
+                txt = (f"{_fmt(rc, 2) if math.isfinite(rc) else 'unstable'} vs "
+                       f"{_fmt(rb, 2) if math.isfinite(rb) else 'unstable'}")
                 if c.status == "ok" and b.status == "ok":
                     txt += f"; cpu x{c.cpu_time / b.cpu_time:.2f}"
                 cells.append(txt)

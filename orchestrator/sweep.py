@@ -32,9 +32,10 @@ import socket
 import sys
 import time
 import tomllib
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -229,7 +230,8 @@ class Sweep:
         if not axes:
             return []
         if self.method == "grid":
-            return [dict(zip((a.key for a in axes), combo)) for combo in itertools.product(*(a.grid_values() for a in axes))]
+            return [dict(zip((a.key for a in axes), combo))
+                    for combo in itertools.product(*(a.grid_values() for a in axes))]
         if self.method == "list":
             return [dict(zip((a.key for a in axes), combo)) for combo in zip(*(a.values for a in axes))]
         if self.method == "random":
@@ -272,7 +274,8 @@ def _canonical(value) -> str:
 
 def case_id(overrides: Mapping[str, Any], scenario_hash: str) -> str:
     """Stable id of a case: its overrides and the bytes of its scenario file (16 hex digits)."""
-    return hashlib.sha256(_canonical({"overrides": dict(overrides), "scenario": scenario_hash}).encode()).hexdigest()[:16]
+    return hashlib.sha256(_canonical({"overrides": dict(overrides),
+                                      "scenario": scenario_hash}).encode()).hexdigest()[:16]
 
 
 def file_hash(path: Path, what: str = "file") -> str:
@@ -330,7 +333,8 @@ def load_sweep(path: str | Path) -> Sweep:
     scen = sw.get("scenario")
     scenario = path.parent
     if not isinstance(scen, str):
-        problems.append(f"{at('sweep.scenario')}: expected the path of the base scenario file, relative to the sweep file")
+        problems.append(f"{at('sweep.scenario')}: expected the path of the base scenario file, "
+                        f"relative to the sweep file")
     else:
         scenario = (path.parent / scen).resolve()
         if not scenario.is_file():
@@ -344,9 +348,11 @@ def load_sweep(path: str | Path) -> Sweep:
     samples, seed = sw.get("samples"), sw.get("seed")
     if method in ("random", "lhs"):
         if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-            problems.append(f"{at('sweep.samples')}: method {method!r} needs a positive integer number of samples, got {samples!r}")
+            problems.append(f"{at('sweep.samples')}: method {method!r} needs a positive integer number of samples, "
+                            f"got {samples!r}")
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            problems.append(f"{at('sweep.seed')}: method {method!r} needs a non-negative integer seed (the cases must be the same on every rerun), got {seed!r}")
+            problems.append(f"{at('sweep.seed')}: method {method!r} needs a non-negative integer seed "
+                            f"(the cases must be the same on every rerun), got {seed!r}")
     elif samples is not None or seed is not None:
         problems.append(f"{at('sweep.samples')}: samples and seed apply to methods 'random' and 'lhs' only")
     retries = sw.get("retries", 1)
@@ -390,13 +396,15 @@ def load_sweep(path: str | Path) -> Sweep:
             values = tuple(values)
         else:
             if not (isinstance(rng, list) and len(rng) == 2 and all(_is_number(v) for v in rng) and rng[0] < rng[1]):
-                problems.append(f"{at(where)}: expected 'values = [...]' or 'range = [low, high]' with low < high, got range = {rng!r}")
+                problems.append(f"{at(where)}: expected 'values = [...]' or 'range = [low, high]' with low < high, "
+                                f"got range = {rng!r}")
                 continue
             low, high = float(rng[0]), float(rng[1])
             if log and low <= 0:
                 problems.append(f"{at(where + '.range')}: a logarithmic range needs low > 0")
             if method == "grid" and (isinstance(num, bool) or not isinstance(num, int) or num < 1):
-                problems.append(f"{at(where + '.num')}: a grid over a range needs a positive integer 'num', got {num!r}")
+                problems.append(f"{at(where + '.num')}: a grid over a range needs a positive integer 'num', "
+                                f"got {num!r}")
             elif method != "grid" and num is not None:
                 problems.append(f"{at(where + '.num')}: 'num' applies to method 'grid' only")
             if method == "list":
@@ -447,7 +455,8 @@ def load_sweep(path: str | Path) -> Sweep:
             problems.append(f"{at(where + '.kind')}: expected one of {list(METRIC_KINDS)}, got {kind!r}")
             bad = True
         if not isinstance(var, str) or not var:
-            problems.append(f"{at(where + '.variable')}: expected an output name \"<instance>.<variable>\" (fnmatch patterns allowed)")
+            problems.append(f"{at(where + '.variable')}: expected an output name \"<instance>.<variable>\" "
+                            f"(fnmatch patterns allowed)")
             bad = True
         nums = {}
         for key, default in (("after", -math.inf), ("before", math.inf), ("scale", 1.0)):
@@ -473,7 +482,8 @@ def load_sweep(path: str | Path) -> Sweep:
     return Sweep(path=path, name=name, scenario=scenario, method=method, axes=tuple(axes),
                  explicit=tuple(explicit), explicit_columns=tuple(extra_cols), metrics=tuple(metrics),
                  overrides=dict(fixed), samples=samples, seed=seed, retries=retries,
-                 timeout=None if timeout is None else float(timeout), timeseries=ts if isinstance(ts, bool) else tuple(ts))
+                 timeout=None if timeout is None else float(timeout),
+                 timeseries=ts if isinstance(ts, bool) else tuple(ts))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -562,7 +572,8 @@ class _Deadline:
 
     def on_step(self, n: int, t: float) -> None:
         if n & 255 == 0 and time.perf_counter() - self.t0 > self.timeout:
-            raise CaseTimeout(f"case stopped at t = {t:g} s: longer than the sweep's timeout of {self.timeout:g} s wall")
+            raise CaseTimeout(f"case stopped at t = {t:g} s: longer than the sweep's timeout of "
+                              f"{self.timeout:g} s wall")
 
     def on_end(self, n, t) -> None:
         pass
@@ -587,8 +598,8 @@ def run_case(spec: Mapping[str, Any]) -> dict:
     """Run one case: ``{"row": {...}, "timeseries": {...} | None}``. Never raises for a failing case.
 
     The row has ``status`` (``ok``; ``failed``: the simulation or a metric failed; ``invalid``: the case's
-    overrides or scenario are invalid; ``error``: any other exception), ``error`` (the reason), each metric, wall times, the worker and the hashes of
-    the scenario file and FMUs the case really used.
+    overrides or scenario are invalid; ``error``: any other exception), ``error`` (the reason), each metric,
+    wall times, the worker and the hashes of the scenario file and FMUs the case really used.
     """
     from orchestrator.api import prepare_system
     from orchestrator.observers import MemoryRecorder

@@ -13,8 +13,9 @@ instance of the vehicle has is an error, with a suggestion.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 SLOTS = ("engine", "clutch_transmission", "steering", "body", "controller")
 CONTROLLER_FMUS = {"leader_driver": "leader_driver", "follower": "follower"}
@@ -121,7 +122,8 @@ def controller_step_multiple(sample_time: float, base_step: float) -> int:
 
 def trim_parameters(state: Mapping[str, float], gear: int) -> dict[str, dict[str, Any]]:
     """Initial-state FMU parameters of one tractor from its straight-line steady state."""
-    body = {f"initial.{k}": float(v) for k, v in state.items() if k not in ("engine_speed", "pressure", "shift_deviation")}
+    body = {f"initial.{k}": float(v) for k, v in state.items()
+            if k not in ("engine_speed", "pressure", "shift_deviation")}
     return {
         "body": body,
         "engine": {"initial.speed": float(state["engine_speed"])},

@@ -21,8 +21,14 @@ from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 from scipy.interpolate import PchipInterpolator
 
-from components.alternatives import (MonotoneCubic, RigidFollowerModel, RigidFormationFollower, TableEngine,
-                                     TableEngineModel, TanhClutchTransmissionModel)
+from components.alternatives import (
+    MonotoneCubic,
+    RigidFollowerModel,
+    RigidFormationFollower,
+    TableEngine,
+    TableEngineModel,
+    TanhClutchTransmissionModel,
+)
 from components.errors import ParameterError
 from components.fmu.build import ALTERNATIVE_FMUS, build_fmu
 from orchestrator.api import prepare_system
@@ -337,7 +343,8 @@ def _affected(cls, inputs, parameters, steps):
 DEPENDENCY_CASES = [
     (TableEngineModel, {"initial.speed": 2100.0}, [
         dict(throttle=0.7, clutch_torque=800.0, pump_torque=20.0, clutch_locked=True, transmission_input_speed=2050.0),
-        dict(throttle=0.7, clutch_torque=800.0, pump_torque=20.0, clutch_locked=False, transmission_input_speed=2050.0)]),
+        dict(throttle=0.7, clutch_torque=800.0, pump_torque=20.0, clutch_locked=False,
+             transmission_input_speed=2050.0)]),
     (TanhClutchTransmissionModel, {"initial.gear": 10}, [
         dict(engine_speed=200.0, gear_command=10, clutch_command=0.9, sprocket_speed_left=3.8,
              sprocket_speed_right=3.7)]),
@@ -415,6 +422,7 @@ def alt_run():
     return mem, probe
 
 
+@pytest.mark.slow
 def test_table_engine_drives_the_leader_with_the_table_torque(alt_run):
     mem, _ = alt_run
     rpm, tau = mem["leader.engine.speed"], mem["leader.engine.torque"]
@@ -503,6 +511,7 @@ def _slot_error(col, follower):
     return np.einsum("nij,nj->ni", rot, rel)
 
 
+@pytest.mark.slow
 def test_compare_command_writes_the_figure_and_the_numbers(compare_run):
     code, out, text = compare_run
     assert code == 0

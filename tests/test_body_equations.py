@@ -93,7 +93,10 @@ def invariants(y, p):
     T = 0.5 * (p["m_T"] * v_T @ v_T + p["J_T"] * thd ** 2
                + p["m_SD"] * v_SD @ v_SD + p["J_SD"] * (thd + psid) ** 2)
     momentum = p["m_T"] * v_T + p["m_SD"] * v_SD
-    cross = lambda a, b: a[0] * b[1] - a[1] * b[0]
+
+    def cross(a, b):
+        return a[0] * b[1] - a[1] * b[0]
+
     spin = (p["m_T"] * cross(r_T, v_T) + p["J_T"] * thd
             + p["m_SD"] * cross(r_SD, v_SD) + p["J_SD"] * (thd + psid))
     return T, momentum, spin
@@ -162,7 +165,10 @@ def test_mass_matrix_is_hessian_of_kinetic_energy(seed):
     # velocity is exact up to rounding for any step; unit steps keep the rounding small.
     h = 1.0
     E = np.eye(5) * h
-    T = lambda v: kinetic_energy_from_positions(q, v, p)
+
+    def T(v):
+        return kinetic_energy_from_positions(q, v, p)
+
     H = np.empty((5, 5))
     for i in range(5):
         for j in range(5):
@@ -231,7 +237,10 @@ def test_force_free_motion_conserves_energy_and_momentum():
 def test_energy_check_detects_the_appendix_coriolis_typos():
     # A.17/A.18 as printed add m_T thd (vx - vy) to B1 and B2; the same check must catch that.
     p = PAPER
-    typo = lambda y: np.array([1.0, 1.0, 0.0, 0.0, 0.0]) * p["m_T"] * y[7] * (y[5] - y[6])
+
+    def typo(y):
+        return np.array([1.0, 1.0, 0.0, 0.0, 0.0]) * p["m_T"] * y[7] * (y[5] - y[6])
+
     sol = integrate(p, 2.0, typo)
     T0 = invariants(sol.y[:, 0], p)[0]
     drift = max(abs(invariants(y, p)[0] / T0 - 1) for y in sol.y.T)
@@ -281,7 +290,10 @@ def test_appendix_readings(db, derivation):
     S = derivation.symbols
     M = derivation.M_full
     assert M[1, 2] == M[2, 1] and M[1, 4] == M[4, 1]
-    a19 = lambda lever: [r for r in db.compare(derivation, lever) if r.label == "A.19"][0]
+
+    def a19(lever):
+        return [r for r in db.compare(derivation, lever) if r.label == "A.19"][0]
+
     assert a19("l/4").matches
     assert not a19("l/2").matches
     assert derivation.B[2].has(S["x_lat"]) and not derivation.B[2].has(S["l"])

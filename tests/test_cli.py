@@ -95,7 +95,9 @@ position = [0.0, 0.0]
 
 
 def test_an_override_no_fmu_uses_is_named_with_a_suggestion(tmp_path, capsys):
-    text = PAPER.read_text().replace("[vehicles.follower]\n", '[vehicles.follower.parameters]\n"terrain.phi_dge" = 20.0\n\n[vehicles.follower]\n', 1)
+    text = PAPER.read_text().replace("[vehicles.follower]\n",
+                                     '[vehicles.follower.parameters]\n"terrain.phi_dge" = 20.0\n\n'
+                                     '[vehicles.follower]\n', 1)
     path = _scenario(tmp_path, text)
     assert main(["validate", str(path)]) == 2
     err = capsys.readouterr().err

@@ -29,7 +29,8 @@ DELTA_T = 0.25
 
 def test_parameter_file_matches_the_values_of_this_test(params):
     c, t = params["clutch"], params["transmission"]
-    assert (c["tau_f_max_d"], c["tau_f_max_s"], c["lambda"], c["arm_slip"], c["lock_slip"]) == (TAU_FD, TAU_FS, LAM, 2.0, 1.0)
+    assert (c["tau_f_max_d"], c["tau_f_max_s"], c["lambda"], c["arm_slip"],
+            c["lock_slip"]) == (TAU_FD, TAU_FS, LAM, 2.0, 1.0)
     assert (c["J_t"], c["zeta_t"], params["engine"]["J_e"], params["engine"]["zeta_e"]) == (J_T, ZETA_T, J_E, ZETA_E)
     assert t["gear_ratios"] == RATIOS and t["g_FD"] == G_FD and t["delta_t"] == DELTA_T
     assert params["body"]["r"] == R
@@ -51,7 +52,8 @@ def test_slip_torque_is_the_tanh_law(params, slip, gamma, hand):
     ct = ClutchTransmission(params, gear=9, locked=False)
     w_in = 200.0
     assert ct.slip_torque(w_in + slip, w_in, gamma) == pytest.approx(hand, rel=1e-6, abs=1e-9)
-    assert ct.slip_torque(w_in + slip, w_in, gamma) == pytest.approx(gamma * TAU_FD * math.tanh(slip / LAM), rel=1e-12, abs=1e-12)
+    assert ct.slip_torque(w_in + slip, w_in, gamma) == pytest.approx(
+        gamma * TAU_FD * math.tanh(slip / LAM), rel=1e-12, abs=1e-12)
     # Slipping, the transmission input torque is the clutch torque (eq. 48), whatever the engine torque.
     assert ct.input_torque(2400.0, 50.0, w_in + slip, w_in, gamma) == pytest.approx(hand, rel=1e-6, abs=1e-9)
 
@@ -77,7 +79,8 @@ def test_eq47_lock_torque_by_hand(params):
     # (J_t zeta_e - J_e zeta_t) = 150 * 1 - 15 * 10 = 0: with the paper's values the speed term vanishes.
     # tau_c = (150 * 2250 + 15 * 2012.20) / 165 = 2228.38 N m.
     assert ct.lock_torque(2250.0, 0.0, 200.0, 53000.0, 53000.0) == pytest.approx(2228.382, rel=1e-6)
-    assert ct.lock_torque(2250.0, 0.0, 200.0, 53000.0, 53000.0) == pytest.approx(hand_tau47(2250.0, 106000.0, 12, 200.0), rel=1e-12)
+    assert ct.lock_torque(2250.0, 0.0, 200.0, 53000.0, 53000.0) == pytest.approx(
+        hand_tau47(2250.0, 106000.0, 12, 200.0), rel=1e-12)
     # As printed, eq. 47 has no pump term (clutch.tau_c47_includes_pump = false).
     assert ct.lock_torque(2250.0, 300.0, 200.0, 53000.0, 53000.0) == pytest.approx(2228.382, rel=1e-6)
     # The load split between the tracks does not matter.

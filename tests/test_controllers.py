@@ -324,7 +324,7 @@ def test_waypoint_selection_matches_brute_force_on_a_curved_track():
     rng = np.random.default_rng(11)
     xl, yl, hl = 120.0, 210.0, 0.0
     xf, yf, hf = 70.0, 209.0, 0.0
-    for i in range(60):
+    for _ in range(60):
         hl += float(rng.normal(0.0, 0.05))
         xl += 3.0 * math.cos(hl)
         yl += 3.0 * math.sin(hl)

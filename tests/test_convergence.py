@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 
 from orchestrator.api import run_reference_scenario
-from orchestrator.study import DEFAULT_BUDGET, observed_orders, run_case, vehicle_roles
 from orchestrator.scenario import load_scenario
+from orchestrator.study import DEFAULT_BUDGET, observed_orders, run_case, vehicle_roles
+
+pytestmark = [pytest.mark.slow]
 
 SCENARIO = "scenarios/leader_follower.toml"
 STOP = 3.4

@@ -7,6 +7,8 @@ import pytest
 
 from orchestrator.api import prepare_system, run_reference_scenario, run_scenario
 
+pytestmark = [pytest.mark.slow]
+
 SCENARIO = "scenarios/convoy_8.toml"
 AHEAD = {"follower1": "leader", **{f"follower{k}": f"follower{k - 1}" for k in range(2, 8)}}
 

@@ -14,8 +14,13 @@ import pytest
 from scipy.linalg import expm
 
 from components.examples import build_examples
-from orchestrator.algorithms import (ALGORITHMS, IterationError, coupling_groups, extrapolated_connections,
-                                     sampled_components)
+from orchestrator.algorithms import (
+    ALGORITHMS,
+    IterationError,
+    coupling_groups,
+    extrapolated_connections,
+    sampled_components,
+)
 from orchestrator.errors import OrchestratorError
 from orchestrator.observers import MemoryRecorder
 from orchestrator.simulation import Simulation
@@ -171,7 +176,8 @@ def final_state(rec):
     return np.array([rec["m1.x"][-1], rec["m1.v"][-1], rec["m2.x"][-1], rec["m2.v"][-1]])
 
 
-@pytest.mark.parametrize("algorithm, options", [("jacobi-extrapolated", {}), ("jacobi-iterative", {"theta": 0.5, "rtol": 1e-10})])
+@pytest.mark.parametrize("algorithm, options", [("jacobi-extrapolated", {}),
+                                                ("jacobi-iterative", {"theta": 0.5, "rtol": 1e-10})])
 def test_coupled_masses_converge_second_order(fmus, algorithm, options):
     structure = two_masses(fmus, 50.0)
     exact = expm(system_matrix(50.0) * 0.5) @ np.array([0.1, 0.0, 0.0, 0.0])

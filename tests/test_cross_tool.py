@@ -36,6 +36,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = [pytest.mark.slow, pytest.mark.cross_tool]
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "leader_follower.toml"
 STOP, STEP, EVERY = 10.0, 1e-3, 20  # s, s, base steps between samples

@@ -54,7 +54,8 @@ def test_polynomial_has_its_power_maximum_one_at_n_equal_1():
 #   1600 rpm: n = 0.85791, poly = 1.1149, tanh(7.330) = 1       -> 2422.7 N m, 405.9 kW
 #   1865 rpm: n = 1,       poly = 1,      tanh(4.555) = 0.99978 -> 2172.6 N m, 424.3 kW
 #   2100 rpm: n = 1.12601, poly = 0.8526, tanh(2.094) = 0.97012 -> 1797.4 N m, 395.3 kW
-HAND_TABLE = [(1300.0, 2562.6, 348.9e3), (1600.0, 2422.7, 405.9e3), (1865.0, 2172.6, 424.3e3), (2100.0, 1797.4, 395.3e3)]
+HAND_TABLE = [(1300.0, 2562.6, 348.9e3), (1600.0, 2422.7, 405.9e3), (1865.0, 2172.6, 424.3e3),
+              (2100.0, 1797.4, 395.3e3)]
 
 
 @pytest.mark.parametrize("rpm,tau_hand,power_hand", HAND_TABLE)
@@ -139,7 +140,8 @@ def test_acceleration_of_eq_40(engine):
     # Free engine at 2100 rpm, full throttle, no load: w' = (1797.4 - 219.9) / 15 = 105.17 rad/s^2.
     w = 2100 * RPM
     tau = engine.torque(w, 1.0)
-    assert engine.acceleration(w, tau, 0.0, 0.0) == pytest.approx((hand_torque(2100, 1.0) - ZETA_E * w) / J_E, rel=1e-12)
+    assert engine.acceleration(w, tau, 0.0, 0.0) == pytest.approx((hand_torque(2100, 1.0) - ZETA_E * w) / J_E,
+                                                                  rel=1e-12)
     assert engine.acceleration(w, tau, 0.0, 0.0) == pytest.approx(105.17, rel=1e-3)
     # A clutch torque above the engine torque decelerates it.
     assert engine.acceleration(w, tau, 2000.0, 0.0) < 0.0

@@ -988,6 +988,27 @@ def test_a_changed_source_makes_every_fmu_stale(fmu_dir, tmp_path, monkeypatch):
     assert {spec.key for spec, _ in stale_fmus(fmu_dir)} == set(KEYS)
 
 
+def test_an_fmu_carries_and_hashes_only_what_its_model_imports(fmu_dir, tmp_path, monkeypatch):
+    sources = tmp_path / "components"
+    shutil.copytree(build.COMPONENTS_DIR, sources, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(build, "COMPONENTS_DIR", sources)
+    # the monolithic reference, the one-tractor plant and the derivation are no FMU's import
+    for rel in ("monolithic.py", "tractor.py", "examples.py", "derivation/derive_body.py", "fmu/build.py"):
+        path = sources / rel
+        path.write_text(path.read_text() + "\n# touched\n")
+    assert stale_fmus(fmu_dir) == []
+    with zipfile.ZipFile(fmu_dir / "engine.fmu") as z:
+        carried = {n.removeprefix("resources/components/") for n in z.namelist()
+                   if n.startswith("resources/components/")}
+    assert {"engine.py", "models.py", "fmu/skin.py", "parameters.toml"} <= carried
+    assert not carried & {"monolithic.py", "tractor.py", "examples.py", "alternatives.py", "fmu/build.py",
+                          "derivation/derive_body.py"}
+    # an alternative's own module counts for its FMU only
+    alt = sources / "alternatives.py"
+    alt.write_text(alt.read_text() + "\n# touched\n")
+    assert {spec.key for spec, _ in stale_fmus(fmu_dir, build.ALL_FMUS)} == {s.key for s in build.ALTERNATIVE_FMUS}
+
+
 # ------------------------------------------------------------------------------------------------------
 # 9. interface table
 

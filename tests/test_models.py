@@ -281,7 +281,8 @@ def test_ros2_body_is_second_order_and_stable_beyond_the_rk4_limit():
     # the explicit method at 5 ms is past its stability limit (h lambda = -13): the driver speeds jump
     # about from sub-step to sub-step, held in bounds only by the traction's saturation
     x = _drive_body(_body_at_trim("rk4", 5e-3)[0], torques, stop, 0.02)
-    assert abs(x[10] - ref[10]) > 100 * abs(_drive_body(_body_at_trim("ros2", 5e-3)[0], torques, stop, 0.02)[10] - ref[10])
+    assert abs(x[10] - ref[10]) > 100 * abs(_drive_body(_body_at_trim("ros2", 5e-3)[0], torques, stop, 0.02)[10]
+                                            - ref[10])
 
 
 def test_ros2_keeps_a_steady_state_and_reuses_its_jacobian():

@@ -71,6 +71,7 @@ def test_convoy_matches_the_scenario_file():
 # ------------------------------------------------------------------------------------------------------------
 # output format
 
+@pytest.mark.slow
 def test_output_grid_is_integer_multiples_of_the_interval(full, short):
     for res, stop in ((full, 60.0), (short, 1.0)):
         n = round(stop / 0.02) + 1
@@ -176,7 +177,7 @@ def test_speeds_and_engine_speeds_stay_in_range(full):
 
 def test_signal_relations_hold_in_the_output(full):
     for v in ("leader", "follower"):
-        c = lambda name: full[f"{v}.{name}"]  # noqa: E731
+        c = lambda name, v=v: full[f"{v}.{name}"]  # noqa: E731
         assert np.allclose(c("engine.power"), c("engine.torque") * c("engine.speed"), rtol=1e-12)
         assert np.allclose(c("engine.speed_rpm") * RPM, c("engine.speed"), rtol=1e-12)
         # eq. 63 + 64: the sprocket torques add up to g_FD tau_out (the steer torque only redistributes)
@@ -185,7 +186,8 @@ def test_signal_relations_hold_in_the_output(full):
         # pump torque D_P P_h with D_P = alpha / 170 deg * 120e-6 m^3/rad (alpha within +-170 here)
         alpha = c("controller.steering_angle")
         assert np.all(np.abs(alpha) <= 170.0)
-        assert np.allclose(c("steering.pump_torque"), alpha / 170.0 * 120e-6 * c("steering.pressure"), rtol=1e-9, atol=1e-9)
+        assert np.allclose(c("steering.pump_torque"), alpha / 170.0 * 120e-6 * c("steering.pressure"),
+                           rtol=1e-9, atol=1e-9)
         # locked clutch: omega_e = omega_t,in = g 1/2 g_FD (omega_L + omega_R) (eqs. 41-44)
         locked = c("clutch_transmission.locked") == 1
         g = np.array([RATIOS[int(k) - 1] for k in c("clutch_transmission.gear")])
@@ -240,6 +242,7 @@ def test_section_4_leader_top_speed(full):
 # ------------------------------------------------------------------------------------------------------------
 # clutch events
 
+@pytest.mark.slow
 def test_reduced_gamma_makes_the_clutch_slip_at_the_first_upshift():
     # Gamma = 0.8: static capacity 0.8 * 2200 = 1760 N m. In gear 9 the trim needs |tau_c47| = 1173 N m; the
     # 9 -> 10 upshift at 3 s pulls the engine down to 2201.7 * 1.92 / 2.16166 = 1955.6 rpm, where eq. 47 gives
@@ -261,6 +264,7 @@ def test_reduced_gamma_makes_the_clutch_slip_at_the_first_upshift():
     assert res.stats["clutch_events"] >= 2  # the arming of both clutches, located by root finding
 
 
+@pytest.mark.slow
 def test_swedish_snow_unlocks_the_clutch_at_the_last_upshift():
     # paper-notes "Terrain choice": on Snow (Sweden) the 11 -> 12 upshift pulls the engine down to 1773 rpm and
     # |tau_c47| = 2208 N m > 2200 N m, so the clutch unlocks.

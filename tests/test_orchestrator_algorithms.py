@@ -301,7 +301,8 @@ def test_integer_time_lands_exactly_on_the_stop(fmus, tmp_path):
     with Simulation(structure, 0.1, observers=[rec, CsvRecorder(csv)]) as sim:
         result = sim.run(1.0)
     assert len(rec) == 11 and rec.time[-1] == 1.0 and result.stop_time == 1.0
-    assert list(rec.time) == [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]  # no accumulated 0.30000000000000004
+    # no accumulated 0.30000000000000004
+    assert list(rec.time) == [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
     lines = csv.read_text().splitlines()
     assert len(lines) == 12 and lines[-1].startswith("1.0,")
     with Simulation(structure, 0.1) as sim:

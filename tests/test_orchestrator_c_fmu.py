@@ -163,13 +163,19 @@ MODEL_DESCRIPTION = f"""<?xml version="1.0" encoding="UTF-8"?>
     <Unit name="rad/s"><BaseUnit s="-1" rad="1"/></Unit>
   </UnitDefinitions>
   <ModelVariables>
-    <ScalarVariable name="k" valueReference="5" causality="parameter" variability="tunable"><Real start="2"/></ScalarVariable>
+    <ScalarVariable name="k" valueReference="5" \
+causality="parameter" variability="tunable"><Real start="2"/></ScalarVariable>
     <ScalarVariable name="u" valueReference="10" causality="input"><Real start="0" unit="rad/s"/></ScalarVariable>
-    <ScalarVariable name="y" valueReference="11" causality="output" initial="calculated"><Real unit="rad/s"/></ScalarVariable>
-    <ScalarVariable name="steps" valueReference="20" causality="output" variability="discrete" initial="calculated"><Integer/></ScalarVariable>
-    <ScalarVariable name="positive" valueReference="21" causality="output" variability="discrete" initial="calculated"><Boolean/></ScalarVariable>
-    <ScalarVariable name="label" valueReference="30" causality="parameter" variability="fixed"><String start="c"/></ScalarVariable>
-    <ScalarVariable name="label_out" valueReference="31" causality="output" variability="discrete" initial="calculated"><String/></ScalarVariable>
+    <ScalarVariable name="y" valueReference="11" \
+causality="output" initial="calculated"><Real unit="rad/s"/></ScalarVariable>
+    <ScalarVariable name="steps" valueReference="20" \
+causality="output" variability="discrete" initial="calculated"><Integer/></ScalarVariable>
+    <ScalarVariable name="positive" valueReference="21" \
+causality="output" variability="discrete" initial="calculated"><Boolean/></ScalarVariable>
+    <ScalarVariable name="label" valueReference="30" \
+causality="parameter" variability="fixed"><String start="c"/></ScalarVariable>
+    <ScalarVariable name="label_out" valueReference="31" \
+causality="output" variability="discrete" initial="calculated"><String/></ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs>

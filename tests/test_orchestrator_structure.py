@@ -60,14 +60,16 @@ def test_every_problem_at_once_with_locations_and_suggestions(fmus, tmp_path):
         "s.toml: components.S: example_switch.fmu: start value 'on': Boolean variable: expected true or false, got 1",
         "s.toml: connections[0] (Gx.y -> I.u): source Gx.y: no component 'Gx' (did you mean 'G'?)",
         "s.toml: connections[1] (G.yy -> I.u): source G.yy (example_gain.fmu): no variable 'yy' (did you mean 'y'?)",
-        "s.toml: connections[1] (G.yy -> I.u): input I.u already has a source: Gx.y -> I.u (at s.toml: connections[0]); "
-        "one source per input",
+        "s.toml: connections[1] (G.yy -> I.u): input I.u already has a source: Gx.y -> I.u "
+        "(at s.toml: connections[0]); one source per input",
         "s.toml: connections[2] (R.speed -> G.u): incompatible units 'rpm' [s-1.rad] -> '1' [1]",
-        "s.toml: connections[3] (G.u -> Sh.speed): source G.u (example_gain.fmu): causality is 'input', expected output",
+        "s.toml: connections[3] (G.u -> Sh.speed): source G.u (example_gain.fmu): causality is 'input', "
+        "expected output",
         "s.toml: connections[4] (G.y -> S.on): types differ: G.y is Real, S.on is Boolean",
         "s.toml: events[0]: event target I.initial.x (example_integrator.fmu): a fixed parameter cannot change "
         "during a run (only tunable ones)",
-        "s.toml: events[1]: event target Sh.angle (example_shaft.fmu): causality is 'output', expected input or parameter",
+        "s.toml: events[1]: event target Sh.angle (example_shaft.fmu): causality is 'output', "
+        "expected input or parameter",
         "s.toml: events[2]: event target S.a (example_switch.fmu): the input is connected (M.y -> S.a), so the "
         "connection would overwrite the event's value",
         "s.toml: events[3]: time inf: expected a finite number of seconds",

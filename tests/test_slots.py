@@ -214,7 +214,7 @@ def test_convertible_units_fit_and_the_template_values_are_converted(tmp_path):
     info = read_fmu(path)
     lines = conversions(info, "body")
     assert f"output 'heading': deg -> rad (x {math.pi / 180!r})" in lines
-    assert f"output 'traction_force_left': kN -> N (x 1000.0)" in lines
+    assert "output 'traction_force_left': kN -> N (x 1000.0)" in lines
     assert f"output 'sprocket_speed_right': rpm -> rad/s (x {math.pi / 30!r})" in lines
     assert len(lines) == 6  # heading, 2 speeds, 2 forces, initial.heading; slip_left ('1') has no unit: fine
     assert template_parameter(info, "body", None, "initial.heading", 0.5) == pytest.approx(28.64788975654116,
@@ -280,9 +280,10 @@ def test_expand_reports_the_unit_conversions(tmp_path, capsys):
     out = capsys.readouterr().out
     report = out[out.index("unit conversions ("):].splitlines()
     assert report[0] == "unit conversions (5):"
-    assert f"  leader.engine.speed -> leader.clutch_transmission.engine_speed: rpm -> rad/s (x {math.pi / 30!r})" in report
-    assert f"  follower.controller.steering_angle -> follower.steering.steering_angle: rad -> deg (x {180 / math.pi!r})" \
+    assert f"  leader.engine.speed -> leader.clutch_transmission.engine_speed: rpm -> rad/s (x {math.pi / 30!r})" \
         in report
+    assert f"  follower.controller.steering_angle -> follower.steering.steering_angle: rad -> deg " \
+        f"(x {180 / math.pi!r})" in report
     assert any(line.startswith("  leader.engine.initial.speed = 2201.7") and line.endswith("rad/s, the slot's unit)")
                for line in report)
 

@@ -14,16 +14,24 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import test_cross_tool as cross
 from lxml import etree
 
 from components.examples import build_examples
 from orchestrator.observers import MemoryRecorder
 from orchestrator.simulation import Simulation
-from orchestrator.ssp import (NS, PARAMETER_SET, SspError, export_scenario, export_ssp, import_ssp, instance_name,
-                              ssp_name, validate_ssp)
+from orchestrator.ssp import (
+    NS,
+    PARAMETER_SET,
+    SspError,
+    export_scenario,
+    export_ssp,
+    import_ssp,
+    instance_name,
+    ssp_name,
+    validate_ssp,
+)
 from orchestrator.structure import Component, Connection, Event, build_structure
-
-import test_cross_tool as cross
 
 ROOT = Path(__file__).resolve().parents[1]
 HAND = ROOT / "scenarios" / "ssp"
@@ -116,7 +124,8 @@ def test_export_keeps_to_what_libcosim_ecos_and_fmpy_read(exported):
     assert all(C_IDENTIFIER.fullmatch(c.get("name")) for c in components)
     for c in components:  # parameters only in referenced .ssv files (FMPy ignores inline ones)
         assert c.find("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues", NS) is None
-        assert c.find("ssd:ParameterBindings/ssd:ParameterBinding", NS).get("source") == f"resources/{c.get('name')}.ssv"
+        assert c.find("ssd:ParameterBindings/ssd:ParameterBinding", NS).get("source") == \
+               f"resources/{c.get('name')}.ssv"
     exp = root.find("ssd:DefaultExperiment", NS)
     assert (float(exp.get("startTime")), float(exp.get("stopTime"))) == (0.0, 2.0)
     fsa = exp.find("ssd:Annotations/ssc:Annotation/osp:Algorithm/osp:FixedStepAlgorithm", NS)
@@ -155,6 +164,7 @@ def test_fmpy_reads_every_parameter_value_of_every_instance(exported):
     assert (float(body["initial.x"]), float(body["initial.y"])) == (70.0, 209.0)
 
 
+@pytest.mark.slow
 def test_import_of_the_export_is_the_same_system_and_runs_the_same(exported):
     _, structure, result = exported
     with import_ssp(result.path)[0] as system:
@@ -214,7 +224,8 @@ def test_events_cannot_travel_the_export_says_so_and_the_import_applies_none(exa
 
 def test_a_unit_conversion_travels_as_linear_transformation(examples, tmp_path):
     s = build_structure([Component("src", examples["example_rpm_source"], parameters={"value": 600.0}),
-                         Component("shaft", examples["example_shaft"])], [Connection(("src", "speed"), ("shaft", "speed"))])
+                         Component("shaft", examples["example_shaft"])],
+                        [Connection(("src", "speed"), ("shaft", "speed"))])
     result = export_ssp(s, tmp_path / "rpm.ssp", stop=0.1, step=1e-3)
     root = _ssd(result.path)
     lt = root.find("ssd:System/ssd:Connections/ssd:Connection/ssc:LinearTransformation", NS)
@@ -272,9 +283,12 @@ def test_hand_written_ssps_are_schema_valid(name):
     assert validate_ssp(HAND / name) == []
 
 
+@pytest.mark.slow
+@pytest.mark.cross_tool
 def test_osp_style_tractor_runs_here_and_in_libcosim(project_fmus, tmp_path):
     system, s = import_ssp(HAND / "osp_single_tractor")
-    assert (system.stop, system.step) == (4.0, 1e-3) and s.names == ("Engine", "Transmission", "Steering", "Body", "Driver")
+    assert (system.stop, system.step) == (4.0, 1e-3) and \
+           s.names == ("Engine", "Transmission", "Steering", "Body", "Driver")
     assert s.component("Driver").parameters["driver.waypoints"] == "0 1000 210; 2 1000 150"
     probes = [("Body", "x", "Real"), ("Body", "y", "Real"), ("Body", "heading", "Real"),
               ("Transmission", "gear", "Integer")]
@@ -299,10 +313,13 @@ def test_osp_style_tractor_runs_here_and_in_libcosim(project_fmus, tmp_path):
         assert abs(rows[:, j] - mine).max() <= tol, var
 
 
+@pytest.mark.slow
+@pytest.mark.cross_tool
 def test_ecos_style_engine_bench_runs_here_and_in_ecos(project_fmus, tmp_path):
     system, s = import_ssp(HAND / "ecos_engine_bench")
     assert dict(s.component("engine").parameters) == {"initial.speed": 200.0}
-    assert dict(s.component("engine").start_values) == {"throttle": 0.9, "clutch_locked": False, "clutch_torque": 1000.0}
+    assert dict(s.component("engine").start_values) == {"throttle": 0.9, "clutch_locked": False,
+                                                         "clutch_torque": 1000.0}
     probes = [("engine", "speed", "Real"), ("engine", "torque", "Real")]
     missing = cross._tool_available("ecospy")
     proc = None if missing else cross.start_tool("ecos", HAND / "ecos_engine_bench", tmp_path / "ec.json", probes,

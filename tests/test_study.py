@@ -48,6 +48,7 @@ def test_no_recommendation_when_nothing_meets_the_budget():
     assert math.isfinite(cases[0].budget_ratio(DEFAULT_BUDGET)) and not cases[0].meets(DEFAULT_BUDGET)
 
 
+@pytest.mark.slow
 def test_study_step_command_writes_its_table_plots_and_recommendation(tmp_path, capsys):
     from orchestrator.cli import main
 

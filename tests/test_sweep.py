@@ -18,8 +18,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.sweep import (STATUS_FAILED, STATUS_INVALID, STATUS_OK, Metric, SweepError, case_spec,
-                                load_sweep, read_results, run_case, run_sweep)
+from orchestrator.sweep import (
+    STATUS_FAILED,
+    STATUS_INVALID,
+    STATUS_OK,
+    Metric,
+    SweepError,
+    case_spec,
+    load_sweep,
+    read_results,
+    run_case,
+    run_sweep,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
@@ -157,11 +167,14 @@ def test_metric_kinds_against_closed_forms():
     # several matched outputs: extremes over all, integrals summed
     two = {"a": np.ones_like(t), "b": -np.ones_like(t)}
     assert Metric("m", "min", "*").compute(t, two) == -1.0
-    assert Metric("m", "integral", "*").compute(t, {"a": np.ones_like(t), "b": 2 * np.ones_like(t)}) == pytest.approx(12.0)
+    assert Metric("m", "integral", "*").compute(t, {"a": np.ones_like(t),
+                                                    "b": 2 * np.ones_like(t)}) == pytest.approx(12.0)
     with pytest.raises(Exception, match="no samples"):
         m("max", after=5.0)
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_case_timeout_is_a_failed_case():
     sweep = load_sweep(SMOKE)
     spec = case_spec(sweep, sweep.cases()[0])
@@ -196,6 +209,8 @@ def smoke_run(client, tmp_path_factory):
     return out, table, seen
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_every_case_runs_once_and_failures_are_recorded(smoke_run):
     out, table, seen = smoke_run
     cases = load_sweep(SMOKE).cases()
@@ -214,6 +229,8 @@ def test_every_case_runs_once_and_failures_are_recorded(smoke_run):
     assert [p.done for p in seen] == list(range(7)) and seen[-1].failed == 2 and seen[-1].throughput > 0
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_metrics_match_the_cases_run_one_by_one(smoke_run):
     from orchestrator.api import run_scenario
 
@@ -236,6 +253,8 @@ def test_metrics_match_the_cases_run_one_by_one(smoke_run):
     assert table.loc[0, "long_err_rms"] != table.loc[2, "long_err_rms"]
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_rerun_runs_only_the_missing_cases(smoke_run, client):
     out, first, _ = smoke_run
     again = run_sweep(SMOKE, out=out, client=client)
@@ -269,6 +288,8 @@ def test_rerun_runs_only_the_missing_cases(smoke_run, client):
     assert fourth.attrs["ran"] == fourth.attrs["stale"] == [rows[1][0]]
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_plot_sweep_heat_map_and_line(smoke_run, tmp_path):
     from orchestrator.plot_sweep import plot_sweep
 
@@ -281,6 +302,8 @@ def test_plot_sweep_heat_map_and_line(smoke_run, tmp_path):
         plot_sweep(out, metric="nope")
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_table_and_time_series_match_traverse_run(client, tmp_path):
     from orchestrator.cli import main
     from orchestrator.plots import read_results as read_run
@@ -311,6 +334,8 @@ variable = "follower.body.speed"
     assert table.loc[0, "vmin"] == run["follower.body.speed"].min()
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_a_killed_workers_case_completes_after_retry(client, tmp_path):
     sweep = write(tmp_path / "kill.toml", f"""
 [sweep]

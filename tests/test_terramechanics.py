@@ -89,7 +89,7 @@ def test_traction_equals_the_mean_shear_of_janosi_hanamoto_over_the_track():
     # displacement j = i x: F = (A c + W tan phi) / l * int_0^l (1 - e^(-i x / K)) dx. Checked with scipy quad.
     t = terramechanics()
     for i in (0.003, 0.02, 0.3):
-        mean, _ = quad(lambda x: 1.0 - math.exp(-i * x / t.K), 0.0, L)
+        mean, _ = quad(lambda x, i=i: 1.0 - math.exp(-i * x / t.K), 0.0, L)
         assert t.traction(i) == pytest.approx(t.F_max * mean / L, rel=1e-9)
 
 

@@ -11,7 +11,6 @@ g_FD = 27.35316 and the 16 gear ratios.
 """
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
@@ -195,6 +194,7 @@ def test_trim_in_other_gears_against_the_hand_equations(params, gear, throttle):
 
 # scipy's finite-difference Jacobian grows its step factor without bound for the lateral states, whose
 # derivatives stay exactly 0 on a straight run, until the factor overflows: a harmless warning of num_jac.
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:overflow encountered in multiply:RuntimeWarning")
 def test_straight_run_settles_at_the_hand_steady_state(params):
     # Locked clutch, throttle 0.9, gear 9, no steering; start 10 % slower than the steady state.

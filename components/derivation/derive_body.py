@@ -205,8 +205,8 @@ def _canonical(expr: sp.Expr, angles) -> sp.Expr:
     for a in angles:
         s, c = sp.sin(a), sp.cos(a)
         e = e.replace(
-            lambda x: x.is_Pow and x.base == s and x.exp.is_Integer and x.exp >= 2,
-            lambda x: s ** (x.exp % 2) * (1 - c ** 2) ** (x.exp // 2),
+            lambda x, s=s: x.is_Pow and x.base == s and x.exp.is_Integer and x.exp >= 2,
+            lambda x, s=s, c=c: s ** (x.exp % 2) * (1 - c ** 2) ** (x.exp // 2),
         )
     return sp.expand(e)
 

@@ -2,12 +2,15 @@
 
 Each FMU is a pythonfmu co-simulation FMU: pythonfmu's prebuilt binaries, a copy of the pythonfmu package,
 a one-class model script with a unique, versioned file name (pythonfmu imports the script by its file
-stem into the host's ``sys.modules``; two FMUs sharing a script name would collide), and a copy of the
-``components`` package, so the FMUs need nothing beyond the Python standard library in the host.
+stem into the host's ``sys.modules``; two FMUs sharing a script name would collide), and the part of the
+``components`` package its model imports (:mod:`.closure`: the import closure of the model's module and
+the skin, plus the parameter file).
 
 Reproducible: the archive holds no clock (no generation date, fixed zip timestamps, sorted entries) and
 the GUID is derived from a hash of every source that goes into the FMU, which is also stored in
-``resources/traverse_build.json``: an FMU is stale when that hash differs from the sources' hash now.
+``resources/traverse_build.json``: an FMU is stale when that hash differs from the sources' hash now. A
+module outside an FMU's closure (the monolithic reference, the derivation, the build itself) does not
+count: editing it leaves the FMU current.
 """
 from __future__ import annotations
 
@@ -27,6 +30,7 @@ import pythonfmu
 
 from .. import alternatives, models
 from ..models import VERSION
+from .closure import payload
 
 COMPONENTS_DIR = Path(__file__).resolve().parents[1]
 PROJECT_DIR = COMPONENTS_DIR.parent
@@ -80,10 +84,9 @@ ALTERNATIVE_FMUS: tuple[FmuSpec, ...] = (
 ALL_FMUS: tuple[FmuSpec, ...] = FMUS + ALTERNATIVE_FMUS
 
 
-def _component_files() -> list[Path]:
-    files = [p for p in COMPONENTS_DIR.rglob("*") if p.is_file() and "__pycache__" not in p.parts
-             and p.suffix in (".py", ".toml")]
-    return sorted(files, key=lambda p: p.relative_to(COMPONENTS_DIR).as_posix())
+def _component_files(spec: FmuSpec) -> list[Path]:
+    """The files of ``components`` the FMU carries: what its script imports, and the parameter file."""
+    return payload(["components.fmu.skin", spec.model_class.__module__], COMPONENTS_DIR)
 
 
 def _pythonfmu_files() -> list[Path]:
@@ -99,7 +102,7 @@ def source_hash(spec: FmuSpec) -> str:
     """Hash of everything that goes into the FMU (components, pythonfmu, binaries, the script name)."""
     h = hashlib.sha256()
     h.update(f"{spec.key}:{spec.class_name}:{spec.script_name}:{pythonfmu.__version__}\n".encode())
-    for base, files in ((COMPONENTS_DIR, _component_files()), (Path(pythonfmu.__file__).parent, _pythonfmu_files()
+    for base, files in ((COMPONENTS_DIR, _component_files(spec)), (Path(pythonfmu.__file__).parent, _pythonfmu_files()
                         + _binaries())):
         for f in files:
             h.update(f.relative_to(base).as_posix().encode() + b"\0")
@@ -154,7 +157,7 @@ def build_fmu(spec: FmuSpec, fmu_dir: str | Path = DEFAULT_FMU_DIR) -> Path:
                                       "pythonfmu_version": pythonfmu.__version__}, indent=1).encode()
     for f in _pythonfmu_files():
         entries[res + "pythonfmu/" + f.name] = f.read_bytes()
-    for f in _component_files():
+    for f in _component_files(spec):
         entries[res + "components/" + f.relative_to(COMPONENTS_DIR).as_posix()] = f.read_bytes()
     bin_root = Path(pythonfmu.__file__).parent / "resources" / "binaries"
     for f in _binaries():
@@ -183,7 +186,8 @@ def built_hash(path: str | Path) -> str | None:
 
 
 def stale_fmus(fmu_dir: str | Path = DEFAULT_FMU_DIR, specs=FMUS) -> list[tuple[FmuSpec, str]]:
-    """(spec, reason) for every FMU of ``specs`` (default: the paper's six) that is missing or older than its sources."""
+    """(spec, reason) for every FMU of ``specs`` (default: the paper's six) that is missing or older than its
+    sources."""
     out = []
     for spec in specs:
         path = spec.path(fmu_dir)

@@ -22,8 +22,8 @@ import uuid
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
-from pythonfmu.enums import Fmi2Status
 from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
 from pythonfmu.variables import Boolean, Integer, Real, String
 
 from ..models import VERSION, ComponentModel, Var
@@ -112,7 +112,8 @@ class ModelSlave(Fmi2Slave):
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._error is not None:
-            msg = f"{self.modelName} '{self.instance_name}': fmi2DoStep at t = {current_time!r} s refused: {self._error}"
+            msg = (f"{self.modelName} '{self.instance_name}': fmi2DoStep at t = {current_time!r} s refused: "
+                   f"{self._error}")
             self.logger.error(msg)
             self.log(msg, Fmi2Status.error)
             return False
@@ -227,7 +228,9 @@ class ModelSlave(Fmi2Slave):
         self._start_time = float(state["start"])
 
     # --- model description ----------------------------------------------------------------------------
-    def to_xml(self, model_options=dict()) -> Element:
+    def to_xml(self, model_options=None) -> Element:
+        if model_options is None:
+            model_options = {}
         root = super().to_xml(model_options)
         root.attrib.pop("generationDateAndTime", None)  # reproducible builds: no clock in the FMU
         vars_by_name = {v.name: v for v in self.model.variables}

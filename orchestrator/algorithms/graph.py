@@ -245,9 +245,9 @@ def unit_order(structure: SystemStructure, groups: Sequence[tuple[str, ...]]) ->
     scc_of = {u: si for si, members in enumerate(sccs) for u in members}
     indeg = [0] * len(sccs)
     ssucc: list[set[int]] = [set() for _ in sccs]
-    for a, targets in succ.items():
-        for b in targets:
-            sa, sb = scc_of[a], scc_of[b]
+    for ua, unit_targets in succ.items():
+        for ub in unit_targets:
+            sa, sb = scc_of[ua], scc_of[ub]
             if sa != sb and sb not in ssucc[sa]:
                 ssucc[sa].add(sb)
                 indeg[sb] += 1

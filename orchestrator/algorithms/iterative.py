@@ -48,9 +48,10 @@ class JacobiIterative(Algorithm):
        the iteration leaves behind must shrink with h, or the scheme would stop converging); else restore
        the saved states, update U and go to 3. The update is the interface quasi-Newton IQN-ILS
        (``acceleration="iqn-ils"``, Degroote et al. 2009: a least-squares secant model of the residual
-       from this step's and the last ``reuse`` steps' evaluations), or under-relaxed fixed point U + relaxation (F - U) (``"none"``); a guess whose
-       residual is ten times the step's best drops the secant pairs and relaxes from the best guess,
-       halving the relaxation each time it repeats. A step still not converged after ``max_iterations``
+       from this step's and the last ``reuse`` steps' evaluations, :class:`.coupling.IqnIls`), or the
+       under-relaxed fixed point U + relaxation (F - U) (``"none"``); a guess whose residual is ten times
+       the step's best drops the secant pairs and relaxes from the best guess, halving the relaxation each
+       time it repeats. A step still not converged after ``max_iterations``
        evaluations is restored and taken as two halves, each iterated the same way, down to 1/16 of the
        base step (a stiff transient: a follower starting off its formation place steers hard at once);
        only then :class:`IterationError` is raised.
@@ -149,9 +150,9 @@ class JacobiIterative(Algorithm):
                                if s.connections[(n, u)].source[0] in advanced)
                 sources: list[str] = []
                 for node in inputs:
-                    src = s.connections[node].source[0]
-                    if src not in reread and src not in sources:
-                        sources.append(src)
+                    source = s.connections[node].source[0]
+                    if source not in reread and source not in sources:
+                        sources.append(source)
                 outputs = tuple(node for src in sources for node in b.all_outputs(src))
                 reread.update(sources)
                 refresh = self._compile_exchange(Exchange(inputs, outputs)) if inputs else ()
@@ -167,7 +168,8 @@ class JacobiIterative(Algorithm):
             for n in unit:
                 i = b.index[n]
                 info = s.fmus[n]
-                names, items = [], []
+                names: list[str] = []
+                items: list[tuple[int, int, float, float]] = []
                 for u in b.inputs_connected[i]:
                     src = s.connections[(n, u)].source
                     if src[0] not in members:
@@ -246,7 +248,7 @@ class JacobiIterative(Algorithm):
                 t0 = perf_counter_ns()
                 self._refresh(unit.refresh, t1, n + 1)
                 counters.exchange_ns += perf_counter_ns() - t0
-            if type(unit) is CouplingGroup:
+            if isinstance(unit, CouplingGroup):
                 self._iterate(unit, n, t, t1)
             else:
                 self._step(unit.step, t, unit.step.h, 1)

@@ -183,9 +183,9 @@ def schedule(structure: SystemStructure, names: Sequence[str], ex: Exchange,
     while any(remaining.values()):
         progressed = False
         for key in keys:
-            nodes = remaining[key]
-            if nodes and all(p in done for x in nodes for p in needs[x]):
-                emit(key, list(nodes))
+            left = remaining[key]
+            if left and all(p in done for x in left for p in needs[x]):
+                emit(key, list(left))
                 progressed = True
         if progressed:
             continue

@@ -38,7 +38,7 @@ class UnitDefinition:
     factor: float = 1.0
     offset: float = 0.0
 
-    def conversion_to(self, other: "UnitDefinition") -> tuple[float, float] | None:
+    def conversion_to(self, other: UnitDefinition) -> tuple[float, float] | None:
         """(gain, offset) with value_other = gain * value_self + offset, or None if incompatible."""
         if self.exponents is None or other.exponents is None or self.exponents != other.exponents:
             return None
@@ -173,7 +173,7 @@ def read_fmu(path: str | Path, *, strict: bool = True) -> FmuInfo:
     return _READ[key]
 
 
-_READ: dict[tuple, "FmuInfo"] = {}
+_READ: dict[tuple, FmuInfo] = {}
 
 
 def _read_fmu(path: Path, strict: bool) -> FmuInfo:
@@ -197,7 +197,8 @@ def _read_fmu(path: Path, strict: bool) -> FmuInfo:
     if version != "2.0":
         major = version.split(".")[0]
         label = {"1": "an FMI 1.0", "3": "an FMI 3.0"}.get(major, f"an fmiVersion={version!r}")
-        raise FmuLoadError(path, f"{label} FMU (fmiVersion=\"{version}\"): only FMI 2.0 co-simulation FMUs are supported")
+        raise FmuLoadError(path, f"{label} FMU (fmiVersion=\"{version}\"): only FMI 2.0 co-simulation FMUs "
+                                 f"are supported")
     if root.find("CoSimulation") is None:
         kind = "a model-exchange-only FMU" if root.find("ModelExchange") is not None else "an FMU"
         raise FmuLoadError(path, f"{kind} without <CoSimulation>: only FMI 2.0 co-simulation FMUs are supported")

@@ -44,7 +44,7 @@ _LOG_LEVELS = (logging.DEBUG, logging.WARNING, logging.WARNING, logging.ERROR, l
 # FMPy's native logger proxy (which formats the variadic FMI message) keeps ONE Python callback for the whole
 # process, the last one registered: per-instance callbacks would all receive every instance's messages. So
 # every instance registers the same dispatcher and tells itself apart by its componentEnvironment.
-_BY_ENVIRONMENT: "weakref.WeakValueDictionary[int, Instance]" = weakref.WeakValueDictionary()
+_BY_ENVIRONMENT: weakref.WeakValueDictionary[int, Instance] = weakref.WeakValueDictionary()
 _ENVIRONMENT_IDS = itertools.count(1)
 
 
@@ -73,7 +73,7 @@ class ValueBatch:
 
     __slots__ = ("instance", "call", "type", "fn", "component", "vrs", "n", "values", "names")
 
-    def __init__(self, instance: "Instance", direction: str, call_type: str, value_references: Sequence[int],
+    def __init__(self, instance: Instance, direction: str, call_type: str, value_references: Sequence[int],
                  names: Sequence[str] = ()):
         self.instance = instance
         self.type = call_type
@@ -100,7 +100,7 @@ class StepCall:
 
     __slots__ = ("instance", "fn", "component", "h", "index")
 
-    def __init__(self, instance: "Instance", h: float, index: int = -1):
+    def __init__(self, instance: Instance, h: float, index: int = -1):
         self.instance = instance
         self.fn = instance.function("fmi2DoStep")
         self.component = instance.component
@@ -119,7 +119,7 @@ class StateStore:
 
     __slots__ = ("instance", "component", "_get", "_set", "_free")
 
-    def __init__(self, instance: "Instance"):
+    def __init__(self, instance: Instance):
         instance._require(instance.info.can_get_and_set_state, "canGetAndSetFMUstate")
         self.instance = instance
         self.component = instance.component
@@ -176,6 +176,8 @@ class Instance:
     # --- plumbing ------------------------------------------------------------------------------------
     def function(self, call: str):
         """FMPy's ctypes function pointer for an FMI function (argument types set, no status check)."""
+        if self._fmu is None:
+            raise OrchestratorError(f"instance '{self.name}': {call} before fmi2Instantiate (or after it was freed)")
         return self._fmu._functions[call]
 
     def call_failed(self, call: str, status: int | None, t: float) -> FmuCallError:
