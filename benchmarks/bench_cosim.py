@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from components.fmu.build import build_all  # noqa: E402
-from orchestrator.api import prepare_system, run_reference_scenario, vehicle_specs  # noqa: E402
+from orchestrator.api import prepare_system, run_reference_scenario, sample_time, vehicle_specs  # noqa: E402
 from orchestrator.observers import MemoryRecorder  # noqa: E402
 from orchestrator.scenario import load_scenario  # noqa: E402
 from orchestrator.simulation import Simulation  # noqa: E402
@@ -146,7 +146,7 @@ def main() -> int:
           f"{statistics.median(loops):.2f} s wall)")
     data = {n: last[n] for n in last.columns}
     errors = signal_errors(data, last.time, ref.columns, ref.time, vehicle_roles(scenario),
-                           float(vehicle_specs(scenario)[0].params["scenario"]["Ts"]))
+                           sample_time(vehicle_specs(scenario)))
     worst = 0.0
     print("   errors against the reference (budget of the step study):")
     for lim in DEFAULT_BUDGET:

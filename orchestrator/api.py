@@ -9,8 +9,13 @@ import copy
 import dataclasses
 import sys
 from pathlib import Path
+from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 from components.errors import ScenarioError, TraverseError
+
+if TYPE_CHECKING:  # imported where used: reading a scenario needs no FMI machinery
+    from orchestrator.experiment import Experiment
 
 
 def vehicle_specs(scenario):
@@ -37,12 +42,49 @@ def vehicle_specs(scenario):
     return specs
 
 
+def sample_time(specs) -> float | None:
+    """The controllers' sample period Ts of a scenario's vehicles (one for the whole convoy: the monolithic
+    reference checks that every vehicle's parameter set agrees), None without vehicles."""
+    return float(specs[0].params["scenario"]["Ts"]) if specs else None
+
+
 def prepare_system(scenario_path, *, fmu_dir=None, build_stale=True, step=None, overrides=None):
     """Scenario file -> (scenario, validated SystemStructure): FMUs built if stale, tractors trimmed.
 
     ``overrides`` change the scenario document before it is validated: dotted keys of the TOML file
     (``"simulation.stop"``, ``"vehicles.follower.parameters.control.D_LA"``, ``"parameters.terrain.preset"``).
     """
+    experiment = load_experiment(scenario_path, fmu_dir=fmu_dir, build_stale=build_stale, step=step,
+                                 overrides=overrides)
+    return experiment.description, experiment.structure
+
+
+def load_experiment(path, *, fmu_dir=None, build_stale=True, step=None, stop=None, algorithm=None,
+                    algorithm_options=None, overrides=None) -> Experiment:
+    """A TOML scenario or an SSP system (``.ssp``, ``.ssd`` or an unpacked directory) -> the Experiment
+    to run: the one loader of the command line, the API, sweeps and the step study. ``step``, ``stop``,
+    ``algorithm`` (and its ``algorithm_options``) override the file's; ``overrides`` (TOML scenarios only)
+    change the scenario document before it is validated."""
+    from orchestrator.experiment import Experiment
+
+    if Path(path).suffix in (".ssp", ".ssd") or Path(path).is_dir():
+        from orchestrator.ssp import import_ssp
+
+        system, structure = import_ssp(path, step=step, stop=stop)
+        return Experiment(structure=structure, start=system.start, stop=system.stop, step=system.step,
+                          output_interval=system.output_interval, algorithm=algorithm or system.algorithm,
+                          algorithm_options=MappingProxyType(dict(algorithm_options or {})),
+                          source=Path(path), description=system)
+    scenario, structure, sample_time = _prepare_scenario(path, fmu_dir=fmu_dir, build_stale=build_stale, step=step,
+                                                         overrides=overrides)
+    return Experiment(structure=structure, start=scenario.start, stop=scenario.stop if stop is None else stop,
+                      step=scenario.step, output_interval=scenario.output_interval,
+                      algorithm=algorithm or scenario.algorithm,
+                      algorithm_options=MappingProxyType(dict(algorithm_options or {})),
+                      sample_time=sample_time, source=scenario.path, description=scenario)
+
+
+def _prepare_scenario(scenario_path, *, fmu_dir, build_stale, step, overrides):
     from components.fmu.build import DEFAULT_FMU_DIR, build_all
     from components.monolithic import initial_trims
     from components.tractor import STATE_NAMES
@@ -63,10 +105,10 @@ def prepare_system(scenario_path, *, fmu_dir=None, build_stale=True, step=None, 
     if specs:
         for spec, (gear, state) in zip(specs, initial_trims(specs)):
             initial[spec.name] = trim_parameters(dict(zip(STATE_NAMES, state.tolist())), gear)
-    Ts = float(specs[0].params["scenario"]["Ts"]) if specs else 0.1
+    Ts = sample_time(specs) or 0.1  # without vehicles nothing samples; expand needs a number
     comps, conns, events = expand_scenario(scenario, fmu_dir=fmu_dir, vehicle_params={s.name: s.params for s in specs},
                                            initial_values=initial, sample_time=Ts)
-    return scenario, build_structure(comps, conns, events)
+    return scenario, build_structure(comps, conns, events), sample_time(specs)
 
 
 
@@ -74,11 +116,12 @@ def prepare_system(scenario_path, *, fmu_dir=None, build_stale=True, step=None, 
 def run_scenario(scenario_path, *, out=None, stop=None, step=None, algorithm=None, overrides=None,
                  variables=None, progress=None, fmu_dir=None):
     """Co-simulate a scenario; returns (RunResult, MemoryRecorder) and writes ``out/results.csv`` if given."""
+    from orchestrator.experiment import run_experiment
     from orchestrator.observers import CsvRecorder, MemoryRecorder, ProgressObserver
-    from orchestrator.simulation import Simulation
 
-    scenario, structure = prepare_system(scenario_path, step=step, overrides=overrides, fmu_dir=fmu_dir)
-    interval = max(1, round(scenario.output_interval / scenario.step))
+    experiment = load_experiment(scenario_path, step=step, stop=stop, algorithm=algorithm, overrides=overrides,
+                                 fmu_dir=fmu_dir)
+    interval = experiment.recording_interval
     memory = MemoryRecorder(variables, interval=interval)
     observers = [memory]
     if out is not None:
@@ -86,9 +129,7 @@ def run_scenario(scenario_path, *, out=None, stop=None, step=None, algorithm=Non
         observers.append(CsvRecorder(Path(out) / "results.csv", variables, interval=interval))
     if progress is not None:
         observers.append(ProgressObserver(progress))
-    with Simulation(structure, scenario.step, algorithm or scenario.algorithm, observers) as sim:
-        result = sim.run(stop if stop is not None else scenario.stop, scenario.start)
-    return result, memory
+    return run_experiment(experiment, observers), memory
 
 
 def run_reference_scenario(scenario_path, *, stop=None, rtol=1e-7, overrides=None, progress=None):
@@ -100,6 +141,5 @@ def run_reference_scenario(scenario_path, *, stop=None, rtol=1e-7, overrides=Non
     specs = vehicle_specs(scenario)
     if not specs:
         raise ScenarioError(f"{scenario.path}: the monolithic reference needs [vehicles]")
-    Ts = float(specs[0].params["scenario"]["Ts"])
-    return run_reference(specs, stop if stop is not None else scenario.stop, sample_time=Ts,
+    return run_reference(specs, stop if stop is not None else scenario.stop, sample_time=sample_time(specs),
                          output_interval=scenario.output_interval, rtol=rtol, progress=progress)

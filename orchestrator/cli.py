@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from components.errors import ScenarioError, SimulationError, TraverseError
-from orchestrator.api import prepare_system, vehicle_specs
+from orchestrator.api import prepare_system, sample_time, vehicle_specs
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -50,30 +50,23 @@ class _Progress:
 
 
 def cmd_run(args) -> int:
+    from orchestrator.api import load_experiment
+    from orchestrator.experiment import run_experiment
     from orchestrator.observers import CsvRecorder, ProgressObserver
     from orchestrator.plots import plot_results
-    from orchestrator.simulation import Simulation
 
-    if Path(args.scenario).suffix in (".ssp", ".ssd") or Path(args.scenario).is_dir():
-        from orchestrator.ssp import import_ssp  # an SSP system instead of a scenario file
-
-        scenario, structure = import_ssp(args.scenario, step=args.step, stop=args.stop)
-    else:
-        scenario, structure = prepare_system(args.scenario, step=args.step)
-    stop = args.stop if args.stop is not None else scenario.stop
-    algorithm = args.algorithm or scenario.algorithm
-    step = scenario.step
-    interval = max(1, round(scenario.output_interval / step))
+    experiment = load_experiment(args.scenario, step=args.step, stop=args.stop, algorithm=args.algorithm)
+    structure, algorithm, step, stop = experiment.structure, experiment.algorithm, experiment.step, experiment.stop
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
-    observers = [CsvRecorder(csv_path, interval=interval)]
+    observers = [CsvRecorder(csv_path, interval=experiment.recording_interval)]
     if not args.quiet:
         observers.append(ProgressObserver(_Progress().observe))
-    with Simulation(structure, step, algorithm, observers) as sim:
-        result = sim.run(stop, scenario.start)
+    result = run_experiment(experiment, observers)
     prof = result.profile
-    print(f"wrote {csv_path}: {scenario.path.name}, {algorithm}, step {step:g} s, {stop - scenario.start:g} s "
+    print(f"wrote {csv_path}: {experiment.description.path.name}, {algorithm}, step {step:g} s, "
+          f"{stop - experiment.start:g} s "
           f"simulated in {result.wall_time:.1f} s wall ({result.real_time_factor:.1f}x real time)")
     busiest = sorted(prof.do_step.items(), key=lambda kv: -kv[1])
     print("  time: " + ", ".join(f"{name} {t:.2f} s" for name, t in busiest[:6])
@@ -209,8 +202,7 @@ def cmd_reference(args) -> int:
     stop = args.stop if args.stop is not None else scenario.stop
     if scenario.start != 0.0:
         raise ScenarioError(f"{scenario.path}: simulation.start = {scenario.start}: the reference starts at 0")
-    Ts = float(specs[0].params["scenario"]["Ts"])
-    result = run_reference(specs, stop, sample_time=Ts, output_interval=scenario.output_interval,
+    result = run_reference(specs, stop, sample_time=sample_time(specs), output_interval=scenario.output_interval,
                            rtol=args.rtol, progress=None if args.quiet else _Progress())
     out = Path(args.out)
     csv_path = result.write_csv(out / "reference.csv")

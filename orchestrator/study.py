@@ -257,9 +257,9 @@ _PREPARED: dict = {}
 def _prepared(scenario_path: str, overrides, fmu_dir):
     key = (scenario_path, json.dumps(overrides, sort_keys=True, default=str), str(fmu_dir))
     if key not in _PREPARED:
-        from orchestrator.api import prepare_system
+        from orchestrator.api import load_experiment
 
-        _PREPARED[key] = prepare_system(scenario_path, overrides=overrides, fmu_dir=fmu_dir, build_stale=False)
+        _PREPARED[key] = load_experiment(scenario_path, overrides=overrides, fmu_dir=fmu_dir, build_stale=False)
     return _PREPARED[key]
 
 
@@ -267,11 +267,12 @@ def run_case(scenario_path: str, algorithm: str, step: float, stop: float, *, ov
              reference=None, algorithm_options=None) -> tuple[CaseResult, dict[str, np.ndarray] | None]:
     """Co-simulate one (algorithm, step) to ``stop``; with ``reference`` = (time, columns, roles, Ts) the
     errors are filled in. Returns the result and the recorded columns (None if unstable)."""
+    from orchestrator.experiment import run_experiment
     from orchestrator.observers import MemoryRecorder
-    from orchestrator.simulation import Simulation
 
-    scenario, structure = _prepared(scenario_path, overrides, fmu_dir)
-    roles = vehicle_roles(scenario)
+    experiment = _prepared(scenario_path, overrides, fmu_dir).replace(
+        step=step, stop=stop, algorithm=algorithm, algorithm_options=dict(algorithm_options or {}))
+    scenario, roles = experiment.description, vehicle_roles(experiment.description)
     interval = round(scenario.output_interval / step)
     if interval < 1 or abs(interval * step - scenario.output_interval) > 1e-9 * scenario.output_interval:
         raise ScenarioError(f"step {step!r} s: the output interval {scenario.output_interval!r} s of "
@@ -279,10 +280,9 @@ def run_case(scenario_path: str, algorithm: str, step: float, stop: float, *, ov
     rec = MemoryRecorder(recorded_columns(roles), interval=interval)
     case = CaseResult(algorithm=algorithm, step=step, status="ok")
     try:
-        with Simulation(structure, step, algorithm, [rec], algorithm_options=algorithm_options) as sim:
-            cpu0 = time.process_time()
-            result = sim.run(stop, scenario.start)
-            case.cpu_time = time.process_time() - cpu0
+        cpu0 = time.process_time()
+        result = run_experiment(experiment, [rec])
+        case.cpu_time = time.process_time() - cpu0
     except SimulationError as exc:
         case.status = "unstable"
         case.failed_at = float(getattr(exc, "time", math.nan))
@@ -420,9 +420,9 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
     ref = run_reference_scenario(scenario_path, stop=stop, overrides=overrides)
     ref_cpu = time.process_time() - cpu0
     roles = vehicle_roles(scenario)
-    from orchestrator.api import vehicle_specs
+    from orchestrator.api import sample_time, vehicle_specs
 
-    Ts = float(vehicle_specs(scenario)[0].params["scenario"]["Ts"])
+    Ts = sample_time(vehicle_specs(scenario))
     reference = (ref.time, {k: np.asarray(v) for k, v in ref.columns.items()}, roles, Ts)
     say(f"reference: {ref.wall_time:.1f} s wall")
     tasks = [(scenario_path, a, h, stop, dict(overrides or {}), str(fmu_dir), reference,

@@ -601,9 +601,9 @@ def run_case(spec: Mapping[str, Any]) -> dict:
     overrides or scenario are invalid; ``error``: any other exception), ``error`` (the reason), each metric,
     wall times, the worker and the hashes of the scenario file and FMUs the case really used.
     """
-    from orchestrator.api import prepare_system
+    from orchestrator.api import load_experiment
+    from orchestrator.experiment import run_experiment
     from orchestrator.observers import MemoryRecorder
-    from orchestrator.simulation import Simulation
 
     t0 = time.perf_counter()
     metrics = [Metric(**m) for m in spec["metrics"]]
@@ -620,8 +620,9 @@ def run_case(spec: Mapping[str, Any]) -> dict:
         scenario_path = _resolve_ref(spec["scenario"])
         row["scenario_hash"] = file_hash(scenario_path, "scenario file on the worker")
         # never build here: workers building the same FMUs at once would overwrite each other's files
-        scenario, structure = prepare_system(scenario_path, build_stale=False, overrides=spec["overrides"],
-                                             fmu_dir=spec.get("fmu_dir"))
+        experiment = load_experiment(scenario_path, build_stale=False, overrides=spec["overrides"],
+                                     fmu_dir=spec.get("fmu_dir"))
+        structure = experiment.structure
         row["fmu_hashes"] = structure_fmu_hashes(structure)
         outputs = output_names(structure)
         matched, problems = {}, []
@@ -638,10 +639,9 @@ def run_case(spec: Mapping[str, Any]) -> dict:
         if problems:
             raise ScenarioError("; ".join(problems))
         needed = sorted({c for cols in matched.values() for c in cols} | set(ts_cols))
-        recorder = MemoryRecorder(needed, interval=max(1, round(scenario.output_interval / scenario.step)))
+        recorder = MemoryRecorder(needed, interval=experiment.recording_interval)
         observers = [recorder] + ([_Deadline(spec["timeout"])] if spec.get("timeout") else [])
-        with Simulation(structure, scenario.step, scenario.algorithm, observers) as sim:
-            result = sim.run(scenario.stop, scenario.start)
+        result = run_experiment(experiment, observers)
         row["sim_wall_time"] = result.wall_time
         t, data = recorder.time, recorder.data
         bad = []

@@ -1,0 +1,55 @@
+"""The one experiment path: TOML scenarios and SSP systems load into the same Experiment, which every
+caller runs with run_experiment."""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from components.fmu.build import DEFAULT_FMU_DIR, build_all
+from components.parameters import load_parameters
+from orchestrator.api import load_experiment, run_scenario
+from orchestrator.experiment import run_experiment
+from orchestrator.observers import MemoryRecorder
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "scenarios" / "leader_follower.toml"
+BENCH = ROOT / "scenarios" / "ssp" / "ecos_engine_bench"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def project_fmus():
+    build_all(DEFAULT_FMU_DIR, only_stale=True)  # the scenarios name fmus/ relative to the project
+
+
+def test_a_scenario_loads_with_its_own_settings_and_the_overrides():
+    sim = tomllib.loads(SCENARIO.read_text())["simulation"]
+    exp = load_experiment(SCENARIO, stop=1.0, algorithm="gauss-seidel")
+    assert (exp.start, exp.stop, exp.step, exp.output_interval) == (sim["start"], 1.0, sim["step"],
+                                                                    sim["output_interval"])
+    assert exp.algorithm == "gauss-seidel" and exp.source == SCENARIO
+    assert exp.sample_time == load_parameters()["scenario"]["Ts"]
+    assert exp.recording_interval == round(sim["output_interval"] / sim["step"])
+    assert {c.name for c in exp.structure.components} >= {"leader.body", "follower.controller"}
+    smaller = exp.replace(step=0.01)
+    assert smaller.step == 0.01 and exp.step == sim["step"] and smaller.recording_interval == 2
+
+
+def test_an_ssp_system_loads_into_the_same_experiment():
+    exp = load_experiment(BENCH, stop=0.5)
+    assert exp.stop == 0.5 and exp.sample_time is None and exp.source == BENCH
+    # the bench's own annotation: 1 ms steps, a row every 20 ms
+    assert (exp.step, exp.output_interval, exp.recording_interval) == (0.001, 0.02, 20)
+
+
+def test_run_scenario_is_run_experiment_with_the_scenarios_recording_interval():
+    names = ["leader.body.speed", "follower.controller.longitudinal_error"]
+    _, memory = run_scenario(SCENARIO, stop=0.4, variables=names)
+    exp = load_experiment(SCENARIO, stop=0.4)
+    rec = MemoryRecorder(names, interval=exp.recording_interval)
+    result = run_experiment(exp, [rec])
+    assert result.steps == round(0.4 / exp.step) and result.algorithm == exp.algorithm
+    assert rec.time.tolist() == memory.time.tolist()
+    for n in names:
+        assert list(rec[n]) == list(memory[n])
