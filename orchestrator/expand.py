@@ -6,7 +6,6 @@ that prefixes them.
 """
 from __future__ import annotations
 
-import difflib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,7 @@ from typing import Any
 from fmpy import read_model_description
 
 from components.errors import ScenarioError
+from components.problems import close_match
 
 from .fmi import read_fmu
 from .scenario import Scenario
@@ -51,9 +51,8 @@ def split_reference(ref: str, instances, location: str) -> tuple[tuple[str, str]
     """("inst", "var") for "inst.var" by the longest matching instance name, or (None, problem)."""
     best = max((i for i in instances if ref.startswith(i + ".")), key=len, default=None)
     if best is None:
-        hint = difflib.get_close_matches(ref.rsplit(".", 1)[0], list(instances), n=1)
         return None, (f"{location}: {ref!r} names no instance of the system"
-                      + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+                      + close_match(ref.rsplit(".", 1)[0], instances))
     return (best, ref[len(best) + 1:]), None
 
 
@@ -109,9 +108,8 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
                 continue
             if not any(name in st for st in starts.values()):
                 every = sorted(set().union(*map(set, starts.values())))
-                hint = difflib.get_close_matches(name, every, n=1)
                 problems.append(f"{where}.parameters: {name!r} is used by no FMU of this vehicle"
-                                + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+                                + close_match(name, every))
         if v.controller == "leader_driver":
             per_slot["controller"].update(driver_parameters(v.driver))
         for slot, values in (initial_values or {}).get(v.name, {}).items():
@@ -122,9 +120,8 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
         for slot, values in v.slot_parameters.items():
             for name, value in flat_overrides(values).items():
                 if name not in starts[slot]:
-                    hint = difflib.get_close_matches(name, list(starts[slot]), n=1)
                     problems.append(f"{where}.components.{slot}.parameters: {paths[slot].name} has no parameter "
-                                    f"{name!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+                                    f"{name!r}" + close_match(name, starts[slot]))
                 per_slot[slot][name] = value
         for slot in SLOTS:
             mult = controller_step_multiple(sample_time, scenario.step) if slot == "controller" else 1

@@ -5,7 +5,6 @@ documented at the top of ``scenarios/leader_follower.toml``.
 """
 from __future__ import annotations
 
-import difflib
 import math
 import tomllib
 from collections.abc import Mapping
@@ -15,6 +14,7 @@ from types import MappingProxyType
 from typing import Any
 
 from components.errors import ScenarioError
+from components.problems import close_match
 
 CONTROLLERS = ("leader_driver", "follower")
 _TOP_KEYS = ("simulation", "parameters", "vehicles", "parameter_file", "components", "connections", "events")
@@ -89,11 +89,6 @@ class Scenario:
         return next(v for v in self.vehicles if v.name == name)
 
 
-def _suggest(word: str, options) -> str:
-    hint = difflib.get_close_matches(word, list(options), n=1)
-    return f" (did you mean {hint[0]!r}?)" if hint else ""
-
-
 def _number(value, where: str, problems: list[str], *, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         problems.append(f"{where}: expected a number, got {value!r}")
@@ -154,13 +149,13 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
 
     for key in doc:
         if key not in _TOP_KEYS:
-            problems.append(f"{at(key)}: unknown table{_suggest(key, _TOP_KEYS)}")
+            problems.append(f"{at(key)}: unknown table{close_match(key, _TOP_KEYS)}")
     sim = doc.get("simulation", {})
     if "simulation" not in doc:
         problems.append(f"{at('simulation')}: missing table [simulation] (needs at least 'stop')")
     for key in sim:
         if key not in _SIM_KEYS:
-            problems.append(f"{at('simulation.' + key)}: unknown key{_suggest(key, _SIM_KEYS)}")
+            problems.append(f"{at('simulation.' + key)}: unknown key{close_match(key, _SIM_KEYS)}")
     if "simulation" in doc and "stop" not in sim:
         problems.append(f"{at('simulation.stop')}: missing (the stop time in s)")
     start = _number(sim.get("start", 0.0), at("simulation.start"), problems)
@@ -172,7 +167,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
 
     if algorithm not in ALGORITHMS:
         problems.append(f"{at('simulation.algorithm')}: expected one of {', '.join(map(repr, ALGORITHMS))}, "
-                        f"got {algorithm!r}{_suggest(str(algorithm), ALGORITHMS)}")
+                        f"got {algorithm!r}{close_match(str(algorithm), ALGORITHMS)}")
     if not math.isnan(stop) and not math.isnan(start) and stop <= start:
         problems.append(f"{at('simulation.stop')}: {stop} must be after start {start}")
 
@@ -197,18 +192,18 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
             continue
         for key in v:
             if key not in _VEHICLE_KEYS:
-                problems.append(f"{at(where + '.' + key)}: unknown key{_suggest(key, _VEHICLE_KEYS)}")
+                problems.append(f"{at(where + '.' + key)}: unknown key{close_match(key, _VEHICLE_KEYS)}")
         ctl = v.get("controller")
         if ctl not in CONTROLLERS:
             problems.append(f"{at(where + '.controller')}: expected one of {list(CONTROLLERS)}, "
-                            f"got {ctl!r}{_suggest(str(ctl), CONTROLLERS)}")
+                            f"got {ctl!r}{close_match(str(ctl), CONTROLLERS)}")
         leader = v.get("leader")
         if ctl == "follower":
             if leader is None:
                 problems.append(f"{at(where + '.leader')}: a follower names its leader")
             elif leader not in names or leader == name:
                 problems.append(f"{at(where + '.leader')}: {leader!r} is not another vehicle of the scenario"
-                                f"{_suggest(str(leader), names)}")
+                                f"{close_match(str(leader), names)}")
         elif leader is not None:
             problems.append(f"{at(where + '.leader')}: only a follower has a leader")
         pos = v.get("position")
@@ -224,20 +219,20 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         kwargs = {}
         for key, value in driver.items():
             if key not in _DRIVER_KEYS:
-                problems.append(f"{at(where + '.driver.' + key)}: unknown key{_suggest(key, _DRIVER_KEYS)}")
+                problems.append(f"{at(where + '.driver.' + key)}: unknown key{close_match(key, _DRIVER_KEYS)}")
             else:
                 kwargs[_DRIVER_KEYS[key]] = value
         fmus = v.get("fmus", {})
         for slot, ref in fmus.items():
             if slot not in _SLOTS:
-                problems.append(f"{at(where + '.fmus.' + slot)}: unknown slot{_suggest(slot, _SLOTS)}; "
+                problems.append(f"{at(where + '.fmus.' + slot)}: unknown slot{close_match(slot, _SLOTS)}; "
                                 f"slots are {list(_SLOTS)}")
             elif not isinstance(ref, str):
                 problems.append(f"{at(where + '.fmus.' + slot)}: expected a project FMU name or a path to a .fmu")
         slot_params = {}
         for slot, table in v.get("components", {}).items():
             if slot not in _SLOTS:
-                problems.append(f"{at(where + '.components.' + slot)}: unknown slot{_suggest(slot, _SLOTS)}")
+                problems.append(f"{at(where + '.components.' + slot)}: unknown slot{close_match(slot, _SLOTS)}")
                 continue
             for key in table:
                 if key != "parameters":
@@ -257,7 +252,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
             continue
         for key in c:
             if key not in _COMPONENT_KEYS:
-                problems.append(f"{at(where + '.' + key)}: unknown key{_suggest(key, _COMPONENT_KEYS)}")
+                problems.append(f"{at(where + '.' + key)}: unknown key{close_match(key, _COMPONENT_KEYS)}")
         if not isinstance(c.get("fmu"), str):
             problems.append(f"{at(where + '.fmu')}: expected the path of the FMU (or a project FMU name)")
         mult = c.get("step_multiple", 1)

@@ -12,13 +12,14 @@ from nothing (gain 1), as FMI leaves such values uninterpreted.
 """
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
+
+from components.problems import close_match
 
 from .errors import FmuLoadError, StructureError
 from .fmi import FmuInfo, Variable, current_platform, read_fmu
@@ -129,11 +130,6 @@ class SystemStructure:
 # validation
 
 
-def _suggest(word: str, options: Iterable[str]) -> str:
-    hint = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
-    return f" (did you mean {hint[0]!r}?)" if hint else ""
-
-
 _PYTHON_TYPES = {"Real": "a number", "Integer": "an integer", "Enumeration": "an integer",
                  "Boolean": "true or false", "String": "a string"}
 
@@ -204,7 +200,7 @@ class _Checker:
             best = max((n for n in self.components if endpoint.startswith(n + ".")), key=len, default=None)
             if best is None:
                 head = endpoint.rsplit(".", 1)[0]
-                self.add(where, f"{role} {endpoint!r}: names no component{_suggest(head, self.components)}")
+                self.add(where, f"{role} {endpoint!r}: names no component{close_match(head, self.components)}")
                 return None
             return best, endpoint[len(best) + 1:]
         if not (isinstance(endpoint, tuple) and len(endpoint) == 2 and all(isinstance(x, str) for x in endpoint)):
@@ -219,7 +215,7 @@ class _Checker:
             return None
         comp, name = endpoint
         if comp not in self.components:
-            self.add(where, f"{role} {comp}.{name}: no component {comp!r}{_suggest(comp, self.components)}")
+            self.add(where, f"{role} {comp}.{name}: no component {comp!r}{close_match(comp, self.components)}")
             return None
         if comp not in self.infos:  # its FMU did not load: that problem is already listed
             return None
@@ -228,7 +224,7 @@ class _Checker:
         label = f"{role} {comp}.{name} ({info.path.name})"
         if var is None:
             fitting = [v.name for v in info.variables.values() if v.causality in causalities]
-            hint = _suggest(name, fitting) or _suggest(name, info.variables)
+            hint = close_match(name, fitting) or close_match(name, info.variables)
             self.add(where, f"{label}: no variable {name!r}{hint}")
             return None
         if var.causality not in causalities:
@@ -291,7 +287,7 @@ class _Checker:
             var = info.variables.get(name)
             label = f"{info.path.name}: parameter {name!r}"
             if var is None:
-                hint = _suggest(name, [v.name for v in info.parameters]) or _suggest(name, info.variables)
+                hint = close_match(name, [v.name for v in info.parameters]) or close_match(name, info.variables)
                 self.add(where, f"{label}: no such variable{hint}")
                 continue
             if var.causality != "parameter":
@@ -308,7 +304,7 @@ class _Checker:
             var = info.variables.get(name)
             label = f"{info.path.name}: start value {name!r}"
             if var is None:
-                hint = _suggest(name, [v.name for v in info.inputs]) or _suggest(name, info.variables)
+                hint = close_match(name, [v.name for v in info.inputs]) or close_match(name, info.variables)
                 self.add(where, f"{label}: no such variable{hint}")
                 continue
             if var.causality != "input":

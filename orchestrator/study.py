@@ -132,11 +132,10 @@ def parse_budget(text: str | None, base: Sequence[Limit] = DEFAULT_BUDGET) -> tu
             problems.append(f"budget item {item!r}: expected <signal>[.max|.rms]=<limit>")
             continue
         if signal not in SIGNAL_KEYS:
-            import difflib
+            from components.problems import close_match
 
-            hint = difflib.get_close_matches(signal, SIGNAL_KEYS, n=1)
             problems.append(f"budget item {item!r}: unknown signal {signal!r}; signals are {', '.join(SIGNAL_KEYS)}"
-                            + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+                            + close_match(signal, SIGNAL_KEYS))
             continue
         if value.strip() == "off":
             limits.pop(signal, None)

@@ -10,7 +10,6 @@ GENERATED = {"components/body_equations.py"}  # written by components/derivation
 # Modules still over the limit, each with the size it may not grow past, until it is split (issue 13).
 # Remove a line when its module is split; never add one.
 STILL_TO_SPLIT = {
-    "components/models.py": 979,
     "components/controllers.py": 717,
     "components/derivation/derive_body.py": 606,
     "orchestrator/ssp.py": 874,

@@ -1,0 +1,155 @@
+"""The integrators a component model steps its continuous states with: classical RK4 and ROS2.
+
+:class:`Integrators` is a mixin of :class:`~components.model_base.ComponentModel`: it reads the model's
+``states``, ``_derivatives``, ``STIFF_STATES`` and integrator parameters.
+"""
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Callable
+from typing import Any
+
+from .errors import InputRangeError
+
+_ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+
+
+class Integrators:
+    """RK4 sub-steps, or the ROS2 W-method for models that name their stiff states."""
+
+    # provided by the model (ComponentModel) this is mixed into
+    N_STATES: int
+    STIFF_STATES: tuple[int, ...]
+    INPUTS: tuple
+    JACOBIAN_OF_INPUTS: bool
+    model_name: str
+    states: list[float]
+    time: float
+    max_step: float
+    jacobian_interval: float
+    _derivatives: Callable[[list[float], list[float]], None]  # declared by the model (annotation only)
+    _ros2: bool
+    _xt: list[float]
+    _k1: list[float]
+    _k2: list[float]
+    _k3: list[float]
+    _k4: list[float]
+    # ROS2 memory: (key, cols, minv), (time, gdt, cols, minv, inputs), (cols, rows of the other states)
+    _w_memo: Any
+    _jacobian: Any
+    _rows_for: Any
+
+    def integrate(self, h: float) -> None:
+        """``self.states`` over h in ceil(h / max_step) equal sub-steps, inputs held (RK4 or ROS2)."""
+        n = self.N_STATES
+        if n == 0 or h == 0.0:
+            return
+        m = max(1, math.ceil(h / self.max_step - 1e-9))
+        dt = h / m
+        if self._ros2:
+            self._integrate_ros2(m, dt)
+            return
+        x, xt, k1, k2, k3, k4 = self.states, self._xt, self._k1, self._k2, self._k3, self._k4
+        f = self._derivatives
+        r = range(n)
+        for _ in range(m):
+            f(x, k1)
+            for i in r:
+                xt[i] = x[i] + 0.5 * dt * k1[i]
+            f(xt, k2)
+            for i in r:
+                xt[i] = x[i] + 0.5 * dt * k2[i]
+            f(xt, k3)
+            for i in r:
+                xt[i] = x[i] + dt * k3[i]
+            f(xt, k4)
+            for i in r:
+                x[i] += dt / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+        self._check_finite()
+
+    def _check_finite(self) -> None:
+        if math.isfinite(sum(self.states)):  # one sum: finite unless a state is not (or all overflow)
+            return
+        for i, v in enumerate(self.states):
+            if not math.isfinite(v):
+                raise InputRangeError(f"{self.model_name}: state {i} became {v} (diverged)")
+
+    def _ros2_matrices(self, x, gdt: float, f0, work, inputs) -> tuple[Any, Any]:
+        """gamma dt J in the stiff columns (forward differences of the derivatives about ``x``, whose
+        derivatives are ``f0``) and the inverse of the stiff block of W; remembered for the last ``x``:
+        a master iterating a step restores the state and steps again from the same point."""
+        key = (gdt, tuple(x), inputs)
+        if self._w_memo is not None and self._w_memo[0] == key:
+            return self._w_memo[1], self._w_memo[2]
+        f0 = list(f0)
+        columns = []  # columns[c][i] = gamma dt df_i/dx_j, j = stiff[c]
+        for j in self.STIFF_STATES:
+            d = 1e-7 * (1.0 + abs(x[j]))
+            xj = x[j]
+            x[j] = xj + d
+            self._derivatives(x, work)
+            x[j] = xj
+            s = gdt / d
+            columns.append(tuple([(a - b) * s for a, b in zip(work, f0)]))
+        import numpy as np  # one small inverse per Jacobian
+
+        stiff = self.STIFF_STATES
+        minv = tuple(map(tuple, np.linalg.inv(np.eye(len(stiff))
+                                              - np.array([[col[i] for col in columns] for i in stiff])).tolist()))
+        cols = tuple(columns)
+        self._w_memo = (key, cols, minv)
+        return cols, minv
+
+    def _integrate_ros2(self, m: int, dt: float) -> None:
+        """m sub-steps of ROS2 (Verwer, Spee, Blom, Hundsdorfer 1999, SIAM J. Sci. Comput. 20):
+
+            W k1 = f(x_n),  W k2 = f(x_n + dt k1) - 2 k1,  x_n+1 = x_n + dt (3/2 k1 + 1/2 k2),
+            W = I - gamma dt J,  gamma = 1 + 1/sqrt(2).
+
+        It is of order 2 for any W (a W-method), and L-stable where J is the exact Jacobian. J here is
+        df/dx in the columns of the stiff states only (``STIFF_STATES``: the states the stiff modes live
+        on and those coupled to them strongly), by forward differences, kept for
+        ``integrator.jacobian_interval`` of simulated time: a few derivative evaluations per Jacobian, a
+        small dense solve for the stiff states and a substitution for the others. The columns must cover the stiff
+        coupling both ways: with the drivers' own rows only, the stiff error term drops the order to 1.
+        Without stiff states it is Heun's method.
+        """
+        x, xt, k1, k2 = self.states, self._xt, self._k1, self._k2
+        f = self._derivatives
+        stiff = self.STIFF_STATES
+        gdt = _ROS2_GAMMA * dt
+        f(x, k1)
+        # W is kept for jacobian_interval of simulated time (a W-method stays of order 2 with any W; the
+        # stiff modes change with the slips, slowly), so communication steps do not pay for a Jacobian
+        # each. It is part of the model's state: a restored state steps again with the same W.
+        inputs = tuple(getattr(self, v.name) for v in self.INPUTS) if self.JACOBIAN_OF_INPUTS else ()
+        jac = self._jacobian
+        if (jac is None or jac[1] != gdt or self.time - jac[0] >= self.jacobian_interval * (1.0 - 1e-9)
+                or tuple(jac[4]) != inputs):
+            cols, minv = self._ros2_matrices(x, gdt, k1, k2, inputs)
+            self._jacobian = jac = (self.time, gdt, cols, minv, inputs)
+        cols, minv = jac[2], jac[3]
+        if self._rows_for is None or self._rows_for[0] is not cols:  # once per Jacobian, not per step
+            self._rows_for = (cols, [(i, [col[i] for col in cols]) for i in range(self.N_STATES) if i not in stiff])
+        other_rows = self._rows_for[1]
+        mul = operator.mul
+
+        def solve(k):  # k <- W^-1 k: the stiff block's inverse, then substitution into the other rows
+            b = [k[i] for i in stiff]
+            ks = [sum(map(mul, row, b)) for row in minv]
+            for i, row in other_rows:
+                k[i] += sum(map(mul, row, ks))
+            for i, v in zip(stiff, ks):
+                k[i] = v
+
+        for step in range(m):
+            if step:
+                f(x, k1)
+            solve(k1)
+            xt[:] = [a + dt * b for a, b in zip(x, k1)]
+            f(xt, k2)
+            k2[:] = [b - 2.0 * a for a, b in zip(k1, k2)]
+            solve(k2)
+            x[:] = [a + dt * (1.5 * b + 0.5 * c) for a, b, c in zip(x, k1, k2)]
+        self._check_finite()
