@@ -1,12 +1,28 @@
-"""Shared fixtures of the physics tests."""
+"""Shared fixtures: the parameter set, and the example FMUs built once per test session."""
 from __future__ import annotations
 
 import pytest
 
+from components.examples import build_examples
+from components.fmu.build import build_all
 from components.parameters import load_parameters
+
+
+@pytest.fixture(scope="session")
+def example_fmus(tmp_path_factory):
+    """Every example FMU of components/examples.py, key -> path, built once into a temporary folder."""
+    return build_examples(tmp_path_factory.mktemp("example_fmus"))
 
 
 @pytest.fixture()
 def params():
     """A fresh copy of the project's parameter set (components/parameters.toml)."""
     return load_parameters()
+
+
+@pytest.fixture(scope="session")
+def project_fmu_dir(tmp_path_factory):
+    """Every project FMU (the paper's six and the alternatives), built once into a temporary folder."""
+    d = tmp_path_factory.mktemp("project_fmus")
+    build_all(d)
+    return d

@@ -30,7 +30,7 @@ from components.alternatives import (
     TanhClutchTransmissionModel,
 )
 from components.errors import ParameterError
-from components.fmu.build import ALTERNATIVE_FMUS, build_fmu
+from components.fmu.build import ALTERNATIVE_FMUS
 from orchestrator.api import prepare_system
 from orchestrator.cli import main
 from orchestrator.observers import MemoryRecorder, Observer
@@ -369,11 +369,8 @@ def test_declared_direct_dependencies_are_the_measured_ones(cls, parameters, bas
 
 
 @pytest.fixture(scope="module")
-def alt_fmu_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("alt_fmus")
-    for spec in ALTERNATIVE_FMUS:
-        build_fmu(spec, d)
-    return d
+def alt_fmu_dir(project_fmu_dir):
+    return project_fmu_dir
 
 
 @pytest.mark.parametrize("spec", ALTERNATIVE_FMUS, ids=lambda s: s.key)
@@ -437,6 +434,7 @@ def test_table_engine_drives_the_leader_with_the_table_torque(alt_run):
     assert 2150.0 < rpm[-1] < rpm[0] and 2.9 < mem["leader.body.speed"][-1] < 3.02
 
 
+@pytest.mark.slow
 def test_rpm_output_arrives_in_rad_s_at_the_clutch_and_the_steering(alt_run):
     _, probe = alt_run
     assert len(probe.rows) == 101
@@ -447,6 +445,7 @@ def test_rpm_output_arrives_in_rad_s_at_the_clutch_and_the_steering(alt_run):
         assert 2100.0 < speed_rpm < 2300.0 and 220.0 < clutch_w_e < 241.0
 
 
+@pytest.mark.slow
 def test_tanh_clutch_slips_throughout_and_the_engine_balance_closes(alt_run):
     mem, _ = alt_run
     t = mem.time
@@ -472,6 +471,7 @@ def test_tanh_clutch_slips_throughout_and_the_engine_balance_closes(alt_run):
     assert np.max(np.abs(np.diff(tau_c[t > 0.05]))) < 5.0
 
 
+@pytest.mark.slow
 def test_tanh_clutch_at_a_1_ms_step_limit_cycles():
     """The documented reason for the smaller step: explicit coupling of a 0.2 ms pole at 1 ms."""
     _, structure = prepare_system(PAPER, overrides={"vehicles.follower.fmus.clutch_transmission": "clutch_tanh"})
@@ -534,6 +534,7 @@ def test_compare_command_writes_the_figure_and_the_numbers(compare_run):
     assert (out / "followers.md").read_text().count("\n") == 5
 
 
+@pytest.mark.slow
 def test_rigid_follower_copies_the_leaders_oscillation_where_the_flexible_one_does_not(compare_run):
     _, out, _ = compare_run
     with open(out / "followers.csv") as fh:

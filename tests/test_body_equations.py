@@ -120,6 +120,7 @@ def random_case(rng):
     return case
 
 
+@pytest.mark.slow
 def test_generated_code_equals_fresh_derivation(db, derivation):
     import sympy as sp
     S = derivation.symbols

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from components.examples import build_examples
 from orchestrator.algorithms import (
     ALGORITHMS,
     IterationError,
@@ -27,10 +26,9 @@ from orchestrator.simulation import Simulation
 from orchestrator.structure import Component, Connection, build_structure
 
 
-@pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    return build_examples(tmp_path_factory.mktemp("coupling_fmus"),
-                          ["example_integrator", "example_gain", "example_ramp", "example_mass", "example_coupling"])
+@pytest.fixture(scope="session")
+def fmus(example_fmus):
+    return example_fmus
 
 
 def run(structure, h, stop, algorithm, **options):

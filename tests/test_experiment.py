@@ -43,6 +43,7 @@ def test_an_ssp_system_loads_into_the_same_experiment():
     assert (exp.step, exp.output_interval, exp.recording_interval) == (0.001, 0.02, 20)
 
 
+@pytest.mark.slow
 def test_run_scenario_is_run_experiment_with_the_scenarios_recording_interval():
     names = ["leader.body.speed", "follower.controller.longitudinal_error"]
     _, memory = run_scenario(SCENARIO, stop=0.4, variables=names)

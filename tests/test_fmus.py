@@ -193,10 +193,8 @@ class Slave:
 
 
 @pytest.fixture(scope="session")
-def fmu_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("fmus")
-    build_all(d)
-    return d
+def fmu_dir(project_fmu_dir):
+    return project_fmu_dir
 
 
 @pytest.fixture(scope="session")
@@ -945,6 +943,7 @@ def test_errors_reach_the_python_logger_even_with_fmi_logging_off(fmus, caplog):
 # ------------------------------------------------------------------------------------------------------
 # 8. reproducible build, staleness
 
+@pytest.mark.slow
 def test_build_is_byte_identical_and_fresh(fmu_dir, tmp_path):
     again = tmp_path / "again"
     build_all(again)
@@ -956,6 +955,7 @@ def test_build_is_byte_identical_and_fresh(fmu_dir, tmp_path):
         assert info["source_hash"] == source_hash(spec) and info["model"] == spec.class_name
 
 
+@pytest.mark.slow
 def test_stale_fmus_reports_a_changed_hash_and_a_missing_fmu(fmu_dir, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(fmu_dir, copy)

@@ -104,6 +104,7 @@ def test_csv_has_time_and_every_signal(short, tmp_path):
         assert np.array_equal(data[:, k], short[name]), name
 
 
+@pytest.mark.slow
 def test_short_run_equals_the_start_of_the_long_run(full, short):
     # Sampled data, restarted at every sample instant: a run's past does not depend on its stop time.
     n = len(short.time)
@@ -122,6 +123,7 @@ def test_bad_stop_time_or_output_interval_is_rejected():
 # ------------------------------------------------------------------------------------------------------------
 # the scenario: schedule, shifts, the right turn
 
+@pytest.mark.slow
 def test_gears_follow_the_schedule(full):
     t = full.time
     for v in ("leader", "follower"):  # the follower copies the leader's gear (feed-forward)
@@ -135,6 +137,7 @@ def test_gears_follow_the_schedule(full):
     assert np.all(thr[t < 20.0 - 1e-9] == 0.9) and np.all(thr[t >= 20.0 - 1e-9] == 0.98)
 
 
+@pytest.mark.slow
 def test_shift_deviation_decays_with_delta_t(full):
     # After the 9 -> 10 upshift at 3 s, d = tau_out - g_10 tau_in decays as d(3) exp(-(t - 3) / 0.25).
     t = full.time
@@ -149,6 +152,7 @@ def test_shift_deviation_decays_with_delta_t(full):
                        2.16166 * full["leader.clutch_transmission.clutch_torque"][pre], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_leader_drives_straight_then_turns_right(full):
     t = full.time
     heading, yaw = full["leader.body.heading"], full["leader.body.yaw_rate"]
@@ -164,6 +168,7 @@ def test_leader_drives_straight_then_turns_right(full):
     assert np.all(full["leader.steering.pressure"][late] < 0.0)
 
 
+@pytest.mark.slow
 def test_speeds_and_engine_speeds_stay_in_range(full):
     t = full.time
     for v in ("leader", "follower"):
@@ -175,6 +180,7 @@ def test_speeds_and_engine_speeds_stay_in_range(full):
         assert np.all((thr >= 0.0) & (thr <= 1.0)), v
 
 
+@pytest.mark.slow
 def test_signal_relations_hold_in_the_output(full):
     for v in ("leader", "follower"):
         c = lambda name, v=v: full[f"{v}.{name}"]  # noqa: E731
@@ -196,6 +202,7 @@ def test_signal_relations_hold_in_the_output(full):
         assert np.allclose(c("engine.speed")[locked], w_in[locked], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_clutch_stays_locked_in_the_paper_scenario(full):
     for v in ("leader", "follower"):
         assert np.all(full[f"{v}.clutch_transmission.locked"] == 1)
@@ -204,6 +211,7 @@ def test_clutch_stays_locked_in_the_paper_scenario(full):
     assert full.stats["clutch_events"] == 0
 
 
+@pytest.mark.slow
 def test_formation_at_the_start(full):
     m = full.time <= 3.0
     assert np.all(np.abs(full["follower.controller.longitudinal_error"][m]) < 0.01)
@@ -217,6 +225,7 @@ def test_formation_at_the_start(full):
 # ------------------------------------------------------------------------------------------------------------
 # section 4, qualitatively
 
+@pytest.mark.slow
 def test_section_4_drawbar_oscillation(full):
     after = full.time >= 20.0
     lead = np.degrees(np.abs(full["leader.body.drawbar_angle"][after])).max()
@@ -225,6 +234,7 @@ def test_section_4_drawbar_oscillation(full):
     assert follow < 0.6 * lead  # the follower turns more gently along its way points
 
 
+@pytest.mark.slow
 def test_section_4_follower_keeps_formation(full):
     assert np.abs(full["follower.controller.longitudinal_error"]).max() < 2.0
     assert np.abs(full["follower.controller.lateral_error"]).max() < 10.0
@@ -234,6 +244,7 @@ def test_section_4_follower_keeps_formation(full):
     assert 45.0 < gap < 55.0
 
 
+@pytest.mark.slow
 def test_section_4_leader_top_speed(full):
     top = full["leader.body.speed"].max()
     assert 4.0 <= top <= 4.4

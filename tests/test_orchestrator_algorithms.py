@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from components.examples import build_examples
 from orchestrator.algorithms import GaussSeidel, Jacobi, algebraic_loops, gauss_seidel_order
 from orchestrator.errors import AlgebraicLoopError, OrchestratorError, StructureError
 from orchestrator.observers import CsvRecorder, MemoryRecorder
@@ -22,8 +21,8 @@ from orchestrator.structure import Component, Connection, Event, build_structure
 
 
 @pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return build_examples(tmp_path_factory.mktemp("example_fmus"))
+def fmus(example_fmus):
+    return example_fmus
 
 
 def run(structure, h, stop, algorithm="jacobi", interval=1, start=0.0):

@@ -17,7 +17,6 @@ from pathlib import Path
 import fmpy
 import pytest
 
-from components.examples import build_examples
 from orchestrator.errors import FmuCallError, OrchestratorError
 from orchestrator.fmi import Extractions, Instance, read_fmu
 from orchestrator.observers import MemoryRecorder
@@ -215,8 +214,8 @@ def c_fmu(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def rpm_fmu(tmp_path_factory):
-    return build_examples(tmp_path_factory.mktemp("example_fmus"), ["example_rpm_source"])["example_rpm_source"]
+def rpm_fmu(example_fmus):
+    return example_fmus["example_rpm_source"]
 
 
 def test_c_fmu_passes_fmpy_validation_and_reads(c_fmu):

@@ -6,7 +6,6 @@ import json
 import pytest
 
 from components.errors import SimulationError
-from components.examples import build_examples
 from orchestrator.errors import FmuCallError, NonFiniteValueError
 from orchestrator.observers import CsvRecorder, MemoryRecorder, Observer, ProgressObserver
 from orchestrator.simulation import Simulation
@@ -14,8 +13,8 @@ from orchestrator.structure import Component, Connection, build_structure
 
 
 @pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return build_examples(tmp_path_factory.mktemp("example_fmus"), ["example_faulty", "example_gain"])
+def fmus(example_fmus):
+    return example_fmus
 
 
 def faulty_chain(fmus, **parameters):

@@ -6,7 +6,6 @@ import zipfile
 
 import pytest
 
-from components.examples import build_examples
 from orchestrator.algorithms import algebraic_loops
 from orchestrator.errors import AlgebraicLoopError, FmuCallError, FmuLoadError, StructureError
 from orchestrator.fmi import Extractions, Instance, read_fmu
@@ -16,9 +15,8 @@ from orchestrator.structure import Component, Connection, build_structure
 
 
 @pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return build_examples(tmp_path_factory.mktemp("example_fmus"),
-                          ["example_gain", "example_integrator", "example_rpm_source", "example_ramp"])
+def fmus(example_fmus):
+    return example_fmus
 
 
 def test_read_fmu_variables_units_dependencies(fmus):

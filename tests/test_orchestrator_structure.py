@@ -6,16 +6,13 @@ import math
 
 import pytest
 
-from components.examples import build_examples
 from orchestrator.errors import StructureError
 from orchestrator.structure import Component, Connection, Event, build_structure, describe
 
 
 @pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return build_examples(tmp_path_factory.mktemp("example_fmus"),
-                          ["example_gain", "example_integrator", "example_rpm_source", "example_shaft",
-                           "example_switch", "example_mass"])
+def fmus(example_fmus):
+    return example_fmus
 
 
 def test_every_problem_at_once_with_locations_and_suggestions(fmus, tmp_path):

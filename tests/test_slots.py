@@ -28,10 +28,8 @@ ROLE = {"leader_driver": "leader_driver", "follower": "follower", "follower_rigi
 
 
 @pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("fmus")
-    build_all(d)
-    return d
+def fmu_dir(project_fmu_dir):
+    return project_fmu_dir
 
 
 # ------------------------------------------------------------------------------------------------------
