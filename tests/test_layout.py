@@ -12,7 +12,6 @@ GENERATED = {"components/body_equations.py"}  # written by components/derivation
 STILL_TO_SPLIT = {
     "components/controllers.py": 717,
     "components/derivation/derive_body.py": 606,
-    "orchestrator/ssp.py": 874,
     "orchestrator/study.py": 690,
     "orchestrator/sweep.py": 985,
 }

@@ -1,4 +1,4 @@
-"""SSP export and import (orchestrator/ssp.py): names, schema validity, what other readers see, round trips,
+"""SSP export and import (orchestrator/ssp/): names, schema validity, what other readers see, round trips,
 what cannot travel, unit conversions, step multiples, the hand-written SSPs of scenarios/ssp/, errors.
 
 The runs in libcosim and ecos of the exported paper scenario are in test_cross_tool.py; here the

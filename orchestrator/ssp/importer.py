@@ -1,52 +1,8 @@
-"""SSP 1.0 (System Structure and Parameterization): export a system to other FMI tools, import theirs.
-
-``export_ssp(structure, out)`` writes a validated :class:`~orchestrator.structure.SystemStructure` as an
-``.ssp`` archive: ``SystemStructure.ssd`` (components, their connectors with units, connections, the
-default experiment), every FMU under ``resources/`` and one parameter file per instance
-(``resources/<element>.ssv``, ParameterSet ``initialValues``) holding every parameter of that instance
-with the value the run uses (the FMU's default where the scenario sets none) and the start values of its
-unconnected inputs. ``export_scenario(path, out)`` does the same for a scenario file (through
-``orchestrator.api.prepare_system``). The result is valid against the SSP 1.0 schemas that FMPy ships
-(``validate_ssp`` checks an archive) and kept to what libcosim, ecos and FMPy's reader all read:
-
-* no system-level connectors (libcosim and ecos reject connections without start/end element);
-* parameter values in ``.ssv`` files referenced from the SSD (FMPy's SSP reader ignores inline ones),
-  one ParameterSet name for all (ecos applies the set named at ``init``: ``initialValues``, its examples'
-  convention; libcosim applies the first set of each component);
-* the base step as the OSP annotation ``osp:FixedStepAlgorithm baseStepSize`` (libcosim reads it; ecos
-  takes its step from the caller; ``numWorkerThreads="1"`` when every FMU is a pythonfmu FMU), a component
-  stepping slower than the base step as ``osp:StepSizeHint`` (libcosim only: the export warns that ecos
-  would step it every base step);
-* a unit conversion on a connection as ``ssc:LinearTransformation`` (neither tool converts units);
-* element names that are C identifiers (libcosim accepts nothing else), see below.
-
-Element names: libcosim requires ``[A-Za-z_][A-Za-z0-9_]*``, our instance names are dotted
-(``leader.engine``). The mapping is ``.`` <-> ``__``: ``leader.engine`` is ``leader__engine`` and back.
-It is one-to-one on the names it accepts: dot-separated parts of ASCII letters, digits and single
-underscores, not starting or ending with an underscore, the first part starting with a letter; exporting
-any other name is an error naming it. Importing decodes an element name the same way when the result is
-such a name, and keeps it as it is otherwise (``Engine_1`` stays ``Engine_1``).
-
-What SSP cannot carry: timed events of the orchestrator (``[[events]]`` of a scenario). The export warns,
-lists them in the SSD's ``org.traverse`` annotation, and another tool runs without them; the leader's
-schedule and way points are FMU String parameters and do travel.
-
-``import_ssp(path)`` reads an ``.ssp`` archive, an unpacked SSP directory or a ``.ssd`` file, ours or
-another tool's, into a validated SystemStructure plus the experiment (start, stop, step), ready for
-:class:`~orchestrator.simulation.Simulation`. It supports FMI 2.0 co-simulation FMU components in one
-flat system, connections between them (a ``LinearTransformation`` only where it is the unit conversion
-the FMUs' units give), component and system-level parameter bindings (``.ssv`` files or inline;
-system-level names are hierarchical, ``<element>.<variable>``, and take precedence), ``ssd:Units``,
-the OSP step annotations, and ignores geometry and foreign annotations. Anything else (nested systems,
-system connectors, signal dictionaries, parameter mappings, referenced SSDs, non-file URIs, mapping
-transformations, SSP 2.0) is an :class:`SspError` listing every such element with file and line.
-"""
+"""Import: an SSP (ours or another tool's) into a validated structure and its experiment."""
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
-import re
 import tempfile
 import zipfile
 from collections.abc import Mapping
@@ -55,371 +11,20 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 from urllib.parse import unquote, urlparse
 
-from .errors import OrchestratorError
-from .structure import Component, Connection, SystemStructure, build_structure
-
-_LOG = logging.getLogger("traverse.ssp")
-
-NS = {
-    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
-    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
-    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
-    "ssm": "http://ssp-standard.org/SSP1/SystemStructureParameterMapping",
-    "ssb": "http://ssp-standard.org/SSP1/SystemStructureSignalDictionary",
-    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
-}
-TRAVERSE_NS = "urn:traverse:ssp:1"
-ANNOTATION_TYPE = "org.traverse"
-OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
-PARAMETER_SET = "initialValues"
-SSD_NAME = "SystemStructure.ssd"
-FMU_TYPE = "application/x-fmu-sharedlibrary"
-_SSV_TYPE = "application/x-ssp-parameter-set"
-_BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
-_PART = r"[A-Za-z0-9]+(?:_[A-Za-z0-9]+)*"
-_NAME_RE = re.compile(rf"[A-Za-z][A-Za-z0-9]*(?:_[A-Za-z0-9]+)*(?:\.{_PART})*")
-_NS_PER_S = 1_000_000_000
-
-
-class SspError(OrchestratorError, ValueError):
-    """An SSP cannot be written or read; ``problems`` lists every problem with its file (and line)."""
-
-    def __init__(self, problems: list[str], what: str = "SSP"):
-        problems = list(problems)
-        super().__init__(f"{len(problems)} problem(s) with the {what}:\n  " + "\n  ".join(problems),
-                         problems=problems)
-
-
-# ------------------------------------------------------------------------------------------------------
-# names
-
-
-def ssp_name(name: str) -> str:
-    """Our instance name -> its SSP element name (``leader.engine`` -> ``leader__engine``)."""
-    if not isinstance(name, str) or not _NAME_RE.fullmatch(name):
-        raise SspError([f"instance name {name!r} has no SSP element name: libcosim accepts only C identifiers, "
-                        f"and the mapping '.' -> '__' needs dot-separated parts of ASCII letters, digits and "
-                        f"single underscores, neither starting nor ending with '_', the first starting with a "
-                        f"letter (rename the vehicle or component)"], what="export")
-    return name.replace(".", "__")
-
-
-def instance_name(element: str) -> str:
-    """An SSP element name -> our instance name: the inverse of :func:`ssp_name` where it applies."""
-    decoded = element.replace("__", ".")
-    return decoded if _NAME_RE.fullmatch(decoded) and ssp_name(decoded) == element else element
-
-
-# ------------------------------------------------------------------------------------------------------
-# export
-
-
-@dataclass(frozen=True)
-class SspExport:
-    """What ``export_ssp`` wrote: the archive, the element name of each instance, and its warnings."""
-
-    path: Path
-    elements: Mapping[str, str]  # instance name -> SSP element name
-    warnings: tuple[str, ...] = ()
-
-
-def _num(value: float) -> str:
-    return repr(float(value))
-
-
-def _xml_value(var, value, where: str) -> tuple[str, str]:
-    """(ssv type element, value text) of a parameter value for the variable ``var``."""
-    kind = var.type
-    if kind == "Real":
-        v = float(value)
-        if not math.isfinite(v):
-            raise SspError([f"{where}: {var.name} = {value!r}: SSP values must be finite numbers"], what="export")
-        return "Real", _num(v)
-    if kind in ("Integer", "Enumeration"):
-        return "Integer", str(int(value))
-    if kind == "Boolean":
-        if isinstance(value, str):
-            value = value.strip().lower() in ("true", "1")
-        return "Boolean", "true" if value else "false"
-    return "String", str(value)
-
-
-def _effective_values(component: Component, info) -> list[tuple[Any, Any]]:
-    """(variable, value) of every settable parameter (scenario value, else the FMU's start), then the start
-    values of inputs."""
-    out = []
-    for var in info.parameters:
-        if var.variability == "constant":
-            continue
-        if var.name in component.parameters:
-            out.append((var, component.parameters[var.name]))
-        elif var.start is not None:
-            out.append((var, var.start))
-    for name, value in component.start_values.items():
-        out.append((info.variables[name], value))
-    return out
-
-
-def _ssv_document(values, where: str) -> bytes:
-    from lxml import etree
-
-    root = etree.Element(f"{{{NS['ssv']}}}ParameterSet", nsmap={"ssv": NS["ssv"]}, version="1.0",
-                         name=PARAMETER_SET)
-    params = etree.SubElement(root, f"{{{NS['ssv']}}}Parameters")
-    for var, value in values:
-        kind, text = _xml_value(var, value, where)
-        p = etree.SubElement(params, f"{{{NS['ssv']}}}Parameter", name=var.name)
-        etree.SubElement(p, f"{{{NS['ssv']}}}{kind}", value=text)
-    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
-
-
-def _unit_table(structure: SystemStructure, warnings: list[str]) -> dict[str, Any]:
-    """Unit name -> definition for every unit of a connector; a name two FMUs define differently, or one
-    without base units, is left out (its connectors then carry no unit: SSP falls back to the FMU's)."""
-    table: dict[str, Any] = {}
-    dropped: set[str] = set()
-    for c in structure.components:
-        info = structure.fmus[c.name]
-        for var in (*info.inputs, *info.outputs):
-            if var.type != "Real" or not var.unit or var.unit in dropped:
-                continue
-            d = info.units.get(var.unit)
-            if d is None or d.exponents is None:
-                dropped.add(var.unit)
-                table.pop(var.unit, None)
-                continue
-            known = table.get(var.unit)
-            if known is not None and (known.exponents, known.factor, known.offset) != (d.exponents, d.factor, d.offset):
-                warnings.append(f"unit {var.unit!r} is defined differently by two FMUs ({info.path.name} is one): "
-                                f"the SSD gives its connectors no unit")
-                dropped.add(var.unit)
-                table.pop(var.unit, None)
-                continue
-            table[var.unit] = d
-    return table
-
-
-def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.0, stop: float | None = None,
-               step: float | None = None, name: str = "system", description: str = "",
-               output_interval: float | None = None, algorithm: str | None = None,
-               source: str = "") -> SspExport:
-    """Write ``structure`` as the SSP 1.0 archive ``out``; returns an :class:`SspExport`.
-
-    ``start``/``stop`` go into the DefaultExperiment, ``step`` (the base step) into its OSP annotation;
-    ``output_interval``, ``algorithm`` and ``source`` (the scenario) into the ``org.traverse`` annotation.
-    Events of the structure cannot travel: they are listed there and warned about.
-    """
-    from lxml import etree
-
-    if not isinstance(structure, SystemStructure):
-        raise SspError([f"export_ssp: expected a SystemStructure (see build_structure), "
-                        f"got {type(structure).__name__}"], what="export")
-    out = Path(out)
-    problems: list[str] = []
-    warnings: list[str] = []
-    elements: dict[str, str] = {}
-    for c in structure.components:
-        try:
-            elements[c.name] = ssp_name(c.name)
-        except SspError as exc:
-            problems += exc.problems
-    clashes = {}
-    for inst, el in elements.items():
-        clashes.setdefault(el.lower(), []).append(inst)
-    for group in clashes.values():
-        if len(group) > 1:  # archive member names of the .ssv files must not collide on any file system
-            problems.append(f"instances {', '.join(map(repr, group))} differ only in letter case: rename one")
-    if step is not None and stop is not None:
-        # an archive whose experiment cannot be stepped to its end is refused here, not by the importer
-        span, h = round((stop - start) * _NS_PER_S), round(step * _NS_PER_S)
-        if h <= 0 or span <= 0 or span % h:
-            problems.append(f"stop time {stop!r} s is not start {start!r} s plus a positive whole number of base "
-                            f"steps of {step!r} s (--stop, or the scenario's simulation.stop and simulation.step)")
-    if problems:
-        raise SspError(problems, what="export")
-
-    def q(prefix: str, tag: str) -> str:
-        return f"{{{NS[prefix]}}}{tag}"
-
-    root = etree.Element(q("ssd", "SystemStructureDescription"),
-                         nsmap={k: NS[k] for k in ("ssd", "ssc", "ssv", "osp")},
-                         version="1.0", name=name, generationTool="traverse (orchestrator.ssp)")
-    system = etree.SubElement(root, q("ssd", "System"), name=name)
-    if description:
-        system.set("description", description)
-    units = _unit_table(structure, warnings)
-    members: dict[str, bytes | Path] = {}
-    fmu_member: dict[Path, str] = {}
-    used: set[str] = set()
-    xml_elements = etree.SubElement(system, q("ssd", "Elements"))
-    step_ns = None if step is None else round(step * _NS_PER_S)
-    for c in structure.components:
-        info = structure.fmus[c.name]
-        key = info.path.resolve()
-        if key not in fmu_member:
-            stem, n = info.path.stem, 1
-            member = f"resources/{stem}.fmu"
-            while member.lower() in used:
-                n += 1
-                member = f"resources/{stem}_{n}.fmu"
-            used.add(member.lower())
-            fmu_member[key] = member
-            members[member] = info.path
-        el = elements[c.name]
-        comp = etree.SubElement(xml_elements, q("ssd", "Component"), name=el, type=FMU_TYPE,
-                                source=fmu_member[key], implementation="CoSimulation")
-        conns = etree.SubElement(comp, q("ssd", "Connectors"))
-        for var in (*info.inputs, *info.outputs):
-            cn = etree.SubElement(conns, q("ssd", "Connector"), name=var.name, kind=var.causality)
-            kind = "Integer" if var.type == "Enumeration" else var.type
-            t = etree.SubElement(cn, q("ssc", kind))
-            if kind == "Real" and var.unit in units:
-                t.set("unit", var.unit)
-        if not len(conns):
-            comp.remove(conns)
-        values = _effective_values(c, info)
-        if values:
-            ssv = f"resources/{el}.ssv"
-            try:
-                members[ssv] = _ssv_document(values, f"instance {c.name!r}")
-            except SspError as exc:
-                problems += exc.problems
-            bindings = etree.SubElement(comp, q("ssd", "ParameterBindings"))
-            etree.SubElement(bindings, q("ssd", "ParameterBinding"), source=ssv)
-        if c.step_multiple != 1:
-            if step is None:
-                problems.append(f"instance {c.name!r}: step multiple {c.step_multiple} needs the base step (step=)")
-            else:
-                ann = etree.SubElement(etree.SubElement(comp, q("ssd", "Annotations")), q("ssc", "Annotation"),
-                                       type=OSP_ANNOTATION_TYPE)
-                etree.SubElement(ann, q("osp", "StepSizeHint"), value=_num(c.step_multiple * step_ns / _NS_PER_S))
-                warnings.append(f"instance {c.name!r} steps every {c.step_multiple} base steps: written as "
-                                f"osp:StepSizeHint, which libcosim reads and ecos ignores "
-                                f"(ecos steps it every base step)")
-    if structure.connections:
-        xml_conns = etree.SubElement(system, q("ssd", "Connections"))
-        for target, cn in structure.connections.items():
-            (sc, sv), (tc, tv) = cn.source, target
-            x = etree.SubElement(xml_conns, q("ssd", "Connection"), startElement=elements[sc], startConnector=sv,
-                                 endElement=elements[tc], endConnector=tv)
-            gain, offset = structure.conversions[target]
-            if (gain, offset) != (1.0, 0.0):
-                # the tools do not convert units themselves; both attributes, as ecos reads a missing one as 0
-                etree.SubElement(x, q("ssc", "LinearTransformation"), factor=_num(gain), offset=_num(offset))
-    if units:
-        xml_units = etree.SubElement(root, q("ssd", "Units"))
-        for uname in sorted(units):
-            d = units[uname]
-            u = etree.SubElement(xml_units, q("ssc", "Unit"), name=uname)
-            attrs = {b: str(e) for b, e in zip(_BASE_UNITS, d.exponents) if e}
-            if d.factor != 1.0:
-                attrs["factor"] = _num(d.factor)
-            if d.offset != 0.0:
-                attrs["offset"] = _num(d.offset)
-            etree.SubElement(u, q("ssc", "BaseUnit"), **attrs)
-    exp = etree.SubElement(root, q("ssd", "DefaultExperiment"), startTime=_num(start))
-    if stop is not None:
-        exp.set("stopTime", _num(stop))
-    if step is not None:
-        ann = etree.SubElement(etree.SubElement(exp, q("ssd", "Annotations")), q("ssc", "Annotation"),
-                               type=OSP_ANNOTATION_TYPE)
-        alg = etree.SubElement(ann, q("osp", "Algorithm"))
-        fsa = etree.SubElement(alg, q("osp", "FixedStepAlgorithm"), baseStepSize=_num(step))
-        if all("pythonfmu" in structure.fmus[c.name].generation_tool.lower() for c in structure.components):
-            # pythonfmu FMUs all run in the one Python interpreter of the host: libcosim's worker threads would
-            # only contend for its lock (one thread measured 25 % faster on the paper's scenario)
-            fsa.set("numWorkerThreads", "1")
-    ann = etree.SubElement(etree.SubElement(root, q("ssd", "Annotations")), q("ssc", "Annotation"),
-                           type=ANNOTATION_TYPE)
-    info_el = etree.SubElement(ann, f"{{{TRAVERSE_NS}}}Export", nsmap={"traverse": TRAVERSE_NS},
-                               nameMapping="instance names with '.' are element names with '__'")
-    if source:
-        info_el.set("scenario", source)
-    if output_interval is not None:
-        info_el.set("outputInterval", _num(output_interval))
-    if algorithm:
-        info_el.set("algorithm", algorithm)
-    for ev in structure.events:
-        etree.SubElement(info_el, f"{{{TRAVERSE_NS}}}DroppedEvent", time=_num(ev.time), target=".".join(ev.target),
-                         value=str(ev.value))
-    if structure.events:
-        warnings.append(f"{len(structure.events)} timed event(s) cannot travel in SSP: they are listed in the "
-                        f"org.traverse annotation and another tool runs without them")
-    if problems:
-        raise SspError(problems, what="export")
-    members = {SSD_NAME: etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True), **members}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".part")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for member, content in members.items():
-            zi = zipfile.ZipInfo(member, date_time=(1980, 1, 1, 0, 0, 0))
-            zi.compress_type = zipfile.ZIP_DEFLATED
-            zf.writestr(zi, content if isinstance(content, bytes) else Path(content).read_bytes())
-    tmp.replace(out)
-    for w in warnings:
-        _LOG.warning("%s: %s", out, w)
-    return SspExport(path=out, elements=dict(elements), warnings=tuple(warnings))
-
-
-def export_scenario(scenario_path: str | Path, out: str | Path, *, overrides: Mapping[str, Any] | None = None,
-                    stop: float | None = None, step: float | None = None, fmu_dir=None,
-                    build_stale: bool = True) -> SspExport:
-    """A scenario file (expanded as ``traverse run`` expands it) as an SSP archive."""
-    from .api import prepare_system
-
-    scenario, structure = prepare_system(scenario_path, step=step, overrides=overrides, fmu_dir=fmu_dir,
-                                         build_stale=build_stale)
-    return export_ssp(structure, out, start=scenario.start, stop=stop if stop is not None else scenario.stop,
-                      step=scenario.step, name=Path(scenario.path).stem,
-                      description=f"exported from {Path(scenario.path).name} by traverse",
-                      output_interval=scenario.output_interval, algorithm=scenario.algorithm,
-                      source=Path(scenario.path).name)
-
-
-# ------------------------------------------------------------------------------------------------------
-# schema validation
-
-
-def _schema(name: str):
-    import fmpy
-    from lxml import etree
-
-    return etree.XMLSchema(file=str(Path(fmpy.__file__).parent / "ssp" / "schema" / name))
-
-
-def _schema_problems(doc, schema_file: str, label: str) -> list[str]:
-    schema = _schema(schema_file)
-    if schema.validate(doc):
-        return []
-    return [f"{label}:{e.line}: {e.message}" for e in schema.error_log]
-
-
-def validate_ssp(path: str | Path) -> list[str]:
-    """Schema problems of an SSP archive or directory: its SSD and every ``.ssv``/``.ssm``/``.ssb`` it holds
-    (against the SSP 1.0 XSDs shipped with FMPy). An empty list means valid."""
-    from lxml import etree
-
-    schemas = {".ssd": "SystemStructureDescription.xsd", ".ssv": "SystemStructureParameterValues.xsd",
-               ".ssm": "SystemStructureParameterMapping.xsd", ".ssb": "SystemStructureSignalDictionary.xsd"}
-    path = Path(path)
-    problems: list[str] = []
-    if path.is_dir():
-        items = [(str(p.relative_to(path)), p.read_bytes()) for p in sorted(path.rglob("*"))
-                 if p.suffix in schemas and p.is_file()]
-    else:
-        with zipfile.ZipFile(path) as zf:
-            items = [(n, zf.read(n)) for n in zf.namelist() if PurePosixPath(n).suffix in schemas]
-    if not any(n == SSD_NAME for n, _ in items):
-        problems.append(f"{path}: no {SSD_NAME} at the root")
-    for member, data in items:
-        try:
-            doc = etree.fromstring(data)
-        except etree.XMLSyntaxError as exc:
-            problems.append(f"{path}/{member}: not well-formed XML ({' '.join(str(exc).split())})")
-            continue
-        problems += _schema_problems(doc, schemas[PurePosixPath(member).suffix], f"{path}/{member}")
-    return problems
-
+from ..structure import Component, Connection, SystemStructure, build_structure
+from .names import (
+    _LOG,
+    _SSV_TYPE,
+    ANNOTATION_TYPE,
+    FMU_TYPE,
+    NS,
+    OSP_ANNOTATION_TYPE,
+    SSD_NAME,
+    TRAVERSE_NS,
+    SspError,
+    instance_name,
+)
+from .schema import _schema_problems
 
 # ------------------------------------------------------------------------------------------------------
 # import
@@ -606,8 +211,8 @@ def import_ssp(path: str | Path, *, step: float | None = None, stop: float | Non
     """
     from lxml import etree
 
-    from .errors import FmuLoadError
-    from .fmi import read_fmu
+    from ..errors import FmuLoadError
+    from ..fmi import read_fmu
 
     path = Path(path)
     workdir = None
@@ -711,7 +316,7 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
         problems.append(f"{label}: no stop time: the DefaultExperiment has no stopTime; give it (traverse run --stop)")
     elif base_step and stop_time <= start:
         problems.append(f"{label}: stop time {stop_time!r} s is not after the start time {start!r} s")
-    from .algorithms import ALGORITHMS  # the names only: the import stays apart from the stepping
+    from ..algorithms import ALGORITHMS  # the names only: the import stays apart from the stepping
 
     if algorithm not in ALGORITHMS:
         problems.append(f"{label}: org.traverse algorithm {algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
