@@ -13,7 +13,6 @@ STILL_TO_SPLIT = {
     "components/controllers.py": 717,
     "components/derivation/derive_body.py": 606,
     "orchestrator/study.py": 690,
-    "orchestrator/sweep.py": 985,
 }
 
 

@@ -1,0 +1,101 @@
+"""The results table: rows appended and flushed as cases finish, read back as a DataFrame."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from .spec import _LOG, META_NAME, RESULTS_NAME, SweepError, _canonical
+
+# ---------------------------------------------------------------------------------------------------------
+# the results table
+
+
+def _cell(value) -> str:
+    if isinstance(value, (dict, list, tuple)):
+        return _canonical(value)
+    if value is None:
+        return ""
+    if isinstance(value, float) and math.isnan(value):
+        return ""
+    return str(value)
+
+
+class ResultsFile:
+    """``results.csv``: a header, then one row per finished case, appended and flushed as cases finish.
+
+    The file is only ever appended to; a case run again (lost before, or rerun with other FMUs) gets a
+    new row and the last row of a case id is the one that counts.
+    """
+
+    def __init__(self, path: str | Path, columns: Sequence[str]):
+        self.path = Path(path)
+        self.columns = list(columns)
+        self._fh = None
+
+    def existing(self) -> list[dict[str, str]]:
+        """The rows already written; a torn last line (a sweep killed while writing) is cut off."""
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            return []
+        raw = self.path.read_bytes()
+        if not raw.endswith(b"\n"):
+            cut = raw.rfind(b"\n") + 1
+            _LOG.warning("%s: dropping an incomplete last line (%d bytes)", self.path, len(raw) - cut)
+            with open(self.path, "r+b") as fh:
+                fh.truncate(cut)
+            raw = raw[:cut]
+        reader = csv.reader(io.StringIO(raw.decode("utf-8"), newline=""))
+        header = next(reader, None)
+        if header != self.columns:
+            raise SweepError(f"{self.path}: written by a sweep with other columns ({', '.join(header or [])}); "
+                             f"this sweep writes {', '.join(self.columns)}. Use another --out directory or "
+                             f"remove the file")
+        return [dict(zip(header, r)) for r in reader if len(r) == len(header)]
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        if self._fh is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            new = not self.path.exists() or self.path.stat().st_size == 0
+            self._fh = open(self.path, "a", newline="", encoding="utf-8")
+            self._writer = csv.writer(self._fh, lineterminator="\n")
+            if new:
+                self._writer.writerow(self.columns)
+        self._writer.writerow([_cell(row.get(c)) for c in self.columns])
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+def read_results(path: str | Path):
+    """A results table (``results.csv``, or its directory) as a DataFrame: the last row of each case."""
+    import pandas as pd
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / RESULTS_NAME
+    if not path.exists():
+        raise SweepError(f"{path}: results file not found")
+    df = pd.read_csv(path, dtype={"error": str})
+    if "case_id" not in df.columns:
+        raise SweepError(f"{path}: not a sweep results table (no 'case_id' column)")
+    df = df.drop_duplicates("case_id", keep="last")
+    if "case" in df.columns:
+        df = df.sort_values("case", kind="stable")
+    df["error"] = df["error"].fillna("") if "error" in df.columns else ""
+    return df.reset_index(drop=True)
+
+
+def read_meta(results_path: str | Path) -> dict:
+    """The ``sweep.json`` beside a results table (axes, metrics), or {} without one."""
+    p = Path(results_path)
+    p = (p if p.is_dir() else p.parent) / META_NAME
+    return json.loads(p.read_text()) if p.exists() else {}

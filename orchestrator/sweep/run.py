@@ -1,0 +1,256 @@
+"""Running a sweep on a Dask cluster (local or existing): progress, resumption, retries."""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .case import _one_line, case_spec, drop_fmu_resource_paths, output_names, run_case, structure_fmu_hashes
+from .results import ResultsFile, _cell
+from .spec import (
+    _LOG,
+    DONE_STATUSES,
+    META_NAME,
+    RESULTS_NAME,
+    STATUS_FAILED,
+    STATUS_LOST,
+    STATUS_OK,
+    TIMESERIES_DIR,
+    Case,
+    Sweep,
+    SweepError,
+    load_sweep,
+)
+
+# ---------------------------------------------------------------------------------------------------------
+# running a sweep
+
+
+@dataclass(frozen=True)
+class SweepProgress:
+    """What a sweep's progress callback gets after each finished case (and once before the first)."""
+
+    done: int  # cases finished in this run
+    total: int  # cases this run has to run
+    skipped: int  # cases already in the results file
+    failed: int  # of the done ones, status other than ok
+    elapsed: float  # wall seconds since the first case was submitted
+    row: Mapping[str, Any] | None  # the row just written
+
+    @property
+    def throughput(self) -> float:
+        """Cases per wall second so far."""
+        return self.done / self.elapsed if self.elapsed > 0 else 0.0
+
+    @property
+    def eta(self) -> float:
+        rate = self.throughput
+        return (self.total - self.done) / rate if rate > 0 else math.inf
+
+
+def default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def local_cluster(workers: int | None = None, **kwargs):
+    """A dask LocalCluster of single-threaded worker *processes* (pythonfmu FMUs share their interpreter)."""
+    from dask.distributed import LocalCluster
+
+    kwargs.setdefault("dashboard_address", ":0")  # a free port: sweeps side by side do not fight over 8787
+    drop_fmu_resource_paths()  # the workers start with this process's sys.path
+    kwargs.setdefault("silence_logs", logging.ERROR)
+    return LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True, **kwargs)
+
+
+def prepare_sweep(sweep: Sweep, fmu_dir: str | Path | None = None) -> dict[Path, dict]:
+    """Once in the client: build stale project FMUs (in ``fmu_dir``, default fmus/), validate each
+    scenario with the fixed overrides, check the metric variables; returns per scenario file its expected
+    FMU hashes and outputs."""
+    from components.fmu.build import build_all
+    from orchestrator.api import prepare_system
+
+    if fmu_dir is not None:
+        for built in build_all(fmu_dir, only_stale=True):
+            _LOG.warning("built %s", built)
+    info = {}
+    for scen in sorted({c.scenario for c in sweep.cases()}):
+        _, structure = prepare_system(scen, overrides=sweep.overrides, fmu_dir=fmu_dir)
+        outputs = output_names(structure)
+        missing = [f"metric {m.name!r}: no output of {scen.name} matches {m.variable!r}"
+                   for m in sweep.metrics if not m.columns(outputs)]
+        if missing:
+            example = ", ".join(outputs[:3])
+            raise SweepError(f"{sweep.path}: " + "; ".join(missing) + f" (outputs are named like {example})",
+                             problems=missing)
+        info[scen] = {"fmu_hashes": structure_fmu_hashes(structure), "outputs": outputs}
+    return info
+
+
+def _mismatch(row: Mapping[str, Any], case: Case, expected: Mapping[str, str]) -> str:
+    if row.get("scenario_hash") and row["scenario_hash"] != case.scenario_hash:
+        return f"the worker's scenario file {case.scenario.name} differs from the client's"
+    diff = [n for n, h in row.get("fmu_hashes", {}).items() if n in expected and expected[n] != h]
+    return f"the worker's FMUs differ from the client's: {', '.join(diff)}" if diff else ""
+
+
+def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, workers: int | None = None,
+              scheduler: str | None = None, client=None, progress: Callable[[SweepProgress], None] | None = None,
+              retry_failed: bool = False, fmu_dir: str | Path | None = None):
+    """Run every case of a sweep that has no result yet; returns the results table (pandas DataFrame).
+
+    ``out``: directory of ``results.csv`` (appended to as cases finish, and read to skip cases already
+    done), ``sweep.json`` and ``timeseries/<case_id>.csv``; None keeps the table in memory only.
+    Where cases run: ``client`` (a dask.distributed Client), else the cluster at ``scheduler`` (an
+    address, used unchanged: its workers need the project installed and the FMUs built), else a new
+    LocalCluster of ``workers`` processes (default: one per core), closed at the end.
+    ``fmu_dir``: where the project FMUs are built (by the client, before any case) and read (by the
+    workers: the same path must hold them there); default the project's fmus/.
+    ``retry_failed`` runs failed and invalid cases again too. The returned table has one row per case of
+    the sweep, in case order; ``table.attrs`` holds ``ran``, ``skipped`` and ``stale`` (case ids; stale:
+    finished before with FMUs whose build hash differs from the current ones, so run again) and ``path``.
+    """
+    import pandas as pd
+
+    if not isinstance(sweep, Sweep):
+        sweep = load_sweep(sweep)
+    cases = sweep.cases()
+    expected = prepare_sweep(sweep, fmu_dir)
+    columns = sweep.columns
+    results = ResultsFile(Path(out) / RESULTS_NAME, columns) if out is not None else None
+    rows: dict[str, dict] = {}
+    done_statuses = (STATUS_OK,) if retry_failed else DONE_STATUSES
+    if results is not None:
+        for r in results.existing():
+            rows[r["case_id"]] = r
+        Path(out).mkdir(parents=True, exist_ok=True)
+        meta = {"name": sweep.name, "sweep_file": str(sweep.path), "scenario": str(sweep.scenario),
+                "method": sweep.method, "axes": [a.name for a in sweep.axes], "explicit": list(sweep.explicit_columns),
+                "metrics": [dataclasses.asdict(m) for m in sweep.metrics]}
+        (Path(out) / META_NAME).write_text(json.dumps(meta, indent=1, default=str) + "\n")
+
+    def is_done(case: Case) -> bool:
+        r = rows.get(case.case_id)
+        if r is None or r.get("status") not in done_statuses:
+            return False
+        try:
+            written = json.loads(r.get("fmu_hashes") or "{}")
+        except json.JSONDecodeError:
+            return False
+        exp = expected[case.scenario]["fmu_hashes"]
+        return all(exp.get(n) == h for n, h in written.items() if n in exp)
+
+    todo = [c for c in cases if not is_done(c)]
+    skipped = [c.case_id for c in cases if c not in todo]
+    stale = [c.case_id for c in todo if rows.get(c.case_id, {}).get("status") in done_statuses]
+    if stale:
+        _LOG.warning("%s: %d finished case(s) were run with other FMUs than the current ones (their sources "
+                     "changed since): they run again", results.path, len(stale))
+    fresh: dict[str, dict] = {}
+    failed = 0
+    t0 = time.perf_counter()
+    if progress is not None:
+        progress(SweepProgress(0, len(todo), len(skipped), 0, 0.0, None))
+
+    def record(case: Case, row: dict, series) -> None:
+        nonlocal failed
+        row = dict(row)
+        row.update({"case": case.index, **case.params, "scenario_file": str(case.scenario),
+                    "overrides": dict(case.overrides), "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        if row["status"] == STATUS_OK:
+            reason = _mismatch(row, case, expected[case.scenario]["fmu_hashes"])
+            if reason:
+                row["status"], row["error"] = STATUS_FAILED, reason
+        if row["status"] != STATUS_OK:
+            failed += 1
+            _LOG.info("case %d (%s) %s: %s", case.index, case.case_id, row["status"], row["error"])
+        if results is not None:
+            if series is not None:  # before the row: a case with a row has its time series
+                tsdir = Path(out) / TIMESERIES_DIR
+                tsdir.mkdir(exist_ok=True)
+                pd.DataFrame(series).to_csv(tsdir / f"{case.case_id}.csv", index=False)
+            results.append(row)
+        fresh[case.case_id] = row
+        if progress is not None:
+            progress(SweepProgress(len(fresh), len(todo), len(skipped), failed, time.perf_counter() - t0, row))
+
+    own_client = own_cluster = None
+    try:
+        if todo:
+            if client is None:
+                from dask.distributed import Client
+
+                if scheduler is not None:
+                    own_client = client = Client(scheduler)
+                else:
+                    own_cluster = local_cluster(workers)
+                    own_client = client = Client(own_cluster)
+            # a local cluster's nannies restart dead workers from this process: with its sys.path as it is then
+            drop_fmu_resource_paths()
+            _execute(client, sweep, todo, record, fmu_dir)
+    finally:
+        if results is not None:
+            results.close()
+        if own_client is not None:
+            own_client.close()
+        if own_cluster is not None:
+            own_cluster.close()
+
+    table = [fresh.get(c.case_id) or rows[c.case_id] for c in cases if c.case_id in fresh or c.case_id in rows]
+    df = _typed_frame(table, columns)
+    df.attrs.update({"ran": [c.case_id for c in todo if c.case_id in fresh], "skipped": skipped, "stale": stale,
+                     "path": None if results is None else str(results.path)})
+    return df
+
+
+def _execute(client, sweep: Sweep, todo: Sequence[Case], record, fmu_dir=None) -> None:
+    from dask.distributed import as_completed
+
+    token = os.urandom(4).hex()  # another sweep of the same case on a shared cluster must not share its key
+    futures = {}
+    for case in todo:
+        fut = client.submit(run_case, case_spec(sweep, case, fmu_dir), key=f"traverse-case-{case.case_id}-{token}",
+                            pure=False, retries=sweep.retries)
+        futures[fut.key] = (fut, case)
+    try:
+        for fut in as_completed([f for f, _ in futures.values()]):
+            case = futures[fut.key][1]
+            try:
+                res = fut.result()
+                row, series = res["row"], res["timeseries"]
+            except Exception as exc:  # noqa: BLE001 - KilledWorker, a lost scheduler...: the case is lost, not the sweep
+                row = {"case_id": case.case_id, "status": STATUS_LOST, "error": _one_line(exc)}
+                series = None
+            fut.release()
+            record(case, row, series)
+    except BaseException:
+        for fut, _ in futures.values():
+            if not fut.done():
+                fut.cancel()
+        raise
+
+
+def _typed_frame(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]):
+    """Rows (fresh dicts and strings read back from the CSV alike) -> a DataFrame typed as read_csv would."""
+    import pandas as pd
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_cell(r.get(c)) for c in columns])
+    buf.seek(0)
+    df = pd.read_csv(buf, dtype={"error": str})
+    df["error"] = df["error"].fillna("")
+    return df
