@@ -45,7 +45,6 @@ neighbours), which is what the shipped scenarios use.
 """
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -53,7 +52,7 @@ import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -448,6 +447,8 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
             cases.append(case)
     result = summarize(scenario_path, stop, steps, algorithms, budget, cases, ref.wall_time, ref_cpu)
     if out is not None:
+        from .study_report import write_study  # the report imports this module
+
         result.files = [str(p) for p in write_study(result, out)]
     return result
 
@@ -479,211 +480,3 @@ def summarize(scenario: str, stop: float, steps: Sequence[float], algorithms: Se
                        budget=tuple(budget), cases=list(cases), reference_wall_time=reference_wall_time,
                        reference_cpu_time=reference_cpu_time, orders=orders, stability_limit=limits,
                        recommended=recommended, recommendation=recommendation, machine=_machine())
-
-
-# ------------------------------------------------------------------------------------------------------
-# output
-
-
-def _fmt(x: float, digits: int = 3) -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return ""
-    return f"{x:.{digits}g}"
-
-
-def table_rows(result: StudyResult) -> list[list[str]]:
-    """The study table: one row per (algorithm, step)."""
-    head = ["algorithm", "step_s", "status", "failed_at_s", "wall_s", "cpu_s", "real_time_factor", "cpu_vs_reference",
-            "evaluations_per_step", "budget_ratio"]
-    for key in SIGNAL_KEYS:
-        head += [f"{key}_max", f"{key}_rms"]
-    rows = [head]
-    for a in result.algorithms:
-        for h in result.steps:
-            c = result.case(a, h)
-            if c is None:
-                continue
-            row = [a, repr(h), c.status, "" if c.failed_at is None else repr(c.failed_at),
-                   _fmt(c.wall_time, 4), _fmt(c.cpu_time, 4), _fmt(c.real_time_factor, 4),
-                   _fmt(c.cpu_time / result.reference_cpu_time, 4) if c.status == "ok" else "",
-                   _fmt(c.evaluations_per_step, 3), _fmt(c.budget_ratio(result.budget), 4)]
-            for key in SIGNAL_KEYS:
-                row += [_fmt(c.error(key, "max"), 4), _fmt(c.error(key, "rms"), 4)]
-            rows.append(row)
-    return rows
-
-
-def markdown(result: StudyResult) -> str:
-    lines = [f"# Step study: {Path(result.scenario).name}, 0-{result.stop:g} s",
-             "",
-             f"Reference: monolithic Radau (rtol 1e-7), {result.reference_wall_time:.1f} s wall, "
-             f"{result.reference_cpu_time:.1f} s CPU. Machine: {result.machine}.",
-             "",
-             "Budget: " + ", ".join(lim.label for lim in result.budget) + ".",
-             ""]
-    if result.recommendation:
-        r = result.recommendation
-        lines += [f"**Recommended: {r['algorithm']} at h = {r['step'] * 1e3:g} ms** ({r['cpu_time']:.1f} s CPU, "
-                  f"{r['wall_time']:.1f} s wall, {r['real_time_factor']:.2f}x real time; worst error "
-                  f"{r['budget_ratio']:.2f} of its budget).", ""]
-    else:
-        lines += ["**No step of any algorithm meets the budget.**", ""]
-    lines += ["| algorithm | largest step within budget | largest stable step | unstable from (fails at) |"
-              + " observed order (" + ", ".join(SIGNAL_KEYS) + ") |",
-              "|---|---|---|---|---|"]
-    for a in result.algorithms:
-        lim = result.stability_limit[a]
-        rec = result.recommended[a]
-        unstable = (f"{lim['smallest_unstable'] * 1e3:g} ms (t = {lim['failed_at']:.2f} s)"
-                    if lim["smallest_unstable"] is not None else "none tried")
-        stable = f"{lim['largest_stable'] * 1e3:g} ms" if lim["largest_stable"] is not None else "none"
-        orders = ", ".join(_fmt(result.orders[a][k], 2) or "-" for k in SIGNAL_KEYS)
-        lines.append(f"| {a} | {f'{rec * 1e3:g} ms' if rec else 'none'} | {stable} | {unstable} | {orders} |")
-    lines += ["", "Errors against the reference (the budget's metric; bold: over budget), CPU and wall time of "
-              "the run, real-time factor (wall), mean evaluations per iterated group step; `unstable` rows say "
-              "where the coupling diverged:", ""]
-    metric_of = {lim.signal: lim.metric for lim in result.budget}
-    head = ["algorithm", "h [ms]", "cpu [s]", "wall [s]", "x real time", "evals/step"] + [
-        f"{k} {metric_of.get(k, 'max')} [{u}]" for k, _, u in SIGNALS]
-    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for a in result.algorithms:
-        for h in result.steps:
-            c = result.case(a, h)
-            if c is None:
-                continue
-            if c.status != "ok":
-                lines.append(f"| {a} | {h * 1e3:g} | unstable at t = {c.failed_at:.3f} s |" + " |" * (len(head) - 3))
-                continue
-            cells = [a, f"{h * 1e3:g}", f"{c.cpu_time:.1f}", f"{c.wall_time:.1f}", f"{c.real_time_factor:.2f}",
-                     _fmt(c.evaluations_per_step, 3)]
-            for k in SIGNAL_KEYS:
-                m = metric_of.get(k, "max")
-                e = c.error(k, m)
-                lim = next((x for x in result.budget if x.signal == k), None)
-                cell = f"{e:.2e}"
-                if lim is not None and e > lim.value:
-                    cell = f"**{cell}**"
-                cells.append(cell)
-            lines.append("| " + " | ".join(cells) + " |")
-    comp = [a for a in result.algorithms if BASELINE.get(a) in result.algorithms]
-    if comp:
-        lines += ["", "Each coupling option against zero-order hold at the same step (worst error / budget, "
-                  "option vs its base; CPU time ratio option / base):", "",
-                  "| option | " + " | ".join(f"{h * 1e3:g} ms" for h in result.steps) + " |",
-                  "|---|" + "---|" * len(result.steps)]
-        for a in comp:
-            cells = []
-            for h in result.steps:
-                c, b = result.case(a, h), result.case(BASELINE[a], h)
-                if c is None or b is None:
-                    cells.append("")
-                    continue
-                rc, rb = c.budget_ratio(result.budget), b.budget_ratio(result.budget)
-                txt = (f"{_fmt(rc, 2) if math.isfinite(rc) else 'unstable'} vs "
-                       f"{_fmt(rb, 2) if math.isfinite(rb) else 'unstable'}")
-                if c.status == "ok" and b.status == "ok":
-                    txt += f"; cpu x{c.cpu_time / b.cpu_time:.2f}"
-                cells.append(txt)
-            lines.append(f"| {a} vs {BASELINE[a]} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def write_study(result: StudyResult, out: str | Path) -> list[Path]:
-    """study.csv, study.md, study.json, errors.png, wall_time.png into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    csv_path = out / "study.csv"
-    with open(csv_path, "w", newline="") as fh:
-        csv.writer(fh).writerows(table_rows(result))
-    paths.append(csv_path)
-    md = out / "study.md"
-    md.write_text(markdown(result))
-    paths.append(md)
-    js = out / "study.json"
-    doc = {"scenario": result.scenario, "stop": result.stop, "steps": list(result.steps),
-           "algorithms": list(result.algorithms), "budget": [asdict(b) for b in result.budget],
-           "reference_wall_time": result.reference_wall_time, "reference_cpu_time": result.reference_cpu_time,
-           "orders": result.orders,
-           "stability_limit": result.stability_limit, "recommended": result.recommended,
-           "recommendation": result.recommendation, "machine": result.machine,
-           "cases": [asdict(c) for c in result.cases]}
-    js.write_text(json.dumps(doc, indent=1, default=lambda x: None))
-    paths.append(js)
-    paths += plot_study(result, out)
-    return paths
-
-
-def plot_study(result: StudyResult, out: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    metric_of = {lim.signal: lim.metric for lim in result.budget}
-    limit_of = {lim.signal: lim.value for lim in result.budget}
-    markers = "osD^v<>"
-    fig, axes = plt.subplots(2, 4, figsize=(17, 8.5))
-    axes = axes.ravel()
-    hs = np.array(result.steps)
-    for ax, (key, label, unit) in zip(axes, SIGNALS):
-        metric = metric_of.get(key, "max")
-        for j, a in enumerate(result.algorithms):
-            cases = [result.case(a, h) for h in result.steps]
-            ok = [(c.step, c.error(key, metric)) for c in cases if c is not None and c.status == "ok"]
-            bad = [c.step for c in cases if c is not None and c.status != "ok"]
-            line = None
-            if ok:
-                line, = ax.loglog([p[0] * 1e3 for p in ok], [p[1] for p in ok], marker=markers[j % len(markers)],
-                                  label=f"{a} (order {_fmt(result.orders[a][key], 2) or '-'})")
-            if bad:
-                color = line.get_color() if line is not None else None
-                ax.scatter([h * 1e3 for h in bad], [0.92] * len(bad), marker="x", color=color,
-                           transform=ax.get_xaxis_transform(), zorder=5)
-        if key in limit_of:
-            ax.axhline(limit_of[key], color="k", ls="--", lw=1)
-        ax.plot(hs * 1e3, 0.8 * ax.get_ylim()[1] * hs / hs.max(), color="0.7", lw=0.8, ls=":")
-        ax.set_title(f"{label} ({metric}) [{unit}]", fontsize=10)
-        ax.set_xlabel("step h [ms]")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=6.5)
-    ax = axes[-1]
-    for j, a in enumerate(result.algorithms):
-        ok = [(h, result.case(a, h)) for h in result.steps]
-        ok = [(h, c.cpu_time) for h, c in ok if c is not None and c.status == "ok"]
-        if ok:
-            ax.loglog([h * 1e3 for h, _ in ok], [w for _, w in ok], marker=markers[j % len(markers)], label=a)
-    ax.axhline(result.reference_cpu_time, color="k", ls="--", lw=1, label="monolithic reference")
-    ax.axhline(result.stop, color="r", ls=":", lw=1, label="real time")
-    ax.set_title("CPU time of the run [s]", fontsize=10)
-    ax.set_xlabel("step h [ms]")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=6.5)
-    fig.suptitle(f"Co-simulation against the monolithic reference: {Path(result.scenario).name}, 0-{result.stop:g} s "
-                 f"(x: unstable; dashed: budget; dotted: first order)", fontsize=11)
-    fig.tight_layout()
-    errors = out / "errors.png"
-    fig.savefig(errors, dpi=110)
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(7, 5))
-    for j, a in enumerate(result.algorithms):
-        pts = [result.case(a, h) for h in result.steps]
-        pts = [c for c in pts if c is not None and c.status == "ok"]
-        if pts:
-            ax.loglog([c.cpu_time for c in pts], [c.budget_ratio(result.budget) for c in pts],
-                      marker=markers[j % len(markers)], label=a)
-            for c in pts:
-                ax.annotate(f"{c.step * 1e3:g}", (c.cpu_time, c.budget_ratio(result.budget)), fontsize=6)
-    ax.axhline(1.0, color="k", ls="--", lw=1, label="budget")
-    ax.axvline(result.reference_cpu_time, color="0.5", ls=":", lw=1, label="reference")
-    ax.set_xlabel("CPU time of the run [s]")
-    ax.set_ylabel("worst error / budget")
-    ax.set_title("Accuracy against cost (labels: step in ms)", fontsize=10)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    wall = out / "wall_time.png"
-    fig.savefig(wall, dpi=110)
-    plt.close(fig)
-    return [errors, wall]

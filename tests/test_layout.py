@@ -12,7 +12,6 @@ GENERATED = {"components/body_equations.py"}  # written by components/derivation
 STILL_TO_SPLIT = {
     "components/controllers.py": 717,
     "components/derivation/derive_body.py": 606,
-    "orchestrator/study.py": 690,
 }
 
 
