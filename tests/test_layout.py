@@ -7,12 +7,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LINES = 600
 GENERATED = {"components/body_equations.py"}  # written by components/derivation/derive_body.py
-# Modules still over the limit, each with the size it may not grow past, until it is split (issue 13).
-# Remove a line when its module is split; never add one.
-STILL_TO_SPLIT = {
-    "components/controllers.py": 717,
-    "components/derivation/derive_body.py": 606,
-}
 
 
 def modules():
@@ -27,18 +21,9 @@ def test_no_module_is_over_600_lines():
         if rel in GENERATED:
             continue
         n = len(path.read_text(encoding="utf-8").splitlines())
-        limit = STILL_TO_SPLIT.get(rel, MAX_LINES)
-        if n > limit:
-            over[rel] = (n, limit)
-    assert not over, f"modules over their line limit (lines, limit): {over}"
-
-
-def test_the_list_of_modules_to_split_only_shrinks():
-    for rel in STILL_TO_SPLIT:
-        path = ROOT / rel
-        assert path.exists(), f"{rel} is gone: remove it from STILL_TO_SPLIT"
-        assert len(path.read_text(encoding="utf-8").splitlines()) > MAX_LINES, \
-            f"{rel} is within {MAX_LINES} lines now: remove it from STILL_TO_SPLIT"
+        if n > MAX_LINES:
+            over[rel] = n
+    assert not over, f"modules over {MAX_LINES} lines (split them): {over}"
 
 
 def imported_modules(path: Path) -> set[str]:
