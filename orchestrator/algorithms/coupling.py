@@ -4,15 +4,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from components.errors import SimulationError
 
 from ..errors import OrchestratorError
-from ..fmi import Instance, StateStore
-from .plan import StepOp
+from ..fmi import StateStore
+from .plan import SetCall, StepOp
 
 MAX_SPLITS = 4  # an iterated step that does not converge is halved, down to 1/2^4 of the base step
 
@@ -97,19 +97,6 @@ class IqnIls:
             self.history_w = ([self.new_w] + self.history_w)[:self.reuse]
 
 
-class HeldInputs(NamedTuple):
-    """The coupling inputs of one member, set from the guess: input ``j`` = guess[slot] * gain + offset."""
-
-    instance: Instance
-    fn: Any
-    component: Any
-    vrs: Any
-    n: int
-    values: Any
-    call: str
-    items: tuple[tuple[int, int, float, float], ...]  # (j, slot, gain, offset)
-
-
 @dataclass
 class CouplingGroup:
     """One iterated coupling group, compiled at setup, with what it remembers between steps."""
@@ -121,7 +108,8 @@ class CouplingGroup:
     source_names: tuple[str, ...]  # the coupling sources, "<instance>.<variable>", in slot order
     sources: tuple[tuple[Any, int], ...]  # their (buffer, slot)
     same_unit: tuple[tuple[int, ...], ...]  # per source: the slots of sources with the same unit
-    held: tuple[HeldInputs, ...]
+    held: tuple[SetCall, ...]  # per member, its coupling inputs: items (j, slot, gain, offset), input j =
+    # guess[slot] * gain + offset
     modes_in: tuple[tuple[Any, int], ...]  # sources of the members' Integer/Boolean inputs (gear, clutch)
     commands_in: tuple[tuple[Any, int], ...]  # sources of discrete Real inputs (throttle, steering)
     discrete_out: tuple[tuple[Any, int], ...]  # the members' Integer/Boolean outputs

@@ -32,7 +32,6 @@ class GaussSeidel(Algorithm):
         return self._order
 
     def _plan_step(self, due):
-        s = self.structure
         b = self.buffers
         plan: list[Step | Exchange] = []
         advanced: set[str] = set()  # stepped in this sweep, now at t_{n+1}
@@ -41,17 +40,9 @@ class GaussSeidel(Algorithm):
             i = b.index[name]
             if not due[i]:
                 continue
-            inputs = tuple((name, u) for u in b.inputs_connected[i]
-                           if s.connections[(name, u)].source[0] in advanced)
-            sources: list[str] = []
-            for node in inputs:
-                src = s.connections[node].source[0]
-                if src not in reread and src not in sources:
-                    sources.append(src)
-            outputs = tuple(node for src in sources for node in b.all_outputs(src))
-            reread.update(sources)
-            if inputs:
-                plan.append(Exchange(inputs, outputs))
+            refresh = b.refresh((name,), advanced, reread)
+            if refresh is not None:
+                plan.append(refresh)
             plan.append(Step(name))
             if self.multiples[i] == 1:
                 advanced.add(name)

@@ -9,9 +9,8 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any, NamedTuple
 
-from ..fmi import Instance
 from .graph import Node, extrapolated_connections
-from .plan import Exchange
+from .plan import Exchange, SetCall
 
 if TYPE_CHECKING:
     from .base import Algorithm
@@ -45,23 +44,12 @@ class HeldItem(NamedTuple):
     offset: float
 
 
-class HeldSet(NamedTuple):
-    instance: Instance
-    fn: Any
-    component: Any
-    vrs: Any
-    n: int
-    values: Any
-    call: str
-    items: tuple[HeldItem, ...]
-
-
 class HeldSetOp:
     """The extra set of held inputs after an exchange (see :meth:`MidStepHold.compile`)."""
 
     __slots__ = ("hold", "factor", "sets", "updates")
 
-    def __init__(self, hold: MidStepHold, factor: float, sets: tuple[HeldSet, ...], updates: tuple):
+    def __init__(self, hold: MidStepHold, factor: float, sets: tuple[SetCall, ...], updates: tuple):
         self.hold, self.factor, self.sets, self.updates = hold, factor, sets, updates
 
     def run(self, t: float, n: int) -> None:
@@ -116,8 +104,7 @@ class MidStepHold(HoldStrategy):
                 src_values, sj = b.source(s.connections[(comp, v)].source)
                 gain, offset = s.conversions[(comp, v)]
                 items.append(HeldItem(j, src_values, sj, self.extrapolated[(comp, v)], gain, offset))
-            sets.append(HeldSet(batch.instance, batch.fn, batch.component, batch.vrs, batch.n, batch.values,
-                                batch.call, tuple(items)))
+            sets.append(SetCall.of(batch, tuple(items)))
         updates = self.prev_sources if where == "point" else ()
         if not sets and not updates:
             return None

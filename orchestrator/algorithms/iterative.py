@@ -9,9 +9,9 @@ import numpy as np
 from ..errors import OrchestratorError
 from ..structure import SystemStructure
 from .base import NS_PER_S, Algorithm
-from .coupling import MAX_SPLITS, CouplingGroup, HeldInputs, IqnIls, IterationError, SingleUnit
+from .coupling import MAX_SPLITS, CouplingGroup, IqnIls, IterationError, SingleUnit
 from .graph import Node, coupling_groups, extrapolated_connections, sampled_components, unit_order
-from .plan import Exchange, SetOp, Step, StepOp
+from .plan import Exchange, SetCall, SetOp, Step, StepOp
 
 _EVENT_STEP = 1e-6  # s: the micro-step that takes an iterated group's discrete decisions at t_n
 _MAX_FLIPS = 3  # discrete decisions flipping between evaluations of one step before the step is held
@@ -146,16 +146,8 @@ class JacobiIterative(Algorithm):
             members = set(unit)
             refresh: tuple = ()
             if self.gauss_seidel:
-                inputs = tuple((n, u) for n in unit for u in b.inputs_connected[b.index[n]]
-                               if s.connections[(n, u)].source[0] in advanced)
-                sources: list[str] = []
-                for node in inputs:
-                    source = s.connections[node].source[0]
-                    if source not in reread and source not in sources:
-                        sources.append(source)
-                outputs = tuple(node for src in sources for node in b.all_outputs(src))
-                reread.update(sources)
-                refresh = self._compile_exchange(Exchange(inputs, outputs)) if inputs else ()
+                exchange = b.refresh(unit, advanced, reread)
+                refresh = self._compile_exchange(exchange) if exchange is not None else ()
             if unit not in group_set:
                 i = b.index[unit[0]]
                 self._units.append(SingleUnit(StepOp(self.instances[i], self._h[i], i), refresh))
@@ -188,8 +180,7 @@ class JacobiIterative(Algorithm):
                 if names:
                     batch = self.instances[i].batch("set", "Real", [info.variables[u].value_reference for u in names],
                                                     names)
-                    held.append(HeldInputs(batch.instance, batch.fn, batch.component, batch.vrs, batch.n,
-                                           batch.values, batch.call, tuple(items)))
+                    held.append(SetCall.of(batch, tuple(items)))
             src_units = [s.variable(c, v).unit for c, v in slots]
             # sources of the members' discrete inputs: modes (Integer, Boolean: a gear, the clutch state) and
             # commands (Reals of discrete variability: throttle, steering angle, clutch engagement)

@@ -74,6 +74,24 @@ class PlainLink(NamedTuple):
     slot: int
 
 
+class SetCall(NamedTuple):
+    """A preallocated set of some inputs of one instance and, per input, what it takes (``items``: the
+    user's own tuples, e.g. the held coupling inputs of an iterated group or the mid-step held inputs)."""
+
+    instance: Instance
+    fn: Any
+    component: Any
+    vrs: Any
+    n: int
+    values: Any
+    call: str
+    items: tuple
+
+    @classmethod
+    def of(cls, batch: ValueBatch, items: tuple) -> SetCall:
+        return cls(batch.instance, batch.fn, batch.component, batch.vrs, batch.n, batch.values, batch.call, items)
+
+
 class GetOp:
     """A batched read of outputs into the component's buffer (directly, or through ``copies``)."""
 
@@ -259,6 +277,21 @@ class Buffers:
         inputs = tuple((n, u) for i, n in enumerate(self.names) if due[i] for u in self.inputs_connected[i])
         outputs = tuple(node for i, n in enumerate(self.names) if due[i] for node in self.all_outputs(n))
         return Exchange(inputs, outputs)
+
+    def refresh(self, members: Sequence[str], advanced: set[str], reread: set[str]) -> Exchange | None:
+        """What a Gauss-Seidel sweep exchanges before ``members`` step: their inputs whose sources have
+        stepped in this sweep (``advanced``), after reading those sources' outputs again unless they were
+        (``reread``, which this updates). None when no input of ``members`` comes from a source that stepped."""
+        s = self.structure
+        inputs = tuple((n, u) for n in members for u in self.inputs_connected[self.index[n]]
+                       if s.connections[(n, u)].source[0] in advanced)
+        sources: list[str] = []
+        for node in inputs:
+            source = s.connections[node].source[0]
+            if source not in reread and source not in sources:
+                sources.append(source)
+        reread.update(sources)
+        return Exchange(inputs, tuple(node for src in sources for node in self.all_outputs(src))) if inputs else None
 
     def schedule(self, ex: Exchange, initial: bool = False) -> list[Call]:
         return schedule(self.structure, self.names, ex, self.ft_init if initial else self.ft)
