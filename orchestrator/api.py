@@ -115,8 +115,9 @@ def _prepare_scenario(scenario_path, *, fmu_dir, build_stale, step, overrides):
 
 def run_scenario(scenario_path, *, out=None, stop=None, step=None, algorithm=None, overrides=None,
                  variables=None, progress=None, fmu_dir=None):
-    """Co-simulate a scenario; returns (RunResult, MemoryRecorder) and writes ``out/results.csv`` if given."""
-    from orchestrator.experiment import run_experiment
+    """Co-simulate a scenario and write ``out/results.csv`` if given; returns an ExperimentRun, which unpacks
+    as (RunResult, MemoryRecorder) and has the series as a DataFrame (``.series``) and ``.metadata``."""
+    from orchestrator.experiment import ExperimentRun, run_experiment
     from orchestrator.observers import CsvRecorder, MemoryRecorder, ProgressObserver
 
     experiment = load_experiment(scenario_path, step=step, stop=stop, algorithm=algorithm, overrides=overrides,
@@ -129,7 +130,7 @@ def run_scenario(scenario_path, *, out=None, stop=None, step=None, algorithm=Non
         observers.append(CsvRecorder(Path(out) / "results.csv", variables, interval=interval))
     if progress is not None:
         observers.append(ProgressObserver(progress))
-    return run_experiment(experiment, observers), memory
+    return ExperimentRun(run_experiment(experiment, observers), memory, experiment)
 
 
 def run_reference_scenario(scenario_path, *, stop=None, rtol=1e-7, overrides=None, progress=None):

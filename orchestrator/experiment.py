@@ -51,3 +51,50 @@ def run_experiment(experiment: Experiment, observers: Sequence[Observer] = (), *
     with Simulation(experiment.structure, experiment.step, experiment.algorithm, observers,
                     logging_on=logging_on, algorithm_options=experiment.algorithm_options) as sim:
         return sim.run(experiment.stop, experiment.start)
+
+
+class ExperimentRun(tuple):
+    """What ``orchestrator.api.run_scenario`` returns: it unpacks as ``(result, recorder)`` (a RunResult and
+    the MemoryRecorder), and for a notebook also gives the recorded series as a pandas DataFrame indexed by
+    time (``series``, values in the FMUs' own units, ``units`` names them), the ``experiment`` as run and
+    its ``metadata``."""
+
+    experiment: Experiment
+
+    def __new__(cls, result: RunResult, recorder: Any, experiment: Experiment) -> ExperimentRun:
+        self = super().__new__(cls, (result, recorder))
+        self.experiment = experiment
+        return self
+
+    @property
+    def result(self) -> RunResult:
+        return self[0]
+
+    @property
+    def recorder(self) -> Any:
+        return self[1]
+
+    @property
+    def series(self) -> Any:
+        import pandas as pd
+
+        rec = self.recorder
+        return pd.DataFrame({name: rec[name] for name in rec.columns}, index=pd.Index(rec.time, name="time"))
+
+    @property
+    def units(self) -> dict[str, str | None]:
+        """The unit of every recorded column, as its FMU declares it (None: dimensionless or undeclared)."""
+        s = self.experiment.structure
+        by_name = {f"{c}.{o.name}": o.unit for c in s.names for o in s.fmus[c].outputs}
+        return {name: by_name.get(name) for name in self.recorder.columns}
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        e, r = self.experiment, self.result
+        return {"source": str(e.source) if e.source else None, "algorithm": e.algorithm,
+                "algorithm_options": dict(e.algorithm_options), "start": e.start, "stop": r.stop_time,
+                "step": e.step, "output_interval": e.output_interval, "sample_time": e.sample_time,
+                "steps": r.steps, "order": list(r.order), "wall_time": r.wall_time,
+                "real_time_factor": r.real_time_factor,
+                "fmus": {c.name: str(c.fmu) for c in e.structure.components}}
+

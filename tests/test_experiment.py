@@ -54,3 +54,19 @@ def test_run_scenario_is_run_experiment_with_the_scenarios_recording_interval():
     assert rec.time.tolist() == memory.time.tolist()
     for n in names:
         assert list(rec[n]) == list(memory[n])
+
+
+def test_a_scenario_run_is_a_dataframe_for_a_notebook_and_unpacks_as_before():
+    names = ["leader.body.speed", "leader.engine.speed"]
+    run = run_scenario(SCENARIO, stop=0.2, variables=names)
+    result, memory = run
+    assert result is run.result and memory is run.recorder
+    frame = run.series
+    assert list(frame.columns) == names and frame.index.name == "time"
+    assert frame.index.tolist() == memory.time.tolist()
+    assert frame["leader.engine.speed"].tolist() == list(memory["leader.engine.speed"])
+    assert run.units == {"leader.body.speed": "m/s", "leader.engine.speed": "rad/s"}
+    meta = run.metadata
+    assert meta["stop"] == 0.2 and meta["steps"] == result.steps and meta["algorithm"] == run.experiment.algorithm
+    assert meta["fmus"]["leader.body"].endswith("body.fmu")
+

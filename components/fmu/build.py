@@ -84,9 +84,10 @@ ALTERNATIVE_FMUS: tuple[FmuSpec, ...] = (
 ALL_FMUS: tuple[FmuSpec, ...] = FMUS + ALTERNATIVE_FMUS
 
 
-def _component_files(spec: FmuSpec) -> list[Path]:
-    """The files of ``components`` the FMU carries: what its script imports, and the parameter file."""
-    return payload(["components.fmu.skin", spec.model_class.__module__], COMPONENTS_DIR)
+def _component_files(spec: FmuSpec, scanned: dict[Path, list[str]] | None = None) -> list[Path]:
+    """The files of ``components`` the FMU carries: what its script imports, and the parameter file
+    (``scanned``: the modules' imports already read, see :func:`.closure.import_closure`)."""
+    return payload(["components.fmu.skin", spec.model_class.__module__], COMPONENTS_DIR, scanned)
 
 
 def _pythonfmu_files() -> list[Path]:
@@ -98,12 +99,13 @@ def _binaries() -> list[Path]:
     return sorted(p for p in root.rglob("*") if p.suffix in (".so", ".dll", ".dylib"))
 
 
-def source_hash(spec: FmuSpec) -> str:
+def source_hash(spec: FmuSpec, scanned: dict[Path, list[str]] | None = None) -> str:
     """Hash of everything that goes into the FMU (components, pythonfmu, binaries, the script name)."""
     h = hashlib.sha256()
     h.update(f"{spec.key}:{spec.class_name}:{spec.script_name}:{pythonfmu.__version__}\n".encode())
-    for base, files in ((COMPONENTS_DIR, _component_files(spec)), (Path(pythonfmu.__file__).parent, _pythonfmu_files()
-                        + _binaries())):
+    pythonfmu_dir = Path(pythonfmu.__file__).parent
+    for base, files in ((COMPONENTS_DIR, _component_files(spec, scanned)),
+                        (pythonfmu_dir, _pythonfmu_files() + _binaries())):
         for f in files:
             h.update(f.relative_to(base).as_posix().encode() + b"\0")
             h.update(hashlib.sha256(f.read_bytes()).digest())
@@ -189,11 +191,12 @@ def stale_fmus(fmu_dir: str | Path = DEFAULT_FMU_DIR, specs=FMUS) -> list[tuple[
     """(spec, reason) for every FMU of ``specs`` (default: the paper's six) that is missing or older than its
     sources."""
     out = []
+    scanned: dict[Path, list[str]] = {}  # every module's imports read once for all the FMUs
     for spec in specs:
         path = spec.path(fmu_dir)
         if not path.exists():
             out.append((spec, f"{path} is missing"))
-        elif built_hash(path) != source_hash(spec):
+        elif built_hash(path) != source_hash(spec, scanned):
             out.append((spec, f"{path} is stale: its sources changed since it was built"))
     return out
 

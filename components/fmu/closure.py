@@ -1,13 +1,13 @@
 """The files an FMU carries: the import closure of its model module inside ``components``, and the data.
 
-Read statically (``ast``): every ``import components...`` / ``from components... import`` / relative import
+Read statically: every ``import components...`` / ``from components... import`` / relative import
 anywhere in a module, a function's lazy import too (it might run), with the packages' ``__init__`` files
 on the way. Editing a module outside an FMU's closure leaves that FMU current (its source hash is over the
 closure only).
 """
 from __future__ import annotations
 
-import ast
+import re
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -28,29 +28,42 @@ def module_file(name: str, root: Path = COMPONENTS_DIR) -> Path | None:
     return None
 
 
+_IMPORT = re.compile(r"^[ \t]*import[ \t]+([\w. \t,]+)", re.M)
+_FROM = re.compile(r"^[ \t]*from[ \t]+(\.*)([\w.]*)[ \t]+import[ \t]+(\([^)]*\)|[^\n]*)", re.M)
+
+
 def _imports(path: Path, name: str) -> list[str]:
     """Modules of the package that ``path`` (module ``name``) imports, as dotted names (candidates: a
-    ``from a import b`` also names ``a.b``, which may be a submodule)."""
+    ``from a import b`` also names ``a.b``, which may be a submodule).
+
+    Read with regular expressions, not ``ast``: parsing every module of every FMU's closure took two
+    seconds of each ``traverse run``'s start-up. An import-like line inside a string only makes the FMU
+    carry one more file."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    found = []
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
-        if isinstance(node, ast.Import):
-            found += [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")
-                base = base[:len(base) - (node.level - 1)]
-                mod = ".".join(base + ([node.module] if node.module else []))
-            else:
-                mod = node.module or ""
-            found.append(mod)
-            found += [f"{mod}.{a.name}" for a in node.names]
+    text = path.read_text(encoding="utf-8")
+    found = [m.strip() for group in _IMPORT.findall(text) for m in group.split(",")]
+    found = [m.split(" as ")[0].strip() for m in found]
+    for dots, module, names in _FROM.findall(text):
+        if dots:
+            base = package.split(".")
+            base = base[:len(base) - (len(dots) - 1)]
+            mod = ".".join(base + ([module] if module else []))
+        else:
+            mod = module
+        found.append(mod)
+        for item in names.strip("()").replace("\n", " ").split(","):
+            item = item.split("#")[0].split(" as ")[0].strip()
+            if item and item != "*":
+                found.append(f"{mod}.{item}")
     return [m for m in found if m.split(".")[0] == PACKAGE]
 
 
-def import_closure(modules: Iterable[str], root: Path = COMPONENTS_DIR) -> list[Path]:
+def import_closure(modules: Iterable[str], root: Path = COMPONENTS_DIR,
+                   scanned: dict[Path, list[str]] | None = None) -> list[Path]:
     """Every source file of ``components`` (at ``root``) that importing ``modules`` may load, sorted by
-    relative path."""
+    relative path. ``scanned`` (path -> its imports) is a cache the caller keeps across closures: the
+    FMUs' closures share most of their files."""
+    scanned = {} if scanned is None else scanned
     todo = list(modules)
     seen: set[str] = set()
     files: set[Path] = set()
@@ -65,7 +78,9 @@ def import_closure(modules: Iterable[str], root: Path = COMPONENTS_DIR) -> list[
         files.add(path)
         parts = name.split(".")
         todo += [".".join(parts[:k]) for k in range(1, len(parts))]  # the packages on the way
-        todo += _imports(path, name)
+        if path not in scanned:
+            scanned[path] = _imports(path, name)
+        todo += scanned[path]
     return sorted(files, key=lambda p: p.relative_to(root).as_posix())
 
 
@@ -74,6 +89,7 @@ def data_files(root: Path = COMPONENTS_DIR) -> list[Path]:
     return sorted(root.glob("*.toml"))
 
 
-def payload(modules: Iterable[str], root: Path = COMPONENTS_DIR) -> list[Path]:
+def payload(modules: Iterable[str], root: Path = COMPONENTS_DIR,
+            scanned: dict[Path, list[str]] | None = None) -> list[Path]:
     """What an FMU whose script imports ``modules`` carries of ``components`` (at ``root``)."""
-    return import_closure(modules, root) + data_files(root)
+    return import_closure(modules, root, scanned) + data_files(root)
