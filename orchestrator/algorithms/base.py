@@ -32,14 +32,10 @@ def to_ns(seconds: float, what: str) -> int:
     return ns
 
 
-@dataclass
-class Counters:
-    """What a master counts while it runs (wall times in ns); the iterated masters count more."""
+@dataclass(kw_only=True)
+class IterationCounts:
+    """What the iterated masters count (zero for the others), in the counters and in the profile."""
 
-    step_ns: list[int] = field(default_factory=list)  # per component: wall time in doStep
-    step_calls: list[int] = field(default_factory=list)
-    exchange_ns: int = 0
-    state_ns: int = 0  # saving and restoring FMU states (iterative algorithms)
     iterations: int = 0  # evaluations of iterated coupling groups (each: restore, step, exchange)
     iterated_steps: int = 0  # group steps iterated to convergence
     held_steps: int = 0  # group steps taken once with every input held at t_n (decisions kept flipping)
@@ -48,7 +44,17 @@ class Counters:
 
 
 @dataclass
-class Profile:
+class Counters(IterationCounts):
+    """What a master counts while it runs (wall times in ns)."""
+
+    step_ns: list[int] = field(default_factory=list)  # per component: wall time in doStep
+    step_calls: list[int] = field(default_factory=list)
+    exchange_ns: int = 0
+    state_ns: int = 0  # saving and restoring FMU states (iterative algorithms)
+
+
+@dataclass
+class Profile(IterationCounts):
     """Where the wall time of a run went (seconds)."""
 
     do_step: dict[str, float]
@@ -58,11 +64,6 @@ class Profile:
     total: float
     simulated: float
     state: float = 0.0  # saving and restoring FMU states (iterative algorithms)
-    iterations: int = 0  # evaluations of iterated coupling groups (each: restore, step, exchange)
-    iterated_steps: int = 0  # group steps iterated to convergence
-    held_steps: int = 0  # group steps taken once with every input held at t_n (decisions kept flipping)
-    event_steps: int = 0  # group steps begun with a micro-step for a discrete input change
-    split_steps: int = 0  # iterated group steps (or halves of them) that did not converge and were halved
 
     @property
     def real_time_factor(self) -> float:
