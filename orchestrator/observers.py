@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import abc
 import csv
-import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -103,7 +102,8 @@ class CsvRecorder(_Recorder):
 
     The sidecar ``<path>.status.json`` says how the run ended: ``{"completed": true, "stopped_at": t,
     ...}``; after a failure the CSV keeps every row written, then a line ``# run stopped at t = ... s (step
-    n): <reason>``, and the sidecar says ``"completed": false`` with the reason.
+    n): <reason>``, and the sidecar says ``"completed": false`` with the reason. Under ``"run"`` it holds
+    the run's metadata (:mod:`orchestrator.run_metadata`). It is written atomically, once the run ended.
     """
 
     def __init__(self, path: str | Path, variables: Sequence[str] | None = None, interval: int = 1):
@@ -113,9 +113,13 @@ class CsvRecorder(_Recorder):
         self._file = None
         self._writer = None
         self.rows = 0
+        self._run: dict = {}
 
     def on_setup(self, run: RunInfo) -> None:
+        from .run_metadata import run_metadata
+
         super().on_setup(run)
+        self._run = run_metadata(run)
         self._bools = [i for i, c in enumerate(self.columns) if run.output_type(c) == "Boolean"]
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.status_path.exists():
@@ -136,9 +140,11 @@ class CsvRecorder(_Recorder):
         self.rows += 1
 
     def _status(self, completed: bool, n: int, t: float, reason: str | None) -> None:
+        from .run_metadata import write_json
+
         status = {"completed": completed, "stopped_at": t, "step": n, "rows": self.rows, "reason": reason,
-                  "csv": self.path.name}
-        self.status_path.write_text(json.dumps(status, indent=1) + "\n", encoding="utf-8")
+                  "csv": self.path.name, "run": self._run}
+        write_json(self.status_path, status)
 
     def on_end(self, n: int, t: float) -> None:
         super().on_end(n, t)

@@ -69,7 +69,20 @@ def test_completed_run_sidecar_and_progress(fmus, tmp_path):
         result = sim.run(1.0)
     assert csv.read_text().splitlines() == ["time,G.y", "0.0,0.0", "0.5,1.5", "1.0,3.0"]
     status = json.loads((tmp_path / "ok.csv.status.json").read_text())
+    run = status.pop("run")
+    # written atomically through a private temporary file, but as readable as the CSV beside it
+    assert (tmp_path / "ok.csv.status.json").stat().st_mode == csv.stat().st_mode
     assert status == {"completed": True, "stopped_at": 1.0, "step": 10, "rows": 3, "reason": None, "csv": "ok.csv"}
+    # the run's metadata: what ran with what (orchestrator/run_metadata.py)
+    structure = faulty_chain(fmus, fail_time=10.0)
+    assert run["format"] == "traverse-run/1" and run["algorithm"] == "jacobi"
+    assert (run["start"], run["stop"], run["step"], run["steps"]) == (0.0, 1.0, 0.1, 10)
+    assert set(run["components"]) == {"F", "G"} and run["connections"] == ["F.y -> G.u"]
+    for name, entry in run["components"].items():
+        assert entry["guid"] == structure.fmus[name].guid and entry["fmu"] == str(structure.component(name).fmu)
+    assert run["versions"]["fmpy"] and run["versions"]["pythonfmu"] and run["versions"]["python"]
+    assert run["components"]["F"]["parameters"] == {"fail_time": 10.0}
+    assert run["components"]["G"]["parameters"] == {"k": 3.0}
     assert reports[-1].done and reports[-1].time == 1.0 and reports[-1].fraction == 1.0
     assert len(reports) == 12 and reports[0].time == 0.0
     assert all(r.real_time_factor > 0 and r.wall_time > 0 for r in reports[1:])
