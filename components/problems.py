@@ -7,7 +7,9 @@ them, so one run of a command lists every mistake, not the first one.
 from __future__ import annotations
 
 import difflib
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable
+
+from .errors import TraverseError
 
 
 def close_match(word: str, options: Iterable[str], cutoff: float = 0.6) -> str:
@@ -16,32 +18,21 @@ def close_match(word: str, options: Iterable[str], cutoff: float = 0.6) -> str:
     return f" (did you mean {hint[0]!r}?)" if hint else ""
 
 
-class Problems:
-    """An ordered list of problem messages, each naming where it is."""
-
-    def __init__(self, items: Iterable[str] = ()):
-        self.items: list[str] = list(items)
+class Problems(list[str]):
+    """The problems of one input, in the order found, each naming where it is (a list of messages)."""
 
     def add(self, message: str) -> None:
-        self.items.append(message)
-
-    def extend(self, messages: Iterable[str]) -> None:
-        self.items.extend(messages)
+        self.append(message)
 
     def unknown(self, where: str, name: str, options: Iterable[str], what: str = "key") -> None:
         """``where``: unknown ``what`` 'name', with the closest valid option when one is close."""
-        self.items.append(f"{where}: unknown {what} {name!r}{close_match(name, options)}")
+        self.append(f"{where}: unknown {what} {name!r}{close_match(name, options)}")
 
-    def __bool__(self) -> bool:
-        return bool(self.items)
+    def message(self, source: object) -> str:
+        """All of them in one message headed by their ``source`` (a file)."""
+        return f"{source}: {len(self)} problem(s)\n  " + "\n  ".join(self)
 
-    def __len__(self) -> int:
-        return len(self.items)
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self.items)
-
-    def raise_if_any(self, make_error: Callable[[list[str]], BaseException]) -> None:
-        """Raise ``make_error(problems)`` if any problem was added."""
-        if self.items:
-            raise make_error(list(self.items))
+    def raise_if_any(self, error: type[TraverseError], source: object) -> None:
+        """Raise ``error`` (a TraverseError: message and ``problems``) with every problem, if there is one."""
+        if self:
+            raise error(self.message(source), problems=list(self))

@@ -13,7 +13,7 @@ from typing import Any
 from fmpy import read_model_description
 
 from components.errors import ScenarioError
-from components.problems import close_match
+from components.problems import Problems, close_match
 
 from .fmi import read_fmu
 from .scenario import Scenario
@@ -65,7 +65,7 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
     of the vehicle has as a parameter, and that differs from the FMU's default, is set on it.
     ``initial_values`` are per vehicle and slot ``initial.*`` parameter values (e.g. the trim).
     """
-    problems: list[str] = []
+    problems = Problems()
     components: list[Component] = []
     connections: list[Connection] = []
     fmu_dir = Path(fmu_dir)
@@ -155,9 +155,7 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
             problems.append(p)
         else:
             events.append(Event(time=e.time, target=target, value=e.value, location=e.location))
-    if problems:
-        raise ScenarioError(f"{scenario.path}: {len(problems)} problem(s)\n  " + "\n  ".join(problems),
-                            problems=problems)
+    problems.raise_if_any(ScenarioError, scenario.path)
     return components, connections, events
 
 

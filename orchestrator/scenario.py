@@ -14,7 +14,7 @@ from types import MappingProxyType
 from typing import Any
 
 from components.errors import ScenarioError
-from components.problems import close_match
+from components.problems import Problems, close_match
 
 CONTROLLERS = ("leader_driver", "follower")
 _TOP_KEYS = ("simulation", "parameters", "vehicles", "parameter_file", "components", "connections", "events")
@@ -144,7 +144,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
     if overrides:
         apply_document_overrides(doc, overrides, str(path))
-    problems: list[str] = []
+    problems = Problems()
     at = lambda key: f"{path}: {key}"  # noqa: E731
 
     for key in doc:
@@ -280,8 +280,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
             continue
         t = _number(e["time"], at(where + ".time"), problems)
         events.append(EventEntry(t, str(e["set"]), e["value"], at(where)))
-    if problems:
-        raise ScenarioError(f"{path}: {len(problems)} problem(s)\n  " + "\n  ".join(problems), problems=problems)
+    problems.raise_if_any(ScenarioError, path)
     return Scenario(path=path, start=start, stop=stop, output_interval=out_iv, step=step, algorithm=algorithm,
                     parameter_file=parameter_file, parameters=MappingProxyType(dict(overrides)),
                     vehicles=tuple(vehicles), components=tuple(components), connections=tuple(connections),

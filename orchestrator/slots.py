@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from components.errors import ScenarioError
+from components.problems import Problems
 from components.units import UNIT_DEFINITIONS
 
 from .errors import FmuLoadError
@@ -117,7 +118,7 @@ def _load(path: Path) -> dict[tuple[str, str | None], SlotContract]:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise ScenarioError(f"{path}: cannot read the slot contracts ({exc})") from None
-    problems: list[str] = []
+    problems = Problems()
     slots = doc.get("slots")
     if not isinstance(slots, dict) or not slots:
         raise ScenarioError(f"{path}: no [slots.<slot>] tables")
@@ -133,8 +134,7 @@ def _load(path: Path) -> dict[tuple[str, str | None], SlotContract]:
             problems += [f"{where}.roles.{role}: {c} {n!r} is already in the slot's own contract" for n, c in clash]
             contracts[(slot, role)] = SlotContract(slot, role, f"{descr}; {rtable.get('description', '')}",
                                                    tuple(base) + tuple(extra))
-    if problems:
-        raise ScenarioError(f"{path}: {len(problems)} problem(s)\n  " + "\n  ".join(problems), problems=problems)
+    problems.raise_if_any(ScenarioError, path)
     return contracts
 
 

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from components.errors import SimulationError, TraverseError
+from components.problems import Problems
 
 _LOG = logging.getLogger("traverse.sweep")
 
@@ -295,7 +296,7 @@ def load_sweep(path: str | Path) -> Sweep:
         raise SweepError(f"{path}: sweep file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"{path}: not valid TOML ({exc})") from None
-    problems: list[str] = []
+    problems = Problems()
     at = lambda key: f"{path}: {key}"  # noqa: E731
 
     for key in doc:
@@ -454,8 +455,7 @@ def load_sweep(path: str | Path) -> Sweep:
     names = [a.name for a in axes] + extra_cols + [m.name for m in metrics]
     for n in sorted({n for n in names if names.count(n) > 1 or n in RESERVED_COLUMNS}):
         problems.append(f"{path}: column name {n!r} is used twice or reserved ({', '.join(RESERVED_COLUMNS)})")
-    if problems:
-        raise SweepError(f"{path}: {len(problems)} problem(s)\n  " + "\n  ".join(problems), problems=problems)
+    problems.raise_if_any(SweepError, path)
     return Sweep(path=path, name=name, scenario=scenario, method=method, axes=tuple(axes),
                  explicit=tuple(explicit), explicit_columns=tuple(extra_cols), metrics=tuple(metrics),
                  overrides=dict(fixed), samples=samples, seed=seed, retries=retries,
