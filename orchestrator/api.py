@@ -67,20 +67,21 @@ def load_experiment(path, *, fmu_dir=None, build_stale=True, step=None, stop=Non
     change the scenario document before it is validated."""
     from orchestrator.experiment import Experiment
 
+    options = MappingProxyType(dict(algorithm_options or {}))
     if Path(path).suffix in (".ssp", ".ssd") or Path(path).is_dir():
         from orchestrator.ssp import import_ssp
 
         system, structure = import_ssp(path, step=step, stop=stop)
         return Experiment(structure=structure, start=system.start, stop=system.stop, step=system.step,
                           output_interval=system.output_interval, algorithm=algorithm or system.algorithm,
-                          algorithm_options=MappingProxyType(dict(algorithm_options or {})),
+                          algorithm_options=options,
                           source=Path(path), description=system)
     scenario, structure, sample_time = _prepare_scenario(path, fmu_dir=fmu_dir, build_stale=build_stale, step=step,
                                                          overrides=overrides)
     return Experiment(structure=structure, start=scenario.start, stop=scenario.stop if stop is None else stop,
                       step=scenario.step, output_interval=scenario.output_interval,
                       algorithm=algorithm or scenario.algorithm,
-                      algorithm_options=MappingProxyType(dict(algorithm_options or {})),
+                      algorithm_options=options,
                       sample_time=sample_time, source=scenario.path, description=scenario)
 
 

@@ -90,11 +90,15 @@ class ExperimentRun(tuple):
 
     @property
     def metadata(self) -> dict[str, Any]:
-        e, r = self.experiment, self.result
-        return {"source": str(e.source) if e.source else None, "algorithm": e.algorithm,
-                "algorithm_options": dict(e.algorithm_options), "start": e.start, "stop": r.stop_time,
-                "step": e.step, "output_interval": e.output_interval, "sample_time": e.sample_time,
-                "steps": r.steps, "order": list(r.order), "wall_time": r.wall_time,
-                "real_time_factor": r.real_time_factor,
-                "fmus": {c.name: str(c.fmu) for c in e.structure.components}}
+        """The run's record (:func:`orchestrator.run_metadata.describe_run`, as in the status file) and what
+        only the caller knows: the source, the master's options, the output interval, the sample time, the
+        stepping order, the wall time and the FMU of each component by name."""
+        from .run_metadata import describe_run
 
+        e, r = self.experiment, self.result
+        record = describe_run(e.structure, e.algorithm, e.start, r.stop_time, e.step, r.steps)
+        record.update(source=str(e.source) if e.source else None, algorithm_options=dict(e.algorithm_options),
+                      output_interval=e.output_interval, sample_time=e.sample_time, order=list(r.order),
+                      wall_time=r.wall_time, real_time_factor=r.real_time_factor,
+                      fmus={name: c["fmu"] for name, c in record["components"].items()})
+        return record

@@ -31,7 +31,12 @@ def _version(package: str) -> str | None:
 
 def run_metadata(info: Any) -> dict[str, Any]:
     """The record of a run from its :class:`~orchestrator.observers.RunInfo`."""
-    s = info.structure
+    return describe_run(info.structure, info.algorithm, info.start_time, info.stop_time, info.step_size,
+                        info.n_stop)
+
+
+def describe_run(s: Any, algorithm: str, start: float, stop: float, step: float, steps: int) -> dict[str, Any]:
+    """The record of a run of structure ``s`` with master ``algorithm`` from ``start`` to ``stop``."""
     components = {}
     for c in s.components:
         fmu = s.fmus[c.name]
@@ -41,8 +46,8 @@ def run_metadata(info: Any) -> dict[str, Any]:
             "parameters": dict(c.parameters), "start_values": dict(c.start_values),
         }
     return {
-        "format": FORMAT, "algorithm": info.algorithm, "start": info.start_time, "stop": info.stop_time,
-        "step": info.step_size, "steps": info.n_stop, "components": components,
+        "format": FORMAT, "algorithm": algorithm, "start": start, "stop": stop, "step": step, "steps": steps,
+        "components": components,
         "connections": [f"{'.'.join(cn.source)} -> {'.'.join(cn.target)}" for cn in s.connections.values()],
         "versions": {"python": platform.python_version(), "fmpy": _version("fmpy"),
                      "pythonfmu": _version("pythonfmu"), "traverse": _version("traverse")},

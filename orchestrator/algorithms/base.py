@@ -10,11 +10,11 @@ from time import perf_counter_ns
 from typing import Any
 
 from ..errors import OrchestratorError, StructureError
-from ..fmi import Instance
+from ..fmi import Instance, StepCall
 from ..structure import SystemStructure
 from .graph import check_algebraic_loops
 from .hold import HoldStrategy, ZeroOrderHold
-from .plan import Buffers, Call, Exchange, GetOp, SetOp, Step, StepOp, SweepExchange
+from .plan import Buffers, Call, Exchange, GetOp, SetOp, Step, SweepExchange
 
 NS_PER_S = 1_000_000_000
 _LOG = logging.getLogger("traverse.orchestrator")
@@ -172,11 +172,11 @@ class Algorithm(abc.ABC):
         self.h_ns, self.start_ns, self.stop_ns = step_size_ns, start_ns, stop_ns
         self.n_stop = None if stop_ns is None else (stop_ns - start_ns) // step_size_ns
         self.names = structure.names
-        self._index = {n: i for i, n in enumerate(self.names)}
         self.instances = [instances[n] for n in self.names]
         self.multiples = tuple(c.step_multiple for c in structure.components)
         self._h = [k * step_size_ns / NS_PER_S for k in self.multiples]
         self.buffers = Buffers(structure, self.names, self.instances)
+        self._index = self.buffers.index
         self._setup_events()
         self.counters = Counters(step_ns=[0] * len(self.names), step_calls=[0] * len(self.names))
         self._period = math.lcm(*self.multiples) if self.multiples else 1
@@ -260,7 +260,7 @@ class Algorithm(abc.ABC):
 
     def _compile_program(self, plan: Sequence[Step | Exchange], due: tuple[bool, ...],
                          n_shorten: int | None = None) -> tuple:
-        program: list[StepOp | SweepExchange] = []
+        program: list[StepCall | SweepExchange] = []
         for item in plan:
             if isinstance(item, Step):
                 i = self._index[item.component]
@@ -269,7 +269,7 @@ class Algorithm(abc.ABC):
                 h = self._h[i]
                 if n_shorten is not None and self.n_stop is not None and n_shorten + self.multiples[i] > self.n_stop:
                     h = (self.n_stop - n_shorten) * self.h_ns / NS_PER_S
-                program.append(StepOp(self.instances[i], h, i))
+                program.append(self.instances[i].step_call(h, i))
             elif isinstance(item, Exchange):
                 ops = self._compile_exchange(item, held="sweep")
                 if ops:
@@ -353,7 +353,7 @@ class Algorithm(abc.ABC):
             program = self._compiled(self._due(n))[0]
         self._run(program, self.time_of(n), n)
 
-    def _step(self, op: StepOp, t: float, h: float, no_set_prior: int = 1) -> None:
+    def _step(self, op: StepCall, t: float, h: float, no_set_prior: int = 1) -> None:
         """One counted doStep (``h`` may differ from the op's own: a micro-step, a shortened step)."""
         counters = self.counters
         t0 = perf_counter_ns()
@@ -369,17 +369,17 @@ class Algorithm(abc.ABC):
         # an exchange inside a step moves values of components that have advanced: they are of t_{n+1}
         t_next = self.time_of(n + 1)
         for item in program:
-            if type(item) is StepOp:
+            if type(item) is SweepExchange:
+                t0 = perf_counter_ns()
+                self._exchange(item.ops, t_next, n + 1)
+                counters.exchange_ns += perf_counter_ns() - t0
+            else:  # a slave's StepCall
                 t0 = perf_counter_ns()
                 status = item.fn(item.component, t, item.h, 1)
                 step_ns[item.index] += perf_counter_ns() - t0
                 calls[item.index] += 1
                 if status:
                     item.instance.check("fmi2DoStep", status, t)
-            else:
-                t0 = perf_counter_ns()
-                self._exchange(item.ops, t_next, n + 1)
-                counters.exchange_ns += perf_counter_ns() - t0
 
     def _exchange(self, ops: tuple, t: float, n: int) -> None:
         for op in ops:

@@ -11,8 +11,8 @@ import numpy as np
 from components.errors import SimulationError
 
 from ..errors import OrchestratorError
-from ..fmi import StateStore
-from .plan import SetCall, StepOp
+from ..fmi import StateStore, StepCall
+from .plan import SetCall
 
 MAX_SPLITS = 4  # an iterated step that does not converge is halved, down to 1/2^4 of the base step
 
@@ -103,7 +103,7 @@ class CouplingGroup:
 
     names: tuple[str, ...]
     stores: tuple[StateStore, ...]  # FMU state save/restore per member
-    steps: tuple[StepOp, ...]
+    steps: tuple[StepCall, ...]
     micro: bool  # every member can take a micro-step (canHandleVariableCommunicationStepSize)
     source_names: tuple[str, ...]  # the coupling sources, "<instance>.<variable>", in slot order
     sources: tuple[tuple[Any, int], ...]  # their (buffer, slot)
@@ -116,13 +116,13 @@ class CouplingGroup:
     exchange: tuple  # the group's exchange at t_n+1 (compiled)
     refresh: tuple  # what a Gauss-Seidel sweep refreshes before the group steps
     secant: IqnIls
-    nominal: list[float] = field(default_factory=list)  # per source: its largest magnitude so far (>= 1)
+    nominal: list[float] = field(init=False)  # per source: its largest magnitude so far (>= 1)
     last: Any = None  # the sources at t_n-1 and t_n-2 (predictors)
     last2: Any = None
     last_modes: list | None = None
     last_commands: list | None = None
     last_out: list | None = None
-    unit_sets: tuple[tuple[int, ...], ...] = ()
+    unit_sets: tuple[tuple[int, ...], ...] = field(init=False)  # the distinct same_unit sets
 
     def __post_init__(self) -> None:
         self.unit_sets = tuple(set(self.same_unit))
@@ -140,5 +140,5 @@ class CouplingGroup:
 class SingleUnit:
     """A component stepped once per step, outside any group (a sampled controller)."""
 
-    step: StepOp
+    step: StepCall
     refresh: tuple

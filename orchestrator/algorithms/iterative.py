@@ -11,7 +11,7 @@ from ..structure import SystemStructure
 from .base import NS_PER_S, Algorithm
 from .coupling import MAX_SPLITS, CouplingGroup, IqnIls, IterationError, SingleUnit
 from .graph import Node, coupling_groups, extrapolated_connections, sampled_components, unit_order
-from .plan import Exchange, SetCall, SetOp, Step, StepOp
+from .plan import Exchange, SetCall, SetOp, Step
 
 _EVENT_STEP = 1e-6  # s: the micro-step that takes an iterated group's discrete decisions at t_n
 _MAX_FLIPS = 3  # discrete decisions flipping between evaluations of one step before the step is held
@@ -150,7 +150,7 @@ class JacobiIterative(Algorithm):
                 refresh = self._compile_exchange(exchange) if exchange is not None else ()
             if unit not in group_set:
                 i = b.index[unit[0]]
-                self._units.append(SingleUnit(StepOp(self.instances[i], self._h[i], i), refresh))
+                self._units.append(SingleUnit(self.instances[i].step_call(self._h[i], i), refresh))
                 advanced.update(unit)
                 continue
             indices = tuple(b.index[n] for n in unit)
@@ -209,7 +209,7 @@ class JacobiIterative(Algorithm):
             outputs = tuple(node for n in unit for node in b.all_outputs(n))
             g = CouplingGroup(
                 names=unit, stores=tuple(self.instances[i].state_store() for i in indices),
-                steps=tuple(StepOp(self.instances[i], self._h[i], i) for i in indices),
+                steps=tuple(self.instances[i].step_call(self._h[i], i) for i in indices),
                 micro=all(s.fmus[n].can_handle_variable_step for n in unit),
                 source_names=tuple(f"{c}.{v}" for c, v in slots), sources=tuple(b.source(x) for x in slots),
                 same_unit=tuple(tuple(i for i, w in enumerate(src_units) if w == u) for u in src_units),
@@ -245,6 +245,8 @@ class JacobiIterative(Algorithm):
                 self._step(unit.step, t, unit.step.h, 1)
 
     def _communication_point(self, m: int) -> None:
+        # After a step the groups' own exchanges have read and set their values at t_n+1: only the single
+        # components' remain (``_rest``). Point 0 (initialization), an event and the stop take the full one.
         if self._rest is not None and m != self._next_event and m != self.n_stop and m > 0:
             t0 = perf_counter_ns()
             self._exchange(self._rest, self.time_of(m), m)

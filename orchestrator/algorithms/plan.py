@@ -4,7 +4,8 @@ A master describes one step with the plan vocabulary, :class:`Step` and :class:`
 owns the published outputs of every component (one preallocated array per FMU and type) and compiles an
 exchange into operations: :class:`GetOp` (a batched read of outputs) and :class:`SetOp` (a batched write of
 inputs from their sources, converted along each connection), in the order :func:`schedule` gives. A step
-compiles to :class:`StepOp`. Each operation is a small slotted object with ``run``; the step loop only
+compiles to the slave's own precompiled doStep (``instance.step_call(h, index)``, a
+:class:`~orchestrator.fmi.StepCall`). Each operation is a small slotted object with ``run``; the step loop only
 calls them.
 """
 from __future__ import annotations
@@ -140,16 +141,6 @@ class SetOp:
         status = self.fn(self.component, self.vrs, self.n, values)
         if status:
             self.instance.check(self.call, status, t)
-
-
-class StepOp:
-    """doStep of one component over ``h`` from the step's start (counted in the master's counters)."""
-
-    __slots__ = ("instance", "fn", "component", "h", "index")
-
-    def __init__(self, instance: Instance, h: float, index: int):
-        call = instance.step_call(h, index)
-        self.instance, self.fn, self.component, self.h, self.index = instance, call.fn, call.component, h, index
 
 
 class SweepExchange:

@@ -95,7 +95,7 @@ class StepCall:
     """A precompiled fmi2DoStep of one instance over a fixed step ``h`` (seconds).
 
     ``fn(component, t, h, no_set_prior)`` is the raw call for a master's loop, which checks the status it
-    returns through ``instance.check`` when it is not 0 (``__call__`` does both).
+    returns through ``instance.check`` when it is not 0 and counts it under ``index``.
     """
 
     __slots__ = ("instance", "fn", "component", "h", "index")
@@ -106,11 +106,6 @@ class StepCall:
         self.component = instance.component
         self.h = h
         self.index = index  # the master's number for the component (its counters)
-
-    def __call__(self, t: float, h: float | None = None, no_set_prior: bool = True) -> None:
-        status = self.fn(self.component, t, self.h if h is None else h, 1 if no_set_prior else 0)
-        if status:
-            self.instance.check("fmi2DoStep", status, t)
 
 
 class StateStore:
