@@ -44,13 +44,13 @@ from components.clutch_transmission import ClutchTransmission
 from components.controllers import Follower, LeaderDriver
 from components.engine import Engine
 from components.fmu import build, interface_table
-from components.fmu.build import BUILD_INFO, FMUS, build_all, source_hash, stale_fmus
+from components.fmu.build import ALL_FMUS, BUILD_INFO, FMUS, build_all, source_hash, stale_fmus
 from components.parameters import load_parameters
 from components.steering import Steering
 
 PROJECT = Path(__file__).resolve().parents[1]
 KEYS = [s.key for s in FMUS]
-SPEC = {s.key: s for s in FMUS}
+SPEC = {s.key: s for s in ALL_FMUS}
 FMI_DISCARD, FMI_ERROR = 2, 3
 
 # --- values of components/parameters.toml used by the hand calculations (checked in the first test) -------
@@ -641,11 +641,25 @@ _BUNDLED_DRIVER = textwrap.dedent('''
     from fmpy import read_model_description, extract
     from fmpy.fmi2 import FMU2Slave
     job = json.load(open(sys.argv[1]))
+    prepared = [(key, read_model_description(path), extract(path), parameters, sched)
+                for key, path, parameters, sched in job]
+
+    # numpy blocked from here on: fmpy has imported it, so it is dropped from sys.modules and every later
+    # import of it (the FMUs' payload is imported inside instantiate and doStep) fails and is recorded
+    blocked = []
+    class NoNumpy:
+        def find_spec(self, name, path=None, target=None):
+            if name == "numpy" or name.startswith("numpy."):
+                blocked.append(name)
+                raise ImportError(f"numpy is blocked in this test ({name})")
+    for name in [m for m in sys.modules if m == "numpy" or m.startswith("numpy.")]:
+        del sys.modules[name]
+    sys.meta_path.insert(0, NoNumpy())
+
     result = {"runs": {}}
-    for key, path, parameters, sched in job:
-        md = read_model_description(path)
+    for key, md, unzipped, parameters, sched in prepared:
         var = {v.name: v for v in md.modelVariables}
-        f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=md.coSimulation.modelIdentifier,
+        f = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier,
                       instanceName=key)
         f.instantiate()
         f.setupExperiment(startTime=0.0)
@@ -670,16 +684,26 @@ _BUNDLED_DRIVER = textwrap.dedent('''
         result["runs"][key] = rec
     import components
     result["components"] = components.__file__
+    result["blocked"] = blocked
+    result["numpy_loaded"] = "numpy" in sys.modules
     print(json.dumps(result))
 ''')
 
 
-def test_fmus_run_on_their_bundled_sources_alone(fmus, tmp_path):
-    """In a fresh interpreter (nothing of the project imported, no PYTHONPATH) the FMUs import the `components`
-    package they carry, and give the model class's numbers (here: engine and clutch-transmission)."""
+def test_fmus_run_on_their_bundled_sources_alone_without_numpy(fmu_dir, tmp_path):
+    """In a fresh interpreter (nothing of the project imported, no PYTHONPATH) and with ``import numpy``
+    blocked, every FMU (the paper's six and the alternatives) imports the `components` package it carries
+    and gives the model class's numbers, computed here with numpy available: the payload needs only the
+    standard library, as the README says. The body runs its default ROS2 integrator (a small inverse per
+    Jacobian, tests/test_models.py)."""
     job = []
-    for key in ("engine", "clutch_transmission"):
-        job.append([key, str(fmus[key].path), PARAMETERS[key][0], schedule(key, 150)])
+    for spec in ALL_FMUS:
+        slot = {"engine_table": "engine", "clutch_tanh": "clutch_transmission",
+                "follower_rigid": "follower"}.get(spec.key, spec.key)  # whose inputs it takes
+        parameters = PARAMETERS[spec.key][0] if spec.key in PARAMETERS else {}
+        inputs = {v.name for v in spec.model_class.INPUTS}
+        job.append([spec.key, str(spec.path(fmu_dir)), parameters,
+                    [(t, h, {n: v for n, v in u.items() if n in inputs}) for t, h, u in schedule(slot, 150)]])
     (tmp_path / "job.json").write_text(json.dumps(job))
     (tmp_path / "driver.py").write_text(_BUNDLED_DRIVER)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
@@ -688,6 +712,8 @@ def test_fmus_run_on_their_bundled_sources_alone(fmus, tmp_path):
     assert r.returncode == 0, r.stderr
     result = json.loads(r.stdout.strip().splitlines()[-1])
     assert "resources" in Path(result["components"]).parts and not result["components"].startswith(str(PROJECT))
+    assert result["blocked"] == [] and not result["numpy_loaded"]
+    assert sorted(result["runs"]) == sorted(s.key for s in ALL_FMUS)
     for key, _, parameters, sched in job:
         want = run_model(key, parameters, [(t, h, u) for t, h, u in sched])
         got = [{n: (bool(v) if isinstance(want[0][n], bool) else v) for n, v in r_.items()}

@@ -13,6 +13,7 @@ import pytest
 from components import models
 from components.controllers import Follower, LeaderDriver
 from components.errors import InputRangeError, ParameterError
+from components.integrators import inverse
 from components.models import BodyModel
 from components.parameters import load_parameters
 
@@ -404,3 +405,20 @@ def test_follower_runs_algorithm_1_every_tenth_sample():
         t += 1e-3
     assert m.ctl.k == m.k_next == 21
     assert len(m.ctl.waypoints) == 3
+
+
+def test_plain_python_inverse_agrees_with_lapack():
+    """The ROS2 step's stiff-block inverse (standard library only, for the FMUs) against numpy's LAPACK
+    inverse: random matrices over ten decades of scale, ones whose diagonal is zero (pivoting needed), and
+    a singular one."""
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 5, 7):
+        for _ in range(200):
+            a = np.eye(n) + rng.normal(size=(n, n)) * 10.0 ** rng.uniform(-5, 5)
+            want = np.linalg.inv(a)
+            got = np.array(inverse(a.tolist()))
+            assert np.max(np.abs(got - want)) <= 1e-13 * np.linalg.cond(a) * np.max(np.abs(want)), a
+    swap = [[0.0, 2.0, 0.0], [3.0, 0.0, 0.0], [0.0, 0.0, -4.0]]  # the first pivot is zero
+    assert np.array(inverse(swap)) @ np.array(swap) == pytest.approx(np.eye(3), abs=1e-15)
+    with pytest.raises(ZeroDivisionError, match="singular 2x2"):
+        inverse([[1.0, 2.0], [2.0, 4.0]])
