@@ -51,7 +51,6 @@ import math
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -436,7 +435,9 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
             say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: unstable at t = {case.failed_at:.3f} s")
 
     if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
+        from .workers import WorkerPool
+
+        with WorkerPool(jobs) as pool:
             for case in pool.map(_worker, tasks):
                 report(case)
                 cases.append(case)

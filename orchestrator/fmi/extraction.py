@@ -1,8 +1,9 @@
 """FMU files unpacked once per simulation, shared by their instances.
 
 FMUs made with pythonfmu run inside this Python process and every instantiation puts the FMU's resources
-folder on ``sys.path``; :class:`Extractions` removes the folders and those entries when closed (the one
-place that edits ``sys.path``).
+folder on ``sys.path``; :class:`Extractions` removes the folders and those entries when closed, and
+:func:`drop_fmu_resource_paths` those that other code's instantiations left (this module is the one place
+that edits ``sys.path``).
 """
 from __future__ import annotations
 
@@ -52,3 +53,22 @@ class Extractions:
             shutil.rmtree(target, ignore_errors=True)
         self._dirs.clear()
 
+
+
+def drop_fmu_resource_paths() -> int:
+    """Remove from ``sys.path`` the FMU resource folders that pythonfmu instantiations left there.
+
+    Each holds a copy of ``components``: a worker process spawned by a local cluster inherits the
+    client's ``sys.path``, and after the client has run an FMU in-process (a notebook that called
+    run_scenario, the tests) such a worker would import that copy (or a deleted one) instead of the
+    project. Returns how many entries were removed.
+    """
+    keep = []
+    for entry in sys.path:
+        p = Path(entry) if entry else None
+        if p is not None and p.name == "resources" and (not p.exists() or (p.parent / "modelDescription.xml").exists()):
+            continue
+        keep.append(entry)
+    removed = len(sys.path) - len(keep)
+    sys.path[:] = keep
+    return removed

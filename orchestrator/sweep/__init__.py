@@ -15,17 +15,18 @@ is replaced by its nanny and the scheduler reruns its case (up to ``distributed.
 times). Rows are appended to ``results.csv`` as cases finish; a case's id hashes its overrides and its
 scenario file, so a rerun of the same sweep runs only the cases that have no row yet.
 """
+from ..fmi.extraction import drop_fmu_resource_paths
+from ..workers import default_workers, local_cluster
 from .case import (
     PROJECT_DIR,
     case_spec,
-    drop_fmu_resource_paths,
     fmu_hash,
     output_names,
     run_case,
     structure_fmu_hashes,
 )
 from .results import ResultsFile, read_meta, read_results
-from .run import SweepProgress, default_workers, local_cluster, prepare_sweep, run_sweep
+from .run import SweepProgress, prepare_sweep, run_sweep
 from .spec import (
     DEFAULT_METRICS,
     DONE_STATUSES,

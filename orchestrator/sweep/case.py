@@ -7,7 +7,6 @@ import hashlib
 import math
 import os
 import socket
-import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -79,25 +78,6 @@ def _resolve_ref(ref) -> Path:
     return PROJECT_DIR / p if kind == "project" else Path(p)
 
 
-def drop_fmu_resource_paths() -> int:
-    """Remove from ``sys.path`` the FMU resource folders that pythonfmu instantiations left there.
-
-    Each holds a copy of ``components``: a worker process spawned by a local cluster inherits the
-    client's ``sys.path``, and after the client has run an FMU in-process (a notebook that called
-    run_scenario, the tests) such a worker would import that copy (or a deleted one) instead of the
-    project. Returns how many entries were removed.
-    """
-    keep = []
-    for entry in sys.path:
-        p = Path(entry) if entry else None
-        if p is not None and p.name == "resources" and (not p.exists() or (p.parent / "modelDescription.xml").exists()):
-            continue
-        keep.append(entry)
-    removed = len(sys.path) - len(keep)
-    sys.path[:] = keep
-    return removed
-
-
 def _check_imports() -> None:
     import components
 
@@ -158,9 +138,8 @@ def run_case(spec: Mapping[str, Any]) -> dict:
                            "fmu_hashes": {}, "scenario_hash": ""}
     row.update({m.name: math.nan for m in metrics})
     series = None
-    # every pythonfmu instantiation prepends its extraction folder to sys.path and never removes it: in a
-    # worker that runs thousands of cases the path would grow without bound (and point at deleted folders)
-    saved_path = list(sys.path)
+    # every pythonfmu instantiation prepends its extraction folder to sys.path and never removes it; the
+    # simulation's Extractions take those entries out when it closes, so a worker's path does not grow
     try:
         _check_imports()
         scenario_path = _resolve_ref(spec["scenario"])
@@ -213,7 +192,5 @@ def run_case(spec: Mapping[str, Any]) -> dict:
         # not a property of the case (a bug, a missing file on the worker, memory): rerun next time
         row["status"], row["error"] = STATUS_ERROR, _one_line(exc)
         _LOG.exception("case %s raised", spec["case_id"])
-    finally:
-        sys.path[:] = saved_path
     row["wall_time"] = time.perf_counter() - t0
     return {"row": row, "timeseries": series}

@@ -5,16 +5,15 @@ import csv
 import dataclasses
 import io
 import json
-import logging
 import math
-import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .case import _one_line, case_spec, drop_fmu_resource_paths, output_names, run_case, structure_fmu_hashes
+from ..workers import WorkerPool
+from .case import _one_line, case_spec, output_names, run_case, structure_fmu_hashes
 from .results import ResultsFile, _cell
 from .spec import (
     _LOG,
@@ -55,23 +54,6 @@ class SweepProgress:
     def eta(self) -> float:
         rate = self.throughput
         return (self.total - self.done) / rate if rate > 0 else math.inf
-
-
-def default_workers() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def local_cluster(workers: int | None = None, **kwargs):
-    """A dask LocalCluster of single-threaded worker *processes* (pythonfmu FMUs share their interpreter)."""
-    from dask.distributed import LocalCluster
-
-    kwargs.setdefault("dashboard_address", ":0")  # a free port: sweeps side by side do not fight over 8787
-    drop_fmu_resource_paths()  # the workers start with this process's sys.path
-    kwargs.setdefault("silence_logs", logging.ERROR)
-    return LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True, **kwargs)
 
 
 def prepare_sweep(sweep: Sweep, fmu_dir: str | Path | None = None) -> dict[Path, dict]:
@@ -185,60 +167,27 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
         if progress is not None:
             progress(SweepProgress(len(fresh), len(todo), len(skipped), failed, time.perf_counter() - t0, row))
 
-    own_client = own_cluster = None
+    by_id = {c.case_id: c for c in todo}
     try:
-        if todo:
-            if client is None:
-                from dask.distributed import Client
-
-                if scheduler is not None:
-                    own_client = client = Client(scheduler)
-                else:
-                    own_cluster = local_cluster(workers)
-                    own_client = client = Client(own_cluster)
-            # a local cluster's nannies restart dead workers from this process: with its sys.path as it is then
-            drop_fmu_resource_paths()
-            _execute(client, sweep, todo, record, fmu_dir)
+        with WorkerPool(workers, scheduler=scheduler, client=client) as pool:
+            for spec, res, exc in pool.as_completed(run_case, [case_spec(sweep, c, fmu_dir) for c in todo],
+                                                    key=lambda spec: f"traverse-case-{spec['case_id']}",
+                                                    retries=sweep.retries):
+                case = by_id[spec["case_id"]]
+                if exc is None:
+                    row, series = res["row"], res["timeseries"]
+                else:  # KilledWorker, a lost scheduler...: the case is lost, not the sweep
+                    row, series = {"case_id": case.case_id, "status": STATUS_LOST, "error": _one_line(exc)}, None
+                record(case, row, series)
     finally:
         if results is not None:
             results.close()
-        if own_client is not None:
-            own_client.close()
-        if own_cluster is not None:
-            own_cluster.close()
 
     table = [fresh.get(c.case_id) or rows[c.case_id] for c in cases if c.case_id in fresh or c.case_id in rows]
     df = _typed_frame(table, columns)
     df.attrs.update({"ran": [c.case_id for c in todo if c.case_id in fresh], "skipped": skipped, "stale": stale,
                      "path": None if results is None else str(results.path)})
     return df
-
-
-def _execute(client, sweep: Sweep, todo: Sequence[Case], record, fmu_dir=None) -> None:
-    from dask.distributed import as_completed
-
-    token = os.urandom(4).hex()  # another sweep of the same case on a shared cluster must not share its key
-    futures = {}
-    for case in todo:
-        fut = client.submit(run_case, case_spec(sweep, case, fmu_dir), key=f"traverse-case-{case.case_id}-{token}",
-                            pure=False, retries=sweep.retries)
-        futures[fut.key] = (fut, case)
-    try:
-        for fut in as_completed([f for f, _ in futures.values()]):
-            case = futures[fut.key][1]
-            try:
-                res = fut.result()
-                row, series = res["row"], res["timeseries"]
-            except Exception as exc:  # noqa: BLE001 - KilledWorker, a lost scheduler...: the case is lost, not the sweep
-                row = {"case_id": case.case_id, "status": STATUS_LOST, "error": _one_line(exc)}
-                series = None
-            fut.release()
-            record(case, row, series)
-    except BaseException:
-        for fut, _ in futures.values():
-            if not fut.done():
-                fut.cancel()
-        raise
 
 
 def _typed_frame(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]):
