@@ -210,7 +210,7 @@ def check_info(info: FmuInfo, slot: str, role: str | None = None) -> list[str]:
     """Every mismatch between an FMU's model description and the slot contract (empty: it fits)."""
     c = contract(slot, role)
     head = f"slot {c.label}: {info.path.name}"
-    problems = []
+    problems = Problems()
     for sv in c.variables:
         var = info.variables.get(sv.name)
         what = f"{sv.causality} {sv.name!r}"

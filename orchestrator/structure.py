@@ -19,7 +19,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from components.problems import close_match
+from components.problems import Problems, close_match
 
 from .errors import FmuLoadError, StructureError
 from .fmi import FmuInfo, Variable, current_platform, read_fmu
@@ -170,7 +170,7 @@ def unit_conversion(src_info: FmuInfo, src: Variable, tgt_info: FmuInfo, tgt: Va
 class _Checker:
     def __init__(self, strict: bool):
         self.strict = strict
-        self.problems: list[str] = []
+        self.problems = Problems()
         self.infos: dict[str, FmuInfo] = {}
         self.components: dict[str, Component] = {}
         self._read: dict[Path, FmuInfo | FmuLoadError] = {}

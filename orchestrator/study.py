@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from components.errors import ScenarioError, SimulationError
+from components.problems import Problems
 
 log = logging.getLogger("traverse.study")
 
@@ -120,7 +121,7 @@ def parse_budget(text: str | None, base: Sequence[Limit] = DEFAULT_BUDGET) -> tu
     limits = {lim.signal: lim for lim in base}
     if not text:
         return tuple(limits.values())
-    problems = []
+    problems = Problems()
     for item in (x.strip() for x in text.split(",")):
         if not item:
             continue

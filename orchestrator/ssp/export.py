@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from components.problems import Problems
+
 from ..fmi import BASE_UNITS
 from ..structure import Component, SystemStructure
 from .names import (
@@ -129,7 +131,7 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
         raise SspError([f"export_ssp: expected a SystemStructure (see build_structure), "
                         f"got {type(structure).__name__}"], what="export")
     out = Path(out)
-    problems: list[str] = []
+    problems = Problems()
     warnings: list[str] = []
     elements: dict[str, str] = {}
     for c in structure.components:

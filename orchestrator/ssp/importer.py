@@ -11,6 +11,8 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 from urllib.parse import unquote, urlparse
 
+from components.problems import Problems
+
 from ..structure import Component, Connection, SystemStructure, build_structure
 from .names import (
     _LOG,
@@ -271,7 +273,7 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
                 pass
         return str(p)
 
-    problems: list[str] = []
+    problems = Problems()
     warnings: list[str] = []
     system = root.find("ssd:System", NS)
     sys_where = f"{label}{_line(system)}: System {system.get('name')!r}"

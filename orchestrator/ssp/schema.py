@@ -4,6 +4,8 @@ from __future__ import annotations
 import zipfile
 from pathlib import Path, PurePosixPath
 
+from components.problems import Problems
+
 from .names import SSD_NAME
 
 # ------------------------------------------------------------------------------------------------------
@@ -32,7 +34,7 @@ def validate_ssp(path: str | Path) -> list[str]:
     schemas = {".ssd": "SystemStructureDescription.xsd", ".ssv": "SystemStructureParameterValues.xsd",
                ".ssm": "SystemStructureParameterMapping.xsd", ".ssb": "SystemStructureSignalDictionary.xsd"}
     path = Path(path)
-    problems: list[str] = []
+    problems = Problems()
     if path.is_dir():
         items = [(str(p.relative_to(path)), p.read_bytes()) for p in sorted(path.rglob("*"))
                  if p.suffix in schemas and p.is_file()]
