@@ -14,8 +14,9 @@ class ParameterError(TraverseError, ValueError):
     """A parameter file, preset or override is invalid (the message names the file and key)."""
 
 
-class ScenarioError(TraverseError, ValueError):
-    """A scenario file is invalid (the message names the file and key)."""
+class ConvoyError(TraverseError, ValueError):
+    """A convoy given to the monolithic reference is inconsistent: its vehicles, their leader chain, the
+    sample time or the output times (scenario files are the orchestrator's: orchestrator.errors)."""
 
 
 class InputRangeError(TraverseError, ValueError):

@@ -33,7 +33,7 @@ from scipy.integrate import solve_ivp
 from scipy.sparse import block_diag
 
 from .controllers import ControlOutput, Follower, LeaderDriver
-from .errors import ScenarioError, SimulationError
+from .errors import ConvoyError, SimulationError
 from .tractor import I_OMEGA_E, N_STATES, SIGNALS, Tractor, trim
 
 log = logging.getLogger(__name__)
@@ -99,7 +99,7 @@ def _controller_order(vehicles: Sequence[VehicleSpec]) -> list[int]:
         elif v.controller != "leader_driver":
             problems.append(f"vehicle {v.name!r}: controller {v.controller!r}; expected 'leader_driver' or 'follower'")
     if problems:
-        raise ScenarioError("\n".join(problems), problems=problems)
+        raise ConvoyError("\n".join(problems), problems=problems)
     order: list[int] = []
     state: dict[int, int] = {}
 
@@ -107,7 +107,7 @@ def _controller_order(vehicles: Sequence[VehicleSpec]) -> list[int]:
         if state.get(i) == 2:
             return
         if state.get(i) == 1:
-            raise ScenarioError(f"leader chain is a cycle: {' -> '.join(chain + [vehicles[i].name])}")
+            raise ConvoyError(f"leader chain is a cycle: {' -> '.join(chain + [vehicles[i].name])}")
         state[i] = 1
         v = vehicles[i]
         if v.controller == "follower":
@@ -142,7 +142,7 @@ class MonolithicConvoy:
 
     def __init__(self, vehicles: Sequence[VehicleSpec], *, sample_time: float = 0.1, rtol: float = 1e-7):
         if not vehicles:
-            raise ScenarioError("a convoy needs at least one vehicle")
+            raise ConvoyError("a convoy needs at least one vehicle")
         self.vehicles = list(vehicles)
         self.order = _controller_order(self.vehicles)
         self.index = {v.name: i for i, v in enumerate(self.vehicles)}
@@ -152,7 +152,7 @@ class MonolithicConvoy:
         for v in self.vehicles:
             p = v.params
             if abs(float(p["scenario"]["Ts"]) - self.Ts) > 1e-12:
-                raise ScenarioError(f"vehicle {v.name!r}: scenario.Ts = {p['scenario']['Ts']} differs from the "
+                raise ConvoyError(f"vehicle {v.name!r}: scenario.Ts = {p['scenario']['Ts']} differs from the "
                                     f"sample time {self.Ts}")
             self.controllers.append(LeaderDriver(p, **v.driver) if v.controller == "leader_driver" else Follower(p))
         self.tractors = []
@@ -254,10 +254,10 @@ class MonolithicConvoy:
         """Simulate from 0 to ``stop_time`` and return every signal at ``output_interval``."""
         n_samples = round(stop_time / self.Ts)
         if n_samples < 1 or abs(n_samples * self.Ts - stop_time) > 1e-9 * max(1.0, stop_time):
-            raise ScenarioError(f"stop time {stop_time} s must be a positive multiple of the sample time {self.Ts} s")
+            raise ConvoyError(f"stop time {stop_time} s must be a positive multiple of the sample time {self.Ts} s")
         m = round(self.Ts / output_interval)
         if m < 1 or abs(m * output_interval - self.Ts) > 1e-12:
-            raise ScenarioError(f"output interval {output_interval} s must divide the sample time {self.Ts} s")
+            raise ConvoyError(f"output interval {output_interval} s must divide the sample time {self.Ts} s")
         self._m = m
         self._out_ns = round(self.Ts / m * 1e9)
         wall0 = _time.perf_counter()

@@ -12,7 +12,9 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING
 
-from components.errors import ScenarioError, TraverseError
+from components.errors import TraverseError
+
+from .errors import ScenarioError
 
 if TYPE_CHECKING:  # imported where used: reading a scenario needs no FMI machinery
     from orchestrator.experiment import Experiment

@@ -12,8 +12,10 @@ import sys
 import time
 from pathlib import Path
 
-from components.errors import ScenarioError, SimulationError, TraverseError
+from components.errors import SimulationError, TraverseError
 from orchestrator.api import prepare_system, sample_time, vehicle_specs
+
+from .errors import ScenarioError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 

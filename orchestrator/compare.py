@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from components.errors import ScenarioError
+from .errors import ScenarioError
 
 PROJECT_DIR = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = PROJECT_DIR / "scenarios" / "compare_followers.toml"

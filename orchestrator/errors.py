@@ -19,6 +19,11 @@ def status_name(status: int | None) -> str:
     return FMI_STATUS_NAMES[status] if 0 <= status < len(FMI_STATUS_NAMES) else f"status {status}"
 
 
+class ScenarioError(TraverseError, ValueError):
+    """A scenario file, or a command-line option standing in for one of its keys, is invalid (the message
+    names the file and key; ``problems`` lists every problem)."""
+
+
 class OrchestratorError(TraverseError):
     """Base of every error the co-simulation master raises."""
 

@@ -12,9 +12,9 @@ from typing import Any
 
 from fmpy import read_model_description
 
-from components.errors import ScenarioError
 from components.problems import Problems, close_match
 
+from .errors import ScenarioError
 from .fmi import read_fmu
 from .scenario import Scenario
 from .slots import check_info, template_parameter, wired

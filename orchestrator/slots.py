@@ -20,11 +20,10 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from components.errors import ScenarioError
 from components.problems import Problems
 from components.units import UNIT_DEFINITIONS
 
-from .errors import FmuLoadError
+from .errors import FmuLoadError, ScenarioError
 from .fmi import BASE_UNITS, FmuInfo, UnitDefinition, Variable, read_fmu
 from .vehicles import SLOTS
 

@@ -57,8 +57,10 @@ from typing import Any
 
 import numpy as np
 
-from components.errors import ScenarioError, SimulationError
+from components.errors import SimulationError
 from components.problems import Problems
+
+from .errors import ScenarioError
 
 log = logging.getLogger("traverse.study")
 

@@ -77,7 +77,7 @@ def test_iterated_coupling_converges_first_order_to_the_reference(reference):
 
 
 def test_budget_from_the_command_line_overrides_the_default():
-    from components.errors import ScenarioError
+    from orchestrator.errors import ScenarioError
     from orchestrator.study import parse_budget
 
     budget = {b.signal: (b.metric, b.value) for b in parse_budget("follower_position=0.05,engine_speed.max=100,"

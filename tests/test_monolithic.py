@@ -113,10 +113,10 @@ def test_short_run_equals_the_start_of_the_long_run(full, short):
 
 
 def test_bad_stop_time_or_output_interval_is_rejected():
-    from components.errors import ScenarioError
-    with pytest.raises(ScenarioError, match="multiple of the sample time"):
+    from components.errors import ConvoyError
+    with pytest.raises(ConvoyError, match="multiple of the sample time"):
         MonolithicConvoy(convoy()).run(1.05)
-    with pytest.raises(ScenarioError, match="divide the sample time"):
+    with pytest.raises(ConvoyError, match="divide the sample time"):
         MonolithicConvoy(convoy()).run(1.0, output_interval=0.03)
 
 

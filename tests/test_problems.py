@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import pytest
 
-from components.errors import ScenarioError
 from components.problems import Problems, close_match
+from orchestrator.errors import ScenarioError
 
 
 def test_close_match_suggests_only_what_is_close():

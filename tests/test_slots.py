@@ -12,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from components.errors import ScenarioError
 from components.fmu.build import ALL_FMUS, FMUS, FmuSpec, build_all, build_fmu
 from components.models import ComponentModel, Var
 from components.tractor import STATE_NAMES
 from orchestrator.api import prepare_system
 from orchestrator.cli import main
+from orchestrator.errors import ScenarioError
 from orchestrator.fmi import read_fmu
 from orchestrator.slots import check_info, check_slot, contract, contracts, conversions, template_parameter
 from orchestrator.vehicles import INTERNAL_WIRING, LEADER_WIRING, driver_parameters, trim_parameters

@@ -14,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from components.errors import ParameterError, ScenarioError, TraverseError
+from components.errors import ParameterError, TraverseError
 
+from ..errors import ScenarioError
 from ..observers import Observer
 from .spec import (
     _LOG,
