@@ -39,7 +39,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .clutch_transmission import ClutchTransmission
-from .controllers import ControlOutput, TustinPI, wrap_angle
+from .control_law import ControlOutput, TustinPI, _param, _param_float, _throttle_limits, wrap_angle
 from .engine import RPM, Engine
 from .errors import InputRangeError, ParameterError
 from .models import ComponentModel, FollowerModel, Var, _real_in, _real_out, _SampledController
@@ -48,22 +48,6 @@ __all__ = [
     "MonotoneCubic", "TableEngine", "TableEngineModel", "TanhClutchTransmission", "TanhClutchTransmissionModel",
     "RigidFormationFollower", "RigidFollowerModel",
 ]
-
-
-def _section(params: Mapping[str, Any], section: str, key: str) -> Any:
-    try:
-        return params[section][key]
-    except (KeyError, TypeError):
-        raise ParameterError(f"parameters: missing [{section}] {key}") from None
-
-
-def _float(params: Mapping[str, Any], section: str, key: str, *, positive: bool = False) -> float:
-    value = _section(params, section, key)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ParameterError(f"{section}.{key}: expected a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise ParameterError(f"{section}.{key}: expected a positive number, got {value!r}")
-    return float(value)
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -153,8 +137,8 @@ class TableEngine:
     """
 
     def __init__(self, params: Mapping[str, Any]):
-        speeds = _section(params, "engine", "torque_table_rpm")
-        torques = _section(params, "engine", "torque_table_Nm")
+        speeds = _param(params, "engine", "torque_table_rpm")
+        torques = _param(params, "engine", "torque_table_Nm")
         if not isinstance(speeds, Sequence) or not isinstance(torques, Sequence):
             raise ParameterError("engine.torque_table_rpm, engine.torque_table_Nm: expected lists of numbers")
         if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in list(speeds) + list(torques)):
@@ -162,10 +146,10 @@ class TableEngine:
         if any(v < 0 for v in torques):
             raise ParameterError(f"engine.torque_table_Nm: full-load torques must be >= 0, got {list(torques)}")
         self.full_load = MonotoneCubic(speeds, torques, "engine.torque_table_rpm/torque_table_Nm")
-        self.Omega_gov = _float(params, "engine", "Omega_gov_rpm", positive=True) * RPM
-        self.chi = _float(params, "engine", "chi", positive=True)
-        self.J_e = _float(params, "engine", "J_e", positive=True)
-        self.zeta_e = _float(params, "engine", "zeta_e")
+        self.Omega_gov = _param_float(params, "engine", "Omega_gov_rpm", positive=True) * RPM
+        self.chi = _param_float(params, "engine", "chi", positive=True)
+        self.J_e = _param_float(params, "engine", "J_e", positive=True)
+        self.zeta_e = _param_float(params, "engine", "zeta_e")
 
     def full_load_torque(self, omega: float) -> float:
         """Table torque [N.m] at omega [rad/s] (interpolated in rpm)."""
@@ -251,14 +235,14 @@ class TanhClutchTransmission:
     """
 
     def __init__(self, params: Mapping[str, Any]):
-        self.tau_fd_max = _float(params, "clutch", "tau_f_max_d", positive=True)
-        self.lam = _float(params, "clutch", "lambda", positive=True)
-        ratios = _section(params, "transmission", "gear_ratios")
+        self.tau_fd_max = _param_float(params, "clutch", "tau_f_max_d", positive=True)
+        self.lam = _param_float(params, "clutch", "lambda", positive=True)
+        ratios = _param(params, "transmission", "gear_ratios")
         if not isinstance(ratios, Sequence) or not ratios:
             raise ParameterError("transmission.gear_ratios: expected a non-empty list")
         self.ratios = [float(g) for g in ratios]
-        self.g_FD = _float(params, "transmission", "g_FD", positive=True)
-        self.delta_t = _float(params, "transmission", "delta_t", positive=True)
+        self.g_FD = _param_float(params, "transmission", "g_FD", positive=True)
+        self.delta_t = _param_float(params, "transmission", "delta_t", positive=True)
         self.gear = 1
 
     def check_gear(self, gear_command) -> int:
@@ -388,24 +372,18 @@ class RigidFormationFollower:
     """
 
     def __init__(self, params: Mapping[str, Any]):
-        self.Ts = _float(params, "scenario", "Ts", positive=True)
-        self.k_x = _float(params, "control", "k_x")
-        self.D_long = _float(params, "control", "D_long")
-        self.D_lat = _float(params, "control", "D_lat")
-        limits = _section(params, "control", "throttle_limits")
-        try:
-            lo, hi = (float(v) for v in limits)
-        except (TypeError, ValueError):
-            raise ParameterError(f"control.throttle_limits: expected [min, max], got {limits!r}") from None
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-            raise ParameterError(f"control.throttle_limits: expected finite min <= max, got {limits!r}")
-        self.throttle_min, self.throttle_max = lo, hi
-        self.alpha_max_deg = _float(params, "steering", "alpha_max_deg", positive=True)
-        self.clutch_command = _float(params, "clutch", "Gamma")
-        self.n_gears = len(_section(params, "transmission", "gear_ratios"))
-        self.heading_pi = TustinPI(_float(params, "control", "Kp_theta"), _float(params, "control", "Ki_theta"),
-                                   self.Ts, u_min=-self.alpha_max_deg, u_max=self.alpha_max_deg)
-        self.speed_pi = TustinPI(_float(params, "control", "Kp_v"), _float(params, "control", "Ki_v"), self.Ts)
+        self.Ts = _param_float(params, "scenario", "Ts", positive=True)
+        self.k_x = _param_float(params, "control", "k_x")
+        self.D_long = _param_float(params, "control", "D_long")
+        self.D_lat = _param_float(params, "control", "D_lat")
+        self.throttle_min, self.throttle_max = _throttle_limits(params)
+        self.alpha_max_deg = _param_float(params, "steering", "alpha_max_deg", positive=True)
+        self.clutch_command = _param_float(params, "clutch", "Gamma")
+        self.n_gears = len(_param(params, "transmission", "gear_ratios"))
+        gain = lambda key: _param_float(params, "control", key)  # noqa: E731
+        self.heading_pi = TustinPI(gain("Kp_theta"), gain("Ki_theta"), self.Ts,
+                                   u_min=-self.alpha_max_deg, u_max=self.alpha_max_deg)
+        self.speed_pi = TustinPI(gain("Kp_v"), gain("Ki_v"), self.Ts)
         self.reset()
 
     def reset(self) -> None:

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 
-from .errors import InputRangeError, ParameterError
+from .errors import InputRangeError, ParameterError, unit_fraction
 
 
 class ClutchTransmission:
@@ -90,9 +90,7 @@ class ClutchTransmission:
     @staticmethod
     def check_clutch_command(gamma: float) -> float:
         """Gamma is clamped to [0, 1] (documented clamp); NaN is an error naming the input."""
-        if gamma != gamma:
-            raise InputRangeError("clutch_transmission input 'clutch_command' is NaN; expected a number in [0, 1]")
-        return 0.0 if gamma < 0.0 else 1.0 if gamma > 1.0 else gamma
+        return unit_fraction(gamma, "clutch_transmission input 'clutch_command'")
 
     # --- algebraic relations ------------------------------------------------------------------------
     @property

@@ -44,14 +44,19 @@ class TustinCoefficients(NamedTuple):
 # helpers
 
 
-def _finite(value: Any, name: str) -> float:
-    """``value`` as a float; InputRangeError naming the variable when it is not a finite number."""
+def _finite_or_none(value: Any) -> float | None:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise InputRangeError(f"{name}: expected a finite number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise InputRangeError(f"{name}: expected a finite number, got {v!r}")
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _finite(value: Any, name: str) -> float:
+    """``value`` as a float; InputRangeError naming the variable when it is not a finite number."""
+    v = _finite_or_none(value)
+    if v is None:
+        raise InputRangeError(f"{name}: expected a finite number, got {value!r}")
     return v
 
 
@@ -62,17 +67,32 @@ def _param(params: Mapping[str, Any], section: str, key: str) -> Any:
         raise ParameterError(f"parameters: missing [{section}] {key}") from None
 
 
-def _param_float(params: Mapping[str, Any], section: str, key: str) -> float:
+def _param_float(params: Mapping[str, Any], section: str, key: str, *, positive: bool = False) -> float:
     value = _param(params, section, key)
-    if isinstance(value, bool):
+    v = None if isinstance(value, bool) else _finite_or_none(value)
+    if v is None:
         raise ParameterError(f"[{section}] {key}: expected a finite number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"[{section}] {key}: expected a finite number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ParameterError(f"[{section}] {key}: expected a finite number, got {v!r}")
+    if positive and v <= 0.0:
+        raise ParameterError(f"[{section}] {key}: expected a positive number, got {value!r}")
     return v
+
+
+def _throttle_limits(params: Mapping[str, Any]) -> tuple[float, float]:
+    """[control] throttle_limits as (min, max), finite and in order."""
+    limits = _param(params, "control", "throttle_limits")
+    try:
+        lo, hi = (float(v) for v in limits)
+    except (TypeError, ValueError):
+        raise ParameterError(f"[control] throttle_limits: expected [min, max], got {limits!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+        raise ParameterError(f"[control] throttle_limits: expected finite min <= max, got {limits!r}")
+    return lo, hi
+
+
+def _finite_values(owner: str, **values: Any) -> list[float]:
+    """The ``values`` as floats, in their order; InputRangeError naming ``owner`` and the variable
+    ("leader speed") when one is not a finite number."""
+    return [_finite(v, f"{owner} {name}") for name, v in values.items()]
 
 
 def _state_get(state: Mapping[str, Any], key: str, owner: str) -> Any:

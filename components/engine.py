@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 
-from .errors import InputRangeError
+from .errors import InputRangeError, unit_fraction
 
 RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
 
@@ -69,6 +69,4 @@ class Engine:
     @staticmethod
     def check_throttle(throttle: float) -> float:
         """Throttle is clamped to [0, 1] (documented clamp); NaN is an error naming the input."""
-        if throttle != throttle:
-            raise InputRangeError("engine input 'throttle' is NaN; expected a number in [0, 1]")
-        return 0.0 if throttle < 0.0 else 1.0 if throttle > 1.0 else throttle
+        return unit_fraction(throttle, "engine input 'throttle'")

@@ -25,3 +25,11 @@ class InputRangeError(TraverseError, ValueError):
 
 class SimulationError(TraverseError, RuntimeError):
     """A simulation could not be completed (the message says where and why it stopped)."""
+
+
+def unit_fraction(value: float, label: str) -> float:
+    """A command in [0, 1] (throttle, clutch command) clamped to it, the documented clamp; NaN is an
+    InputRangeError naming ``label`` ("engine input 'throttle'")."""
+    if value != value:
+        raise InputRangeError(f"{label} is NaN; expected a number in [0, 1]")
+    return 0.0 if value < 0.0 else 1.0 if value > 1.0 else value

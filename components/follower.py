@@ -6,7 +6,19 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from .control_law import ControlOutput, TustinPI, _finite, _gear, _n_gears, _param, _param_float, _state_get, wrap_angle
+from .control_law import (
+    ControlOutput,
+    TustinPI,
+    _finite,
+    _finite_values,
+    _gear,
+    _n_gears,
+    _param,
+    _param_float,
+    _state_get,
+    _throttle_limits,
+    wrap_angle,
+)
 from .errors import InputRangeError, ParameterError
 
 # ----------------------------------------------------------------------------------------------
@@ -80,13 +92,9 @@ class WaypointManager:
         heading: float,
     ) -> tuple[float, float] | None:
         """One pass of Algorithm 1; returns the selected way point (X_WPC, Y_WPC) or None."""
-        leader_x = _finite(leader_x, "leader x")
-        leader_y = _finite(leader_y, "leader y")
-        leader_heading = _finite(leader_heading, "leader heading")
-        leader_speed = _finite(leader_speed, "leader speed")
-        x = _finite(x, "follower x")
-        y = _finite(y, "follower y")
-        heading = _finite(heading, "follower heading")
+        leader_x, leader_y, leader_heading, leader_speed = _finite_values(
+            "leader", x=leader_x, y=leader_y, heading=leader_heading, speed=leader_speed)
+        x, y, heading = _finite_values("follower", x=x, y=y, heading=heading)
         if not leader_speed > self.speed_threshold:
             return self.selected
 
@@ -206,15 +214,7 @@ class Follower:
         self.k_x = _param_float(params, "control", "k_x")
         self.D_long = _param_float(params, "control", "D_long")
         self.D_lat = _param_float(params, "control", "D_lat")
-        limits = _param(params, "control", "throttle_limits")
-        try:
-            lo, hi = (float(v) for v in limits)
-        except (TypeError, ValueError):
-            raise ParameterError(f"[control] throttle_limits: expected [min, max], got {limits!r}") from None
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-            raise ParameterError(f"[control] throttle_limits: expected finite min <= max, got {limits!r}")
-        self.throttle_min = lo
-        self.throttle_max = hi
+        self.throttle_min, self.throttle_max = _throttle_limits(params)
         self.anti_windup = bool(anti_windup)
 
         self.alpha_max_deg = _param_float(params, "steering", "alpha_max_deg")
@@ -267,15 +267,9 @@ class Follower:
     ) -> ControlOutput:
         """Commands for the current sample; call exactly once per sample period Ts."""
         _finite(t, "t")
-        x = _finite(x, "follower x")
-        y = _finite(y, "follower y")
-        heading = _finite(heading, "follower heading")
-        speed = _finite(speed, "follower speed")
-        xl = _finite(leader_x, "leader x")
-        yl = _finite(leader_y, "leader y")
-        hl = _finite(leader_heading, "leader heading")
-        vl = _finite(leader_speed, "leader speed")
-        pil = _finite(leader_throttle, "leader throttle")
+        x, y, heading, speed = _finite_values("follower", x=x, y=y, heading=heading, speed=speed)
+        xl, yl, hl, vl, pil = _finite_values("leader", x=leader_x, y=leader_y, heading=leader_heading,
+                                             speed=leader_speed, throttle=leader_throttle)
         gear = _gear(leader_gear, self._n_gears, "leader gear")
 
         wp_now = self.k % self.waypoint_every == 0

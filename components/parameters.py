@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import copy
 import difflib
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from .errors import ParameterError
+from .problems import read_toml
 
 DEFAULT_PARAMETER_FILE = Path(__file__).with_name("parameters.toml")
 
@@ -35,15 +35,15 @@ def load_parameter_file(path: str | Path | None = None) -> dict[str, Any]:
     path = Path(path) if path is not None else DEFAULT_PARAMETER_FILE
     try:
         st = path.stat()
-        key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
-        if key not in _PARSED:
-            with open(path, "rb") as fh:
-                _PARSED[key] = tomllib.load(fh)
-        return _PARSED[key]
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: parameter file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+    except OSError:
+        st = None  # read_toml says what is wrong
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size) if st is not None else None
+    if key is None or key not in _PARSED:
+        doc = read_toml(path, ParameterError, "parameter file")
+        if key is None:
+            return doc
+        _PARSED[key] = doc
+    return _PARSED[key]
 
 
 def select_terrain(params: dict[str, Any], preset: str, *, source: str = "terrain") -> None:

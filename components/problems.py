@@ -7,7 +7,10 @@ them, so one run of a command lists every mistake, not the first one.
 from __future__ import annotations
 
 import difflib
-from collections.abc import Iterable
+import tomllib
+from collections.abc import Callable, Collection, Iterable, Iterator
+from pathlib import Path
+from typing import Any
 
 from .errors import TraverseError
 
@@ -16,6 +19,24 @@ def close_match(word: str, options: Iterable[str], cutoff: float = 0.6) -> str:
     """" (did you mean 'x'?)" for the closest of ``options``, or "" if none is close."""
     hint = difflib.get_close_matches(word, list(options), n=1, cutoff=cutoff)
     return f" (did you mean {hint[0]!r}?)" if hint else ""
+
+
+def read_toml(path: str | Path, error: type[TraverseError], what: str) -> dict[str, Any]:
+    """The TOML document at ``path``, or ``error`` naming the file and what is wrong with it: missing, a
+    directory, unreadable, not UTF-8, not TOML (``what`` names the kind of file: "scenario file")."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except IsADirectoryError:
+        raise error(f"{path}: a directory, not a {what}") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text (byte {exc.start}), so not a {what}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML ({exc})") from None
 
 
 class Problems(list[str]):
@@ -27,6 +48,26 @@ class Problems(list[str]):
     def unknown(self, where: str, name: str, options: Iterable[str], what: str = "key") -> None:
         """``where``: unknown ``what`` 'name', with the closest valid option when one is close."""
         self.append(f"{where}: unknown {what} {name!r}{close_match(name, options)}")
+
+    def unknown_keys(self, where: str, table: dict, allowed: Collection[str]) -> None:
+        """An unknown-key problem (with the closest allowed key, else the list of them) for each key of
+        ``table`` (at ``where``) that is not in ``allowed``."""
+        for key in table:
+            if key not in allowed:
+                hint = close_match(str(key), allowed) or f" (expected one of {', '.join(allowed)})"
+                self.append(f"{where}.{key}: unknown key {key!r}{hint}")
+
+    def tables(self, items: Iterable[tuple[str, Any]], allowed: Collection[str],
+               at: Callable[[str], str] = str) -> Iterator[tuple[str, dict]]:
+        """``(where, table)`` for each of ``items`` (location, value) whose value is a table, its keys
+        checked against ``allowed``; "expected a table" for the others. ``at`` turns a location into the
+        text a problem starts with (a file name in front, say)."""
+        for where, table in items:
+            if not isinstance(table, dict):
+                self.append(f"{at(where)}: expected a table")
+                continue
+            self.unknown_keys(at(where), table, allowed)
+            yield where, table
 
     def message(self, source: object) -> str:
         """All of them in one message headed by their ``source`` (a file)."""

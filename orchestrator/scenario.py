@@ -6,14 +6,13 @@ documented at the top of ``scenarios/leader_follower.toml``.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from components.problems import Problems, close_match
+from components.problems import Problems, close_match, read_toml
 
 from .errors import ScenarioError
 
@@ -136,13 +135,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
     ``overrides`` (dotted keys of the document, see apply_document_overrides) apply before validation.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: scenario file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    doc = read_toml(path, ScenarioError, "scenario file")
     if overrides:
         apply_document_overrides(doc, overrides, str(path))
     problems = Problems()
@@ -186,14 +179,8 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         problems.append(f"{at('vehicles')}: nothing to simulate: declare [vehicles.<name>] or [components.<name>]")
     names = list(vehicles_doc)
     vehicles = []
-    for name, v in vehicles_doc.items():
-        where = f"vehicles.{name}"
-        if not isinstance(v, dict):
-            problems.append(f"{at(where)}: expected a table")
-            continue
-        for key in v:
-            if key not in _VEHICLE_KEYS:
-                problems.append(f"{at(where + '.' + key)}: unknown key{close_match(key, _VEHICLE_KEYS)}")
+    for where, v in problems.tables(((f"vehicles.{n}", v) for n, v in vehicles_doc.items()), _VEHICLE_KEYS, at):
+        name = where.removeprefix("vehicles.")
         ctl = v.get("controller")
         if ctl not in CONTROLLERS:
             problems.append(f"{at(where + '.controller')}: expected one of {list(CONTROLLERS)}, "
@@ -246,14 +233,9 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         ))
 
     components = []
-    for name, c in doc.get("components", {}).items():
-        where = f"components.{name}"
-        if not isinstance(c, dict):
-            problems.append(f"{at(where)}: expected a table")
-            continue
-        for key in c:
-            if key not in _COMPONENT_KEYS:
-                problems.append(f"{at(where + '.' + key)}: unknown key{close_match(key, _COMPONENT_KEYS)}")
+    for where, c in problems.tables(((f"components.{n}", c) for n, c in doc.get("components", {}).items()),
+                                    _COMPONENT_KEYS, at):
+        name = where.removeprefix("components.")
         if not isinstance(c.get("fmu"), str):
             problems.append(f"{at(where + '.fmu')}: expected the path of the FMU (or a project FMU name)")
         mult = c.get("step_multiple", 1)

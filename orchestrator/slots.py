@@ -14,13 +14,12 @@ slot's unit (components/units.py), exactly the rule the connections use (structu
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from components.problems import Problems
+from components.problems import Problems, read_toml
 from components.units import UNIT_DEFINITIONS
 
 from .errors import FmuLoadError, ScenarioError
@@ -74,7 +73,7 @@ class SlotContract:
 # loading
 
 
-def _entries(table: Any, where: str, problems: list[str]) -> list[SlotVariable]:
+def _entries(table: Any, where: str, problems: Problems) -> list[SlotVariable]:
     out = []
     if not isinstance(table, dict):
         problems.append(f"{where}: expected tables of inputs, outputs and parameters")
@@ -84,14 +83,9 @@ def _entries(table: Any, where: str, problems: list[str]) -> list[SlotVariable]:
         if not isinstance(block, dict):
             problems.append(f"{where}.{group}: expected a table of variables")
             continue
-        for name, entry in block.items():
-            at = f"{where}.{group}.{name}"
-            if not isinstance(entry, dict):
-                problems.append(f"{at}: expected {{ type = ..., unit = ..., description = ... }}")
-                continue
-            for key in entry:
-                if key not in _ENTRY_KEYS:
-                    problems.append(f"{at}: unknown key {key!r} (expected one of {', '.join(_ENTRY_KEYS)})")
+        names = {f"{where}.{group}.{n}": n for n in block}  # a name may hold dots: "initial.x"
+        for at, entry in problems.tables(((at, block[n]) for at, n in names.items()), _ENTRY_KEYS):
+            name = names[at]
             kind = entry.get("type")
             if kind not in TYPES:
                 problems.append(f"{at}.type: expected one of {', '.join(TYPES)}, got {kind!r}")
@@ -113,10 +107,7 @@ def _entries(table: Any, where: str, problems: list[str]) -> list[SlotVariable]:
 
 @lru_cache(maxsize=4)
 def _load(path: Path) -> dict[tuple[str, str | None], SlotContract]:
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read the slot contracts ({exc})") from None
+    doc = read_toml(path, ScenarioError, "slot contract file")
     problems = Problems()
     slots = doc.get("slots")
     if not isinstance(slots, dict) or not slots:

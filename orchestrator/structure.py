@@ -283,37 +283,27 @@ class _Checker:
                          f"{', '.join(repr(n) for n in names)} all use it")
 
     def check_values(self, where: str, c: Component, info: FmuInfo) -> None:
-        for name, value in c.parameters.items():
-            var = info.variables.get(name)
-            label = f"{info.path.name}: parameter {name!r}"
-            if var is None:
-                hint = close_match(name, [v.name for v in info.parameters]) or close_match(name, info.variables)
-                self.add(where, f"{label}: no such variable{hint}")
-                continue
-            if var.causality != "parameter":
-                extra = " (set inputs under start_values)" if var.causality == "input" else ""
-                self.add(where, f"{label}: causality is {var.causality!r}, not 'parameter'{extra}")
-                continue
-            if var.variability == "constant":
-                self.add(where, f"{label}: a constant cannot be set")
-                continue
-            bad = _type_problem(var, value)
-            if bad:
-                self.add(where, f"{label}: {bad}")
-        for name, value in c.start_values.items():
-            var = info.variables.get(name)
-            label = f"{info.path.name}: start value {name!r}"
-            if var is None:
-                hint = close_match(name, [v.name for v in info.inputs]) or close_match(name, info.variables)
-                self.add(where, f"{label}: no such variable{hint}")
-                continue
-            if var.causality != "input":
-                extra = " (set parameters under parameters)" if var.causality == "parameter" else ""
-                self.add(where, f"{label}: causality is {var.causality!r}, not 'input'{extra}")
-                continue
-            bad = _type_problem(var, value)
-            if bad:
-                self.add(where, f"{label}: {bad}")
+        # (what, the values, the causality they need, where else a value of that name belongs)
+        for what, values, causality, other in (("parameter", c.parameters, "parameter", ("input", "start_values")),
+                                               ("start value", c.start_values, "input", ("parameter", "parameters"))):
+            for name, value in values.items():
+                var = info.variables.get(name)
+                label = f"{info.path.name}: {what} {name!r}"
+                if var is None:
+                    fitting = [v.name for v in info.variables.values() if v.causality == causality]
+                    hint = close_match(name, fitting) or close_match(name, info.variables)
+                    self.add(where, f"{label}: no such variable{hint}")
+                    continue
+                if var.causality != causality:
+                    extra = f" (set {other[0]}s under {other[1]})" if var.causality == other[0] else ""
+                    self.add(where, f"{label}: causality is {var.causality!r}, not {causality!r}{extra}")
+                    continue
+                if var.variability == "constant":
+                    self.add(where, f"{label}: a constant cannot be set")
+                    continue
+                bad = _type_problem(var, value)
+                if bad:
+                    self.add(where, f"{label}: {bad}")
 
     def check_connections(self, connections: tuple) -> tuple[dict, dict]:
         by_target: dict[Endpoint, Connection] = {}

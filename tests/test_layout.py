@@ -88,3 +88,97 @@ def test_one_error_hierarchy_each_error_defined_in_the_layer_that_raises_it():
         subclassed = any(cls in getattr(importlib.import_module(m), n).__mro__[1:] for m, n in found)
         assert name in raised[layer] or subclassed or name == "TraverseError", \
             f"{module}.{name} is never raised in {layer}/: define it in the layer that raises it"
+
+
+# --- repeated blocks ----------------------------------------------------------------------------------------
+# A block is six consecutive code lines; two blocks repeat each other when every line has the same shape:
+# the same tokens with every name, number and string replaced by a placeholder (comments and blank lines
+# skipped). Declarations are not logic and do not count: imports, annotations, signatures (def, class,
+# decorators), and lines that name nothing but what they assign or call with literals (`x = 0.0`,
+# `parser.add_argument("--out", help="...")`, `_real_in("speed", "m/s", "...")`); a block repeats only if
+# at least four of its lines are logic. A shape found in more than eight places is an idiom, not a copy.
+BLOCK, LOGIC_LINES, IDIOM_PLACES = 6, 4, 8
+
+
+def line_shapes(path: Path) -> list[tuple[int, str]]:
+    import io
+    import keyword
+    import tokenize
+
+    skip = {tokenize.COMMENT, tokenize.NL, tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT, tokenize.ENDMARKER}
+    strings = {tokenize.STRING, getattr(tokenize, "FSTRING_START", -1), getattr(tokenize, "FSTRING_MIDDLE", -1),
+               getattr(tokenize, "FSTRING_END", -1)}
+    lines: dict[int, list[str]] = {}
+    first = ""  # the first token of the current statement: an import's continuation lines are the import's
+    for tok in tokenize.generate_tokens(io.StringIO(path.read_text(encoding="utf-8")).readline):
+        if tok.type == tokenize.NEWLINE:
+            first = ""
+        if tok.type in skip:
+            continue
+        first = first or tok.string
+        if first in ("import", "from") and tok.start[0] not in lines:
+            lines[tok.start[0]] = ["import"]
+        if tok.type == tokenize.NAME:
+            text = tok.string if keyword.iskeyword(tok.string) else "N"
+        else:
+            text = "0" if tok.type == tokenize.NUMBER else "S" if tok.type in strings else tok.string
+        lines.setdefault(tok.start[0], []).append(text)
+    return [(n, " ".join(t)) for n, t in sorted(lines.items())]
+
+
+def is_declaration(shape: str) -> bool:
+    if shape.startswith(("import ", "from ", "N : ", "def ", "class ", "@")):  # and signatures
+        return True
+    t = shape.replace("N . N =", "").replace("N =", "").split()
+    i = 0
+    while i + 2 < len(t) and t[i] == "N" and t[i + 1] == ".":  # a leading callee: obj.method(
+        i += 2
+    if i + 1 < len(t) and t[i] == "N" and t[i + 1] == "(":
+        t = t[i + 2:]
+    return "N" not in t
+
+
+def repeated_blocks(files=None) -> list[str]:
+    """"a.py:10 ~ b.py:40" for each pair of places whose blocks repeat each other (``files``: (name, path)
+    pairs, default every module of the project)."""
+    places: dict[tuple[str, ...], list[tuple[str, int, int]]] = {}
+    for rel, path in files if files is not None else modules():
+        if rel in GENERATED:
+            continue
+        shapes = line_shapes(path)
+        for i in range(len(shapes) - BLOCK + 1):
+            block = shapes[i:i + BLOCK]
+            key = tuple(s for _, s in block)
+            if sum(not is_declaration(s) for s in key) >= LOGIC_LINES:
+                places.setdefault(key, []).append((rel, block[0][0], block[-1][0]))
+    found = set()
+    for where in places.values():
+        if not 2 <= len(where) <= IDIOM_PLACES:
+            continue
+        for a, (fa, sa, ea) in enumerate(where):
+            for fb, sb, _ in where[a + 1:]:
+                if fa != fb or sb > ea:  # overlapping windows of one run are not a repeat
+                    found.add(f"{fa}:{sa} ~ {fb}:{sb}")
+    return sorted(found)
+
+
+def test_no_repeated_block_of_code():
+    assert repeated_blocks() == [], "the same six lines (by shape) in two places: make them one function"
+
+
+def test_the_block_checker_finds_a_copy_with_other_names_and_passes_declarations(tmp_path):
+    logic = """
+def f(a, b):
+    total = a + b
+    if total > 10:
+        total = total - limit(a)
+    values.append(total)
+    return scale * total
+"""
+    renamed = logic.replace("total", "s").replace("limit", "cap").replace("10", "99")
+    declarations = "\n".join(f'p.add_argument("--o{i}", default={i}, help="x")' for i in range(8)) + "\n"
+    files = []
+    for name, text in (("a.py", logic), ("b.py", "x = 1\n" + renamed), ("c.py", declarations), ("d.py", declarations)):
+        (tmp_path / name).write_text(text)
+        files.append((name, tmp_path / name))
+    assert repeated_blocks(files) == ["a.py:2 ~ b.py:3"]

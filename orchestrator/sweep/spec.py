@@ -8,7 +8,6 @@ import itertools
 import json
 import logging
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from components.errors import SimulationError, TraverseError
-from components.problems import Problems
+from components.problems import Problems, read_toml
 
 _LOG = logging.getLogger("traverse.sweep")
 
@@ -267,21 +266,13 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _tables(raw, name: str, allowed, problems: list[str], at, *, empty_ok: bool = True):
+def _tables(raw, name: str, allowed, problems: Problems, at, *, empty_ok: bool = True):
     """(location, table) of each table of the sweep file's array of tables ``name`` ([[axes]], [[metrics]]),
     with a problem for what is not such an array, not a table, or a key not in ``allowed``."""
     if not isinstance(raw, list) or (not raw and not empty_ok):
         problems.append(f"{at(name)}: expected an array of tables [[{name}]]")
         return
-    for i, table in enumerate(raw):
-        where = f"{name}[{i}]"
-        if not isinstance(table, dict):
-            problems.append(f"{at(where)}: expected a table")
-            continue
-        for key in table:
-            if key not in allowed:
-                problems.append(f"{at(where + '.' + key)}: unknown key (expected one of {', '.join(allowed)})")
-        yield where, table
+    yield from problems.tables(((f"{name}[{i}]", table) for i, table in enumerate(raw)), allowed, at)
 
 
 def load_sweep(path: str | Path) -> Sweep:
@@ -289,13 +280,7 @@ def load_sweep(path: str | Path) -> Sweep:
     from orchestrator.scenario import _split_dotted
 
     path = Path(path).resolve()
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise SweepError(f"{path}: sweep file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML ({exc})") from None
+    doc = read_toml(path, SweepError, "sweep file")
     problems = Problems()
     at = lambda key: f"{path}: {key}"  # noqa: E731
 
