@@ -74,6 +74,7 @@ def load_experiment(path, *, fmu_dir=None, build_stale=True, step=None, stop=Non
         from orchestrator.ssp import import_ssp
 
         system, structure = import_ssp(path, step=step, stop=stop)
+        assert system.stop is not None  # import_ssp refuses a system without a stop time
         return Experiment(structure=structure, start=system.start, stop=system.stop, step=system.step,
                           output_interval=system.output_interval, algorithm=algorithm or system.algorithm,
                           algorithm_options=options,
@@ -121,13 +122,13 @@ def run_scenario(scenario_path, *, out=None, stop=None, step=None, algorithm=Non
     """Co-simulate a scenario and write ``out/results.csv`` if given; returns an ExperimentRun, which unpacks
     as (RunResult, MemoryRecorder) and has the series as a DataFrame (``.series``) and ``.metadata``."""
     from orchestrator.experiment import ExperimentRun, run_experiment
-    from orchestrator.observers import CsvRecorder, MemoryRecorder, ProgressObserver
+    from orchestrator.observers import CsvRecorder, MemoryRecorder, Observer, ProgressObserver
 
     experiment = load_experiment(scenario_path, step=step, stop=stop, algorithm=algorithm, overrides=overrides,
                                  fmu_dir=fmu_dir)
     interval = experiment.recording_interval
     memory = MemoryRecorder(variables, interval=interval)
-    observers = [memory]
+    observers: list[Observer] = [memory]
     if out is not None:
         Path(out).mkdir(parents=True, exist_ok=True)
         observers.append(CsvRecorder(Path(out) / "results.csv", variables, interval=interval))
@@ -143,7 +144,10 @@ def run_reference_scenario(scenario_path, *, stop=None, rtol=1e-7, overrides=Non
 
     scenario = load_scenario(scenario_path, overrides=overrides)
     specs = vehicle_specs(scenario)
-    if not specs:
+    ts = sample_time(specs)
+    if ts is None:
         raise ScenarioError(f"{scenario.path}: the monolithic reference needs [vehicles]")
-    return run_reference(specs, stop if stop is not None else scenario.stop, sample_time=sample_time(specs),
+    if scenario.start != 0.0:
+        raise ScenarioError(f"{scenario.path}: simulation.start = {scenario.start}: the reference starts at 0")
+    return run_reference(specs, stop if stop is not None else scenario.stop, sample_time=ts,
                          output_interval=scenario.output_interval, rtol=rtol, progress=progress)

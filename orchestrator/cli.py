@@ -13,9 +13,7 @@ import time
 from pathlib import Path
 
 from components.errors import SimulationError, TraverseError
-from orchestrator.api import prepare_system, sample_time, vehicle_specs
-
-from .errors import ScenarioError
+from orchestrator.api import prepare_system, run_reference_scenario
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -54,7 +52,7 @@ class _Progress:
 def cmd_run(args) -> int:
     from orchestrator.api import load_experiment
     from orchestrator.experiment import run_experiment
-    from orchestrator.observers import CsvRecorder, ProgressObserver
+    from orchestrator.observers import CsvRecorder, Observer, ProgressObserver
     from orchestrator.plots import plot_results
 
     experiment = load_experiment(args.scenario, step=args.step, stop=args.stop, algorithm=args.algorithm)
@@ -62,7 +60,7 @@ def cmd_run(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
-    observers = [CsvRecorder(csv_path, interval=experiment.recording_interval)]
+    observers: list[Observer] = [CsvRecorder(csv_path, interval=experiment.recording_interval)]
     if not args.quiet:
         observers.append(ProgressObserver(_Progress().observe))
     result = run_experiment(experiment, observers)
@@ -196,16 +194,9 @@ def cmd_study_step(args) -> int:
 
 
 def cmd_reference(args) -> int:
-    from components.monolithic import run_reference
-    from orchestrator.scenario import load_scenario
-
-    scenario = load_scenario(args.scenario)
-    specs = vehicle_specs(scenario)
-    stop = args.stop if args.stop is not None else scenario.stop
-    if scenario.start != 0.0:
-        raise ScenarioError(f"{scenario.path}: simulation.start = {scenario.start}: the reference starts at 0")
-    result = run_reference(specs, stop, sample_time=sample_time(specs), output_interval=scenario.output_interval,
-                           rtol=args.rtol, progress=None if args.quiet else _Progress())
+    result = run_reference_scenario(args.scenario, stop=args.stop, rtol=args.rtol,
+                                    progress=None if args.quiet else _Progress())
+    stop = result.time[-1]
     out = Path(args.out)
     csv_path = result.write_csv(out / "reference.csv")
     (out / "waypoints.json").write_text(json.dumps(result.waypoints))

@@ -150,7 +150,7 @@ def compare_followers(scenario_path=DEFAULT_SCENARIO, out="results/compare_follo
     followers = [v for v in scenario.vehicles if v.controller == "follower"]
     if not followers:
         raise ScenarioError(f"{scenario.path}: the comparison needs followers ([vehicles.<v>] controller = 'follower')")
-    leaders = {v.leader for v in followers}
+    leaders = {str(v.leader) for v in followers}  # a follower has a leader (load_scenario checks it)
     if len(leaders) != 1:
         raise ScenarioError(f"{scenario.path}: the comparison needs every follower behind one leader, got "
                             f"{sorted(leaders)}")

@@ -142,17 +142,17 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
                                     start_values=dict(c.start_values), step_multiple=c.step_multiple,
                                     location=f"{scenario.path}: components.{c.name}"))
     names = [c.name for c in components]
-    for c in scenario.connections:
-        src, p1 = split_reference(c.source, names, c.location + ".from")
-        dst, p2 = split_reference(c.target, names, c.location + ".to")
+    for cn in scenario.connections:
+        src, p1 = split_reference(cn.source, names, cn.location + ".from")
+        dst, p2 = split_reference(cn.target, names, cn.location + ".to")
         problems += [p for p in (p1, p2) if p]
         if src and dst:
-            connections.append(Connection(src, dst, location=c.location))
+            connections.append(Connection(src, dst, location=cn.location))
     events = []
     for e in scenario.events:
         target, p = split_reference(e.target, names, e.location + ".set")
-        if p:
-            problems.append(p)
+        if target is None:
+            problems.append(str(p))
         else:
             events.append(Event(time=e.time, target=target, value=e.value, location=e.location))
     problems.raise_if_any(ScenarioError, scenario.path)

@@ -67,12 +67,16 @@ def _reason(error: BaseException) -> str:
     return " ".join(str(error).split()) or type(error).__name__
 
 
+def _not_set_up() -> list:
+    raise RuntimeError("a recorder reads values only between on_setup and the end of the run")
+
+
 class _Recorder(Observer, abc.ABC):
     def __init__(self, variables: Sequence[str] | None, interval: int):
         self.variables = None if variables is None else list(variables)
         self.interval = _interval(interval)
         self.columns: list[str] = []
-        self._read: Callable[[], list] | None = None
+        self._read: Callable[[], list] = _not_set_up
         self._last = -1
         self.completed: bool | None = None
 
@@ -110,8 +114,8 @@ class CsvRecorder(_Recorder):
         super().__init__(variables, interval)
         self.path = Path(path)
         self.status_path = self.path.with_name(self.path.name + ".status.json")
-        self._file = None
-        self._writer = None
+        self._file: Any = None  # the open CSV file and its csv.writer, while the run lasts
+        self._writer: Any = None
         self.rows = 0
         self._run: dict = {}
 

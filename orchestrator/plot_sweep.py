@@ -8,6 +8,7 @@ plot says so.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -83,7 +84,7 @@ def plot_sweep(results, *, metric: str | None = None, x: str | None = None, y: s
         regular = len(xs) * len(ys) <= 2 * len(df)  # a grid sweep, not scattered random samples
         if regular:
             values = grid.to_numpy(dtype=float)
-            im = ax.imshow(values, origin="lower", aspect="auto", cmap="viridis")
+            im: Any = ax.imshow(values, origin="lower", aspect="auto", cmap="viridis")
             ax.set_xticks(range(len(xs)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs])
             ax.set_yticks(range(len(ys)), [f"{v:g}" if isinstance(v, float) else str(v) for v in ys])
             finite = values[np.isfinite(values)]

@@ -227,7 +227,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
                     problems.append(f"{at(where + '.components.' + slot + '.' + key)}: unknown key (only 'parameters')")
             slot_params[slot] = MappingProxyType(dict(table.get("parameters", {})))
         vehicles.append(VehicleEntry(
-            name=name, controller=ctl, position=pos, heading=heading, leader=leader,
+            name=name, controller=str(ctl), position=pos, heading=heading, leader=leader,
             parameters=MappingProxyType(dict(v.get("parameters", {}))), driver=MappingProxyType(kwargs),
             fmus=MappingProxyType(dict(fmus)), slot_parameters=MappingProxyType(slot_params),
         ))

@@ -158,11 +158,12 @@ class Simulation:
         except BaseException as exc:
             # where it stopped: the error's own step and time when it has them (a non-finite value read
             # during a Gauss-Seidel sweep belongs to t_{n+1}), else the algorithm's current point
-            n = getattr(exc, "step", None)
-            if n is None:
-                n = alg.n
-            t = getattr(exc, "time", None)
-            if t is None:
+            step_of_error = getattr(exc, "step", None)
+            n = alg.n if step_of_error is None else int(step_of_error)
+            time_of_error = getattr(exc, "time", None)
+            if time_of_error is not None:
+                t = float(time_of_error)
+            else:
                 t = alg.time_of(n) if hasattr(alg, "h_ns") else start_ns / NS_PER_S
             for ob in notified:
                 try:

@@ -74,7 +74,7 @@ class SlotContract:
 
 
 def _entries(table: Any, where: str, problems: Problems) -> list[SlotVariable]:
-    out = []
+    out: list[SlotVariable] = []
     if not isinstance(table, dict):
         problems.append(f"{where}: expected tables of inputs, outputs and parameters")
         return out
@@ -166,8 +166,10 @@ def project_unit(name: str) -> UnitDefinition:
     return UnitDefinition(name, tuple(exps.get(b, 0) for b in BASE_UNITS), factor, offset)
 
 
-def unit_problem(info: FmuInfo, var: Variable, want: str) -> str | None:
-    """Why the FMU variable's unit does not convert to the contract unit ``want`` (None when it does)."""
+def unit_problem(info: FmuInfo, var: Variable, want: str | None) -> str | None:
+    """Why the FMU variable's unit does not convert to the contract unit ``want`` (None when it does; a
+    contract variable without a unit is dimensionless)."""
+    want = "1" if want is None else want
     if var.unit is None:
         return None if want == "1" else f"has no unit; the slot needs {want!r} or a unit convertible to it"
     if var.unit == want:
@@ -182,8 +184,9 @@ def unit_problem(info: FmuInfo, var: Variable, want: str) -> str | None:
     return None
 
 
-def unit_gain(info: FmuInfo, var: Variable, want: str) -> tuple[float, float]:
+def unit_gain(info: FmuInfo, var: Variable, want: str | None) -> tuple[float, float]:
     """(gain, offset) from the contract unit to the FMU variable's: value_fmu = gain * value_slot + offset."""
+    want = "1" if want is None else want
     if var.unit is None or var.unit == want:
         return 1.0, 0.0
     conv = project_unit(want).conversion_to(info.units[var.unit])

@@ -161,6 +161,7 @@ def unit_conversion(src_info: FmuInfo, src: Variable, tgt_info: FmuInfo, tgt: Va
     for name, d, info in ((us, ds, src_info), (ut, dt, tgt_info)):
         if d is None:
             return f"cannot convert {us!r} to {ut!r}: {info.path.name} has no <Unit name={name!r}> definition"
+    assert ds is not None and dt is not None  # both checked just above
     conv = ds.conversion_to(dt)
     if conv is None:
         return f"incompatible units {us!r} [{ds.base_text()}] -> {ut!r} [{dt.base_text()}]"
@@ -358,7 +359,7 @@ class _Checker:
                 self.add(where, f"time {t!r}: expected a finite number of seconds")
             target = self.split(where, ev.target, "event target")
             got = self.resolve(where, target, "event target", ("input", "parameter"))
-            if got is None:
+            if got is None or target is None:
                 continue
             ev = replace(ev, target=target)
             resolved.append(ev)

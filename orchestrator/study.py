@@ -474,8 +474,8 @@ def summarize(scenario: str, stop: float, steps: Sequence[float], algorithms: Se
                      "failed_at": first_bad.failed_at if first_bad else None}
         good = [c for c in mine if c.meets(budget)]
         recommended[a] = max(c.step for c in good) if good else None
-    picks = [c for a in algorithms for c in cases if c.algorithm == a and recommended[a] is not None
-             and abs(c.step - recommended[a]) < 1e-15]
+    picks = [c for a in algorithms for c in cases if c.algorithm == a and (r := recommended[a]) is not None
+             and abs(c.step - r) < 1e-15]
     best = min(picks, key=lambda c: c.cpu_time) if picks else None
     recommendation = None if best is None else {
         "algorithm": best.algorithm, "step": best.step, "wall_time": best.wall_time, "cpu_time": best.cpu_time,

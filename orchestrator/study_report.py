@@ -89,9 +89,9 @@ def markdown(result: StudyResult) -> str:
             for k in SIGNAL_KEYS:
                 m = metric_of.get(k, "max")
                 e = c.error(k, m)
-                lim = next((x for x in result.budget if x.signal == k), None)
+                limit = next((x for x in result.budget if x.signal == k), None)
                 cell = f"{e:.2e}"
-                if lim is not None and e > lim.value:
+                if limit is not None and e > limit.value:
                     cell = f"**{cell}**"
                 cells.append(cell)
             lines.append("| " + " | ".join(cells) + " |")
@@ -179,8 +179,8 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
         ax.legend(fontsize=6.5)
     ax = axes[-1]
     for j, a in enumerate(result.algorithms):
-        ok = [(h, result.case(a, h)) for h in result.steps]
-        ok = [(h, c.cpu_time) for h, c in ok if c is not None and c.status == "ok"]
+        ran = [(h, result.case(a, h)) for h in result.steps]
+        ok = [(h, c.cpu_time) for h, c in ran if c is not None and c.status == "ok"]
         if ok:
             ax.loglog([h * 1e3 for h, _ in ok], [w for _, w in ok], marker=markers[j % len(markers)], label=a)
     ax.axhline(result.reference_cpu_time, color="k", ls="--", lw=1, label="monolithic reference")
@@ -198,8 +198,7 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
 
     fig, ax = plt.subplots(figsize=(7, 5))
     for j, a in enumerate(result.algorithms):
-        pts = [result.case(a, h) for h in result.steps]
-        pts = [c for c in pts if c is not None and c.status == "ok"]
+        pts = [c for c in (result.case(a, h) for h in result.steps) if c is not None and c.status == "ok"]
         if pts:
             ax.loglog([c.cpu_time for c in pts], [c.budget_ratio(result.budget) for c in pts],
                       marker=markers[j % len(markers)], label=a)

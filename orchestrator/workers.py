@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from typing import Any, Generic, TypeVar
+from typing import Any, TypeVar
 
 from .fmi.extraction import drop_fmu_resource_paths
 
@@ -36,7 +36,7 @@ def local_cluster(workers: int | None = None, **kwargs):
     return LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True, **kwargs)
 
 
-class WorkerPool(Generic[T]):
+class WorkerPool:
     """Worker processes for the duration of a ``with`` block.
 
     ``client`` (a dask.distributed Client) is used and left open; else ``scheduler`` (an address) is
@@ -50,7 +50,7 @@ class WorkerPool(Generic[T]):
         self._own_client: Any = None  # what the pool started, and so closes
         self._own_cluster: Any = None
 
-    def __enter__(self) -> WorkerPool[T]:
+    def __enter__(self) -> WorkerPool:
         return self
 
     def __exit__(self, *exc) -> None:

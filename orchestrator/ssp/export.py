@@ -139,7 +139,7 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
             elements[c.name] = ssp_name(c.name)
         except SspError as exc:
             problems += exc.problems
-    clashes = {}
+    clashes: dict[str, list[str]] = {}
     for inst, el in elements.items():
         clashes.setdefault(el.lower(), []).append(inst)
     for group in clashes.values():
@@ -203,7 +203,7 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
             bindings = etree.SubElement(comp, q("ssd", "ParameterBindings"))
             etree.SubElement(bindings, q("ssd", "ParameterBinding"), source=ssv)
         if c.step_multiple != 1:
-            if step is None:
+            if step_ns is None:
                 problems.append(f"instance {c.name!r}: step multiple {c.step_multiple} needs the base step (step=)")
             else:
                 ann = etree.SubElement(etree.SubElement(comp, q("ssd", "Annotations")), q("ssc", "Annotation"),

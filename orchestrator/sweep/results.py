@@ -8,7 +8,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from .spec import _LOG, META_NAME, RESULTS_NAME, SweepError, _canonical
 
@@ -36,7 +36,8 @@ class ResultsFile:
     def __init__(self, path: str | Path, columns: Sequence[str]):
         self.path = Path(path)
         self.columns = list(columns)
-        self._fh = None
+        self._fh: TextIO | None = None
+        self._writer: Any = None
 
     def existing(self) -> list[dict[str, str]]:
         """The rows already written; a torn last line (a sweep killed while writing) is cut off."""

@@ -110,17 +110,18 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
     cases = sweep.cases()
     expected = prepare_sweep(sweep, fmu_dir)
     columns = sweep.columns
-    results = ResultsFile(Path(out) / RESULTS_NAME, columns) if out is not None else None
+    out_dir = Path(out) if out is not None else None
+    results = ResultsFile(out_dir / RESULTS_NAME, columns) if out_dir is not None else None
     rows: dict[str, dict] = {}
     done_statuses = (STATUS_OK,) if retry_failed else DONE_STATUSES
-    if results is not None:
+    if results is not None and out_dir is not None:
         for r in results.existing():
             rows[r["case_id"]] = r
-        Path(out).mkdir(parents=True, exist_ok=True)
+        out_dir.mkdir(parents=True, exist_ok=True)
         meta = {"name": sweep.name, "sweep_file": str(sweep.path), "scenario": str(sweep.scenario),
                 "method": sweep.method, "axes": [a.name for a in sweep.axes], "explicit": list(sweep.explicit_columns),
                 "metrics": [dataclasses.asdict(m) for m in sweep.metrics]}
-        (Path(out) / META_NAME).write_text(json.dumps(meta, indent=1, default=str) + "\n")
+        (out_dir / META_NAME).write_text(json.dumps(meta, indent=1, default=str) + "\n")
 
     def is_done(case: Case) -> bool:
         r = rows.get(case.case_id)
@@ -136,7 +137,7 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
     todo = [c for c in cases if not is_done(c)]
     skipped = [c.case_id for c in cases if c not in todo]
     stale = [c.case_id for c in todo if rows.get(c.case_id, {}).get("status") in done_statuses]
-    if stale:
+    if stale and results is not None:
         _LOG.warning("%s: %d finished case(s) were run with other FMUs than the current ones (their sources "
                      "changed since): they run again", results.path, len(stale))
     fresh: dict[str, dict] = {}
@@ -157,9 +158,9 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
         if row["status"] != STATUS_OK:
             failed += 1
             _LOG.info("case %d (%s) %s: %s", case.index, case.case_id, row["status"], row["error"])
-        if results is not None:
+        if results is not None and out_dir is not None:
             if series is not None:  # before the row: a case with a row has its time series
-                tsdir = Path(out) / TIMESERIES_DIR
+                tsdir = out_dir / TIMESERIES_DIR
                 tsdir.mkdir(exist_ok=True)
                 pd.DataFrame(series).to_csv(tsdir / f"{case.case_id}.csv", index=False)
             results.append(row)

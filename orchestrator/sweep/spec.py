@@ -78,23 +78,29 @@ class Axis:
     log: bool = False
     integer: bool = False
 
+    def _range(self) -> tuple[float, float]:
+        if self.low is None or self.high is None:  # load_sweep gives every axis values or a range
+            raise SweepError(f"axis {self.name!r}: neither values nor low and high")
+        return self.low, self.high
+
     def grid_values(self) -> tuple:
         if self.values is not None:
             return self.values
-        if self.log:
-            pts = np.geomspace(self.low, self.high, self.num)
-        else:
-            pts = np.linspace(self.low, self.high, self.num)
+        low, high = self._range()
+        if self.num is None:
+            raise SweepError(f"axis {self.name!r}: a range on a grid needs num")
+        pts = (np.geomspace if self.log else np.linspace)(low, high, self.num)
         return tuple(self._cast(float(p)) for p in pts)
 
     def from_unit(self, u: float):
         """A value from u in [0, 1): a range maps linearly (or logarithmically), a list by index."""
         if self.values is not None:
             return self.values[min(len(self.values) - 1, int(u * len(self.values)))]
+        low, high = self._range()
         if self.log:
-            v = math.exp(math.log(self.low) + u * (math.log(self.high) - math.log(self.low)))
+            v = math.exp(math.log(low) + u * (math.log(high) - math.log(low)))
         else:
-            v = self.low + u * (self.high - self.low)
+            v = low + u * (high - low)
         return self._cast(v)
 
     def _cast(self, v: float):
@@ -212,7 +218,7 @@ class Sweep:
         if self.method == "list":
             return [dict(zip((a.key for a in axes), combo)) for combo in zip(*(a.values for a in axes))]
         if self.method == "random":
-            u = np.random.default_rng(self.seed).random((self.samples, len(axes)))
+            u = np.random.default_rng(self.seed).random((int(self.samples or 0), len(axes)))
         else:
             from scipy.stats import qmc
 
@@ -224,7 +230,8 @@ class Sweep:
     def cases(self) -> list[Case]:
         """Every case, generated ones first, then the explicit ``[[cases]]``; identical cases once."""
         key_column = {a.key: a.name for a in self.axes}
-        out, seen = [], {}
+        out: list[Case] = []
+        seen: dict[str, int] = {}
         hashes: dict[Path, str] = {}
         for i, point in enumerate(self._points() + [dict(c) for c in self.explicit]):
             scen = self.scenario
@@ -382,9 +389,10 @@ def load_sweep(path: str | Path) -> Sweep:
     for a, b in itertools.combinations(axes, 2):
         if a.name == b.name or a.key == b.key:
             problems.append(f"{at('axes')}: axes {a.name!r} and {b.name!r} share a name or key")
-    by_name = {a.name: a.key for a in axes}
+    by_name: dict[str, str] = {a.name: a.key for a in axes}
 
-    explicit, extra_cols = [], []
+    explicit: list[dict[str, Any]] = []
+    extra_cols: list[str] = []
     raw_cases = doc.get("cases", [])
     if not isinstance(raw_cases, list):
         problems.append(f"{at('cases')}: expected an array of tables [[cases]]")
@@ -393,9 +401,9 @@ def load_sweep(path: str | Path) -> Sweep:
         if not isinstance(c, dict) or not c:
             problems.append(f"{at(f'cases[{i}]')}: expected a table of axis names or dotted keys -> values")
             continue
-        point = {}
+        point: dict[str, Any] = {}
         for k, v in c.items():
-            dk = by_name.get(k, k)
+            dk = by_name.get(str(k), str(k))
             if isinstance(v, dict):
                 problems.append(f"{at(f'cases[{i}].{k}')}: expected a value; write nested keys dotted and quoted")
                 continue
