@@ -40,7 +40,8 @@ from typing import Any
 
 from .clutch_transmission import ClutchTransmission
 from .control_law import ControlOutput, TustinPI, _param, _param_float, _throttle_limits, wrap_angle
-from .engine import RPM, Engine
+from .controller_models import follower_commands
+from .engine import RPM, EngineShaft
 from .errors import InputRangeError, ParameterError
 from .models import ComponentModel, FollowerModel, Var, _real_in, _real_out, _SampledController
 
@@ -128,7 +129,7 @@ class MonotoneCubic:
 # table engine
 
 
-class TableEngine:
+class TableEngine(EngineShaft):  # the shaft of eq. 40 and the throttle clamp are the paper engine's
     """MT865 engine from its full-load torque table; one state, the shaft speed omega_e [rad/s].
 
     Parameters ([engine]): torque_table_rpm [rpm], torque_table_Nm [N.m] (full load at each speed; the table
@@ -159,10 +160,6 @@ class TableEngine:
         """tau_e [N.m] = throttle * T_full(omega) * governor taper."""
         return throttle * self.full_load(omega / RPM) * math.tanh(max(0.0, self.Omega_gov - omega) / self.chi)
 
-    # the shaft of eq. 40 and the throttle clamp are the paper engine's (only the torque curve differs)
-    acceleration = Engine.acceleration
-    check_throttle = staticmethod(Engine.check_throttle)
-
 
 class TableEngineModel(ComponentModel):
     """Full-load torque-table engine (slot engine); speeds in rpm at the FMU interface, rad/s inside."""
@@ -181,6 +178,12 @@ class TableEngineModel(ComponentModel):
             "True while the clutch sticks: the engine speed is then the transmission input speed (eq. 41)", True),
         _real_in("transmission_input_speed", "rpm", "Transmission input shaft speed (followed while locked)"),
     )
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    throttle: float
+    clutch_torque: float
+    pump_torque: float
+    clutch_locked: bool
+    transmission_input_speed: float
     OUTPUTS = (
         _real_out("speed", "rpm", "Engine shaft speed Omega", _LOCK),
         _real_out("speed_rpm", "rpm", "Engine shaft speed Omega (the same value under the paper engine's name)", _LOCK),
@@ -289,6 +292,12 @@ class TanhClutchTransmissionModel(ComponentModel):
         _real_in("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
         _real_in("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
     )
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    engine_speed: float
+    gear_command: int
+    clutch_command: float
+    sprocket_speed_left: float
+    sprocket_speed_right: float
     OUTPUTS = (
         _real_out("clutch_torque", "N.m", "Clutch torque into the transmission tau_c = Gamma tau_f,max,d "
                   "tanh((omega_e - omega_t,in)/lambda) (eq. 46)", _TORQUE_IN),
@@ -444,7 +453,8 @@ class RigidFormationFollower:
         self.prev_leader_heading = None if p is None else float(p)
         for key in ("leader_yaw_rate", "longitudinal_error", "lateral_error", "v_ref", "theta_ref"):
             setattr(self, key, float(state[key]))
-        self.reference_point = tuple(float(v) for v in state["reference_point"])
+        x_ref, y_ref = (float(v) for v in state["reference_point"])
+        self.reference_point = (x_ref, y_ref)
 
 
 _RIGID_INITIAL_DEPENDS = {
@@ -467,6 +477,17 @@ class RigidFollowerModel(_SampledController):
                    "point D_long behind and D_lat beside the leader in the leader frame; PI heading and speed "
                    "control with the leader's throttle and gear fed forward; steering angle in rad")
     INPUTS = FollowerModel.INPUTS  # the paper follower's interface, so either fits the same wiring
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    x: float
+    y: float
+    heading: float
+    speed: float
+    leader_x: float
+    leader_y: float
+    leader_heading: float
+    leader_speed: float
+    leader_throttle: float
+    leader_gear: int
     OUTPUTS = (
         Var("throttle", "Real", "output", "1", "Throttle command Pi", variability="discrete",
             initial_depends=_RIGID_INITIAL_DEPENDS["throttle"]),
@@ -490,7 +511,8 @@ class RigidFollowerModel(_SampledController):
         self.ctl = RigidFormationFollower(params)
         self.Ts = self.ctl.Ts
 
-    _commands = FollowerModel._commands  # the same inputs into its controller's update()
+    def _commands(self):
+        return follower_commands(self)  # the same inputs into its controller's update()
 
     def _sample_outputs(self):
         out = self._commands()

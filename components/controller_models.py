@@ -4,6 +4,7 @@ from __future__ import annotations
 import abc
 import math
 from dataclasses import replace
+from typing import Any
 
 from .controllers import Follower, LeaderDriver
 from .errors import ParameterError
@@ -44,6 +45,8 @@ class _SampledController(ComponentModel):
     """
 
     N_STATES = 0
+    ctl: Any  # the controller (LeaderDriver, Follower, ...) its subclass builds from the parameters
+    Ts: float  # s, its sample period
     _OUT = (
         Var("throttle", "Real", "output", "1", "Throttle command Pi", variability="discrete"),
         Var("gear_command", "Integer", "output", None, "Gear command 1..16", variability="discrete"),
@@ -123,6 +126,11 @@ class LeaderDriverModel(_SampledController):
         _real_in("heading", "rad", "Own tractor heading theta"),
         _real_in("speed", "m/s", "Own tractor speed |v_T|"),
     )
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    x: float
+    y: float
+    heading: float
+    speed: float
     OUTPUTS = tuple(replace(v, initial_depends=("x", "y", "heading") if v.name == "steering_angle" else ())
                     for v in _SampledController._OUT)
 
@@ -148,7 +156,9 @@ class LeaderDriverModel(_SampledController):
         s = parse_table(sched, 3, "driver.schedule")
         w = parse_table(wps, 3, "driver.waypoints")
         self.ctl = LeaderDriver(params, schedule_t=[r[0] for r in s], schedule_throttle=[r[1] for r in s],
-                                schedule_gear=[int(r[2]) if r[2] == int(r[2]) else r[2] for r in s],
+                                # a fractional gear is passed on as it is, for LeaderDriver's error naming it
+                                schedule_gear=[int(r[2]) if r[2] == int(r[2]) else r[2]  # type: ignore[misc]
+                                               for r in s],
                                 waypoints=[r[1:] for r in w], switch_times=[r[0] for r in w])
         self.Ts = self.ctl.Ts
 
@@ -176,6 +186,13 @@ _FOLLOWER_INITIAL_DEPENDS = {
 }
 
 
+def follower_commands(m: Any):
+    """A follower controller's update() at the model's next sample, from its inputs (the follower models
+    share their inputs, _FOLLOWER_INPUTS)."""
+    return m.ctl.update(m.k_next * m.Ts, m.x, m.y, m.heading, m.speed, m.leader_x, m.leader_y, m.leader_heading,
+                        m.leader_speed, m.leader_throttle, m.leader_gear)
+
+
 class FollowerModel(_SampledController):
     """Autonomous follower: Algorithm 1 way points, PI heading and formation speed control (section 3)."""
 
@@ -195,6 +212,17 @@ class FollowerModel(_SampledController):
         _real_in("leader_throttle", "1", "Leader throttle command (fed forward)"),
         Var("leader_gear", "Integer", "input", None, "Leader gear command (fed forward)", 9, min=1, max=16),
     )
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    x: float
+    y: float
+    heading: float
+    speed: float
+    leader_x: float
+    leader_y: float
+    leader_heading: float
+    leader_speed: float
+    leader_throttle: float
+    leader_gear: int
     OUTPUTS = tuple(replace(v, initial_depends=_FOLLOWER_INITIAL_DEPENDS[v.name])
                     for v in _SampledController._OUT) + tuple(
         Var(n, "Real", "output", "m" if n != "speed_reference" else "m/s", d, variability="discrete",
@@ -212,9 +240,7 @@ class FollowerModel(_SampledController):
         self.Ts = self.ctl.Ts
 
     def _commands(self):
-        return self.ctl.update(self.k_next * self.Ts, self.x, self.y, self.heading, self.speed, self.leader_x,
-                               self.leader_y, self.leader_heading, self.leader_speed, self.leader_throttle,
-                               self.leader_gear)
+        return follower_commands(self)
 
     def _sample_outputs(self):
         d = super()._sample_outputs()

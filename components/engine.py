@@ -34,7 +34,24 @@ from .errors import InputRangeError, unit_fraction
 RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
 
 
-class Engine:
+class EngineShaft:
+    """The engine shaft of eq. 40 and the throttle clamp, shared by every engine model (the paper's
+    polynomial engine, the table engine): a subclass gives ``J_e``, ``zeta_e`` and the torque curve."""
+
+    J_e: float
+    zeta_e: float
+
+    def acceleration(self, omega: float, tau_e: float, clutch_torque: float, pump_torque: float) -> float:
+        """d(omega_e)/dt [rad/s^2] of eq. 40 (slip state), tau_e from torque()."""
+        return (tau_e - self.zeta_e * omega - clutch_torque - pump_torque) / self.J_e
+
+    @staticmethod
+    def check_throttle(throttle: float) -> float:
+        """Throttle is clamped to [0, 1] (documented clamp); NaN is an error naming the input."""
+        return unit_fraction(throttle, "engine input 'throttle'")
+
+
+class Engine(EngineShaft):
     """Polynomial diesel engine with governor taper; one state, the shaft speed omega_e [rad/s]."""
 
     def __init__(self, params: dict):
@@ -62,11 +79,3 @@ class Engine:
             return 0.0
         return tau * throttle * math.tanh(max(0.0, self.Omega_gov - omega) / self.chi)
 
-    def acceleration(self, omega: float, tau_e: float, clutch_torque: float, pump_torque: float) -> float:
-        """d(omega_e)/dt [rad/s^2] of eq. 40 (slip state), tau_e from torque()."""
-        return (tau_e - self.zeta_e * omega - clutch_torque - pump_torque) / self.J_e
-
-    @staticmethod
-    def check_throttle(throttle: float) -> float:
-        """Throttle is clamped to [0, 1] (documented clamp); NaN is an error naming the input."""
-        return unit_fraction(throttle, "engine input 'throttle'")

@@ -61,6 +61,8 @@ class Gain(_Example):
     model_name = "TraverseExampleGain"
     description = "Gain y = k u (direct feedthrough)"
     INPUTS = (Var("u", "Real", "input", "1", "Input signal", 0.0),)
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    u: float
     OUTPUTS = (Var("y", "Real", "output", "1", "Output signal k u", depends=("u",)),)
     EXTRA_PARAMETERS = (_param("k", "1", "Gain", 1.0),)
 
@@ -80,6 +82,8 @@ class Integrator(_Example):
     N_STATES = 1
     DEFAULT_MAX_STEP = 1e3
     INPUTS = (Var("u", "Real", "input", "1", "Input signal", 0.0),)
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    u: float
     OUTPUTS = (Var("y", "Real", "output", "1", "Integral x"),)
     EXTRA_PARAMETERS = (
         _param("k", "1/s", "Integration gain", 1.0),
@@ -108,6 +112,8 @@ class FirstOrderLag(_Example):
     N_STATES = 1
     DEFAULT_MAX_STEP = 1e-2
     INPUTS = (Var("u", "Real", "input", "1", "Input signal", 0.0),)
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    u: float
     OUTPUTS = (Var("y", "Real", "output", "1", "Lagged signal"),)
     EXTRA_PARAMETERS = (
         _param("K", "1", "Static gain", 1.0),
@@ -155,6 +161,10 @@ class Switch(_Example):
         Var("a", "Real", "input", "1", "Signal taken while on", 1.0),
         Var("b", "Real", "input", "1", "Signal taken while off", 0.0),
     )
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    on: bool
+    a: float
+    b: float
     OUTPUTS = (
         Var("y", "Real", "output", "1", "The selected signal", depends=("on", "a", "b")),
         Var("count", "Integer", "output", None, "Number of steps taken while on", variability="discrete"),
@@ -186,6 +196,8 @@ class MassSpringDamper(_Example):
     N_STATES = 2
     DEFAULT_MAX_STEP = 1e-2
     INPUTS = (Var("F", "Real", "input", "N", "External force on the mass", 0.0),)
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    F: float
     OUTPUTS = (
         Var("x", "Real", "output", "m", "Position"),
         Var("v", "Real", "output", "m/s", "Velocity"),
@@ -230,6 +242,11 @@ class SpringDamper(_Example):
         Var("x2", "Real", "input", "m", "Position of body 2", 0.0),
         Var("v2", "Real", "input", "m/s", "Velocity of body 2", 0.0),
     )
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    x1: float
+    v1: float
+    x2: float
+    v2: float
     OUTPUTS = (
         Var("F1", "Real", "output", "N", "Force on body 1: c (x2 - x1) + d (v2 - v1)", depends=_MOTION),
         Var("F2", "Real", "output", "N", "Force on body 2: -F1", depends=_MOTION),
@@ -272,6 +289,8 @@ class Shaft(_Example):
     N_STATES = 1
     DEFAULT_MAX_STEP = 1e3
     INPUTS = (Var("speed", "Real", "input", "rad/s", "Angular speed", 0.0),)
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    speed: float
     OUTPUTS = (
         Var("angle", "Real", "output", "rad", "Shaft angle"),
         Var("speed_seen", "Real", "output", "rad/s", "The speed input as received", depends=("speed",)),

@@ -283,6 +283,7 @@ class Follower:
                 self.theta_ref = heading
         self.waypoint_updated = wp_now
 
+        assert self.theta_ref is not None  # the first sample (k = 0) always sets it
         err = math.degrees(wrap_angle(self.theta_ref - heading))
         alpha = self.heading_pi.step(err)
 

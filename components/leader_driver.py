@@ -102,7 +102,12 @@ class LeaderDriver:
             raise ParameterError(f"leader way points: expected [X, Y] pairs, got {wps!r}")
 
         sw = _param(params, "scenario", "leader_wp_switch") if switch_times is None else switch_times
-        sw_list = [sw] if isinstance(sw, (int, float)) and not isinstance(sw, bool) else list(sw)
+        if isinstance(sw, (int, float)) and not isinstance(sw, bool):
+            sw_list: list[Any] = [sw]
+        elif isinstance(sw, Sequence) and not isinstance(sw, str):
+            sw_list = list(sw)
+        else:
+            raise ParameterError(f"leader way-point switch times: expected a number or a list of numbers, got {sw!r}")
         try:
             sw_list = [_finite(v, f"switch_times[{i}]") for i, v in enumerate(sw_list)]
         except InputRangeError as exc:

@@ -58,6 +58,12 @@ class EngineModel(ComponentModel):
         _real_in("transmission_input_speed", "rad/s",
                  "Transmission input shaft speed omega_t,in (followed while locked)"),
     )
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    throttle: float
+    clutch_torque: float
+    pump_torque: float
+    clutch_locked: bool
+    transmission_input_speed: float
     _LOCK = ("clutch_locked", "transmission_input_speed")
     OUTPUTS = (
         _real_out("speed", "rad/s", "Engine shaft speed omega_e", _LOCK),
@@ -122,6 +128,16 @@ class ClutchTransmissionModel(ComponentModel):
         _real_in("traction_force_left", "N", "Left track traction F_L (load torque of eq. 45)"),
         _real_in("traction_force_right", "N", "Right track traction F_R (load torque of eq. 45)"),
     )
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    engine_speed: float
+    engine_torque: float
+    pump_torque: float
+    gear_command: int
+    clutch_command: float
+    sprocket_speed_left: float
+    sprocket_speed_right: float
+    traction_force_left: float
+    traction_force_right: float
     OUTPUTS = (
         _real_out("clutch_torque", "N.m",
                   "Torque into the transmission tau_t,in (eq. 46/48 slipping, eq. 49 locked)", _TORQUE_IN),
@@ -208,6 +224,12 @@ class SteeringModel(ComponentModel):
         _real_in("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
         _real_in("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
     )
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    steering_angle: float
+    engine_speed: float
+    transmission_torque: float
+    sprocket_speed_left: float
+    sprocket_speed_right: float
     OUTPUTS = (
         _real_out("pump_torque", "N.m", "Pump load on the engine shaft g_P tau_P = g_P D_P P_h", ("steering_angle",)),
         _real_out("sprocket_torque_left", "N.m", "Left driver torque tau_L = 1/2 g_FD tau_t,out - f g_ST tau_M",
@@ -290,6 +312,9 @@ class BodyModel(ComponentModel):
         _real_in("sprocket_torque_left", "N.m", "Left driver torque tau_L"),
         _real_in("sprocket_torque_right", "N.m", "Right driver torque tau_R"),
     )
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    sprocket_torque_left: float
+    sprocket_torque_right: float
     OUTPUTS = tuple(_real_out(n, u, d) for n, u, d in _BODY_OUTPUTS)
     EXTRA_PARAMETERS = tuple(
         Var(f"initial.{n}", "Real", "parameter", u, f"Initial state: {n.replace('_', ' ')}", 0.0, variability="fixed")

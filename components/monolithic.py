@@ -111,7 +111,7 @@ def _controller_order(vehicles: Sequence[VehicleSpec]) -> list[int]:
         state[i] = 1
         v = vehicles[i]
         if v.controller == "follower":
-            visit(index[v.leader], chain + [v.name])
+            visit(index[str(v.leader)], chain + [v.name])
         state[i] = 2
         order.append(i)
 
@@ -132,9 +132,25 @@ def initial_trims(vehicles: Sequence[VehicleSpec]) -> list[tuple[int, np.ndarray
             out = LeaderDriver(v.params, **v.driver).update(0.0, *v.position, v.heading, 0.0)
             first[i] = (out.gear_command, out.throttle)
         else:
-            first[i] = first[index[v.leader]]
+            first[i] = first[index[str(v.leader)]]
     return [(first[i][0], trim(v.params, gear=first[i][0], throttle=first[i][1], x0=v.position[0],
                                y0=v.position[1], heading=v.heading)) for i, v in enumerate(vehicles)]
+
+
+class _ClutchEvent:
+    """solve_ivp's terminal event of one tractor's clutch switch (stick <-> slip): the guard of its current
+    state, crossed in the direction that state allows."""
+
+    terminal = True
+
+    def __init__(self, tractor, vehicle: int):
+        self.tractor, self.vehicle, self.offset = tractor, vehicle, vehicle * N_STATES
+        self.direction = tractor.ct.event_guard(0.0, 0.0, tractor.gamma)[1]
+
+    def __call__(self, t, y) -> float:
+        tr = self.tractor
+        slip, tau47, _ = tr.clutch_quantities(y.tolist(), self.offset)
+        return tr.ct.event_guard(slip, tau47, tr.gamma)[0]
 
 
 class MonolithicConvoy:
@@ -177,23 +193,8 @@ class MonolithicConvoy:
             tr.rhs(x, i * N_STATES, dx)
         return np.array(dx)
 
-    def _events(self) -> list[Callable]:
-        events = []
-        for i, tr in enumerate(self.tractors):
-            if tr.ct.model != "stick_slip":
-                continue
-            o = i * N_STATES
-            _, direction = tr.ct.event_guard(0.0, 0.0, tr.gamma)
-
-            def guard(t, y, tr=tr, o=o):
-                slip, tau47, _ = tr.clutch_quantities(y.tolist(), o)
-                return tr.ct.event_guard(slip, tau47, tr.gamma)[0]
-
-            guard.terminal = True
-            guard.direction = direction
-            guard.vehicle = i
-            events.append(guard)
-        return events
+    def _events(self) -> list[_ClutchEvent]:
+        return [_ClutchEvent(tr, i) for i, tr in enumerate(self.tractors) if tr.ct.model == "stick_slip"]
 
     # --- sampled-data loop --------------------------------------------------------------------------
     def _sample(self, k: int, x: list[float]) -> None:
@@ -205,12 +206,13 @@ class MonolithicConvoy:
             tr.update_clutch(x, o)  # explicit check at the sample instant (events may sit on a boundary)
             X, Y, th, vx, vy = x[o], x[o + 1], x[o + 2], x[o + 5], x[o + 6]
             speed = math.hypot(vx, vy)
-            if v.controller == "leader_driver":
+            if isinstance(ctl, LeaderDriver):
                 out = ctl.update(t, X, Y, th, speed)
             else:
-                j = self.index[v.leader]
+                j = self.index[str(v.leader)]
                 q = j * N_STATES
                 lead = self.commands[j]
+                assert lead is not None  # leaders sample first (self.order)
                 out = ctl.update(t, X, Y, th, speed, x[q], x[q + 1], x[q + 2], math.hypot(x[q + 5], x[q + 6]),
                                  lead.throttle, lead.gear_command)
             self.commands[i] = out
@@ -228,13 +230,14 @@ class MonolithicConvoy:
                 for name, val in values.items():
                     sink[f"{v.name}.{comp}.{name}"].append(val)
             cmd = self.commands[i]
+            assert cmd is not None  # every controller sampled at t = 0, before the first record
             pre = f"{v.name}.controller."
             sink[pre + "throttle"].append(cmd.throttle)
             sink[pre + "gear_command"].append(cmd.gear_command)
             sink[pre + "steering_angle"].append(cmd.steering_angle_deg)
             sink[pre + "clutch_command"].append(cmd.clutch_command)
-            if v.controller == "follower":
-                ctl = self.controllers[i]
+            ctl = self.controllers[i]
+            if isinstance(ctl, Follower):
                 sink[pre + "longitudinal_error"].append(ctl.x_e)
                 sink[pre + "lateral_error"].append(ctl.lateral_error)
                 sink[pre + "speed_reference"].append(ctl.v_ref)
@@ -278,7 +281,7 @@ class MonolithicConvoy:
             time=np.array(times),
             columns={n: np.asarray(sink[n], dtype=float) for n in names},
             waypoints={v.name: list(c.waypoints.waypoints) for v, c in zip(self.vehicles, self.controllers)
-                       if v.controller == "follower"},
+                       if isinstance(c, Follower)},
             wall_time=_time.perf_counter() - wall0,
             stats=dict(self.stats),
         )

@@ -29,6 +29,7 @@ from xml.etree.ElementTree import tostring
 import pythonfmu
 
 from .. import alternatives, models
+from ..model_base import ComponentModel
 from ..models import VERSION
 from .closure import payload
 
@@ -49,7 +50,7 @@ class FmuSpec:
     """One FMU the project builds: its model class and the slot it fills."""
 
     key: str  # file stem of the FMU in fmus/ and name used in scenarios
-    model_class: type
+    model_class: type[ComponentModel]
     slot: str
 
     @property
@@ -138,6 +139,8 @@ def model_description(spec: FmuSpec, digest: str) -> bytes:
         script.write_text(_script(spec, digest))
         mod_name = f"_traverse_build_{spec.script_name}"
         loader_spec = importlib.util.spec_from_file_location(mod_name, script)
+        if loader_spec is None or loader_spec.loader is None:
+            raise RuntimeError(f"cannot import the FMU script {script}")
         module = importlib.util.module_from_spec(loader_spec)
         loader_spec.loader.exec_module(module)
         slave = getattr(module, spec.class_name)(instance_name="build", resources=tmp)
@@ -172,7 +175,7 @@ def build_fmu(spec: FmuSpec, fmu_dir: str | Path = DEFAULT_FMU_DIR) -> Path:
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = (0o755 if name.startswith("binaries/") else 0o644) << 16
             z.writestr(info, entries[name])
-    out = spec.path(fmu_dir)
+    out = spec.path(Path(fmu_dir))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(buf.getvalue())
     return out
