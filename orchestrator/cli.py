@@ -194,11 +194,16 @@ def cmd_study_step(args) -> int:
 
 
 def cmd_reference(args) -> int:
+    from orchestrator.run_metadata import reference_record, status_path, write_json
+
     result = run_reference_scenario(args.scenario, stop=args.stop, rtol=args.rtol,
                                     progress=None if args.quiet else _Progress())
     stop = result.time[-1]
     out = Path(args.out)
     csv_path = result.write_csv(out / "reference.csv")
+    write_json(status_path(csv_path), {"completed": True, "stopped_at": stop, "rows": len(result.time),
+                                       "csv": csv_path.name,
+                                       "run": reference_record(args.scenario, result, stop=stop, rtol=args.rtol)})
     (out / "waypoints.json").write_text(json.dumps(result.waypoints))
     print(f"wrote {csv_path} ({len(result.time)} rows, {len(result.columns)} signals) "
           f"in {result.wall_time:.1f} s wall, {stop / result.wall_time:.1f}x real time; "

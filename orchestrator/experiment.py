@@ -48,8 +48,11 @@ def run_experiment(experiment: Experiment, observers: Sequence[Observer] = (), *
                    logging_on: bool = True) -> RunResult:
     """Run ``experiment`` with ``observers`` (who record at ``experiment.recording_interval``, as they
     were built); raises the run's typed error when it fails, after telling the observers where."""
+    from .run_metadata import experiment_record
+
     with Simulation(experiment.structure, experiment.step, experiment.algorithm, observers,
-                    logging_on=logging_on, algorithm_options=experiment.algorithm_options) as sim:
+                    logging_on=logging_on, algorithm_options=experiment.algorithm_options,
+                    context=experiment_record(experiment)) as sim:
         return sim.run(experiment.stop, experiment.start)
 
 
@@ -93,12 +96,11 @@ class ExperimentRun(tuple):
         """The run's record (:func:`orchestrator.run_metadata.describe_run`, as in the status file) and what
         only the caller knows: the source, the master's options, the output interval, the sample time, the
         stepping order, the wall time and the FMU of each component by name."""
-        from .run_metadata import describe_run
+        from .run_metadata import describe_run, experiment_record
 
         e, r = self.experiment, self.result
         record = describe_run(e.structure, e.algorithm, e.start, r.stop_time, e.step, r.steps)
-        record.update(source=str(e.source) if e.source else None, algorithm_options=dict(e.algorithm_options),
-                      output_interval=e.output_interval, sample_time=e.sample_time, order=list(r.order),
-                      wall_time=r.wall_time, real_time_factor=r.real_time_factor,
+        record.update(experiment_record(e), order=list(r.order), wall_time=r.wall_time,
+                      real_time_factor=r.real_time_factor,
                       fmus={name: c["fmu"] for name, c in record["components"].items()})
         return record

@@ -9,7 +9,7 @@ from __future__ import annotations
 import abc
 import csv
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from time import perf_counter
@@ -33,6 +33,7 @@ class RunInfo:
     output_names: tuple[str, ...]  # every output, "<instance>.<variable>"
     reader: Callable[[Sequence[str]], Callable[[], list]]  # names -> function returning their values
     output_type: Callable[[str], str]  # name -> "Real" | "Integer" | "Boolean" | "String"
+    context: Mapping[str, Any] | None = None  # what the caller adds to the run's record (its experiment)
 
 
 class Observer:
@@ -113,7 +114,9 @@ class CsvRecorder(_Recorder):
     def __init__(self, path: str | Path, variables: Sequence[str] | None = None, interval: int = 1):
         super().__init__(variables, interval)
         self.path = Path(path)
-        self.status_path = self.path.with_name(self.path.name + ".status.json")
+        from .run_metadata import status_path
+
+        self.status_path = status_path(self.path)
         self._file: Any = None  # the open CSV file and its csv.writer, while the run lasts
         self._writer: Any = None
         self.rows = 0

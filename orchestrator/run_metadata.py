@@ -1,14 +1,18 @@
 """The run's metadata, written by one module beside every result: what ran, with what, on what.
 
 ``run_metadata(info)`` describes a run from what its observers learn at set-up (:class:`RunInfo`): the
-master, start, stop and step, every component's FMU (path, GUID, model, FMI version, generating tool) with
-the parameter and start values the run set, and the versions of Python, FMPy, pythonfmu and Traverse.
-The CSV recorder's status file (``<csv>.status.json``) carries it under ``"run"``, beside how the run ended;
-a later addition (an interruption, an error estimate, a replay) extends this record instead of adding a
+master, start, stop and step, every component's FMU (path, SHA-256, GUID, model, FMI version, generating
+tool) with the parameter and start values the run set, the experiment's source file (and its SHA-256),
+the master's options, output interval and sample time (:func:`experiment_record`), and the versions of
+Python, FMPy, pythonfmu and Traverse (:func:`environment`). The CSV recorder's status file
+(``<csv>.status.json``) carries it under ``"run"``, beside how the run ended; the monolithic reference's
+CSV has the same kind of status file, and the step study's and a sweep's JSON carry :func:`environment`.
+A later addition (an interruption, an error estimate, a replay) extends this record instead of adding a
 file of its own. ``FORMAT`` is its version: bump it when a key changes meaning or goes away.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -29,10 +33,51 @@ def _version(package: str) -> str | None:
         return None
 
 
+_HASHES: dict[tuple[str, int, int], str] = {}  # (resolved path, mtime, size) -> SHA-256
+
+
+def file_sha256(path: str | Path) -> str | None:
+    """The SHA-256 of a file (remembered while it is unchanged), None for a directory or a missing file."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError:
+        return None
+    if not p.is_file():
+        return None
+    key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _HASHES:
+        h = hashlib.sha256()
+        with open(p, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        _HASHES[key] = h.hexdigest()
+    return _HASHES[key]
+
+
+def environment() -> dict[str, Any]:
+    """The record's format and the versions of what ran."""
+    return {"format": FORMAT,
+            "versions": {"python": platform.python_version(), "fmpy": _version("fmpy"),
+                         "pythonfmu": _version("pythonfmu"), "traverse": _version("traverse")}}
+
+
+def experiment_record(experiment: Any) -> dict[str, Any]:
+    """What only the experiment knows: its source file, the master's options, the output interval and the
+    controllers' sample time."""
+    source = experiment.source
+    return {"source": str(source) if source else None, "source_sha256": file_sha256(source) if source else None,
+            "algorithm_options": dict(experiment.algorithm_options), "output_interval": experiment.output_interval,
+            "sample_time": experiment.sample_time}
+
+
 def run_metadata(info: Any) -> dict[str, Any]:
-    """The record of a run from its :class:`~orchestrator.observers.RunInfo`."""
-    return describe_run(info.structure, info.algorithm, info.start_time, info.stop_time, info.step_size,
-                        info.n_stop)
+    """The record of a run from its :class:`~orchestrator.observers.RunInfo` (and the experiment's part
+    of it, ``info.context``, when the run came from one)."""
+    record = describe_run(info.structure, info.algorithm, info.start_time, info.stop_time, info.step_size,
+                          info.n_stop)
+    record.update(info.context or {})
+    return record
 
 
 def describe_run(s: Any, algorithm: str, start: float, stop: float, step: float, steps: int) -> dict[str, Any]:
@@ -42,15 +87,13 @@ def describe_run(s: Any, algorithm: str, start: float, stop: float, step: float,
         fmu = s.fmus[c.name]
         components[c.name] = {
             "fmu": str(c.fmu), "guid": fmu.guid, "model": fmu.model_name, "fmi_version": fmu.fmi_version,
-            "generation_tool": fmu.generation_tool, "step_multiple": c.step_multiple,
+            "sha256": file_sha256(c.fmu), "generation_tool": fmu.generation_tool, "step_multiple": c.step_multiple,
             "parameters": dict(c.parameters), "start_values": dict(c.start_values),
         }
     return {
-        "format": FORMAT, "algorithm": algorithm, "start": start, "stop": stop, "step": step, "steps": steps,
+        **environment(), "algorithm": algorithm, "start": start, "stop": stop, "step": step, "steps": steps,
         "components": components,
         "connections": [f"{'.'.join(cn.source)} -> {'.'.join(cn.target)}" for cn in s.connections.values()],
-        "versions": {"python": platform.python_version(), "fmpy": _version("fmpy"),
-                     "pythonfmu": _version("pythonfmu"), "traverse": _version("traverse")},
     }
 
 
@@ -65,3 +108,16 @@ def write_json(path: Path, record: dict[str, Any]) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def status_path(csv_path: str | Path) -> Path:
+    """Where the status file of a results CSV is: ``<csv>.status.json`` beside it."""
+    p = Path(csv_path)
+    return p.with_name(p.name + ".status.json")
+
+
+def reference_record(scenario_path: str | Path, result: Any, *, stop: float, rtol: float) -> dict[str, Any]:
+    """The record of a monolithic reference run (``traverse reference``)."""
+    return {**environment(), "kind": "monolithic reference", "source": str(scenario_path),
+            "source_sha256": file_sha256(scenario_path), "start": 0.0, "stop": stop, "rtol": rtol,
+            "rows": len(result.time), "wall_time": result.wall_time, "stats": dict(result.stats)}

@@ -64,7 +64,7 @@ class Simulation:
 
     def __init__(self, structure: SystemStructure, step_size: float, algorithm: str = "jacobi",
                  observers: Sequence[Observer] = (), *, logging_on: bool = True,
-                 algorithm_options: Mapping[str, Any] | None = None):
+                 algorithm_options: Mapping[str, Any] | None = None, context: Mapping[str, Any] | None = None):
         if not isinstance(structure, SystemStructure):
             raise OrchestratorError(f"Simulation: expected a SystemStructure (see build_structure), got "
                                     f"{type(structure).__name__}")
@@ -84,6 +84,7 @@ class Simulation:
             raise OrchestratorError(f"Simulation: algorithm {algorithm!r} does not take the options "
                                     f"{sorted(self.algorithm_options)} ({exc})") from None
         self.observers = tuple(observers)
+        self.context = dict(context or {})  # added to the run's record (RunInfo.context)
         self.logging_on = logging_on
         self._extractions = Extractions()
         self._instances: dict[str, Instance] = {}
@@ -136,7 +137,8 @@ class Simulation:
             alg.setup(self.structure, instances, self.step_size_ns, start_ns, stop_ns)
             info = RunInfo(structure=self.structure, algorithm=alg.name, start_time=start_ns / NS_PER_S,
                            stop_time=stop_ns / NS_PER_S, step_size=self.step_size, n_stop=n_stop,
-                           output_names=alg.output_names, reader=alg.reader, output_type=alg.output_type)
+                           output_names=alg.output_names, reader=alg.reader, output_type=alg.output_type,
+                           context=self.context)
             for ob in self.observers:
                 ob.on_setup(info)
                 notified.append(ob)

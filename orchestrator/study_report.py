@@ -131,7 +131,11 @@ def write_study(result: StudyResult, out: str | Path) -> list[Path]:
     md.write_text(markdown(result))
     paths.append(md)
     js = out / "study.json"
-    doc = {"scenario": result.scenario, "stop": result.stop, "steps": list(result.steps),
+    from .run_metadata import environment, file_sha256
+
+    doc = {"run": {**environment(), "kind": "step study", "source": result.scenario,
+                   "source_sha256": file_sha256(result.scenario)},
+           "scenario": result.scenario, "stop": result.stop, "steps": list(result.steps),
            "algorithms": list(result.algorithms), "budget": [asdict(b) for b in result.budget],
            "reference_wall_time": result.reference_wall_time, "reference_cpu_time": result.reference_cpu_time,
            "orders": result.orders,

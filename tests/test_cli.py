@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import shutil
@@ -50,6 +51,25 @@ def test_run_writes_results_plots_and_a_completed_status(short_run):
     assert (out / "paths.png").stat().st_size > 10_000 and (out / "signals.png").stat().st_size > 10_000
     status = json.loads((out / "results.csv.status.json").read_text())
     assert status["completed"] is True
+    # the run's record names the scenario and every FMU by content, and what only the experiment knows
+    run = status["run"]
+    sha = lambda p: hashlib.sha256(Path(p).read_bytes()).hexdigest()  # noqa: E731
+    assert run["source"] == str(PAPER) and run["source_sha256"] == sha(PAPER)
+    assert {c["sha256"] for c in run["components"].values()} == {sha(c["fmu"]) for c in run["components"].values()}
+    assert len(run["components"]) == 10 and all(len(c["sha256"]) == 64 for c in run["components"].values())
+    assert (run["output_interval"], run["sample_time"], run["algorithm"]) == (0.02, 0.1, "gauss-seidel-iterative")
+
+
+def test_the_reference_writes_a_status_file_with_its_record(short_reference):
+    code, out = short_reference
+    assert code == 0
+    status = json.loads((out / "reference.csv.status.json").read_text())
+    rows = len((out / "reference.csv").read_text().splitlines()) - 1
+    assert status["completed"] is True and status["rows"] == rows == 26 and status["stopped_at"] == 0.5
+    run = status["run"]
+    assert run["format"] == "traverse-run/1" and run["kind"] == "monolithic reference"
+    assert run["source_sha256"] == hashlib.sha256(PAPER.read_bytes()).hexdigest() and run["stop"] == 0.5
+    assert run["stats"]["shifts"] >= 0 and run["versions"]["python"]
 
 
 def test_cosimulation_matches_the_monolithic_reference_over_half_a_second(short_run, short_reference):

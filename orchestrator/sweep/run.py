@@ -118,7 +118,11 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
         for r in results.existing():
             rows[r["case_id"]] = r
         out_dir.mkdir(parents=True, exist_ok=True)
-        meta = {"name": sweep.name, "sweep_file": str(sweep.path), "scenario": str(sweep.scenario),
+        from ..run_metadata import environment, file_sha256
+
+        meta = {"run": {**environment(), "kind": "sweep", "source": str(sweep.path),
+                        "source_sha256": file_sha256(sweep.path)},
+                "name": sweep.name, "sweep_file": str(sweep.path), "scenario": str(sweep.scenario),
                 "method": sweep.method, "axes": [a.name for a in sweep.axes], "explicit": list(sweep.explicit_columns),
                 "metrics": [dataclasses.asdict(m) for m in sweep.metrics]}
         (out_dir / META_NAME).write_text(json.dumps(meta, indent=1, default=str) + "\n")
