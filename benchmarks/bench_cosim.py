@@ -18,6 +18,7 @@ next to them and are the steadier of the two.
 
     python benchmarks/bench_cosim.py [--repeats 3] [--stop 60] [--convoy-stop 10] [--sizes 1 2 4 8]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -116,10 +117,14 @@ def main() -> int:
     for path in build_all(only_stale=True):
         print(f"built {path}", file=sys.stderr)
     scenario = load_scenario(PAPER)
-    cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
-               platform.processor())
-    print(f"machine: {cpu}, {len(__import__('os').sched_getaffinity(0))} cores, Python {platform.python_version()}; "
-          f"medians of {args.repeats} runs")
+    cpu = next(
+        (ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
+        platform.processor(),
+    )
+    print(
+        f"machine: {cpu}, {len(__import__('os').sched_getaffinity(0))} cores, Python {platform.python_version()}; "
+        f"medians of {args.repeats} runs"
+    )
 
     # 1. the paper scenario against the reference ------------------------------------------------------
     co_wall, co_cpu, ref_wall, ref_cpu, profiles, loops = [], [], [], [], [], []
@@ -136,29 +141,37 @@ def main() -> int:
         ref_wall.append(w)
         ref_cpu.append(c)
     cw, cc, rw, rc = (statistics.median(x) for x in (co_wall, co_cpu, ref_wall, ref_cpu))
-    print(f"\n1. {PAPER.name}, {args.stop:g} s: co-simulation ({scenario.algorithm}, h = {scenario.step * 1e3:g} ms) "
-          f"against the monolithic reference")
+    print(
+        f"\n1. {PAPER.name}, {args.stop:g} s: co-simulation ({scenario.algorithm}, h = {scenario.step * 1e3:g} ms) "
+        f"against the monolithic reference"
+    )
     print(f"   {'':28s}{'wall [s]':>10s}{'cpu [s]':>10s}{'x real time':>13s}")
     print(f"   {'co-simulation':28s}{cw:10.2f}{cc:10.2f}{args.stop / cw:13.2f}")
     print(f"   {'monolithic reference':28s}{rw:10.2f}{rc:10.2f}{args.stop / rw:13.2f}")
-    print(f"   co-simulation / reference: wall {cw / rw:.2f}, cpu {cc / rc:.2f} (each: the whole run, scenario "
-          f"reading and trim included; the co-simulation's instantiation and step loop alone: "
-          f"{statistics.median(loops):.2f} s wall)")
+    print(
+        f"   co-simulation / reference: wall {cw / rw:.2f}, cpu {cc / rc:.2f} (each: the whole run, scenario "
+        f"reading and trim included; the co-simulation's instantiation and step loop alone: "
+        f"{statistics.median(loops):.2f} s wall)"
+    )
     data = {n: last[n] for n in last.columns}
-    errors = signal_errors(data, last.time, ref.columns, ref.time, vehicle_roles(scenario),
-                           sample_time(vehicle_specs(scenario)))
+    errors = signal_errors(
+        data, last.time, ref.columns, ref.time, vehicle_roles(scenario), sample_time(vehicle_specs(scenario))
+    )
     worst = 0.0
     print("   errors against the reference (budget of the step study):")
     for lim in DEFAULT_BUDGET:
         e = errors[lim.signal][lim.metric]
         worst = max(worst, e / lim.value)
-        print(f"     {lim.signal:18s} {lim.metric} {e:10.3g}  "
-              f"(budget {lim.value:g}{', OVER' if e > lim.value else ''})")
+        print(
+            f"     {lim.signal:18s} {lim.metric} {e:10.3g}  (budget {lim.value:g}{', OVER' if e > lim.value else ''})"
+        )
     print(f"   worst error / budget: {worst:.3f}")
 
     # 2. cost per tractor ----------------------------------------------------------------------------------
-    print(f"\n2. cost per tractor, convoys of {', '.join(map(str, args.sizes))} (scenarios/convoy_8.toml, "
-          f"{args.convoy_stop:g} s): wall [ms] per simulated second and tractor")
+    print(
+        f"\n2. cost per tractor, convoys of {', '.join(map(str, args.sizes))} (scenarios/convoy_8.toml, "
+        f"{args.convoy_stop:g} s): wall [ms] per simulated second and tractor"
+    )
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         files = {n: convoy_file(n, Path(tmp)) for n in args.sizes}
@@ -173,22 +186,28 @@ def main() -> int:
                 _, w, c = timed(lambda n=n: run_reference_scenario(files[n], stop=args.convoy_stop))
                 samples[n][2].append(w)
                 samples[n][3].append(c)
-    print(f"   {'tractors':>8s}{'co-sim wall':>13s}{'co-sim cpu':>12s}{'x real time':>13s}{'per tractor':>13s}"
-          f"{'vs 1':>7s}{'reference':>11s}{'per tractor':>13s}")
+    print(
+        f"   {'tractors':>8s}{'co-sim wall':>13s}{'co-sim cpu':>12s}{'x real time':>13s}{'per tractor':>13s}"
+        f"{'vs 1':>7s}{'reference':>11s}{'per tractor':>13s}"
+    )
     base = None
     for n in args.sizes:
         w, c, rw_, rc_ = (statistics.median(x) for x in samples[n])
         per = 1e3 * c / (n * args.convoy_stop)
         base = base or per
         rows.append((n, w, c, rw_, rc_))
-        print(f"   {n:8d}{w:12.2f}s{c:11.2f}s{args.convoy_stop / w:13.2f}{per:11.1f}ms{per / base:7.2f}"
-              f"{rc_:10.2f}s{1e3 * rc_ / (n * args.convoy_stop):11.1f}ms")
+        print(
+            f"   {n:8d}{w:12.2f}s{c:11.2f}s{args.convoy_stop / w:13.2f}{per:11.1f}ms{per / base:7.2f}"
+            f"{rc_:10.2f}s{1e3 * rc_ / (n * args.convoy_stop):11.1f}ms"
+        )
     ns = np.array([r[0] for r in rows], dtype=float)
     cpu = np.array([r[2] for r in rows])
     slope, intercept = np.polyfit(ns, cpu, 1)
     fit = np.polyval([slope, intercept], ns)
-    print(f"   linear fit of co-simulation cpu: {slope:.2f} s per tractor + {intercept:.2f} s "
-          f"(largest deviation {np.max(np.abs(cpu - fit) / cpu) * 100:.1f} % of the run)")
+    print(
+        f"   linear fit of co-simulation cpu: {slope:.2f} s per tractor + {intercept:.2f} s "
+        f"(largest deviation {np.max(np.abs(cpu - fit) / cpu) * 100:.1f} % of the run)"
+    )
 
     # 3. where the time goes ------------------------------------------------------------------------------
     print(f"\n3. where the co-simulation's time goes ({PAPER.name}, median of {args.repeats} runs, wall)")
@@ -196,18 +215,23 @@ def main() -> int:
     total = med([p.total for p in profiles])
     parts = []
     for slot in SLOTS:
-        parts.append((f"doStep {slot}", med([sum(t for k, t in p.do_step.items() if k.endswith("." + slot))
-                                             for p in profiles])))
-    parts += [("exchange (get/set, outputs)", med([p.exchange for p in profiles])),
-              ("FMU state save/restore", med([p.state for p in profiles])),
-              ("master", med([p.master for p in profiles]))]
+        parts.append(
+            (f"doStep {slot}", med([sum(t for k, t in p.do_step.items() if k.endswith("." + slot)) for p in profiles]))
+        )
+    parts += [
+        ("exchange (get/set, outputs)", med([p.exchange for p in profiles])),
+        ("FMU state save/restore", med([p.state for p in profiles])),
+        ("master", med([p.master for p in profiles])),
+    ]
     for name, t in parts:
         print(f"   {name:30s}{t:8.2f} s {100 * t / total:5.1f} %")
     print(f"   {'total step loop':30s}{total:8.2f} s")
     calls = profiles[-1].do_step_calls
-    print(f"   doStep calls per component: {max(calls.values())}; "
-          f"iterated group evaluations: {profiles[-1].iterations} over "
-          f"{profiles[-1].iterated_steps + profiles[-1].held_steps} group steps")
+    print(
+        f"   doStep calls per component: {max(calls.values())}; "
+        f"iterated group evaluations: {profiles[-1].iterations} over "
+        f"{profiles[-1].iterated_steps + profiles[-1].held_steps} group steps"
+    )
     return 0
 
 

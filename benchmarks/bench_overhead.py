@@ -9,6 +9,7 @@ medians over repeated runs, microseconds per macro step.
 
     python benchmarks/bench_overhead.py [--steps 2000] [--repeats 7]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,8 +28,14 @@ from orchestrator.simulation import Simulation  # noqa: E402
 from orchestrator.structure import Component, Connection, build_structure  # noqa: E402
 
 H = 1e-3
-CHAIN = (("ramp", "example_ramp", {}), ("g1", "example_gain", {"k": 2.0}), ("int", "example_integrator", {}),
-         ("g2", "example_gain", {"k": 0.5}), ("lag", "example_lag", {"T": 0.1}), ("g3", "example_gain", {"k": 3.0}))
+CHAIN = (
+    ("ramp", "example_ramp", {}),
+    ("g1", "example_gain", {"k": 2.0}),
+    ("int", "example_integrator", {}),
+    ("g2", "example_gain", {"k": 0.5}),
+    ("lag", "example_lag", {"T": 0.1}),
+    ("g3", "example_gain", {"k": 3.0}),
+)
 
 
 def chain_structure(fmus):

@@ -15,6 +15,7 @@ wall time of the N cases, the throughput, the 2-worker speed-up over 1 worker, a
 
     python benchmarks/bench_sweep.py [--cases 8] [--stop 2.0] [--repeats 3]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -100,8 +101,11 @@ def main(argv=None) -> int:
                 table = run_sweep(sweep, client=clusters[n][1])
                 walls[n].append(perf_counter() - t0)
                 assert (table["status"] == "ok").all(), table["error"].tolist()
-            print(f"repeat {r + 1}/{args.repeats}: loop {walls['loop'][-1]:.2f} s, 1 worker {walls[1][-1]:.2f} s, "
-                  f"2 workers {walls[2][-1]:.2f} s", file=sys.stderr)
+            print(
+                f"repeat {r + 1}/{args.repeats}: loop {walls['loop'][-1]:.2f} s, 1 worker {walls[1][-1]:.2f} s, "
+                f"2 workers {walls[2][-1]:.2f} s",
+                file=sys.stderr,
+            )
         for cluster, client in clusters.values():
             client.close()
             cluster.close()
@@ -112,15 +116,19 @@ def main(argv=None) -> int:
     from orchestrator.scenario import load_scenario
 
     sc = load_scenario(SCENARIO)
-    print(f"sweep of {n} cases x {args.stop:g} s simulated (section-4 scenario, {sc.algorithm} at "
-          f"{sc.step * 1e3:g} ms), medians of {args.repeats} repeats; one case alone: "
-          f"{statistics.median(case_walls):.2f} s wall")
+    print(
+        f"sweep of {n} cases x {args.stop:g} s simulated (section-4 scenario, {sc.algorithm} at "
+        f"{sc.step * 1e3:g} ms), medians of {args.repeats} repeats; one case alone: "
+        f"{statistics.median(case_walls):.2f} s wall"
+    )
     print(f"  {'':12s} {'wall [s]':>9s} {'cases/min':>10s} {'s/case':>8s}")
     for key, label in (("loop", "plain loop"), (1, "1 worker"), (2, "2 workers")):
         print(f"  {label:12s} {med[key]:9.2f} {60 * n / med[key]:10.1f} {med[key] / n:8.3f}")
     print(f"  2 workers / 1 worker throughput: {med[1] / med[2]:.2f}x")
-    print(f"  Dask overhead per case (1 worker - plain loop): {(med[1] - med['loop']) / n * 1e3:+.0f} ms "
-          f"({(med[1] / med['loop'] - 1) * 100:+.1f} %)")
+    print(
+        f"  Dask overhead per case (1 worker - plain loop): {(med[1] - med['loop']) / n * 1e3:+.0f} ms "
+        f"({(med[1] / med['loop'] - 1) * 100:+.1f} %)"
+    )
     print(f"  cluster start-up (not in the above): 1 worker {starts[1]:.1f} s, 2 workers {starts[2]:.1f} s")
     # other processes on the machine take cores from the workers: the speed-up is only meaningful on an
     # otherwise idle machine (1-minute load average about 2 during a 2-worker sweep)

@@ -18,9 +18,10 @@ then the co-simulation model classes around them, exactly as ``engine.py`` + ``m
   and no events) before the paper's 16-speed power shift with the shift deviation of
   ``clutch_transmission.py``.
 * :class:`RigidFormationFollower` / :class:`RigidFollowerModel` (slot ``controller``, role ``follower``, FMU
-  ``follower_rigid``): the rectangular formation of the paper's Fig. 9(a): the follower tracks the point
-  D_long behind and D_lat beside the leader in the leader's frame, with the paper follower's inputs,
-  outputs and PI loops. Its steering angle output is in rad (deg on the steering input).
+  ``follower_rigid``), in ``rigid_follower.py``: the rectangular formation of the
+  paper's Fig. 9(a): the follower tracks the point D_long behind and D_lat beside the leader in the
+  leader's frame, with the paper follower's inputs, outputs and PI loops. Its steering angle output is in
+  rad (deg on the steering input).
 
 Why the tanh clutch needs a smaller communication step than 1 ms: slipping, the clutch couples the engine
 (J_e = 15 kg m^2) to the transmission input shaft, whose inertia is the two drivers reflected through
@@ -31,6 +32,7 @@ below about 0.35 ms: at 1 ms the clutch torque flips between two values every st
 cycle bounded by the tanh). The paper's stick/slip clutch avoids this by locking. Run scenarios with
 ``clutch_tanh`` at ``simulation.step = 2.5e-4`` or less.
 """
+
 from __future__ import annotations
 
 import math
@@ -39,15 +41,17 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .clutch_transmission import ClutchTransmission
-from .control_law import ControlOutput, TustinPI, _param, _param_float, _throttle_limits, wrap_angle
-from .controller_models import follower_commands
+from .control_law import _param, _param_float
 from .engine import RPM, EngineShaft
 from .errors import InputRangeError, ParameterError
-from .models import ComponentModel, FollowerModel, Var, _real_in, _real_out, _SampledController
+from .models import ComponentModel, Var, _real_in, _real_out
 
 __all__ = [
-    "MonotoneCubic", "TableEngine", "TableEngineModel", "TanhClutchTransmission", "TanhClutchTransmissionModel",
-    "RigidFormationFollower", "RigidFollowerModel",
+    "MonotoneCubic",
+    "TableEngine",
+    "TableEngineModel",
+    "TanhClutchTransmission",
+    "TanhClutchTransmissionModel",
 ]
 
 
@@ -78,8 +82,9 @@ class MonotoneCubic:
         xs = [float(v) for v in x]
         ys = [float(v) for v in y]
         if len(xs) != len(ys) or len(xs) < 2:
-            raise ParameterError(f"{name}: needs at least two (x, y) nodes of equal count, got {len(xs)} x and "
-                                 f"{len(ys)} y values")
+            raise ParameterError(
+                f"{name}: needs at least two (x, y) nodes of equal count, got {len(xs)} x and {len(ys)} y values"
+            )
         if not all(math.isfinite(v) for v in xs + ys):
             raise ParameterError(f"{name}: nodes must be finite numbers")
         if any(b <= a for a, b in zip(xs, xs[1:])):
@@ -121,8 +126,12 @@ class MonotoneCubic:
         t = (v - x[i]) / h
         t2 = t * t
         t3 = t2 * t
-        return ((2.0 * t3 - 3.0 * t2 + 1.0) * self.y[i] + (t3 - 2.0 * t2 + t) * h * self.slopes[i]
-                + (3.0 * t2 - 2.0 * t3) * self.y[i + 1] + (t3 - t2) * h * self.slopes[i + 1])
+        return (
+            (2.0 * t3 - 3.0 * t2 + 1.0) * self.y[i]
+            + (t3 - 2.0 * t2 + t) * h * self.slopes[i]
+            + (3.0 * t2 - 2.0 * t3) * self.y[i + 1]
+            + (t3 - t2) * h * self.slopes[i + 1]
+        )
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -166,16 +175,24 @@ class TableEngineModel(ComponentModel):
 
     name = "engine"
     model_name = "TraverseTableEngine"
-    description = ("MT865 diesel engine from its full-load torque table (monotone cubic interpolation), throttle "
-                   "scaling and governor taper (Cook et al. 2017 eqs. 37, 40-41); engine speeds in rpm")
+    description = (
+        "MT865 diesel engine from its full-load torque table (monotone cubic interpolation), throttle "
+        "scaling and governor taper (Cook et al. 2017 eqs. 37, 40-41); engine speeds in rpm"
+    )
     N_STATES = 1
     _LOCK = ("clutch_locked", "transmission_input_speed")
     INPUTS = (
         _real_in("throttle", "1", "Throttle command Pi, clamped to [0, 1]", 0.0, min=0.0, max=1.0),
         _real_in("clutch_torque", "N.m", "Torque the clutch takes from the engine shaft (slip state)"),
         _real_in("pump_torque", "N.m", "Steering pump load reflected to the engine shaft, g_P tau_P"),
-        Var("clutch_locked", "Boolean", "input", None,
-            "True while the clutch sticks: the engine speed is then the transmission input speed (eq. 41)", True),
+        Var(
+            "clutch_locked",
+            "Boolean",
+            "input",
+            None,
+            "True while the clutch sticks: the engine speed is then the transmission input speed (eq. 41)",
+            True,
+        ),
         _real_in("transmission_input_speed", "rpm", "Transmission input shaft speed (followed while locked)"),
     )
     # the inputs' values, set by name (set_input); declared here for the type checker
@@ -251,8 +268,10 @@ class TanhClutchTransmission:
     def check_gear(self, gear_command) -> int:
         g = int(round(gear_command)) if math.isfinite(gear_command) else 0
         if not 1 <= g <= len(self.ratios) or g != gear_command:
-            raise InputRangeError(f"clutch_transmission input 'gear_command' = {gear_command!r}; expected an integer "
-                                  f"1..{len(self.ratios)}")
+            raise InputRangeError(
+                f"clutch_transmission input 'gear_command' = {gear_command!r}; expected an integer "
+                f"1..{len(self.ratios)}"
+            )
         return g
 
     check_clutch_command = staticmethod(ClutchTransmission.check_clutch_command)
@@ -279,15 +298,18 @@ class TanhClutchTransmissionModel(ComponentModel):
 
     name = "clutch_transmission"
     model_name = "TraverseTanhClutchTransmission"
-    description = ("Wet clutch slipping by the tanh law throughout (no stick state) and 16-speed power-shift "
-                   "transmission (Cook et al. 2017 eqs. 42-46, 52-55)")
+    description = (
+        "Wet clutch slipping by the tanh law throughout (no stick state) and 16-speed power-shift "
+        "transmission (Cook et al. 2017 eqs. 42-46, 52-55)"
+    )
     N_STATES = 0  # d decays exactly: d(t + h) = d(t) exp(-h / delta_t)
     _SPEEDS = ("sprocket_speed_left", "sprocket_speed_right")
     _TORQUE_IN = ("engine_speed", "clutch_command") + _SPEEDS
     INPUTS = (
         _real_in("engine_speed", "rad/s", "Engine shaft speed omega_e", 230.0),
-        Var("gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9,
-            min=1, max=16),
+        Var(
+            "gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9, min=1, max=16
+        ),
         _real_in("clutch_command", "1", "Clutch engagement Gamma, clamped to [0, 1]", 1.0, min=0.0, max=1.0),
         _real_in("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
         _real_in("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
@@ -299,20 +321,34 @@ class TanhClutchTransmissionModel(ComponentModel):
     sprocket_speed_left: float
     sprocket_speed_right: float
     OUTPUTS = (
-        _real_out("clutch_torque", "N.m", "Clutch torque into the transmission tau_c = Gamma tau_f,max,d "
-                  "tanh((omega_e - omega_t,in)/lambda) (eq. 46)", _TORQUE_IN),
+        _real_out(
+            "clutch_torque",
+            "N.m",
+            "Clutch torque into the transmission tau_c = Gamma tau_f,max,d "
+            "tanh((omega_e - omega_t,in)/lambda) (eq. 46)",
+            _TORQUE_IN,
+        ),
         _real_out("output_torque", "N.m", "Transmission output torque tau_t,out = g tau_c + d", _TORQUE_IN),
         Var("gear", "Integer", "output", None, "Engaged gear 1..16", variability="discrete"),
-        Var("locked", "Boolean", "output", None, "Always false: this clutch has no stick state",
-            variability="discrete"),
-        _real_out("input_speed", "rad/s", "Transmission input speed omega_t,in = g 1/2 g_FD (omega_L + omega_R)",
-                  _SPEEDS),
+        Var(
+            "locked", "Boolean", "output", None, "Always false: this clutch has no stick state", variability="discrete"
+        ),
+        _real_out(
+            "input_speed", "rad/s", "Transmission input speed omega_t,in = g 1/2 g_FD (omega_L + omega_R)", _SPEEDS
+        ),
         _real_out("slip_speed", "rad/s", "Clutch slip speed omega_e - omega_t,in", ("engine_speed",) + _SPEEDS),
     )
     EXTRA_PARAMETERS = (
         Var("initial.gear", "Integer", "parameter", None, "Engaged gear at the start time", 9, variability="fixed"),
-        Var("initial.shift_deviation", "Real", "parameter", "N.m", "Shift torque deviation d at the start time", 0.0,
-            variability="fixed"),
+        Var(
+            "initial.shift_deviation",
+            "Real",
+            "parameter",
+            "N.m",
+            "Shift torque deviation d at the start time",
+            0.0,
+            variability="fixed",
+        ),
     )
 
     def _build_physics(self, params):
@@ -333,8 +369,14 @@ class TanhClutchTransmissionModel(ComponentModel):
 
     def _compute_outputs(self):
         w_in, tau = self._quantities()
-        return {"clutch_torque": tau, "output_torque": self.ct.output_torque(tau, self.d), "gear": self.ct.gear,
-                "locked": False, "input_speed": w_in, "slip_speed": self.engine_speed - w_in}
+        return {
+            "clutch_torque": tau,
+            "output_torque": self.ct.output_torque(tau, self.d),
+            "gear": self.ct.gear,
+            "locked": False,
+            "input_speed": w_in,
+            "slip_speed": self.engine_speed - w_in,
+        }
 
     def _advance(self, t, h):
         _, tau = self._quantities()
@@ -347,177 +389,3 @@ class TanhClutchTransmissionModel(ComponentModel):
     def _set_discrete_state(self, state):
         self.ct.gear = int(state["gear"])
         self.d = float(state["d"])
-
-
-# ------------------------------------------------------------------------------------------------------
-# rigid-formation follower
-
-
-class RigidFormationFollower:
-    """Follower of a rigid rectangular formation (the paper's Fig. 9(a)), sampled at Ts.
-
-    The formation slot is fixed in the leader's frame (i_L along its heading, j_L to its left)::
-
-        P_ref = P_L - D_long i_L + D_lat j_L          (D_lat < 0: to the right, as in eqs. 65-66)
-
-    and moves with the leader as a rigid body: its velocity is v_L i_L + omega_L k x (P_ref - P_L) =
-    (v_L - omega_L D_lat) i_L - omega_L D_long j_L, with the leader's yaw rate omega_L estimated from two
-    heading samples (wrap(theta_L[k] - theta_L[k-1]) / Ts; 0 at the first sample). The follower steers
-    along the velocity that carries it onto the slot::
-
-        V_d = V_slot - k_x (P_F - P_ref),   theta_ref = atan2(V_d),   v_ref = |V_d|
-
-    (the paper's gain k_x in both directions), then the paper follower's loops: alpha = PI_theta(deg(wrap(
-    theta_ref - theta_F))) saturated at +-alpha_max, Pi = clip(Pi_L + PI_v(v_ref - v_F)) with the same
-    anti-windup, gear = leader gear, clutch = Gamma. A leader yaw oscillation moves the slot sideways D_long
-    times as fast, which is why a rigid formation hands the leader's oscillation on to the follower.
-
-    Diagnostics of the last sample: ``longitudinal_error`` = (P_F - P_ref) . i_L (> 0: ahead of the slot, too
-    close, the sign of the paper's x_e), ``lateral_error`` = (P_F - P_ref) . j_L (> 0: too far left),
-    ``v_ref`` [m/s], ``theta_ref`` [rad], ``leader_yaw_rate`` [rad/s], ``reference_point`` (X, Y) [m].
-
-    Parameters: [scenario] Ts; [control] Kp_theta, Ki_theta, k_x, Kp_v, Ki_v, D_lat, D_long, throttle_limits;
-    [steering] alpha_max_deg; [clutch] Gamma; [transmission] gear_ratios (their number).
-    """
-
-    def __init__(self, params: Mapping[str, Any]):
-        self.Ts = _param_float(params, "scenario", "Ts", positive=True)
-        self.k_x = _param_float(params, "control", "k_x")
-        self.D_long = _param_float(params, "control", "D_long")
-        self.D_lat = _param_float(params, "control", "D_lat")
-        self.throttle_min, self.throttle_max = _throttle_limits(params)
-        self.alpha_max_deg = _param_float(params, "steering", "alpha_max_deg", positive=True)
-        self.clutch_command = _param_float(params, "clutch", "Gamma")
-        self.n_gears = len(_param(params, "transmission", "gear_ratios"))
-        gain = lambda key: _param_float(params, "control", key)  # noqa: E731
-        self.heading_pi = TustinPI(gain("Kp_theta"), gain("Ki_theta"), self.Ts,
-                                   u_min=-self.alpha_max_deg, u_max=self.alpha_max_deg)
-        self.speed_pi = TustinPI(gain("Kp_v"), gain("Ki_v"), self.Ts)
-        self.reset()
-
-    def reset(self) -> None:
-        self.heading_pi.reset()
-        self.speed_pi.reset()
-        self.prev_leader_heading: float | None = None
-        self.leader_yaw_rate = 0.0
-        self.longitudinal_error = 0.0
-        self.lateral_error = 0.0
-        self.v_ref = 0.0
-        self.theta_ref = 0.0
-        self.reference_point = (0.0, 0.0)
-
-    def update(self, t, x, y, heading, speed, leader_x, leader_y, leader_heading, leader_speed, leader_throttle,
-               leader_gear) -> ControlOutput:
-        """Commands for the current sample; call exactly once per sample period Ts."""
-        values = (t, x, y, heading, speed, leader_x, leader_y, leader_heading, leader_speed, leader_throttle)
-        names = ("t", "follower x", "follower y", "follower heading", "follower speed", "leader x", "leader y",
-                 "leader heading", "leader speed", "leader throttle")
-        for name, v in zip(names, values):
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise InputRangeError(f"{name}: expected a finite number, got {v!r}")
-        g = leader_gear
-        if (not isinstance(g, (int, float)) or not math.isfinite(g) or g != int(g)
-                or not 1 <= g <= self.n_gears):
-            raise InputRangeError(f"leader gear: expected an integer gear in 1..{self.n_gears}, got {leader_gear!r}")
-        c, s = math.cos(leader_heading), math.sin(leader_heading)
-        xr = leader_x - self.D_long * c - self.D_lat * s
-        yr = leader_y - self.D_long * s + self.D_lat * c
-        ex, ey = x - xr, y - yr
-        w = 0.0 if self.prev_leader_heading is None else wrap_angle(leader_heading - self.prev_leader_heading) / self.Ts
-        self.prev_leader_heading = float(leader_heading)
-        along, across = leader_speed - w * self.D_lat, -w * self.D_long  # slot velocity in the leader frame
-        vdx = along * c - across * s - self.k_x * ex
-        vdy = along * s + across * c - self.k_x * ey
-        v_ref = math.hypot(vdx, vdy)
-        theta_ref = math.atan2(vdy, vdx) if v_ref > 1e-9 else float(heading)
-        alpha = self.heading_pi.step(math.degrees(wrap_angle(theta_ref - heading)))
-        self.speed_pi.u_min = self.throttle_min - leader_throttle
-        self.speed_pi.u_max = self.throttle_max - leader_throttle
-        throttle = min(self.throttle_max, max(self.throttle_min, leader_throttle + self.speed_pi.step(v_ref - speed)))
-        self.leader_yaw_rate, self.v_ref, self.theta_ref = w, v_ref, theta_ref
-        self.longitudinal_error = ex * c + ey * s
-        self.lateral_error = -ex * s + ey * c
-        self.reference_point = (xr, yr)
-        return ControlOutput(throttle, int(g), alpha, self.clutch_command)
-
-    def get_state(self) -> dict[str, Any]:
-        return {"heading_pi": self.heading_pi.get_state(), "speed_pi": self.speed_pi.get_state(),
-                "prev_leader_heading": self.prev_leader_heading, "leader_yaw_rate": self.leader_yaw_rate,
-                "longitudinal_error": self.longitudinal_error, "lateral_error": self.lateral_error,
-                "v_ref": self.v_ref, "theta_ref": self.theta_ref, "reference_point": list(self.reference_point)}
-
-    def set_state(self, state: Mapping[str, Any]) -> None:
-        self.heading_pi.set_state(state["heading_pi"])
-        self.speed_pi.set_state(state["speed_pi"])
-        p = state["prev_leader_heading"]
-        self.prev_leader_heading = None if p is None else float(p)
-        for key in ("leader_yaw_rate", "longitudinal_error", "lateral_error", "v_ref", "theta_ref"):
-            setattr(self, key, float(state[key]))
-        x_ref, y_ref = (float(v) for v in state["reference_point"])
-        self.reference_point = (x_ref, y_ref)
-
-
-_RIGID_INITIAL_DEPENDS = {
-    "throttle": ("x", "y", "speed", "leader_x", "leader_y", "leader_heading", "leader_speed", "leader_throttle"),
-    "gear_command": ("leader_gear",),
-    "steering_angle": ("x", "y", "heading", "leader_x", "leader_y", "leader_heading", "leader_speed"),
-    "clutch_command": (),
-    "longitudinal_error": ("x", "y", "leader_x", "leader_y", "leader_heading"),
-    "lateral_error": ("x", "y", "leader_x", "leader_y", "leader_heading"),
-    "speed_reference": ("x", "y", "leader_x", "leader_y", "leader_heading", "leader_speed"),
-}
-
-
-class RigidFollowerModel(_SampledController):
-    """Rigid-formation follower (slot controller, role follower), with the paper follower's interface."""
-
-    name = "controller"
-    model_name = "TraverseRigidFollower"
-    description = ("Autonomous follower of a rigid rectangular formation (Cook et al. 2017 Fig. 9(a)): tracks the "
-                   "point D_long behind and D_lat beside the leader in the leader frame; PI heading and speed "
-                   "control with the leader's throttle and gear fed forward; steering angle in rad")
-    INPUTS = FollowerModel.INPUTS  # the paper follower's interface, so either fits the same wiring
-    # the inputs' values, set by name (set_input); declared here for the type checker
-    x: float
-    y: float
-    heading: float
-    speed: float
-    leader_x: float
-    leader_y: float
-    leader_heading: float
-    leader_speed: float
-    leader_throttle: float
-    leader_gear: int
-    OUTPUTS = (
-        Var("throttle", "Real", "output", "1", "Throttle command Pi", variability="discrete",
-            initial_depends=_RIGID_INITIAL_DEPENDS["throttle"]),
-        Var("gear_command", "Integer", "output", None, "Gear command 1..16 (the leader's)", variability="discrete",
-            initial_depends=_RIGID_INITIAL_DEPENDS["gear_command"]),
-        Var("steering_angle", "Real", "output", "rad", "Steering angle alpha (positive turns left)",
-            variability="discrete", initial_depends=_RIGID_INITIAL_DEPENDS["steering_angle"]),
-        Var("clutch_command", "Real", "output", "1", "Clutch engagement command Gamma", variability="discrete",
-            initial_depends=()),
-        Var("longitudinal_error", "Real", "output", "m", "Position ahead of the formation slot along the leader's "
-            "axis at the last sample (positive: too close)", variability="discrete",
-            initial_depends=_RIGID_INITIAL_DEPENDS["longitudinal_error"]),
-        Var("lateral_error", "Real", "output", "m", "Position left of the formation slot in the leader frame at the "
-            "last sample (positive: too far left)", variability="discrete",
-            initial_depends=_RIGID_INITIAL_DEPENDS["lateral_error"]),
-        Var("speed_reference", "Real", "output", "m/s", "Speed reference |V_d| at the last sample",
-            variability="discrete", initial_depends=_RIGID_INITIAL_DEPENDS["speed_reference"]),
-    )
-
-    def _build_physics(self, params):
-        self.ctl = RigidFormationFollower(params)
-        self.Ts = self.ctl.Ts
-
-    def _commands(self):
-        return follower_commands(self)  # the same inputs into its controller's update()
-
-    def _sample_outputs(self):
-        out = self._commands()
-        c = self.ctl
-        return {"throttle": out.throttle, "gear_command": out.gear_command,
-                "steering_angle": math.radians(out.steering_angle_deg), "clutch_command": out.clutch_command,
-                "longitudinal_error": c.longitudinal_error, "lateral_error": c.lateral_error,
-                "speed_reference": c.v_ref}

@@ -19,6 +19,7 @@ Inputs: sprocket_torque_left, sprocket_torque_right [N.m].
 Outputs: x, y [m], heading [rad], vx, vy, speed [m/s], yaw_rate [rad/s], drawbar_angle, sled_angle [rad],
 sprocket_speed_left/right [rad/s], slip_left/right [1], sinkage [m], traction_force_left/right [N].
 """
+
 from __future__ import annotations
 
 import math
@@ -29,8 +30,18 @@ from .errors import ParameterError
 from .terramechanics import Terramechanics
 
 STATE_NAMES = (
-    "x", "y", "heading", "drawbar_angle", "sled_angle", "vx", "vy", "yaw_rate",
-    "drawbar_rate", "sled_rate", "sprocket_speed_left", "sprocket_speed_right",
+    "x",
+    "y",
+    "heading",
+    "drawbar_angle",
+    "sled_angle",
+    "vx",
+    "vy",
+    "yaw_rate",
+    "drawbar_rate",
+    "sled_rate",
+    "sprocket_speed_left",
+    "sprocket_speed_right",
 )
 STATE_UNITS = ("m", "m", "rad", "rad", "rad", "m/s", "m/s", "rad/s", "rad/s", "rad/s", "rad/s", "rad/s")
 N_STATES = len(STATE_NAMES)
@@ -38,8 +49,9 @@ N_STATES = len(STATE_NAMES)
 
 def _bind(fn, constants):
     """``fn`` with its trailing parameters fixed to ``constants`` (as defaults of a copy of the function)."""
-    return types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, tuple(float(c) for c in constants),
-                              fn.__closure__)
+    return types.FunctionType(
+        fn.__code__, fn.__globals__, fn.__name__, tuple(float(c) for c in constants), fn.__closure__
+    )
 
 
 def solve_spd5(m, b0, b1, b2, b3, b4):
@@ -90,8 +102,12 @@ class Body:
         self.b = float(b["b"])
         self.l = float(b["l"])
         self.r = float(b["r"])
-        self.L_TA, self.L_A, self.L_SD, self.L_TS = (float(b["L_TA"]), float(b["L_A"]), float(b["L_SD"]),
-                                                     float(b["L_TS"]))
+        self.L_TA, self.L_A, self.L_SD, self.L_TS = (
+            float(b["L_TA"]),
+            float(b["L_A"]),
+            float(b["L_SD"]),
+            float(b["L_TS"]),
+        )
         lever = b.get("lateral_lever", "l/4")
         if lever not in ("l/4", "l/2"):
             raise ParameterError(f"body.lateral_lever: expected 'l/4' or 'l/2', got {lever!r}")
@@ -133,8 +149,25 @@ class Body:
         vx, vy, thd = s[5], s[6], s[7]
         c, sn = math.cos(th), math.sin(th)
         R_lF, R_lR = self.R_lF, self.R_lR
-        B = self._force_vector(phi, psi, vx, vy, thd, s[8], s[9], self.F_L, self.F_R, self.R_L, self.R_R,
-                               R_lF, R_lR, R_lF, R_lR, self.R_SDx, self.R_SDy)
+        B = self._force_vector(
+            phi,
+            psi,
+            vx,
+            vy,
+            thd,
+            s[8],
+            s[9],
+            self.F_L,
+            self.F_R,
+            self.R_L,
+            self.R_R,
+            R_lF,
+            R_lR,
+            R_lF,
+            R_lR,
+            self.R_SDx,
+            self.R_SDy,
+        )
         a = solve_spd5(self._mass_matrix(phi, psi), *B)
         out[offset] = vx * c - vy * sn  # eq. 16
         out[offset + 1] = vy * c + vx * sn  # eq. 17

@@ -37,6 +37,7 @@ Outputs: clutch_torque (= tau_t,in) [N.m], output_torque tau_t,out [N.m], gear [
 input_speed omega_t,in [rad/s], lock_torque tau_c47 [N.m].
 States: d [N.m] (continuous); gear, locked, armed (discrete).
 """
+
 from __future__ import annotations
 
 import math
@@ -110,8 +111,9 @@ class ClutchTransmission:
         g = self.ratios[self.gear - 1]
         tau_load = (F_L + F_R) * self.r / (g * self.g_FD)
         drive = tau_e - pump_torque if self.includes_pump else tau_e
-        return (self.J_t * drive + self.J_e * tau_load
-                - (self.J_t * self.zeta_e - self.J_e * self.zeta_t) * omega_e) * self._w47
+        return (
+            self.J_t * drive + self.J_e * tau_load - (self.J_t * self.zeta_e - self.J_e * self.zeta_t) * omega_e
+        ) * self._w47
 
     def input_torque(self, tau_e: float, pump_torque: float, omega_e: float, omega_in: float, gamma: float) -> float:
         """tau_t,in [N.m]: eq. 49 when locked, eq. 46/48 when slipping."""

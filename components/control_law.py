@@ -1,5 +1,6 @@
 """What the convoy's controllers share: the Tustin PI (eqs. 70-74, 79), angle wrapping, parameter and
 state helpers, and the controllers' output type (paper sections 3 and 4)."""
+
 from __future__ import annotations
 
 import math

@@ -1,4 +1,5 @@
 """The controller models: the manned leader's driver and the autonomous follower, sampled every Ts."""
+
 from __future__ import annotations
 
 import abc
@@ -50,8 +51,14 @@ class _SampledController(ComponentModel):
     _OUT = (
         Var("throttle", "Real", "output", "1", "Throttle command Pi", variability="discrete"),
         Var("gear_command", "Integer", "output", None, "Gear command 1..16", variability="discrete"),
-        Var("steering_angle", "Real", "output", "deg", "Steering angle alpha (positive turns left)",
-            variability="discrete"),
+        Var(
+            "steering_angle",
+            "Real",
+            "output",
+            "deg",
+            "Steering angle alpha (positive turns left)",
+            variability="discrete",
+        ),
         Var("clutch_command", "Real", "output", "1", "Clutch engagement command Gamma", variability="discrete"),
     )
 
@@ -72,8 +79,12 @@ class _SampledController(ComponentModel):
 
     def _sample_outputs(self) -> dict:
         out = self._commands()
-        return {"throttle": out.throttle, "gear_command": out.gear_command, "steering_angle": out.steering_angle_deg,
-                "clutch_command": out.clutch_command}
+        return {
+            "throttle": out.throttle,
+            "gear_command": out.gear_command,
+            "steering_angle": out.steering_angle_deg,
+            "clutch_command": out.clutch_command,
+        }
 
     def _compute_outputs(self):
         if self.held is None:
@@ -117,8 +128,10 @@ class LeaderDriverModel(_SampledController):
 
     name = "controller"
     model_name = "TraverseLeaderDriver"
-    description = ("Manned leader driver: open-loop throttle and gear schedule, Tustin PI heading control to a way "
-                   "point sequence at 10 Hz (Cook et al. 2017, sections 3.2, 4)")
+    description = (
+        "Manned leader driver: open-loop throttle and gear schedule, Tustin PI heading control to a way "
+        "point sequence at 10 Hz (Cook et al. 2017, sections 3.2, 4)"
+    )
     _POSE = ("x", "y", "heading", "speed")
     INPUTS = (
         _real_in("x", "m", "Own tractor position X"),
@@ -131,19 +144,33 @@ class LeaderDriverModel(_SampledController):
     y: float
     heading: float
     speed: float
-    OUTPUTS = tuple(replace(v, initial_depends=("x", "y", "heading") if v.name == "steering_angle" else ())
-                    for v in _SampledController._OUT)
+    OUTPUTS = tuple(
+        replace(v, initial_depends=("x", "y", "heading") if v.name == "steering_angle" else ())
+        for v in _SampledController._OUT
+    )
 
     def __init__(self, params=None):
         params = params if params is not None else load_parameters()
         self._default_tables = sched, wps = _driver_tables(params)
         self.EXTRA_PARAMETERS = (
-            Var("driver.schedule", "String", "parameter", None,
-                "Open-loop schedule 'time[s] throttle[1] gear; ...': each row holds from its time on", sched,
-                variability="fixed"),
-            Var("driver.waypoints", "String", "parameter", None,
-                "Way points 'start_time[s] X[m] Y[m]; ...': each is steered to from its start time on", wps,
-                variability="fixed"),
+            Var(
+                "driver.schedule",
+                "String",
+                "parameter",
+                None,
+                "Open-loop schedule 'time[s] throttle[1] gear; ...': each row holds from its time on",
+                sched,
+                variability="fixed",
+            ),
+            Var(
+                "driver.waypoints",
+                "String",
+                "parameter",
+                None,
+                "Way points 'start_time[s] X[m] Y[m]; ...': each is steered to from its start time on",
+                wps,
+                variability="fixed",
+            ),
         )
         super().__init__(params)
 
@@ -155,19 +182,36 @@ class LeaderDriverModel(_SampledController):
             sched, wps = pv["driver.schedule"], pv["driver.waypoints"]
         s = parse_table(sched, 3, "driver.schedule")
         w = parse_table(wps, 3, "driver.waypoints")
-        self.ctl = LeaderDriver(params, schedule_t=[r[0] for r in s], schedule_throttle=[r[1] for r in s],
-                                # a fractional gear is passed on as it is, for LeaderDriver's error naming it
-                                schedule_gear=[int(r[2]) if r[2] == int(r[2]) else r[2]  # type: ignore[misc]
-                                               for r in s],
-                                waypoints=[r[1:] for r in w], switch_times=[r[0] for r in w])
+        self.ctl = LeaderDriver(
+            params,
+            schedule_t=[r[0] for r in s],
+            schedule_throttle=[r[1] for r in s],
+            # a fractional gear is passed on as it is, for LeaderDriver's error naming it
+            schedule_gear=[
+                int(r[2]) if r[2] == int(r[2]) else r[2]  # type: ignore[misc]
+                for r in s
+            ],
+            waypoints=[r[1:] for r in w],
+            switch_times=[r[0] for r in w],
+        )
         self.Ts = self.ctl.Ts
 
     def _commands(self):
         return self.ctl.update(self.k_next * self.Ts, self.x, self.y, self.heading, self.speed)
 
 
-_FOLLOWER_INPUTS = ("x", "y", "heading", "speed", "leader_x", "leader_y", "leader_heading", "leader_speed",
-                    "leader_throttle", "leader_gear")
+_FOLLOWER_INPUTS = (
+    "x",
+    "y",
+    "heading",
+    "speed",
+    "leader_x",
+    "leader_y",
+    "leader_heading",
+    "leader_speed",
+    "leader_throttle",
+    "leader_gear",
+)
 # What the first sample reads (the outputs' values before the first step): the distance to the leader along
 # the own axis (x, y, heading, leader_x, leader_y), Algorithm 1's new way point (leader pose, laid only while
 # leader_speed exceeds its threshold), the lateral error in the leader frame (leader_heading).
@@ -189,8 +233,19 @@ _FOLLOWER_INITIAL_DEPENDS = {
 def follower_commands(m: Any):
     """A follower controller's update() at the model's next sample, from its inputs (the follower models
     share their inputs, _FOLLOWER_INPUTS)."""
-    return m.ctl.update(m.k_next * m.Ts, m.x, m.y, m.heading, m.speed, m.leader_x, m.leader_y, m.leader_heading,
-                        m.leader_speed, m.leader_throttle, m.leader_gear)
+    return m.ctl.update(
+        m.k_next * m.Ts,
+        m.x,
+        m.y,
+        m.heading,
+        m.speed,
+        m.leader_x,
+        m.leader_y,
+        m.leader_heading,
+        m.leader_speed,
+        m.leader_throttle,
+        m.leader_gear,
+    )
 
 
 class FollowerModel(_SampledController):
@@ -198,8 +253,10 @@ class FollowerModel(_SampledController):
 
     name = "controller"
     model_name = "TraverseFollower"
-    description = ("Autonomous follower: look-ahead way point following (Algorithm 1, 1 Hz), Tustin PI heading and "
-                   "speed control with the leader's throttle and gear fed forward (Cook et al. 2017, section 3)")
+    description = (
+        "Autonomous follower: look-ahead way point following (Algorithm 1, 1 Hz), Tustin PI heading and "
+        "speed control with the leader's throttle and gear fed forward (Cook et al. 2017, section 3)"
+    )
     INPUTS = (
         _real_in("x", "m", "Own tractor position X"),
         _real_in("y", "m", "Own tractor position Y"),
@@ -223,16 +280,28 @@ class FollowerModel(_SampledController):
     leader_speed: float
     leader_throttle: float
     leader_gear: int
-    OUTPUTS = tuple(replace(v, initial_depends=_FOLLOWER_INITIAL_DEPENDS[v.name])
-                    for v in _SampledController._OUT) + tuple(
-        Var(n, "Real", "output", "m" if n != "speed_reference" else "m/s", d, variability="discrete",
-            initial_depends=_FOLLOWER_INITIAL_DEPENDS[n]) for n, d in (
+    OUTPUTS = tuple(
+        replace(v, initial_depends=_FOLLOWER_INITIAL_DEPENDS[v.name]) for v in _SampledController._OUT
+    ) + tuple(
+        Var(
+            n,
+            "Real",
+            "output",
+            "m" if n != "speed_reference" else "m/s",
+            d,
+            variability="discrete",
+            initial_depends=_FOLLOWER_INITIAL_DEPENDS[n],
+        )
+        for n, d in (
             ("longitudinal_error", "Formation error x_e = D_long - d at the last sample (positive: too close)"),
-            ("lateral_error",
-             "Lateral position in the leader frame minus D_lat at the last sample (positive: too far left)"),
+            (
+                "lateral_error",
+                "Lateral position in the leader frame minus D_lat at the last sample (positive: too far left)",
+            ),
             ("speed_reference", "Speed reference v_ref = -k x_e + v_leader at the last sample (eq. 76)"),
             ("waypoint_x", "X of the way point steered to (Algorithm 1's selection; own X before the first)"),
-            ("waypoint_y", "Y of the way point steered to (Algorithm 1's selection; own Y before the first)"))
+            ("waypoint_y", "Y of the way point steered to (Algorithm 1's selection; own Y before the first)"),
+        )
     )
 
     def _build_physics(self, params):
@@ -246,6 +315,11 @@ class FollowerModel(_SampledController):
         d = super()._sample_outputs()
         c = self.ctl
         sel = c.waypoints.selected or (self.x, self.y)
-        d.update(longitudinal_error=c.x_e, lateral_error=c.lateral_error, speed_reference=c.v_ref,
-                 waypoint_x=float(sel[0]), waypoint_y=float(sel[1]))
+        d.update(
+            longitudinal_error=c.x_e,
+            lateral_error=c.lateral_error,
+            speed_reference=c.v_ref,
+            waypoint_x=float(sel[0]),
+            waypoint_y=float(sel[1]),
+        )
         return d

@@ -19,6 +19,7 @@ Conventions: SI units and radians, except the heading controllers, whose gains a
 angle in degrees. Heading theta is measured counter-clockwise from the X axis; a positive steering
 angle turns left (positive yaw rate).
 """
+
 from __future__ import annotations
 
 from .control_law import SCHEDULE_TIME_TOL, ControlOutput, TustinCoefficients, TustinPI, wrap_angle

@@ -25,6 +25,7 @@ Inputs: throttle Pi [1] in [0, 1]; clutch_torque [N.m]; pump_torque [N.m] (at th
 Outputs: speed [rad/s], speed_rpm [rpm], torque tau_e [N.m], power tau_e*omega_e [W].
 State: omega_e [rad/s]. Parameters: section [engine] of the parameter file.
 """
+
 from __future__ import annotations
 
 import math
@@ -78,4 +79,3 @@ class Engine(EngineShaft):
         if tau <= 0.0:
             return 0.0
         return tau * throttle * math.tanh(max(0.0, self.Omega_gov - omega) / self.chi)
-

@@ -1,4 +1,5 @@
 """Typed exceptions of the physics package, under one base."""
+
 from __future__ import annotations
 
 

@@ -24,6 +24,7 @@ The models: :class:`Gain` (y = k u), :class:`Integrator` (x' = k u, y = x), :cla
 co-simulation test), :class:`RpmSource` and :class:`Shaft` (an output in rpm feeding an input in rad/s:
 unit conversion on a connection) and :class:`Faulty` (fails in a chosen way at a chosen time).
 """
+
 from __future__ import annotations
 
 import math
@@ -324,8 +325,9 @@ class Faulty(_Example):
 
     def _advance(self, t, h):
         if self.mode == 1 and t + h > self.fail_time:
-            raise RuntimeError(f"deliberate failure: the step to t = {t + h:g} s passes "
-                               f"fail_time = {self.fail_time:g} s")
+            raise RuntimeError(
+                f"deliberate failure: the step to t = {t + h:g} s passes fail_time = {self.fail_time:g} s"
+            )
 
     def _compute_outputs(self):
         if self.mode == 2 and self.time >= self.fail_time:

@@ -1,5 +1,6 @@
 """The autonomous follower: Algorithm 1 (eqs. 65-68, :class:`WaypointManager`) and theta_ref (eq. 69) at
 1 Hz, heading PI and speed PI with the leader's throttle/gear feed-forward at 10 Hz (eqs. 69-79)."""
+
 from __future__ import annotations
 
 import math
@@ -93,7 +94,8 @@ class WaypointManager:
     ) -> tuple[float, float] | None:
         """One pass of Algorithm 1; returns the selected way point (X_WPC, Y_WPC) or None."""
         leader_x, leader_y, leader_heading, leader_speed = _finite_values(
-            "leader", x=leader_x, y=leader_y, heading=leader_heading, speed=leader_speed)
+            "leader", x=leader_x, y=leader_y, heading=leader_heading, speed=leader_speed
+        )
         x, y, heading = _finite_values("follower", x=x, y=y, heading=heading)
         if not leader_speed > self.speed_threshold:
             return self.selected
@@ -104,10 +106,7 @@ class WaypointManager:
         ys.append(leader_y + self.D_lat * math.cos(-leader_heading))
 
         half_pi = 0.5 * math.pi
-        keep = [
-            i for i in range(len(xs))
-            if abs(wrap_angle(math.atan2(ys[i] - y, xs[i] - x) - heading)) <= half_pi
-        ]
+        keep = [i for i in range(len(xs)) if abs(wrap_angle(math.atan2(ys[i] - y, xs[i] - x) - heading)) <= half_pi]
         if len(keep) != len(xs):
             self.xs = xs = [xs[i] for i in keep]
             self.ys = ys = [ys[i] for i in keep]
@@ -140,8 +139,9 @@ class WaypointManager:
         sel = _state_get(state, "selected", "WaypointManager")
         self.xs = xs
         self.ys = ys
-        self.selected = None if sel is None else (_finite(sel[0], "state['selected']"),
-                                                  _finite(sel[1], "state['selected']"))
+        self.selected = (
+            None if sel is None else (_finite(sel[0], "state['selected']"), _finite(sel[1], "state['selected']"))
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -268,8 +268,9 @@ class Follower:
         """Commands for the current sample; call exactly once per sample period Ts."""
         _finite(t, "t")
         x, y, heading, speed = _finite_values("follower", x=x, y=y, heading=heading, speed=speed)
-        xl, yl, hl, vl, pil = _finite_values("leader", x=leader_x, y=leader_y, heading=leader_heading,
-                                             speed=leader_speed, throttle=leader_throttle)
+        xl, yl, hl, vl, pil = _finite_values(
+            "leader", x=leader_x, y=leader_y, heading=leader_heading, speed=leader_speed, throttle=leader_throttle
+        )
         gear = _gear(leader_gear, self._n_gears, "leader gear")
 
         wp_now = self.k % self.waypoint_every == 0

@@ -3,6 +3,7 @@
 :class:`Integrators` is a mixin of :class:`~components.model_base.ComponentModel`: it reads the model's
 ``states``, ``_derivatives``, ``STIFF_STATES`` and integrator parameters.
 """
+
 from __future__ import annotations
 
 import math
@@ -131,8 +132,9 @@ class Integrators:
             s = gdt / d
             columns.append(tuple([(a - b) * s for a, b in zip(work, f0)]))
         stiff = self.STIFF_STATES
-        minv = inverse([[(1.0 if r == c else 0.0) - columns[c][i] for c in range(len(stiff))]
-                        for r, i in enumerate(stiff)])
+        minv = inverse(
+            [[(1.0 if r == c else 0.0) - columns[c][i] for c in range(len(stiff))] for r, i in enumerate(stiff)]
+        )
         cols = tuple(columns)
         self._w_memo = (key, cols, minv)
         return cols, minv
@@ -161,8 +163,12 @@ class Integrators:
         # each. It is part of the model's state: a restored state steps again with the same W.
         inputs = tuple(getattr(self, v.name) for v in self.INPUTS) if self.JACOBIAN_OF_INPUTS else ()
         jac = self._jacobian
-        if (jac is None or jac[1] != gdt or self.time - jac[0] >= self.jacobian_interval * (1.0 - 1e-9)
-                or tuple(jac[4]) != inputs):
+        if (
+            jac is None
+            or jac[1] != gdt
+            or self.time - jac[0] >= self.jacobian_interval * (1.0 - 1e-9)
+            or tuple(jac[4]) != inputs
+        ):
             cols, minv = self._ros2_matrices(x, gdt, k1, k2, inputs)
             self._jacobian = jac = (self.time, gdt, cols, minv, inputs)
         cols, minv = jac[2], jac[3]

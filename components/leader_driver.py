@@ -1,5 +1,6 @@
 """The manned leader of section 4: open-loop throttle/gear schedule and a heading PI towards a sequence
 of way points."""
+
 from __future__ import annotations
 
 import math
@@ -90,8 +91,9 @@ class LeaderDriver:
 
         wps = _param(params, "scenario", "leader_wp") if waypoints is None else waypoints
         try:
-            self._wp = [(_finite(p[0], f"leader_wp[{i}][0]"), _finite(p[1], f"leader_wp[{i}][1]"))
-                        for i, p in enumerate(wps)]
+            self._wp = [
+                (_finite(p[0], f"leader_wp[{i}][0]"), _finite(p[1], f"leader_wp[{i}][1]")) for i, p in enumerate(wps)
+            ]
         except (TypeError, IndexError):
             raise ParameterError(f"leader way points: expected a list of [X, Y] pairs, got {wps!r}") from None
         except InputRangeError as exc:
@@ -182,6 +184,7 @@ class LeaderDriver:
 
     def set_state(self, state: Mapping[str, Any]) -> None:
         self.heading_pi.set_state(_state_get(state, "heading_pi", "LeaderDriver"))
-        self.heading_error_deg = _finite(_state_get(state, "heading_error_deg", "LeaderDriver"),
-                                         "state['heading_error_deg']")
+        self.heading_error_deg = _finite(
+            _state_get(state, "heading_error_deg", "LeaderDriver"), "state['heading_error_deg']"
+        )
         self.waypoint_index = int(_state_get(state, "waypoint_index", "LeaderDriver"))

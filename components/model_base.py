@@ -24,6 +24,7 @@ Contract of :class:`ComponentModel` (subclasses implement the methods marked "su
 * ``get_state()`` / ``set_state()`` capture everything (states, discrete modes, inputs, parameters, time)
   as JSON-serialisable plain values.
 """
+
 from __future__ import annotations
 
 import abc
@@ -58,25 +59,54 @@ class ComponentModel(Integrators, abc.ABC):
         keys = used_parameters(self._build_physics, self.base_params)
         descr = parameter_descriptions()
         flat = flatten(self.base_params, keys)
-        parameters = tuple(_param_var(n, v, descr.get(n.split("[")[0])
-                                      or f"{n.split('[')[0]} of the parameter file (components/parameters.toml)")
-                           for n, v in flat.items())
+        parameters = tuple(
+            _param_var(
+                n,
+                v,
+                descr.get(n.split("[")[0]) or f"{n.split('[')[0]} of the parameter file (components/parameters.toml)",
+            )
+            for n, v in flat.items()
+        )
         parameters += tuple(self.EXTRA_PARAMETERS)
         if self.N_STATES:
-            parameters += (Var("integrator.max_step", "Real", "parameter", "s",
-                               "Largest internal integrator sub-step; a communication step h is split into "
-                               "ceil(h/max_step) equal sub-steps", self.DEFAULT_MAX_STEP, variability="tunable",
-                               min=1e-9),)
+            parameters += (
+                Var(
+                    "integrator.max_step",
+                    "Real",
+                    "parameter",
+                    "s",
+                    "Largest internal integrator sub-step; a communication step h is split into "
+                    "ceil(h/max_step) equal sub-steps",
+                    self.DEFAULT_MAX_STEP,
+                    variability="tunable",
+                    min=1e-9,
+                ),
+            )
         if self.STIFF_STATES:
-            parameters += (Var("integrator.method", "String", "parameter", None,
-                               "Internal integrator: 'rk4' (classical Runge-Kutta 4, explicit: the sub-step "
-                               "must resolve the stiff states) or 'ros2' (linearly implicit Rosenbrock "
-                               "W-method of order 2, stable for the stiff states at any sub-step)",
-                               self.DEFAULT_METHOD, variability="tunable"),
-                           Var("integrator.jacobian_interval", "Real", "parameter", "s",
-                               "ROS2: the Jacobian of the stiff states is evaluated again after this much "
-                               "simulated time (order 2 holds with any; stability needs it near the current one)",
-                               self.DEFAULT_JACOBIAN_INTERVAL, variability="tunable", min=0.0),)
+            parameters += (
+                Var(
+                    "integrator.method",
+                    "String",
+                    "parameter",
+                    None,
+                    "Internal integrator: 'rk4' (classical Runge-Kutta 4, explicit: the sub-step "
+                    "must resolve the stiff states) or 'ros2' (linearly implicit Rosenbrock "
+                    "W-method of order 2, stable for the stiff states at any sub-step)",
+                    self.DEFAULT_METHOD,
+                    variability="tunable",
+                ),
+                Var(
+                    "integrator.jacobian_interval",
+                    "Real",
+                    "parameter",
+                    "s",
+                    "ROS2: the Jacobian of the stiff states is evaluated again after this much "
+                    "simulated time (order 2 holds with any; stability needs it near the current one)",
+                    self.DEFAULT_JACOBIAN_INTERVAL,
+                    variability="tunable",
+                    min=0.0,
+                ),
+            )
         self.PARAMETERS = parameters
         self.parameter_values: dict[str, Any] = {v.name: v.start for v in self.PARAMETERS}
         self._parameter_snapshot: dict | None = None  # see get_state
@@ -100,8 +130,10 @@ class ComponentModel(Integrators, abc.ABC):
         super().__init_subclass__(**kwargs)
         # a model with continuous states integrates them through _derivatives(x, dx): say so at definition
         if cls.N_STATES and not callable(getattr(cls, "_derivatives", None)):
-            raise TypeError(f"{cls.__name__}: N_STATES = {cls.N_STATES} needs a method _derivatives(x, dx) "
-                            "writing dx/dt of the states x into dx")
+            raise TypeError(
+                f"{cls.__name__}: N_STATES = {cls.N_STATES} needs a method _derivatives(x, dx) "
+                "writing dx/dt of the states x into dx"
+            )
 
     # --- subclass hooks -----------------------------------------------------------------------------
     @abc.abstractmethod
@@ -141,8 +173,9 @@ class ComponentModel(Integrators, abc.ABC):
         self._ros2 = method == "ros2"
         self.jacobian_interval = float(self.parameter_values.get("integrator.jacobian_interval", 0.0))
         if not self.jacobian_interval >= 0.0:
-            raise ParameterError(f"{self.model_name}: integrator.jacobian_interval must be >= 0, "
-                                 f"got {self.jacobian_interval}")
+            raise ParameterError(
+                f"{self.model_name}: integrator.jacobian_interval must be >= 0, got {self.jacobian_interval}"
+            )
         self._jacobian = None  # ROS2: (time, gamma dt, columns, stiff block inverse, inputs) in force
         self._w_memo = None  # ROS2: the last matrices computed and the point they belong to
         self._rows_for = None  # ROS2: (columns, their entries in the rows of the non-stiff states)

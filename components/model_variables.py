@@ -6,6 +6,7 @@ file its ``_build_physics`` reads (:func:`used_parameters`), flattened to ``"sec
 (:func:`flatten`, :func:`unflatten`), each described by the comment beside it in the file
 (:func:`parameter_descriptions`, parsed once per file).
 """
+
 from __future__ import annotations
 
 import copy

@@ -5,6 +5,7 @@ its variables and parameter discovery are in :mod:`components.model_variables`, 
 :mod:`components.integrators`. Here: the plant models (engine, clutch-transmission, steering, body);
 the controller models are in :mod:`components.controller_models`. Every name stays importable from here.
 """
+
 from __future__ import annotations
 
 import math
@@ -32,15 +33,32 @@ from .model_variables import (
 from .steering import Steering
 
 __all__ = [
-    "VERSION", "BodyModel", "ClutchTransmissionModel", "ComponentModel", "EngineModel", "FollowerModel",
-    "LeaderDriverModel", "SteeringModel", "Var", "flatten", "format_table", "parameter_descriptions",
-    "parse_table", "unflatten", "used_parameters", "_SampledController", "_param_var", "_plain_copy",
-    "_real_in", "_real_out",
+    "VERSION",
+    "BodyModel",
+    "ClutchTransmissionModel",
+    "ComponentModel",
+    "EngineModel",
+    "FollowerModel",
+    "LeaderDriverModel",
+    "SteeringModel",
+    "Var",
+    "flatten",
+    "format_table",
+    "parameter_descriptions",
+    "parse_table",
+    "unflatten",
+    "used_parameters",
+    "_SampledController",
+    "_param_var",
+    "_plain_copy",
+    "_real_in",
+    "_real_out",
 ]
 
 
 # ------------------------------------------------------------------------------------------------------
 # engine
+
 
 class EngineModel(ComponentModel):
     """Paper's polynomial diesel engine (eqs. 34-37, 40); see components/engine.py."""
@@ -53,10 +71,17 @@ class EngineModel(ComponentModel):
         _real_in("throttle", "1", "Throttle command Pi, clamped to [0, 1]", 0.0, min=0.0, max=1.0),
         _real_in("clutch_torque", "N.m", "Torque the clutch takes from the engine shaft (slip state)"),
         _real_in("pump_torque", "N.m", "Steering pump load reflected to the engine shaft, g_P tau_P"),
-        Var("clutch_locked", "Boolean", "input", None,
-            "True while the clutch sticks: the engine speed is then the transmission input speed (eq. 41)", True),
-        _real_in("transmission_input_speed", "rad/s",
-                 "Transmission input shaft speed omega_t,in (followed while locked)"),
+        Var(
+            "clutch_locked",
+            "Boolean",
+            "input",
+            None,
+            "True while the clutch sticks: the engine speed is then the transmission input speed (eq. 41)",
+            True,
+        ),
+        _real_in(
+            "transmission_input_speed", "rad/s", "Transmission input shaft speed omega_t,in (followed while locked)"
+        ),
     )
     # the inputs' values, set by name (set_input); declared here for the type checker
     throttle: float
@@ -72,8 +97,9 @@ class EngineModel(ComponentModel):
         _real_out("power", "W", "Engine power tau_e omega_e", ("throttle",) + _LOCK),
     )
     EXTRA_PARAMETERS = (
-        Var("initial.speed", "Real", "parameter", "rad/s", "Engine speed at the start time", 230.0,
-            variability="fixed"),
+        Var(
+            "initial.speed", "Real", "parameter", "rad/s", "Engine speed at the start time", 230.0, variability="fixed"
+        ),
     )
 
     def _build_physics(self, params):
@@ -106,13 +132,16 @@ class EngineModel(ComponentModel):
 # ------------------------------------------------------------------------------------------------------
 # clutch + transmission
 
+
 class ClutchTransmissionModel(ComponentModel):
     """Stick/slip wet clutch and 16-speed power shift (Table 1, eqs. 38-55); see clutch_transmission.py."""
 
     name = "clutch_transmission"
     model_name = "TraverseClutchTransmission"
-    description = ("Wet clutch with stick/slip states and 16-speed power-shift transmission "
-                   "(Cook et al. 2017, Table 1, eqs. 38-55)")
+    description = (
+        "Wet clutch with stick/slip states and 16-speed power-shift transmission "
+        "(Cook et al. 2017, Table 1, eqs. 38-55)"
+    )
     N_STATES = 0  # the shift deviation decays exactly: d(t + h) = d(t) exp(-h / delta_t)
     _SPEEDS = ("sprocket_speed_left", "sprocket_speed_right")
     _TORQUE_IN = ("engine_speed", "engine_torque", "pump_torque", "clutch_command") + _SPEEDS
@@ -120,8 +149,9 @@ class ClutchTransmissionModel(ComponentModel):
         _real_in("engine_speed", "rad/s", "Engine shaft speed omega_e", 230.0),
         _real_in("engine_torque", "N.m", "Engine torque tau_e"),
         _real_in("pump_torque", "N.m", "Steering pump load at the engine shaft (eq. 49 when locked)"),
-        Var("gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9,
-            min=1, max=16),
+        Var(
+            "gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9, min=1, max=16
+        ),
         _real_in("clutch_command", "1", "Clutch engagement Gamma, clamped to [0, 1]", 1.0, min=0.0, max=1.0),
         _real_in("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
         _real_in("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
@@ -139,23 +169,45 @@ class ClutchTransmissionModel(ComponentModel):
     traction_force_left: float
     traction_force_right: float
     OUTPUTS = (
-        _real_out("clutch_torque", "N.m",
-                  "Torque into the transmission tau_t,in (eq. 46/48 slipping, eq. 49 locked)", _TORQUE_IN),
+        _real_out(
+            "clutch_torque",
+            "N.m",
+            "Torque into the transmission tau_t,in (eq. 46/48 slipping, eq. 49 locked)",
+            _TORQUE_IN,
+        ),
         _real_out("output_torque", "N.m", "Transmission output torque tau_t,out = g tau_t,in + d", _TORQUE_IN),
         Var("gear", "Integer", "output", None, "Engaged gear 1..16", variability="discrete"),
         Var("locked", "Boolean", "output", None, "True while the clutch sticks", variability="discrete"),
-        _real_out("input_speed", "rad/s",
-                  "Transmission input speed omega_t,in = g 1/2 g_FD (omega_L + omega_R)", _SPEEDS),
-        _real_out("lock_torque", "N.m",
-                  "Torque a locked clutch must carry, eq. 47 (stick -> slip above Gamma tau_f,max,s)",
-                  ("engine_speed", "engine_torque", "pump_torque", "traction_force_left", "traction_force_right")),
+        _real_out(
+            "input_speed", "rad/s", "Transmission input speed omega_t,in = g 1/2 g_FD (omega_L + omega_R)", _SPEEDS
+        ),
+        _real_out(
+            "lock_torque",
+            "N.m",
+            "Torque a locked clutch must carry, eq. 47 (stick -> slip above Gamma tau_f,max,s)",
+            ("engine_speed", "engine_torque", "pump_torque", "traction_force_left", "traction_force_right"),
+        ),
     )
     EXTRA_PARAMETERS = (
         Var("initial.gear", "Integer", "parameter", None, "Engaged gear at the start time", 9, variability="fixed"),
-        Var("initial.locked", "Boolean", "parameter", None, "Clutch sticking at the start time", True,
-            variability="fixed"),
-        Var("initial.shift_deviation", "Real", "parameter", "N.m", "Shift torque deviation d at the start time", 0.0,
-            variability="fixed"),
+        Var(
+            "initial.locked",
+            "Boolean",
+            "parameter",
+            None,
+            "Clutch sticking at the start time",
+            True,
+            variability="fixed",
+        ),
+        Var(
+            "initial.shift_deviation",
+            "Real",
+            "parameter",
+            "N.m",
+            "Shift torque deviation d at the start time",
+            0.0,
+            variability="fixed",
+        ),
     )
 
     def _build_physics(self, params):
@@ -166,8 +218,13 @@ class ClutchTransmissionModel(ComponentModel):
 
     def _initial_state(self):
         pv = self.parameter_values
-        self.ct.set_state({"gear": self.ct.check_gear(pv["initial.gear"]), "locked": bool(pv["initial.locked"]) and
-                           self.ct.model == "stick_slip", "armed": False})
+        self.ct.set_state(
+            {
+                "gear": self.ct.check_gear(pv["initial.gear"]),
+                "locked": bool(pv["initial.locked"]) and self.ct.model == "stick_slip",
+                "armed": False,
+            }
+        )
         self.d = float(pv["initial.shift_deviation"])
 
     def _quantities(self):
@@ -181,18 +238,27 @@ class ClutchTransmissionModel(ComponentModel):
         ct = self.ct
         gamma, w_in, tau_in = self._quantities()
         return {
-            "clutch_torque": tau_in, "output_torque": ct.output_torque(tau_in, self.d), "gear": ct.gear,
-            "locked": ct.locked, "input_speed": w_in,
-            "lock_torque": ct.lock_torque(self.engine_torque, self.pump_torque, self.engine_speed,
-                                          self.traction_force_left, self.traction_force_right),
+            "clutch_torque": tau_in,
+            "output_torque": ct.output_torque(tau_in, self.d),
+            "gear": ct.gear,
+            "locked": ct.locked,
+            "input_speed": w_in,
+            "lock_torque": ct.lock_torque(
+                self.engine_torque,
+                self.pump_torque,
+                self.engine_speed,
+                self.traction_force_left,
+                self.traction_force_right,
+            ),
         }
 
     def _advance(self, t, h):
         ct = self.ct
         gamma, w_in, tau_in = self._quantities()
         self.d = ct.shift(self.gear_command, tau_in, self.d)
-        tau47 = ct.lock_torque(self.engine_torque, self.pump_torque, self.engine_speed,
-                               self.traction_force_left, self.traction_force_right)
+        tau47 = ct.lock_torque(
+            self.engine_torque, self.pump_torque, self.engine_speed, self.traction_force_left, self.traction_force_right
+        )
         ct.update_mode(self.engine_speed, w_in, tau47, gamma)
         self.d *= math.exp(-h / ct.delta_t)
 
@@ -206,6 +272,7 @@ class ClutchTransmissionModel(ComponentModel):
 
 # ------------------------------------------------------------------------------------------------------
 # steering
+
 
 class SteeringModel(ComponentModel):
     """Hydraulic differential steering (eqs. 56-64); see components/steering.py."""
@@ -232,10 +299,18 @@ class SteeringModel(ComponentModel):
     sprocket_speed_right: float
     OUTPUTS = (
         _real_out("pump_torque", "N.m", "Pump load on the engine shaft g_P tau_P = g_P D_P P_h", ("steering_angle",)),
-        _real_out("sprocket_torque_left", "N.m", "Left driver torque tau_L = 1/2 g_FD tau_t,out - f g_ST tau_M",
-                  ("transmission_torque",)),
-        _real_out("sprocket_torque_right", "N.m", "Right driver torque tau_R = 1/2 g_FD tau_t,out + f g_ST tau_M",
-                  ("transmission_torque",)),
+        _real_out(
+            "sprocket_torque_left",
+            "N.m",
+            "Left driver torque tau_L = 1/2 g_FD tau_t,out - f g_ST tau_M",
+            ("transmission_torque",),
+        ),
+        _real_out(
+            "sprocket_torque_right",
+            "N.m",
+            "Right driver torque tau_R = 1/2 g_FD tau_t,out + f g_ST tau_M",
+            ("transmission_torque",),
+        ),
         _real_out("pressure", "Pa", "Hose pressure P_h"),
     )
     EXTRA_PARAMETERS = (
@@ -252,12 +327,17 @@ class SteeringModel(ComponentModel):
         s = self.steering
         D_P = s.pump_displacement(self.steering_angle)
         tau_L, tau_R = s.sprocket_torques(self.transmission_torque, self.states[0])
-        return {"pump_torque": s.pump_torque(D_P, self.states[0]), "sprocket_torque_left": tau_L,
-                "sprocket_torque_right": tau_R, "pressure": self.states[0]}
+        return {
+            "pump_torque": s.pump_torque(D_P, self.states[0]),
+            "sprocket_torque_left": tau_L,
+            "sprocket_torque_right": tau_R,
+            "pressure": self.states[0],
+        }
 
     def _derivatives(self, x, dx):
-        dx[0] = self.steering.pressure_rate(self._D_P, self.engine_speed, self.sprocket_speed_left,
-                                            self.sprocket_speed_right)
+        dx[0] = self.steering.pressure_rate(
+            self._D_P, self.engine_speed, self.sprocket_speed_left, self.sprocket_speed_right
+        )
 
     def _advance(self, t, h):
         self._D_P = self.steering.pump_displacement(self.steering_angle)
@@ -292,8 +372,10 @@ class BodyModel(ComponentModel):
 
     name = "body"
     model_name = "TraverseBody"
-    description = ("Tractor, drawbar and sled on snow: 7-DOF Lagrange model with Bekker-Wong track forces "
-                   "and sled resistance (Cook et al. 2017, sections 2.2-2.3, Appendix A)")
+    description = (
+        "Tractor, drawbar and sled on snow: 7-DOF Lagrange model with Bekker-Wong track forces "
+        "and sled resistance (Cook et al. 2017, sections 2.2-2.3, Appendix A)"
+    )
     N_STATES = N_BODY
     # The stiff modes of the body are its drivers' (-1370 1/s at the trim, -2700 and -1030 1/s in the
     # leader's turn: the traction's slope through the slip against the sprocket inertia), coupled through
@@ -332,10 +414,22 @@ class BodyModel(ComponentModel):
         x, b = self.states, self.body
         b.forces(x)
         return {
-            "x": x[0], "y": x[1], "heading": x[2], "vx": x[5], "vy": x[6], "speed": math.hypot(x[5], x[6]),
-            "yaw_rate": x[7], "drawbar_angle": x[3], "sled_angle": x[4], "sprocket_speed_left": x[10],
-            "sprocket_speed_right": x[11], "slip_left": b.slip_left, "slip_right": b.slip_right,
-            "sinkage": b.terrain.sinkage, "traction_force_left": b.F_L, "traction_force_right": b.F_R,
+            "x": x[0],
+            "y": x[1],
+            "heading": x[2],
+            "vx": x[5],
+            "vy": x[6],
+            "speed": math.hypot(x[5], x[6]),
+            "yaw_rate": x[7],
+            "drawbar_angle": x[3],
+            "sled_angle": x[4],
+            "sprocket_speed_left": x[10],
+            "sprocket_speed_right": x[11],
+            "slip_left": b.slip_left,
+            "slip_right": b.slip_right,
+            "sinkage": b.terrain.sinkage,
+            "traction_force_left": b.F_L,
+            "traction_force_right": b.F_R,
         }
 
     def _derivatives(self, x, dx):

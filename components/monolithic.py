@@ -18,6 +18,7 @@ Sampling, defined exactly (the co-simulation converges to this as its step shrin
 Outputs are recorded at a fixed output interval (an integer divisor of Ts), with columns ``time`` and
 ``<vehicle>.<component>.<variable>``; the controller's commands are those held from that instant on.
 """
+
 from __future__ import annotations
 
 import csv
@@ -94,8 +95,9 @@ def _controller_order(vehicles: Sequence[VehicleSpec]) -> list[int]:
             if v.leader is None:
                 problems.append(f"vehicle {v.name!r}: a follower needs a 'leader'")
             elif v.leader not in index:
-                problems.append(f"vehicle {v.name!r}: leader {v.leader!r} is not a vehicle of the scenario "
-                                f"({sorted(index)})")
+                problems.append(
+                    f"vehicle {v.name!r}: leader {v.leader!r} is not a vehicle of the scenario ({sorted(index)})"
+                )
         elif v.controller != "leader_driver":
             problems.append(f"vehicle {v.name!r}: controller {v.controller!r}; expected 'leader_driver' or 'follower'")
     if problems:
@@ -133,8 +135,15 @@ def initial_trims(vehicles: Sequence[VehicleSpec]) -> list[tuple[int, np.ndarray
             first[i] = (out.gear_command, out.throttle)
         else:
             first[i] = first[index[str(v.leader)]]
-    return [(first[i][0], trim(v.params, gear=first[i][0], throttle=first[i][1], x0=v.position[0],
-                               y0=v.position[1], heading=v.heading)) for i, v in enumerate(vehicles)]
+    return [
+        (
+            first[i][0],
+            trim(
+                v.params, gear=first[i][0], throttle=first[i][1], x0=v.position[0], y0=v.position[1], heading=v.heading
+            ),
+        )
+        for i, v in enumerate(vehicles)
+    ]
 
 
 class _ClutchEvent:
@@ -168,8 +177,9 @@ class MonolithicConvoy:
         for v in self.vehicles:
             p = v.params
             if abs(float(p["scenario"]["Ts"]) - self.Ts) > 1e-12:
-                raise ConvoyError(f"vehicle {v.name!r}: scenario.Ts = {p['scenario']['Ts']} differs from the "
-                                    f"sample time {self.Ts}")
+                raise ConvoyError(
+                    f"vehicle {v.name!r}: scenario.Ts = {p['scenario']['Ts']} differs from the sample time {self.Ts}"
+                )
             self.controllers.append(LeaderDriver(p, **v.driver) if v.controller == "leader_driver" else Follower(p))
         self.tractors = []
         x0 = []
@@ -213,8 +223,19 @@ class MonolithicConvoy:
                 q = j * N_STATES
                 lead = self.commands[j]
                 assert lead is not None  # leaders sample first (self.order)
-                out = ctl.update(t, X, Y, th, speed, x[q], x[q + 1], x[q + 2], math.hypot(x[q + 5], x[q + 6]),
-                                 lead.throttle, lead.gear_command)
+                out = ctl.update(
+                    t,
+                    X,
+                    Y,
+                    th,
+                    speed,
+                    x[q],
+                    x[q + 1],
+                    x[q + 2],
+                    math.hypot(x[q + 5], x[q + 6]),
+                    lead.throttle,
+                    lead.gear_command,
+                )
             self.commands[i] = out
             tr.set_commands(out.throttle, out.steering_angle_deg, out.clutch_command)
             if tr.apply_gear(x, o, out.gear_command):
@@ -252,8 +273,9 @@ class MonolithicConvoy:
                 names += [f"{v.name}.controller.{s}" for s in FOLLOWER_SIGNALS]
         return names
 
-    def run(self, stop_time: float, *, output_interval: float = 0.02,
-            progress: Callable[[float, float], None] | None = None) -> ReferenceResult:
+    def run(
+        self, stop_time: float, *, output_interval: float = 0.02, progress: Callable[[float, float], None] | None = None
+    ) -> ReferenceResult:
         """Simulate from 0 to ``stop_time`` and return every signal at ``output_interval``."""
         n_samples = round(stop_time / self.Ts)
         if n_samples < 1 or abs(n_samples * self.Ts - stop_time) > 1e-9 * max(1.0, stop_time):
@@ -280,8 +302,11 @@ class MonolithicConvoy:
         return ReferenceResult(
             time=np.array(times),
             columns={n: np.asarray(sink[n], dtype=float) for n in names},
-            waypoints={v.name: list(c.waypoints.waypoints) for v, c in zip(self.vehicles, self.controllers)
-                       if isinstance(c, Follower)},
+            waypoints={
+                v.name: list(c.waypoints.waypoints)
+                for v, c in zip(self.vehicles, self.controllers)
+                if isinstance(c, Follower)
+            },
             wall_time=_time.perf_counter() - wall0,
             stats=dict(self.stats),
         )
@@ -290,8 +315,9 @@ class MonolithicConvoy:
         """Time of output instant i: i whole output intervals of integer nanoseconds (as the orchestrator)."""
         return i * self._out_ns / 1e9
 
-    def _integrate_period(self, k: int, m: int, x: list[float], times: list[float],
-                          sink: dict[str, list]) -> list[float]:
+    def _integrate_period(
+        self, k: int, m: int, x: list[float], times: list[float], sink: dict[str, list]
+    ) -> list[float]:
         """Integrate [t_k, t_k+1], restarting at every clutch event; records the inner output points."""
         t_start = self._t(k * m)
         t_end = self._t((k + 1) * m)
@@ -303,8 +329,17 @@ class MonolithicConvoy:
             self.stats["segments"] += 1
             t_eval = [t for t in pending if t > t0] + [t_end]
             events = self._events()
-            sol = solve_ivp(self.rhs, (t0, t_end), y, method="Radau", t_eval=t_eval, rtol=self.rtol,
-                            atol=self.atol, jac_sparsity=self.jac_sparsity, events=events)
+            sol = solve_ivp(
+                self.rhs,
+                (t0, t_end),
+                y,
+                method="Radau",
+                t_eval=t_eval,
+                rtol=self.rtol,
+                atol=self.atol,
+                jac_sparsity=self.jac_sparsity,
+                events=events,
+            )
             if sol.status < 0:
                 raise SimulationError(f"monolithic reference: integration failed at t = {t0:.6f} s: {sol.message}")
             for t, col in zip(sol.t, np.asarray(sol.y).T):  # y is an empty list if an event precedes t_eval
@@ -323,15 +358,26 @@ class MonolithicConvoy:
                 # The engine continues from the shaft speed (as in Tractor.update_clutch).
                 y[o + I_OMEGA_E] = tr.ct.input_speed(y[o + 10], y[o + 11])
                 self.stats["clutch_events"] += 1
-                log.debug("t=%.6f s: %s clutch %s", t0, self.vehicles[i].name,
-                          "locked" if tr.ct.locked else ("armed" if tr.ct.armed else "slipping"))
+                log.debug(
+                    "t=%.6f s: %s clutch %s",
+                    t0,
+                    self.vehicles[i].name,
+                    "locked" if tr.ct.locked else ("armed" if tr.ct.armed else "slipping"),
+                )
                 continue
             return sol.y[:, -1].tolist()
 
 
-def run_reference(vehicles: Sequence[VehicleSpec], stop_time: float, *, sample_time: float = 0.1,
-                  output_interval: float = 0.02, rtol: float = 1e-7,
-                  progress: Callable[[float, float], None] | None = None) -> ReferenceResult:
+def run_reference(
+    vehicles: Sequence[VehicleSpec],
+    stop_time: float,
+    *,
+    sample_time: float = 0.1,
+    output_interval: float = 0.02,
+    rtol: float = 1e-7,
+    progress: Callable[[float, float], None] | None = None,
+) -> ReferenceResult:
     """Build the monolithic convoy and run it (the function behind ``traverse reference``)."""
     return MonolithicConvoy(vehicles, sample_time=sample_time, rtol=rtol).run(
-        stop_time, output_interval=output_interval, progress=progress)
+        stop_time, output_interval=output_interval, progress=progress
+    )

@@ -7,6 +7,7 @@ Parameters are a nested mapping ``section -> name -> value`` exactly as in the T
 ``engine``, ``clutch``, ``transmission``, ``steering``, ``terrain``, ``sled``, ``regularisation``,
 ``scenario``, ``control``). Overrides use dotted names (``"terrain.phi_deg"``) or nested mappings.
 """
+
 from __future__ import annotations
 
 import copy

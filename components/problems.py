@@ -4,6 +4,7 @@ A reader (scenario, sweep, slot contract, structure, SSP, parameter file) adds e
 its location and keeps going; at the end ``raise_if_any`` raises the reader's own error type with all of
 them, so one run of a command lists every mistake, not the first one.
 """
+
 from __future__ import annotations
 
 import difflib
@@ -16,7 +17,7 @@ from .errors import TraverseError
 
 
 def close_match(word: str, options: Iterable[str], cutoff: float = 0.6) -> str:
-    """" (did you mean 'x'?)" for the closest of ``options``, or "" if none is close."""
+    """ " (did you mean 'x'?)" for the closest of ``options``, or "" if none is close."""
     hint = difflib.get_close_matches(word, list(options), n=1, cutoff=cutoff)
     return f" (did you mean {hint[0]!r}?)" if hint else ""
 
@@ -57,8 +58,9 @@ class Problems(list[str]):
                 hint = close_match(str(key), allowed) or f" (expected one of {', '.join(allowed)})"
                 self.append(f"{where}.{key}: unknown key {key!r}{hint}")
 
-    def tables(self, items: Iterable[tuple[str, Any]], allowed: Collection[str],
-               at: Callable[[str], str] = str) -> Iterator[tuple[str, dict]]:
+    def tables(
+        self, items: Iterable[tuple[str, Any]], allowed: Collection[str], at: Callable[[str], str] = str
+    ) -> Iterator[tuple[str, dict]]:
         """``(where, table)`` for each of ``items`` (location, value) whose value is a table, its keys
         checked against ``allowed``; "expected a table" for the others. ``at`` turns a location into the
         text a problem starts with (a file name in front, say)."""

@@ -17,6 +17,7 @@ transmission_torque tau_t,out [N.m], sprocket_speed_left/right [rad/s].
 Outputs: pump_torque g_P tau_P [N.m] (as seen by the engine shaft), sprocket_torque_left/right [N.m],
 pressure P_h [Pa]. State: P_h [Pa].
 """
+
 from __future__ import annotations
 
 from .errors import InputRangeError

@@ -22,6 +22,7 @@ Sled (eqs. 27-33): constant magnitude R_SD = eta m_B g N opposing the sled CG ve
 Regularisation scales (section [regularisation], 0.01 m/s each) are far below operating speeds (0-4 m/s):
 at 1 m/s, tanh(v/0.01) differs from sign(v) by 4e-87.
 """
+
 from __future__ import annotations
 
 import math
@@ -51,8 +52,9 @@ class Terramechanics:
         self.h_rho = float(t["h_rho"])
         self.rho_min = float(t["rho_min"])
         if self.m_rho >= 0.0:
-            raise ParameterError(f"terrain.m_rho = {self.m_rho}: expected a negative slope "
-                                 f"(eq. 26, paper-notes item 7)")
+            raise ParameterError(
+                f"terrain.m_rho = {self.m_rho}: expected a negative slope (eq. 26, paper-notes item 7)"
+            )
         # Turning radius beyond which mu_r = h_rho + m_rho ln(rho) would turn negative and is clipped to 0.
         self.rho_zero = math.exp(-self.h_rho / self.m_rho)
         self.eps_lat = float(reg["v_eps_lat"])

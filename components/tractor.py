@@ -11,6 +11,7 @@ State vector of one tractor (15 values): the 12 body states of eq. 20, then omeg
 the shift torque deviation d [N.m]. While the clutch is locked, omega_e is slaved to omega_t,in (eq. 41);
 its derivative is then d(omega_t,in)/dt so that the state stays equal to the speed it stands for.
 """
+
 from __future__ import annotations
 
 import math
@@ -37,9 +38,22 @@ SIGNALS = {
     "clutch_transmission": ("clutch_torque", "output_torque", "gear", "locked", "input_speed", "lock_torque"),
     "steering": ("pump_torque", "sprocket_torque_left", "sprocket_torque_right", "pressure"),
     "body": (
-        "x", "y", "heading", "vx", "vy", "speed", "yaw_rate", "drawbar_angle", "sled_angle",
-        "sprocket_speed_left", "sprocket_speed_right", "slip_left", "slip_right", "sinkage",
-        "traction_force_left", "traction_force_right",
+        "x",
+        "y",
+        "heading",
+        "vx",
+        "vy",
+        "speed",
+        "yaw_rate",
+        "drawbar_angle",
+        "sled_angle",
+        "sprocket_speed_left",
+        "sprocket_speed_right",
+        "slip_left",
+        "slip_right",
+        "sinkage",
+        "traction_force_left",
+        "traction_force_right",
     ),
 }
 
@@ -67,7 +81,7 @@ class Tractor:
     def _powertrain(self, x, o):
         """Evaluate the instant's algebraic chain; returns the quantities the derivatives and outputs use."""
         body = self.body
-        body.forces(x[o:o + N_BODY] if o else x)
+        body.forces(x[o : o + N_BODY] if o else x)
         w_L, w_R = x[o + 10], x[o + 11]
         ct = self.ct
         w_in = ct.input_speed(w_L, w_R)
@@ -83,7 +97,7 @@ class Tractor:
     def rhs(self, x, o: int, dx) -> None:
         """Write the 15 state derivatives of the tractor at offset ``o`` of ``x`` into ``dx``."""
         w_in, w_e, tau_e, tau_pump, tau_in, tau_out, tau_L, tau_R = self._powertrain(x, o)
-        self.body.derivatives(x[o:o + N_BODY] if o else x, tau_L, tau_R, dx, o)
+        self.body.derivatives(x[o : o + N_BODY] if o else x, tau_L, tau_R, dx, o)
         ct = self.ct
         if ct.locked:
             dx[o + I_OMEGA_E] = ct.ratio * 0.5 * ct.g_FD * (dx[o + 10] + dx[o + 11])
@@ -130,27 +144,43 @@ class Tractor:
         return {
             "engine": {"speed": w_e, "speed_rpm": w_e / RPM, "torque": tau_e, "power": tau_e * w_e},
             "clutch_transmission": {
-                "clutch_torque": tau_in, "output_torque": tau_out, "gear": self.ct.gear,
-                "locked": int(self.ct.locked), "input_speed": w_in,
+                "clutch_torque": tau_in,
+                "output_torque": tau_out,
+                "gear": self.ct.gear,
+                "locked": int(self.ct.locked),
+                "input_speed": w_in,
                 "lock_torque": self.ct.lock_torque(tau_e, tau_pump, w_e, b.F_L, b.F_R),
             },
             "steering": {
-                "pump_torque": tau_pump, "sprocket_torque_left": tau_L, "sprocket_torque_right": tau_R,
+                "pump_torque": tau_pump,
+                "sprocket_torque_left": tau_L,
+                "sprocket_torque_right": tau_R,
                 "pressure": x[o + I_PRESSURE],
             },
             "body": {
-                "x": x[o], "y": x[o + 1], "heading": x[o + 2], "vx": vx, "vy": vy,
-                "speed": math.sqrt(vx * vx + vy * vy), "yaw_rate": x[o + 7],
-                "drawbar_angle": x[o + 3], "sled_angle": x[o + 4],
-                "sprocket_speed_left": x[o + 10], "sprocket_speed_right": x[o + 11],
-                "slip_left": b.slip_left, "slip_right": b.slip_right, "sinkage": b.terrain.sinkage,
-                "traction_force_left": b.F_L, "traction_force_right": b.F_R,
+                "x": x[o],
+                "y": x[o + 1],
+                "heading": x[o + 2],
+                "vx": vx,
+                "vy": vy,
+                "speed": math.sqrt(vx * vx + vy * vy),
+                "yaw_rate": x[o + 7],
+                "drawbar_angle": x[o + 3],
+                "sled_angle": x[o + 4],
+                "sprocket_speed_left": x[o + 10],
+                "sprocket_speed_right": x[o + 11],
+                "slip_left": b.slip_left,
+                "slip_right": b.slip_right,
+                "sinkage": b.terrain.sinkage,
+                "traction_force_left": b.F_L,
+                "traction_force_right": b.F_R,
             },
         }
 
 
-def trim(params: dict, *, gear: int, throttle: float, x0: float = 0.0, y0: float = 0.0,
-         heading: float = 0.0) -> np.ndarray:
+def trim(
+    params: dict, *, gear: int, throttle: float, x0: float = 0.0, y0: float = 0.0, heading: float = 0.0
+) -> np.ndarray:
     """Straight-line steady state (locked clutch, no steering, sled aligned) in ``gear`` at ``throttle``.
 
     Solves d(v_x)/dt = 0 and d(omega)/dt = 0 of the tractor's own equations for v_x and the common driver
@@ -175,8 +205,9 @@ def trim(params: dict, *, gear: int, throttle: float, x0: float = 0.0, y0: float
         if sol.success and sol.x[0] > 0:
             break
     if not sol.success or sol.x[0] <= 0:
-        raise SimulationError(f"trim in gear {gear} at throttle {throttle}: no straight-line steady state "
-                              f"({sol.message})")
+        raise SimulationError(
+            f"trim in gear {gear} at throttle {throttle}: no straight-line steady state ({sol.message})"
+        )
     residual(sol.x)
     x[0], x[1], x[2] = x0, y0, heading
     x[I_OMEGA_E] = tractor.ct.input_speed(x[10], x[11])

@@ -3,6 +3,7 @@
 Like the CLI (and unlike the orchestrator's core, which sees only FMUs) it may reach the physics: the
 straight-line trim that starts every tractor and the monolithic reference come from ``components``.
 """
+
 from __future__ import annotations
 
 import copy
@@ -37,8 +38,17 @@ def vehicle_specs(scenario):
             apply_overrides(params, v.parameters, source=f"{scenario.path}: vehicles.{v.name}.parameters")
         except TraverseError as exc:
             problems += exc.problems
-        specs.append(VehicleSpec(name=v.name, params=params, controller=v.controller, position=v.position,
-                                 heading=v.heading, leader=v.leader, driver=dict(v.driver)))
+        specs.append(
+            VehicleSpec(
+                name=v.name,
+                params=params,
+                controller=v.controller,
+                position=v.position,
+                heading=v.heading,
+                leader=v.leader,
+                driver=dict(v.driver),
+            )
+        )
     if problems:
         raise ScenarioError("\n".join(problems), problems=problems)
     return specs
@@ -56,13 +66,23 @@ def prepare_system(scenario_path, *, fmu_dir=None, build_stale=True, step=None, 
     ``overrides`` change the scenario document before it is validated: dotted keys of the TOML file
     (``"simulation.stop"``, ``"vehicles.follower.parameters.control.D_LA"``, ``"parameters.terrain.preset"``).
     """
-    experiment = load_experiment(scenario_path, fmu_dir=fmu_dir, build_stale=build_stale, step=step,
-                                 overrides=overrides)
+    experiment = load_experiment(
+        scenario_path, fmu_dir=fmu_dir, build_stale=build_stale, step=step, overrides=overrides
+    )
     return experiment.description, experiment.structure
 
 
-def load_experiment(path, *, fmu_dir=None, build_stale=True, step=None, stop=None, algorithm=None,
-                    algorithm_options=None, overrides=None) -> Experiment:
+def load_experiment(
+    path,
+    *,
+    fmu_dir=None,
+    build_stale=True,
+    step=None,
+    stop=None,
+    algorithm=None,
+    algorithm_options=None,
+    overrides=None,
+) -> Experiment:
     """A TOML scenario or an SSP system (``.ssp``, ``.ssd`` or an unpacked directory) -> the Experiment
     to run: the one loader of the command line, the API, sweeps and the step study. ``step``, ``stop``,
     ``algorithm`` (and its ``algorithm_options``) override the file's; ``overrides`` (TOML scenarios only)
@@ -75,17 +95,32 @@ def load_experiment(path, *, fmu_dir=None, build_stale=True, step=None, stop=Non
 
         system, structure = import_ssp(path, step=step, stop=stop)
         assert system.stop is not None  # import_ssp refuses a system without a stop time
-        return Experiment(structure=structure, start=system.start, stop=system.stop, step=system.step,
-                          output_interval=system.output_interval, algorithm=algorithm or system.algorithm,
-                          algorithm_options=options,
-                          source=Path(path), description=system)
-    scenario, structure, sample_time = _prepare_scenario(path, fmu_dir=fmu_dir, build_stale=build_stale, step=step,
-                                                         overrides=overrides)
-    return Experiment(structure=structure, start=scenario.start, stop=scenario.stop if stop is None else stop,
-                      step=scenario.step, output_interval=scenario.output_interval,
-                      algorithm=algorithm or scenario.algorithm,
-                      algorithm_options=options,
-                      sample_time=sample_time, source=scenario.path, description=scenario)
+        return Experiment(
+            structure=structure,
+            start=system.start,
+            stop=system.stop,
+            step=system.step,
+            output_interval=system.output_interval,
+            algorithm=algorithm or system.algorithm,
+            algorithm_options=options,
+            source=Path(path),
+            description=system,
+        )
+    scenario, structure, sample_time = _prepare_scenario(
+        path, fmu_dir=fmu_dir, build_stale=build_stale, step=step, overrides=overrides
+    )
+    return Experiment(
+        structure=structure,
+        start=scenario.start,
+        stop=scenario.stop if stop is None else stop,
+        step=scenario.step,
+        output_interval=scenario.output_interval,
+        algorithm=algorithm or scenario.algorithm,
+        algorithm_options=options,
+        sample_time=sample_time,
+        source=scenario.path,
+        description=scenario,
+    )
 
 
 def _prepare_scenario(scenario_path, *, fmu_dir, build_stale, step, overrides):
@@ -110,22 +145,36 @@ def _prepare_scenario(scenario_path, *, fmu_dir, build_stale, step, overrides):
         for spec, (gear, state) in zip(specs, initial_trims(specs)):
             initial[spec.name] = trim_parameters(dict(zip(STATE_NAMES, state.tolist())), gear)
     Ts = sample_time(specs) or 0.1  # without vehicles nothing samples; expand needs a number
-    comps, conns, events = expand_scenario(scenario, fmu_dir=fmu_dir, vehicle_params={s.name: s.params for s in specs},
-                                           initial_values=initial, sample_time=Ts)
+    comps, conns, events = expand_scenario(
+        scenario,
+        fmu_dir=fmu_dir,
+        vehicle_params={s.name: s.params for s in specs},
+        initial_values=initial,
+        sample_time=Ts,
+    )
     return scenario, build_structure(comps, conns, events), sample_time(specs)
 
 
-
-
-def run_scenario(scenario_path, *, out=None, stop=None, step=None, algorithm=None, overrides=None,
-                 variables=None, progress=None, fmu_dir=None):
+def run_scenario(
+    scenario_path,
+    *,
+    out=None,
+    stop=None,
+    step=None,
+    algorithm=None,
+    overrides=None,
+    variables=None,
+    progress=None,
+    fmu_dir=None,
+):
     """Co-simulate a scenario and write ``out/results.csv`` if given; returns an ExperimentRun, which unpacks
     as (RunResult, MemoryRecorder) and has the series as a DataFrame (``.series``) and ``.metadata``."""
     from orchestrator.experiment import ExperimentRun, run_experiment
     from orchestrator.observers import CsvRecorder, MemoryRecorder, Observer, ProgressObserver
 
-    experiment = load_experiment(scenario_path, step=step, stop=stop, algorithm=algorithm, overrides=overrides,
-                                 fmu_dir=fmu_dir)
+    experiment = load_experiment(
+        scenario_path, step=step, stop=stop, algorithm=algorithm, overrides=overrides, fmu_dir=fmu_dir
+    )
     interval = experiment.recording_interval
     memory = MemoryRecorder(variables, interval=interval)
     observers: list[Observer] = [memory]
@@ -149,5 +198,11 @@ def run_reference_scenario(scenario_path, *, stop=None, rtol=1e-7, overrides=Non
         raise ScenarioError(f"{scenario.path}: the monolithic reference needs [vehicles]")
     if scenario.start != 0.0:
         raise ScenarioError(f"{scenario.path}: simulation.start = {scenario.start}: the reference starts at 0")
-    return run_reference(specs, stop if stop is not None else scenario.stop, sample_time=ts,
-                         output_interval=scenario.output_interval, rtol=rtol, progress=progress)
+    return run_reference(
+        specs,
+        stop if stop is not None else scenario.stop,
+        sample_time=ts,
+        output_interval=scenario.output_interval,
+        rtol=rtol,
+        progress=progress,
+    )

@@ -3,6 +3,7 @@
 Exit codes: 0 success; 1 the simulation failed (the output says where it stopped); 2 bad input (scenario,
 parameter file, arguments: every problem is listed).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -65,12 +66,17 @@ def cmd_run(args) -> int:
         observers.append(ProgressObserver(_Progress().observe))
     result = run_experiment(experiment, observers)
     prof = result.profile
-    print(f"wrote {csv_path}: {experiment.description.path.name}, {algorithm}, step {step:g} s, "
-          f"{stop - experiment.start:g} s "
-          f"simulated in {result.wall_time:.1f} s wall ({result.real_time_factor:.1f}x real time)")
+    print(
+        f"wrote {csv_path}: {experiment.description.path.name}, {algorithm}, step {step:g} s, "
+        f"{stop - experiment.start:g} s "
+        f"simulated in {result.wall_time:.1f} s wall ({result.real_time_factor:.1f}x real time)"
+    )
     busiest = sorted(prof.do_step.items(), key=lambda kv: -kv[1])
-    print("  time: " + ", ".join(f"{name} {t:.2f} s" for name, t in busiest[:6])
-          + f"; exchange {prof.exchange:.2f} s; master {prof.master:.2f} s")
+    print(
+        "  time: "
+        + ", ".join(f"{name} {t:.2f} s" for name, t in busiest[:6])
+        + f"; exchange {prof.exchange:.2f} s; master {prof.master:.2f} s"
+    )
     if not args.no_plots and any(n.endswith(".body") for n in structure.names):  # an SSP may hold no tractor
         for path in plot_results(csv_path, out):
             print(f"wrote {path}")
@@ -122,8 +128,13 @@ def cmd_check_slot(args) -> int:
 def cmd_compare_followers(args) -> int:
     from orchestrator.compare import DEFAULT_SCENARIO, compare_followers, table_rows
 
-    numbers, paths = compare_followers(args.scenario or DEFAULT_SCENARIO, args.out, stop=args.stop, step=args.step,
-                                       progress=None if args.quiet else _Progress().observe)
+    numbers, paths = compare_followers(
+        args.scenario or DEFAULT_SCENARIO,
+        args.out,
+        stop=args.stop,
+        step=args.step,
+        progress=None if args.quiet else _Progress().observe,
+    )
     for path in paths:
         print(f"wrote {path}")
     rows = table_rows(numbers)
@@ -136,8 +147,10 @@ def cmd_compare_followers(args) -> int:
 def cmd_validate(args) -> int:
     scenario, structure = prepare_system(args.scenario, build_stale=not args.no_build)
     n_conn = len(structure.connections)
-    print(f"{scenario.path}: valid ({len(structure.components)} components, {n_conn} connections, "
-          f"{len(structure.events)} events, {len(structure.unconnected_inputs())} unconnected inputs)")
+    print(
+        f"{scenario.path}: valid ({len(structure.components)} components, {n_conn} connections, "
+        f"{len(structure.events)} events, {len(structure.unconnected_inputs())} unconnected inputs)"
+    )
     return EXIT_OK
 
 
@@ -152,8 +165,17 @@ def cmd_inspect(args) -> int:
     for v in info.variables.values():
         if args.causality and v.causality != args.causality:
             continue
-        rows.append((v.name, v.causality, v.variability, v.type, v.unit or "", "" if v.start is None else str(v.start),
-                     v.description or ""))
+        rows.append(
+            (
+                v.name,
+                v.causality,
+                v.variability,
+                v.type,
+                v.unit or "",
+                "" if v.start is None else str(v.start),
+                v.description or "",
+            )
+        )
     widths = [min(40, max(len(r[i]) for r in rows)) for i in range(6)]
     for r in rows:
         print("  " + "  ".join(c.ljust(w) for c, w in zip(r[:6], widths)) + "  " + r[6])
@@ -177,37 +199,56 @@ def cmd_study_step(args) -> int:
     if not args.verbose:  # a diverging run is an expected outcome of the study: its FMU's error log is noise
         for name in ("traverse.instance", "traverse.fmu"):
             logging.getLogger(name).setLevel(logging.CRITICAL)
-    result = run_step_study(args.scenario, steps=args.steps or DEFAULT_STEPS,
-                            algorithms=args.algorithms or DEFAULT_ALGORITHMS, budget=budget, stop=args.stop,
-                            out=args.out, jobs=args.jobs, fmu_dir=args.fmu_dir,
-                            progress=None if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True)))
+    result = run_step_study(
+        args.scenario,
+        steps=args.steps or DEFAULT_STEPS,
+        algorithms=args.algorithms or DEFAULT_ALGORITHMS,
+        budget=budget,
+        stop=args.stop,
+        out=args.out,
+        jobs=args.jobs,
+        fmu_dir=args.fmu_dir,
+        progress=None if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True)),
+    )
     for path in result.files:
         print(f"wrote {path}")
     rec = result.recommendation
     if rec is None:
         print("no step of any algorithm meets the budget (" + ", ".join(lim.label for lim in budget) + ")")
         return EXIT_OK
-    print(f"recommended: {rec['algorithm']} at h = {rec['step']:g} s ({rec['cpu_time']:.1f} s CPU, "
-          f"{rec['wall_time']:.1f} s wall, {rec['real_time_factor']:.2f}x real time; "
-          f"worst error {rec['budget_ratio']:.2f} of its budget)")
+    print(
+        f"recommended: {rec['algorithm']} at h = {rec['step']:g} s ({rec['cpu_time']:.1f} s CPU, "
+        f"{rec['wall_time']:.1f} s wall, {rec['real_time_factor']:.2f}x real time; "
+        f"worst error {rec['budget_ratio']:.2f} of its budget)"
+    )
     return EXIT_OK
 
 
 def cmd_reference(args) -> int:
     from orchestrator.run_metadata import reference_record, status_path, write_json
 
-    result = run_reference_scenario(args.scenario, stop=args.stop, rtol=args.rtol,
-                                    progress=None if args.quiet else _Progress())
+    result = run_reference_scenario(
+        args.scenario, stop=args.stop, rtol=args.rtol, progress=None if args.quiet else _Progress()
+    )
     stop = result.time[-1]
     out = Path(args.out)
     csv_path = result.write_csv(out / "reference.csv")
-    write_json(status_path(csv_path), {"completed": True, "stopped_at": stop, "rows": len(result.time),
-                                       "csv": csv_path.name,
-                                       "run": reference_record(args.scenario, result, stop=stop, rtol=args.rtol)})
+    write_json(
+        status_path(csv_path),
+        {
+            "completed": True,
+            "stopped_at": stop,
+            "rows": len(result.time),
+            "csv": csv_path.name,
+            "run": reference_record(args.scenario, result, stop=stop, rtol=args.rtol),
+        },
+    )
     (out / "waypoints.json").write_text(json.dumps(result.waypoints))
-    print(f"wrote {csv_path} ({len(result.time)} rows, {len(result.columns)} signals) "
-          f"in {result.wall_time:.1f} s wall, {stop / result.wall_time:.1f}x real time; "
-          f"{result.stats['clutch_events']} clutch events, {result.stats['shifts']} shifts")
+    print(
+        f"wrote {csv_path} ({len(result.time)} rows, {len(result.columns)} signals) "
+        f"in {result.wall_time:.1f} s wall, {stop / result.wall_time:.1f}x real time; "
+        f"{result.stats['clutch_events']} clutch events, {result.stats['shifts']} shifts"
+    )
     if not args.no_plots:
         from orchestrator.plots import plot_results
 
@@ -254,8 +295,10 @@ def cmd_sweep(args) -> int:
         filled = int(width * p.done / total)
         rate = p.throughput * 60.0
         eta = f"ETA {p.eta:5.0f} s" if p.done else "ETA     ? s"
-        msg = (f"[{'#' * filled}{'-' * (width - filled)}] {p.done}/{p.total} cases ({p.failed} not ok, "
-               f"{p.skipped} done before)  {rate:6.1f} cases/min  {eta}")
+        msg = (
+            f"[{'#' * filled}{'-' * (width - filled)}] {p.done}/{p.total} cases ({p.failed} not ok, "
+            f"{p.skipped} done before)  {rate:6.1f} cases/min  {eta}"
+        )
         stream.write(("\r" + msg) if tty else (msg + "\n"))
         if tty and p.done == p.total:
             stream.write("\n")
@@ -263,19 +306,33 @@ def cmd_sweep(args) -> int:
 
     t0 = time.perf_counter()
     try:
-        table = run_sweep(sweep, out=out, workers=args.workers, scheduler=args.scheduler, progress=progress,
-                          retry_failed=args.retry_failed, fmu_dir=args.fmu_dir)
+        table = run_sweep(
+            sweep,
+            out=out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=progress,
+            retry_failed=args.retry_failed,
+            fmu_dir=args.fmu_dir,
+        )
     except KeyboardInterrupt:
-        print(f"\ntraverse sweep: interrupted; the cases finished so far are in {out / 'results.csv'}, "
-              f"rerun the same command to run the rest", file=sys.stderr)
+        print(
+            f"\ntraverse sweep: interrupted; the cases finished so far are in {out / 'results.csv'}, "
+            f"rerun the same command to run the rest",
+            file=sys.stderr,
+        )
         return 130
     wall = time.perf_counter() - t0
     counts = table["status"].value_counts().to_dict()
     ran = len(table.attrs["ran"])
-    print(f"wrote {table.attrs['path']}: {len(table)} cases ("
-          + ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) + f"); ran {ran} in {wall:.1f} s"
-          + (f" ({ran / wall * 60:.1f} cases/min)" if ran else "") + f", {len(table.attrs['skipped'])} done before"
-          + (f", {len(table.attrs['stale'])} rerun because their FMUs changed" if table.attrs["stale"] else ""))
+    print(
+        f"wrote {table.attrs['path']}: {len(table)} cases ("
+        + ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+        + f"); ran {ran} in {wall:.1f} s"
+        + (f" ({ran / wall * 60:.1f} cases/min)" if ran else "")
+        + f", {len(table.attrs['skipped'])} done before"
+        + (f", {len(table.attrs['stale'])} rerun because their FMUs changed" if table.attrs["stale"] else "")
+    )
     bad = table[table["status"] != STATUS_OK]
     for _, row in bad.head(20).iterrows():
         print(f"  case {row['case']} ({row['case_id']}) {row['status']}: {row['error']}")
@@ -296,8 +353,11 @@ def build_parser() -> argparse.ArgumentParser:
     from components.fmu.build import DEFAULT_FMU_DIR
     from orchestrator.algorithms import ALGORITHMS
 
-    p = argparse.ArgumentParser(prog="traverse", description="FMI co-simulation of tracked tractors towing polar "
-                                "sleds. " + __doc__.split("\n\n", 1)[1].replace("\n", " "))
+    p = argparse.ArgumentParser(
+        prog="traverse",
+        description="FMI co-simulation of tracked tractors towing polar "
+        "sleds. " + __doc__.split("\n\n", 1)[1].replace("\n", " "),
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -327,27 +387,47 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     r.set_defaults(func=cmd_reference)
 
-    r = sub.add_parser("study-step", help="co-simulation error and wall time against the monolithic reference "
-                       "over a range of steps and algorithms; table, plots and the recommended step into --out")
+    r = sub.add_parser(
+        "study-step",
+        help="co-simulation error and wall time against the monolithic reference "
+        "over a range of steps and algorithms; table, plots and the recommended step into --out",
+    )
     r.add_argument("scenario", help="scenario file (TOML)")
-    r.add_argument("--steps", type=float, nargs="+", metavar="H",
-                   help="base communication steps [s] (default: 0.00025 0.0005 0.001 0.002 0.005 0.01 0.02)")
-    r.add_argument("--algorithms", nargs="+", choices=tuple(ALGORITHMS), metavar="NAME",
-                   help=f"master algorithms (default: all of {', '.join(ALGORITHMS)})")
-    r.add_argument("--budget", help="error budget over the default, e.g. 'follower_position=0.05,engine_speed.rms=10' "
-                   "(signals: leader_position, follower_position, heading, speed, engine_speed, drawbar, pressure; "
-                   "see orchestrator/study.py for the defaults and why)")
-    r.add_argument("--stop", type=float, default=30.0,
-                   help="end of the window [s] (default: 30, after the turn at 20 s)")
+    r.add_argument(
+        "--steps",
+        type=float,
+        nargs="+",
+        metavar="H",
+        help="base communication steps [s] (default: 0.00025 0.0005 0.001 0.002 0.005 0.01 0.02)",
+    )
+    r.add_argument(
+        "--algorithms",
+        nargs="+",
+        choices=tuple(ALGORITHMS),
+        metavar="NAME",
+        help=f"master algorithms (default: all of {', '.join(ALGORITHMS)})",
+    )
+    r.add_argument(
+        "--budget",
+        help="error budget over the default, e.g. 'follower_position=0.05,engine_speed.rms=10' "
+        "(signals: leader_position, follower_position, heading, speed, engine_speed, drawbar, pressure; "
+        "see orchestrator/study.py for the defaults and why)",
+    )
+    r.add_argument(
+        "--stop", type=float, default=30.0, help="end of the window [s] (default: 30, after the turn at 20 s)"
+    )
     r.add_argument("--out", default="results/study", help="output directory (default: results/study)")
-    r.add_argument("--jobs", type=int, default=1,
-                   help="co-simulations run in parallel (default 1: undisturbed wall times)")
+    r.add_argument(
+        "--jobs", type=int, default=1, help="co-simulations run in parallel (default 1: undisturbed wall times)"
+    )
     r.add_argument("--fmu-dir", help="FMU directory (default: the project's fmus/, stale FMUs built first)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     r.set_defaults(func=cmd_study_step)
 
-    for name, func, text in (("expand", cmd_expand, "print the fully expanded system of a scenario"),
-                             ("validate", cmd_validate, "check a scenario and its FMUs without running")):
+    for name, func, text in (
+        ("expand", cmd_expand, "print the fully expanded system of a scenario"),
+        ("validate", cmd_validate, "check a scenario and its FMUs without running"),
+    ):
         e = sub.add_parser(name, help=text)
         e.add_argument("scenario", help="scenario file (TOML)")
         e.add_argument("--no-build", action="store_true", help="do not build stale project FMUs first")
@@ -359,11 +439,13 @@ def build_parser() -> argparse.ArgumentParser:
     cs.add_argument("--role", help="the controller's role: leader_driver or follower")
     cs.set_defaults(func=cmd_check_slot)
 
-    cf = sub.add_parser("compare-followers", help="the paper's case with the flexible and the rigid follower: "
-                        "figure and numbers")
+    cf = sub.add_parser(
+        "compare-followers", help="the paper's case with the flexible and the rigid follower: figure and numbers"
+    )
     cf.add_argument("scenario", nargs="?", help="comparison scenario (default: scenarios/compare_followers.toml)")
-    cf.add_argument("--out", default="results/compare_followers", help="output directory "
-                    "(default: results/compare_followers)")
+    cf.add_argument(
+        "--out", default="results/compare_followers", help="output directory (default: results/compare_followers)"
+    )
     cf.add_argument("--stop", type=float, help="stop time [s] (default: the scenario's)")
     cf.add_argument("--step", type=float, help="base communication step [s] (default: the scenario's)")
     cf.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -371,8 +453,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("inspect", help="list an FMU's variables")
     i.add_argument("fmu", help="FMU file")
-    i.add_argument("--causality", choices=("input", "output", "parameter", "local", "calculatedParameter",
-                                           "independent"), help="only variables of this causality")
+    i.add_argument(
+        "--causality",
+        choices=("input", "output", "parameter", "local", "calculatedParameter", "independent"),
+        help="only variables of this causality",
+    )
     i.set_defaults(func=cmd_inspect)
 
     pl = sub.add_parser("plot", help="the paper's Figs. 14-15 from a results CSV")
@@ -390,8 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("sweep", help="sweep file (TOML, see scenarios/sweeps/)")
     sw.add_argument("--workers", type=int, help="worker processes of the local cluster (default: one per core)")
     sw.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://host:8786), used unchanged")
-    sw.add_argument("--out", help="output directory (default: results/<sweep file name>); a rerun skips its "
-                    "finished cases")
+    sw.add_argument(
+        "--out", help="output directory (default: results/<sweep file name>); a rerun skips its finished cases"
+    )
     sw.add_argument("--fmu-dir", help="project FMUs built here (and read by the workers) instead of fmus/")
     sw.add_argument("--retry-failed", action="store_true", help="also rerun cases that failed or were invalid")
     sw.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -409,8 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
     try:
         return args.func(args)
     except SimulationError as exc:

@@ -13,6 +13,7 @@ rigid follower), then measures each follower from the results alone, the same wa
 It writes ``results.csv`` (every signal), ``followers.png`` (paths, drawbar angles, formation errors) and
 ``followers.csv`` / ``followers.md`` (the numbers) into the output directory.
 """
+
 from __future__ import annotations
 
 import csv
@@ -56,8 +57,9 @@ def _rms(a) -> float:
     return float(np.sqrt(np.mean(np.square(a))))
 
 
-def measure(col: dict, leader: str, follower: str | None, fmu: str, D_long: float, D_lat: float,
-            after: float = TURN_TIME) -> FollowerNumbers:
+def measure(
+    col: dict, leader: str, follower: str | None, fmu: str, D_long: float, D_lat: float, after: float = TURN_TIME
+) -> FollowerNumbers:
     t = col["time"]
     who = follower or leader
     late = t >= after - 1e-9
@@ -67,23 +69,33 @@ def measure(col: dict, leader: str, follower: str | None, fmu: str, D_long: floa
         return FollowerNumbers(who, fmu, float(phi.max()), nan, nan, nan, nan, nan)
     lon, lat = formation_error(col, leader, follower, D_long, D_lat)
     norm = np.hypot(lon, lat)
-    return FollowerNumbers(who, fmu, float(phi.max()), _rms(norm), float(norm.max()), _rms(lon), _rms(lat),
-                           float(np.abs(lat).max()))
+    return FollowerNumbers(
+        who, fmu, float(phi.max()), _rms(norm), float(norm.max()), _rms(lon), _rms(lat), float(np.abs(lat).max())
+    )
 
 
-COLUMNS = (("vehicle", "vehicle", "{}"), ("fmu", "controller FMU", "{}"),
-           ("max_drawbar_deg_after", "max abs drawbar angle after {after:g} s [deg]", "{:.2f}"),
-           ("error_rms", "formation error RMS [m]", "{:.2f}"), ("error_max", "formation error max [m]", "{:.2f}"),
-           ("longitudinal_rms", "longitudinal RMS [m]", "{:.2f}"), ("lateral_rms", "lateral RMS [m]", "{:.2f}"),
-           ("lateral_max", "lateral max [m]", "{:.2f}"))
+COLUMNS = (
+    ("vehicle", "vehicle", "{}"),
+    ("fmu", "controller FMU", "{}"),
+    ("max_drawbar_deg_after", "max abs drawbar angle after {after:g} s [deg]", "{:.2f}"),
+    ("error_rms", "formation error RMS [m]", "{:.2f}"),
+    ("error_max", "formation error max [m]", "{:.2f}"),
+    ("longitudinal_rms", "longitudinal RMS [m]", "{:.2f}"),
+    ("lateral_rms", "lateral RMS [m]", "{:.2f}"),
+    ("lateral_max", "lateral max [m]", "{:.2f}"),
+)
 
 
 def table_rows(numbers: list[FollowerNumbers], after: float = TURN_TIME) -> list[list[str]]:
     head = [h.format(after=after) for _, h, _ in COLUMNS]
     rows = [head]
     for n in numbers:
-        rows.append(["-" if isinstance(getattr(n, k), float) and math.isnan(getattr(n, k)) else f.format(getattr(n, k))
-                     for k, _, f in COLUMNS])
+        rows.append(
+            [
+                "-" if isinstance(getattr(n, k), float) and math.isnan(getattr(n, k)) else f.format(getattr(n, k))
+                for k, _, f in COLUMNS
+            ]
+        )
     return rows
 
 
@@ -93,8 +105,15 @@ def markdown(rows: list[list[str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(col: dict, leader: str, followers: list[tuple[str, str]], D_long: float, D_lat: float, path: Path,
-         after: float = TURN_TIME) -> Path:
+def plot(
+    col: dict,
+    leader: str,
+    followers: list[tuple[str, str]],
+    D_long: float,
+    D_lat: float,
+    path: Path,
+    after: float = TURN_TIME,
+) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -122,7 +141,7 @@ def plot(col: dict, leader: str, followers: list[tuple[str, str]], D_long: float
     ax = axes[2]
     for k, (f, _) in enumerate(followers):
         lon, lat = formation_error(col, leader, f, D_long, D_lat)
-        line, = ax.plot(t, np.hypot(lon, lat), ("-", "--", ":")[k % 3], label=f"{f}: |error|")
+        (line,) = ax.plot(t, np.hypot(lon, lat), ("-", "--", ":")[k % 3], label=f"{f}: |error|")
         ax.plot(t, lat, ("-", "--", ":")[k % 3], lw=0.8, color=line.get_color(), alpha=0.6, label=f"{f}: lateral")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("formation error [m]")
@@ -136,8 +155,17 @@ def plot(col: dict, leader: str, followers: list[tuple[str, str]], D_long: float
     return path
 
 
-def compare_followers(scenario_path=DEFAULT_SCENARIO, out="results/compare_followers", *, stop=None, step=None,
-                      progress=None, after: float = TURN_TIME, overrides=None, fmu_dir=None):
+def compare_followers(
+    scenario_path=DEFAULT_SCENARIO,
+    out="results/compare_followers",
+    *,
+    stop=None,
+    step=None,
+    progress=None,
+    after: float = TURN_TIME,
+    overrides=None,
+    fmu_dir=None,
+):
     """Run the comparison scenario and write results.csv, followers.png, followers.csv and followers.md.
 
     Returns (numbers, paths): one FollowerNumbers per vehicle (the leader first), and the files written.
@@ -152,15 +180,17 @@ def compare_followers(scenario_path=DEFAULT_SCENARIO, out="results/compare_follo
         raise ScenarioError(f"{scenario.path}: the comparison needs followers ([vehicles.<v>] controller = 'follower')")
     leaders = {str(v.leader) for v in followers}  # a follower has a leader (load_scenario checks it)
     if len(leaders) != 1:
-        raise ScenarioError(f"{scenario.path}: the comparison needs every follower behind one leader, got "
-                            f"{sorted(leaders)}")
+        raise ScenarioError(
+            f"{scenario.path}: the comparison needs every follower behind one leader, got {sorted(leaders)}"
+        )
     leader = leaders.pop()
     params = {s.name: s.params for s in vehicle_specs(scenario)}
     out = Path(out)
     run_scenario(scenario_path, out=out, stop=stop, step=step, progress=progress, overrides=overrides, fmu_dir=fmu_dir)
     col = read_results(out / "results.csv")
-    numbers = [measure(col, leader, None, scenario.vehicle(leader).fmus.get("controller", "leader_driver"), 0.0, 0.0,
-                       after)]
+    numbers = [
+        measure(col, leader, None, scenario.vehicle(leader).fmus.get("controller", "leader_driver"), 0.0, 0.0, after)
+    ]
     labelled = []
     for v in followers:
         c = params[v.name]["control"]

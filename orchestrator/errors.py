@@ -4,6 +4,7 @@ Each carries, as attributes, what a caller needs to react without parsing the me
 load failure, every problem of a system structure, the instance, FMI function, status, time and last log
 message of a failed call, the variable and time of a non-finite value, the variables of an algebraic loop.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -55,8 +56,15 @@ class FmuCallError(OrchestratorError, SimulationError):
     A SimulationError too: the run could not be completed, and the message says where it stopped.
     """
 
-    def __init__(self, instance: str, call: str, status: int | None, time: float, message: str = "",
-                 fmu: str | Path | None = None):
+    def __init__(
+        self,
+        instance: str,
+        call: str,
+        status: int | None,
+        time: float,
+        message: str = "",
+        fmu: str | Path | None = None,
+    ):
         self.instance = instance
         self.call = call
         self.status = status

@@ -4,6 +4,7 @@ Instance names of a vehicle are ``<vehicle>.<slot>``; variable names may contain
 (``initial.speed``), so ``"<instance>.<variable>"`` references are split at the longest instance name
 that prefixes them.
 """
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -51,14 +52,20 @@ def split_reference(ref: str, instances, location: str) -> tuple[tuple[str, str]
     """("inst", "var") for "inst.var" by the longest matching instance name, or (None, problem)."""
     best = max((i for i in instances if ref.startswith(i + ".")), key=len, default=None)
     if best is None:
-        return None, (f"{location}: {ref!r} names no instance of the system"
-                      + close_match(ref.rsplit(".", 1)[0], instances))
-    return (best, ref[len(best) + 1:]), None
+        return None, (
+            f"{location}: {ref!r} names no instance of the system" + close_match(ref.rsplit(".", 1)[0], instances)
+        )
+    return (best, ref[len(best) + 1 :]), None
 
 
-def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mapping[str, dict],
-                    initial_values: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None,
-                    sample_time: float = 0.1) -> tuple[list[Component], list[Connection], list[Event]]:
+def expand_scenario(
+    scenario: Scenario,
+    *,
+    fmu_dir: Path,
+    vehicle_params: Mapping[str, dict],
+    initial_values: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None,
+    sample_time: float = 0.1,
+) -> tuple[list[Component], list[Connection], list[Event]]:
     """Components, connections and events of the scenario, ready for ``build_structure``.
 
     ``vehicle_params`` are each vehicle's nested parameters (parameter file + overrides): every value an FMU
@@ -81,8 +88,10 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
         misfits = []
         for slot, path in paths.items():
             if not path.exists():
-                problems.append(f"{where}.fmus.{slot}: FMU {path} not found"
-                                + (" (run `traverse build`)" if path.parent == fmu_dir else ""))
+                problems.append(
+                    f"{where}.fmus.{slot}: FMU {path} not found"
+                    + (" (run `traverse build`)" if path.parent == fmu_dir else "")
+                )
                 continue
             try:
                 starts[slot] = _parameter_starts(path)
@@ -95,8 +104,9 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
         problems += misfits
         if len(starts) != len(paths) or misfits:
             continue
-        flat = flat_overrides({s: t for s, t in vehicle_params[v.name].items()
-                               if isinstance(t, dict) and s != "terrain_presets"})
+        flat = flat_overrides(
+            {s: t for s, t in vehicle_params[v.name].items() if isinstance(t, dict) and s != "terrain_presets"}
+        )
         explicit = flat_overrides({**scenario.parameters, **v.parameters})
         per_slot: dict[str, dict[str, Any]] = {slot: {} for slot in paths}
         for name, value in flat.items():
@@ -108,8 +118,9 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
                 continue
             if not any(name in st for st in starts.values()):
                 every = sorted(set().union(*map(set, starts.values())))
-                problems.append(f"{where}.parameters: {name!r} is used by no FMU of this vehicle"
-                                + close_match(name, every))
+                problems.append(
+                    f"{where}.parameters: {name!r} is used by no FMU of this vehicle" + close_match(name, every)
+                )
         if v.controller == "leader_driver":
             per_slot["controller"].update(driver_parameters(v.driver))
         for slot, values in (initial_values or {}).get(v.name, {}).items():
@@ -120,27 +131,49 @@ def expand_scenario(scenario: Scenario, *, fmu_dir: Path, vehicle_params: Mappin
         for slot, values in v.slot_parameters.items():
             for name, value in flat_overrides(values).items():
                 if name not in starts[slot]:
-                    problems.append(f"{where}.components.{slot}.parameters: {paths[slot].name} has no parameter "
-                                    f"{name!r}" + close_match(name, starts[slot]))
+                    problems.append(
+                        f"{where}.components.{slot}.parameters: {paths[slot].name} has no parameter "
+                        f"{name!r}" + close_match(name, starts[slot])
+                    )
                 per_slot[slot][name] = value
         for slot in SLOTS:
             mult = controller_step_multiple(sample_time, scenario.step) if slot == "controller" else 1
-            components.append(Component(name=f"{v.name}.{slot}", fmu=paths[slot], parameters=per_slot[slot],
-                                        step_multiple=mult, location=f"{where} (slot {slot})"))
+            components.append(
+                Component(
+                    name=f"{v.name}.{slot}",
+                    fmu=paths[slot],
+                    parameters=per_slot[slot],
+                    step_multiple=mult,
+                    location=f"{where} (slot {slot})",
+                )
+            )
         for a, av, b, bv in INTERNAL_WIRING:
             if wired(infos[a], a, role[a], av, "output") and wired(infos[b], b, role[b], bv, "input"):
-                connections.append(Connection((f"{v.name}.{a}", av), (f"{v.name}.{b}", bv),
-                                              location=f"{where} (tractor template)"))
+                connections.append(
+                    Connection((f"{v.name}.{a}", av), (f"{v.name}.{b}", bv), location=f"{where} (tractor template)")
+                )
         if v.controller == "follower":
             for a, av, bv in LEADER_WIRING:  # the leader's ends are required by every contract
                 if wired(infos["controller"], "controller", "follower", bv, "input"):
-                    connections.append(Connection((f"{v.leader}.{a}", av), (f"{v.name}.controller", bv),
-                                                  location=f"{where}.leader = {v.leader!r}"))
+                    connections.append(
+                        Connection(
+                            (f"{v.leader}.{a}", av),
+                            (f"{v.name}.controller", bv),
+                            location=f"{where}.leader = {v.leader!r}",
+                        )
+                    )
     for c in scenario.components:
         path = resolve_fmu(c.fmu, fmu_dir, base_dir)
-        components.append(Component(name=c.name, fmu=path, parameters=dict(c.parameters),
-                                    start_values=dict(c.start_values), step_multiple=c.step_multiple,
-                                    location=f"{scenario.path}: components.{c.name}"))
+        components.append(
+            Component(
+                name=c.name,
+                fmu=path,
+                parameters=dict(c.parameters),
+                start_values=dict(c.start_values),
+                step_multiple=c.step_multiple,
+                location=f"{scenario.path}: components.{c.name}",
+            )
+        )
     names = [c.name for c in components]
     for cn in scenario.connections:
         src, p1 = split_reference(cn.source, names, cn.location + ".from")

@@ -6,6 +6,7 @@ interval, the controllers' sample time, the master and its options. Readers make
 sweeps, the step study and the follower comparison run it with :func:`run_experiment`, so the recording
 interval and the master's set-up are computed in one place.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -44,15 +45,20 @@ class Experiment:
         return dataclasses.replace(self, **changes)
 
 
-def run_experiment(experiment: Experiment, observers: Sequence[Observer] = (), *,
-                   logging_on: bool = True) -> RunResult:
+def run_experiment(experiment: Experiment, observers: Sequence[Observer] = (), *, logging_on: bool = True) -> RunResult:
     """Run ``experiment`` with ``observers`` (who record at ``experiment.recording_interval``, as they
     were built); raises the run's typed error when it fails, after telling the observers where."""
     from .run_metadata import experiment_record
 
-    with Simulation(experiment.structure, experiment.step, experiment.algorithm, observers,
-                    logging_on=logging_on, algorithm_options=experiment.algorithm_options,
-                    context=experiment_record(experiment)) as sim:
+    with Simulation(
+        experiment.structure,
+        experiment.step,
+        experiment.algorithm,
+        observers,
+        logging_on=logging_on,
+        algorithm_options=experiment.algorithm_options,
+        context=experiment_record(experiment),
+    ) as sim:
         return sim.run(experiment.stop, experiment.start)
 
 
@@ -100,7 +106,11 @@ class ExperimentRun(tuple):
 
         e, r = self.experiment, self.result
         record = describe_run(e.structure, e.algorithm, e.start, r.stop_time, e.step, r.steps)
-        record.update(experiment_record(e), order=list(r.order), wall_time=r.wall_time,
-                      real_time_factor=r.real_time_factor,
-                      fmus={name: c["fmu"] for name, c in record["components"].items()})
+        record.update(
+            experiment_record(e),
+            order=list(r.order),
+            wall_time=r.wall_time,
+            real_time_factor=r.real_time_factor,
+            fmus={name: c["fmu"] for name, c in record["components"].items()},
+        )
         return record

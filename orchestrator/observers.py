@@ -4,6 +4,7 @@ They record (a CSV file, arrays in memory) or report progress through a callback
 reads the values the master has published at the communication point (see ``Algorithm``: a slow
 component's outputs are those of its last communication point) through the reader it gets at set-up.
 """
+
 from __future__ import annotations
 
 import abc
@@ -149,8 +150,15 @@ class CsvRecorder(_Recorder):
     def _status(self, completed: bool, n: int, t: float, reason: str | None) -> None:
         from .run_metadata import write_json
 
-        status = {"completed": completed, "stopped_at": t, "step": n, "rows": self.rows, "reason": reason,
-                  "csv": self.path.name, "run": self._run}
+        status = {
+            "completed": completed,
+            "stopped_at": t,
+            "step": n,
+            "rows": self.rows,
+            "reason": reason,
+            "csv": self.path.name,
+            "run": self._run,
+        }
         write_json(self.status_path, status)
 
     def on_end(self, n: int, t: float) -> None:

@@ -5,6 +5,7 @@ so a hole in the picture is never mistaken for a small number. Axes beyond the p
 their maximum (the worst case, for the stability and error metrics the study sweeps are about), and the
 plot says so.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,8 +20,7 @@ def _columns(df, meta):
     axes = [a for a in meta.get("axes", []) if a in df.columns]
     metrics = [m["name"] for m in meta.get("metrics", []) if m["name"] in df.columns]
     if not metrics:  # no sweep.json: every numeric column that is neither bookkeeping nor an axis
-        metrics = [c for c in df.columns if c not in RESERVED_COLUMNS and c not in axes
-                   and df[c].dtype.kind in "fib"]
+        metrics = [c for c in df.columns if c not in RESERVED_COLUMNS and c not in axes and df[c].dtype.kind in "fib"]
     return axes, metrics
 
 
@@ -28,8 +28,9 @@ def _numeric(series):
     return series.map(lambda v: float(v) if isinstance(v, (bool, np.bool_)) else v).astype(float)
 
 
-def plot_sweep(results, *, metric: str | None = None, x: str | None = None, y: str | None = None,
-               out: str | Path | None = None) -> list[Path]:
+def plot_sweep(
+    results, *, metric: str | None = None, x: str | None = None, y: str | None = None, out: str | Path | None = None
+) -> list[Path]:
     """Plot ``metric`` of a results table against axis ``x`` (and ``y``: a heat map); returns the PNG paths.
 
     Defaults come from ``sweep.json`` beside the table: the first metric, the first axis and, when the
@@ -70,8 +71,15 @@ def plot_sweep(results, *, metric: str | None = None, x: str | None = None, y: s
         ax.plot(line.index, line.values, "o-", label=metric)
         if len(bad):
             lo = np.nanmin(line.values) if len(line) else 0.0
-            ax.plot(bad[x], np.full(len(bad), lo), "x", color="red", ms=10, mew=2,
-                    label=f"not ok ({len(bad)}): " + ", ".join(sorted(bad["status"].unique())))
+            ax.plot(
+                bad[x],
+                np.full(len(bad), lo),
+                "x",
+                color="red",
+                ms=10,
+                mew=2,
+                label=f"not ok ({len(bad)}): " + ", ".join(sorted(bad["status"].unique())),
+            )
         ax.set_xlabel(x)
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)
@@ -93,8 +101,15 @@ def plot_sweep(results, *, metric: str | None = None, x: str | None = None, y: s
                 for j in range(len(xs)):
                     v = values[i, j]
                     if np.isfinite(v):
-                        ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize=8,
-                                color="black" if v > mid else "white")
+                        ax.text(
+                            j,
+                            i,
+                            f"{v:.3g}",
+                            ha="center",
+                            va="center",
+                            fontsize=8,
+                            color="black" if v > mid else "white",
+                        )
             pos_x = {v: j for j, v in enumerate(xs)}
             pos_y = {v: i for i, v in enumerate(ys)}
             cells = [(pos_x[u], pos_y[v]) for u, v in zip(bad[x], bad[y]) if u in pos_x and v in pos_y]
@@ -103,8 +118,16 @@ def plot_sweep(results, *, metric: str | None = None, x: str | None = None, y: s
             im = ax.scatter(good[x], good[y], c=good[metric], cmap="viridis", s=60)
             bx, by = list(bad[x]), list(bad[y])
         if len(bad):
-            ax.plot(bx, by, "x", color="red", ms=12, mew=2.5, linestyle="none",
-                    label=f"not ok ({len(bad)}): " + ", ".join(sorted(bad["status"].unique())))
+            ax.plot(
+                bx,
+                by,
+                "x",
+                color="red",
+                ms=12,
+                mew=2.5,
+                linestyle="none",
+                label=f"not ok ({len(bad)}): " + ", ".join(sorted(bad["status"].unique())),
+            )
             ax.legend(loc="upper right", fontsize=8)
         fig.colorbar(im, ax=ax, label=metric)
         ax.set_xlabel(x)

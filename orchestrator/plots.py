@@ -3,6 +3,7 @@
 Works on any results file with that naming (monolithic reference or co-simulation). Way points of the
 followers are read from ``waypoints.json`` next to the CSV when present.
 """
+
 from __future__ import annotations
 
 import csv

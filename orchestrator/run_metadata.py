@@ -10,6 +10,7 @@ CSV has the same kind of status file, and the step study's and a sweep's JSON ca
 A later addition (an interruption, an error estimate, a replay) extends this record instead of adding a
 file of its own. ``FORMAT`` is its version: bump it when a key changes meaning or goes away.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -57,25 +58,34 @@ def file_sha256(path: str | Path) -> str | None:
 
 def environment() -> dict[str, Any]:
     """The record's format and the versions of what ran."""
-    return {"format": FORMAT,
-            "versions": {"python": platform.python_version(), "fmpy": _version("fmpy"),
-                         "pythonfmu": _version("pythonfmu"), "traverse": _version("traverse")}}
+    return {
+        "format": FORMAT,
+        "versions": {
+            "python": platform.python_version(),
+            "fmpy": _version("fmpy"),
+            "pythonfmu": _version("pythonfmu"),
+            "traverse": _version("traverse"),
+        },
+    }
 
 
 def experiment_record(experiment: Any) -> dict[str, Any]:
     """What only the experiment knows: its source file, the master's options, the output interval and the
     controllers' sample time."""
     source = experiment.source
-    return {"source": str(source) if source else None, "source_sha256": file_sha256(source) if source else None,
-            "algorithm_options": dict(experiment.algorithm_options), "output_interval": experiment.output_interval,
-            "sample_time": experiment.sample_time}
+    return {
+        "source": str(source) if source else None,
+        "source_sha256": file_sha256(source) if source else None,
+        "algorithm_options": dict(experiment.algorithm_options),
+        "output_interval": experiment.output_interval,
+        "sample_time": experiment.sample_time,
+    }
 
 
 def run_metadata(info: Any) -> dict[str, Any]:
     """The record of a run from its :class:`~orchestrator.observers.RunInfo` (and the experiment's part
     of it, ``info.context``, when the run came from one)."""
-    record = describe_run(info.structure, info.algorithm, info.start_time, info.stop_time, info.step_size,
-                          info.n_stop)
+    record = describe_run(info.structure, info.algorithm, info.start_time, info.stop_time, info.step_size, info.n_stop)
     record.update(info.context or {})
     return record
 
@@ -86,12 +96,23 @@ def describe_run(s: Any, algorithm: str, start: float, stop: float, step: float,
     for c in s.components:
         fmu = s.fmus[c.name]
         components[c.name] = {
-            "fmu": str(c.fmu), "guid": fmu.guid, "model": fmu.model_name, "fmi_version": fmu.fmi_version,
-            "sha256": file_sha256(c.fmu), "generation_tool": fmu.generation_tool, "step_multiple": c.step_multiple,
-            "parameters": dict(c.parameters), "start_values": dict(c.start_values),
+            "fmu": str(c.fmu),
+            "guid": fmu.guid,
+            "model": fmu.model_name,
+            "fmi_version": fmu.fmi_version,
+            "sha256": file_sha256(c.fmu),
+            "generation_tool": fmu.generation_tool,
+            "step_multiple": c.step_multiple,
+            "parameters": dict(c.parameters),
+            "start_values": dict(c.start_values),
         }
     return {
-        **environment(), "algorithm": algorithm, "start": start, "stop": stop, "step": step, "steps": steps,
+        **environment(),
+        "algorithm": algorithm,
+        "start": start,
+        "stop": stop,
+        "step": step,
+        "steps": steps,
         "components": components,
         "connections": [f"{'.'.join(cn.source)} -> {'.'.join(cn.target)}" for cn in s.connections.values()],
     }
@@ -118,6 +139,15 @@ def status_path(csv_path: str | Path) -> Path:
 
 def reference_record(scenario_path: str | Path, result: Any, *, stop: float, rtol: float) -> dict[str, Any]:
     """The record of a monolithic reference run (``traverse reference``)."""
-    return {**environment(), "kind": "monolithic reference", "source": str(scenario_path),
-            "source_sha256": file_sha256(scenario_path), "start": 0.0, "stop": stop, "rtol": rtol,
-            "rows": len(result.time), "wall_time": result.wall_time, "stats": dict(result.stats)}
+    return {
+        **environment(),
+        "kind": "monolithic reference",
+        "source": str(scenario_path),
+        "source_sha256": file_sha256(scenario_path),
+        "start": 0.0,
+        "stop": stop,
+        "rtol": rtol,
+        "rows": len(result.time),
+        "wall_time": result.wall_time,
+        "stats": dict(result.stats),
+    }

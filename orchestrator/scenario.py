@@ -3,6 +3,7 @@
 Every problem of a file is reported at once, each with the file and the key it sits at. The format is
 documented at the top of ``scenarios/leader_follower.toml``.
 """
+
 from __future__ import annotations
 
 import math
@@ -110,7 +111,7 @@ def apply_document_overrides(doc: dict, overrides: Mapping[str, Any], source: st
         for i, part in enumerate(parts[:-1]):
             nxt = node.setdefault(part, {})
             if not isinstance(nxt, dict):
-                raise ScenarioError(f"{source}: override {key!r}: {'.'.join(parts[:i + 1])} is not a table")
+                raise ScenarioError(f"{source}: override {key!r}: {'.'.join(parts[: i + 1])} is not a table")
             node = nxt
         node[parts[-1]] = value
 
@@ -160,8 +161,10 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
     from orchestrator.algorithms import ALGORITHMS  # here: reading a scenario needs no FMI machinery otherwise
 
     if algorithm not in ALGORITHMS:
-        problems.append(f"{at('simulation.algorithm')}: expected one of {', '.join(map(repr, ALGORITHMS))}, "
-                        f"got {algorithm!r}{close_match(str(algorithm), ALGORITHMS)}")
+        problems.append(
+            f"{at('simulation.algorithm')}: expected one of {', '.join(map(repr, ALGORITHMS))}, "
+            f"got {algorithm!r}{close_match(str(algorithm), ALGORITHMS)}"
+        )
     if not math.isnan(stop) and not math.isnan(start) and stop <= start:
         problems.append(f"{at('simulation.stop')}: {stop} must be after start {start}")
 
@@ -183,23 +186,29 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         name = where.removeprefix("vehicles.")
         ctl = v.get("controller")
         if ctl not in CONTROLLERS:
-            problems.append(f"{at(where + '.controller')}: expected one of {list(CONTROLLERS)}, "
-                            f"got {ctl!r}{close_match(str(ctl), CONTROLLERS)}")
+            problems.append(
+                f"{at(where + '.controller')}: expected one of {list(CONTROLLERS)}, "
+                f"got {ctl!r}{close_match(str(ctl), CONTROLLERS)}"
+            )
         leader = v.get("leader")
         if ctl == "follower":
             if leader is None:
                 problems.append(f"{at(where + '.leader')}: a follower names its leader")
             elif leader not in names or leader == name:
-                problems.append(f"{at(where + '.leader')}: {leader!r} is not another vehicle of the scenario"
-                                f"{close_match(str(leader), names)}")
+                problems.append(
+                    f"{at(where + '.leader')}: {leader!r} is not another vehicle of the scenario"
+                    f"{close_match(str(leader), names)}"
+                )
         elif leader is not None:
             problems.append(f"{at(where + '.leader')}: only a follower has a leader")
         pos = v.get("position")
         if not (isinstance(pos, list) and len(pos) == 2):
             problems.append(f"{at(where + '.position')}: expected [X, Y] in m, got {pos!r}")
             pos = [math.nan, math.nan]
-        pos = (_number(pos[0], at(where + ".position[0]"), problems),
-               _number(pos[1], at(where + ".position[1]"), problems))
+        pos = (
+            _number(pos[0], at(where + ".position[0]"), problems),
+            _number(pos[1], at(where + ".position[1]"), problems),
+        )
         heading = _number(v.get("heading", 0.0), at(where + ".heading"), problems)
         driver = v.get("driver", {})
         if driver and ctl != "leader_driver":
@@ -213,8 +222,9 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         fmus = v.get("fmus", {})
         for slot, ref in fmus.items():
             if slot not in _SLOTS:
-                problems.append(f"{at(where + '.fmus.' + slot)}: unknown slot{close_match(slot, _SLOTS)}; "
-                                f"slots are {list(_SLOTS)}")
+                problems.append(
+                    f"{at(where + '.fmus.' + slot)}: unknown slot{close_match(slot, _SLOTS)}; slots are {list(_SLOTS)}"
+                )
             elif not isinstance(ref, str):
                 problems.append(f"{at(where + '.fmus.' + slot)}: expected a project FMU name or a path to a .fmu")
         slot_params = {}
@@ -226,15 +236,24 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
                 if key != "parameters":
                     problems.append(f"{at(where + '.components.' + slot + '.' + key)}: unknown key (only 'parameters')")
             slot_params[slot] = MappingProxyType(dict(table.get("parameters", {})))
-        vehicles.append(VehicleEntry(
-            name=name, controller=str(ctl), position=pos, heading=heading, leader=leader,
-            parameters=MappingProxyType(dict(v.get("parameters", {}))), driver=MappingProxyType(kwargs),
-            fmus=MappingProxyType(dict(fmus)), slot_parameters=MappingProxyType(slot_params),
-        ))
+        vehicles.append(
+            VehicleEntry(
+                name=name,
+                controller=str(ctl),
+                position=pos,
+                heading=heading,
+                leader=leader,
+                parameters=MappingProxyType(dict(v.get("parameters", {}))),
+                driver=MappingProxyType(kwargs),
+                fmus=MappingProxyType(dict(fmus)),
+                slot_parameters=MappingProxyType(slot_params),
+            )
+        )
 
     components = []
-    for where, c in problems.tables(((f"components.{n}", c) for n, c in doc.get("components", {}).items()),
-                                    _COMPONENT_KEYS, at):
+    for where, c in problems.tables(
+        ((f"components.{n}", c) for n, c in doc.get("components", {}).items()), _COMPONENT_KEYS, at
+    ):
         name = where.removeprefix("components.")
         if not isinstance(c.get("fmu"), str):
             problems.append(f"{at(where + '.fmu')}: expected the path of the FMU (or a project FMU name)")
@@ -243,28 +262,46 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
             problems.append(f"{at(where + '.step_multiple')}: expected a positive integer, got {mult!r}")
         if name in vehicles_doc or any(name.startswith(f"{v}.") for v in vehicles_doc):
             problems.append(f"{at(where)}: name collides with the instances of a vehicle")
-        components.append(ComponentEntry(name=name, fmu=str(c.get("fmu")),
-                                         parameters=MappingProxyType(dict(c.get("parameters", {}))),
-                                         start_values=MappingProxyType(dict(c.get("start_values", {}))),
-                                         step_multiple=mult if isinstance(mult, int) else 1))
+        components.append(
+            ComponentEntry(
+                name=name,
+                fmu=str(c.get("fmu")),
+                parameters=MappingProxyType(dict(c.get("parameters", {}))),
+                start_values=MappingProxyType(dict(c.get("start_values", {}))),
+                step_multiple=mult if isinstance(mult, int) else 1,
+            )
+        )
     connections = []
     for i, c in enumerate(doc.get("connections", [])):
         where = f"connections[{i}]"
-        if (not isinstance(c, dict) or set(c) != {"from", "to"}
-                or not all(isinstance(c[k], str) for k in ("from", "to"))):
-            problems.append(f"{at(where)}: expected {{ from = \"<instance>.<output>\", to = \"<instance>.<input>\" }}")
+        if (
+            not isinstance(c, dict)
+            or set(c) != {"from", "to"}
+            or not all(isinstance(c[k], str) for k in ("from", "to"))
+        ):
+            problems.append(f'{at(where)}: expected {{ from = "<instance>.<output>", to = "<instance>.<input>" }}')
             continue
         connections.append(ConnectionEntry(c["from"], c["to"], at(where)))
     events = []
     for i, e in enumerate(doc.get("events", [])):
         where = f"events[{i}]"
         if not isinstance(e, dict) or set(e) != {"time", "set", "value"}:
-            problems.append(f"{at(where)}: expected {{ time = <s>, set = \"<instance>.<variable>\", value = ... }}")
+            problems.append(f'{at(where)}: expected {{ time = <s>, set = "<instance>.<variable>", value = ... }}')
             continue
         t = _number(e["time"], at(where + ".time"), problems)
         events.append(EventEntry(t, str(e["set"]), e["value"], at(where)))
     problems.raise_if_any(ScenarioError, path)
-    return Scenario(path=path, start=start, stop=stop, output_interval=out_iv, step=step, algorithm=algorithm,
-                    parameter_file=parameter_file, parameters=MappingProxyType(dict(overrides)),
-                    vehicles=tuple(vehicles), components=tuple(components), connections=tuple(connections),
-                    events=tuple(events))
+    return Scenario(
+        path=path,
+        start=start,
+        stop=stop,
+        output_interval=out_iv,
+        step=step,
+        algorithm=algorithm,
+        parameter_file=parameter_file,
+        parameters=MappingProxyType(dict(overrides)),
+        vehicles=tuple(vehicles),
+        components=tuple(components),
+        connections=tuple(connections),
+        events=tuple(events),
+    )

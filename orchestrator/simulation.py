@@ -10,6 +10,7 @@ instances. When an FMU call fails or a non-finite value appears, the observers a
 stopped, the instances are freed (without fmi2Terminate, which FMI does not allow after an error) and the
 typed error is raised. Leaving the ``with`` block removes the extracted files.
 """
+
 from __future__ import annotations
 
 import logging
@@ -47,9 +48,15 @@ class RunResult:
     @property
     def stats(self) -> dict[str, object]:
         p = self.profile
-        return {"steps": self.steps, "do_step_calls": dict(p.do_step_calls),
-                "do_step_s": dict(p.do_step), "exchange_s": p.exchange, "master_s": p.master,
-                "wall_s": self.wall_time, "real_time_factor": self.real_time_factor}
+        return {
+            "steps": self.steps,
+            "do_step_calls": dict(p.do_step_calls),
+            "do_step_s": dict(p.do_step),
+            "exchange_s": p.exchange,
+            "master_s": p.master,
+            "wall_s": self.wall_time,
+            "real_time_factor": self.real_time_factor,
+        }
 
 
 class Simulation:
@@ -62,15 +69,25 @@ class Simulation:
     fmi2Instantiate.
     """
 
-    def __init__(self, structure: SystemStructure, step_size: float, algorithm: str = "jacobi",
-                 observers: Sequence[Observer] = (), *, logging_on: bool = True,
-                 algorithm_options: Mapping[str, Any] | None = None, context: Mapping[str, Any] | None = None):
+    def __init__(
+        self,
+        structure: SystemStructure,
+        step_size: float,
+        algorithm: str = "jacobi",
+        observers: Sequence[Observer] = (),
+        *,
+        logging_on: bool = True,
+        algorithm_options: Mapping[str, Any] | None = None,
+        context: Mapping[str, Any] | None = None,
+    ):
         if not isinstance(structure, SystemStructure):
-            raise OrchestratorError(f"Simulation: expected a SystemStructure (see build_structure), got "
-                                    f"{type(structure).__name__}")
+            raise OrchestratorError(
+                f"Simulation: expected a SystemStructure (see build_structure), got {type(structure).__name__}"
+            )
         if algorithm not in ALGORITHMS:
-            raise OrchestratorError(f"Simulation: unknown algorithm {algorithm!r}; "
-                                    f"expected one of {sorted(ALGORITHMS)}")
+            raise OrchestratorError(
+                f"Simulation: unknown algorithm {algorithm!r}; expected one of {sorted(ALGORITHMS)}"
+            )
         self.structure = structure
         self.step_size_ns = to_ns(step_size, "step size")
         if self.step_size_ns <= 0:
@@ -81,8 +98,10 @@ class Simulation:
         try:  # bad options fail here, before any FMU is loaded
             ALGORITHMS[algorithm](**self.algorithm_options)
         except TypeError as exc:
-            raise OrchestratorError(f"Simulation: algorithm {algorithm!r} does not take the options "
-                                    f"{sorted(self.algorithm_options)} ({exc})") from None
+            raise OrchestratorError(
+                f"Simulation: algorithm {algorithm!r} does not take the options "
+                f"{sorted(self.algorithm_options)} ({exc})"
+            ) from None
         self.observers = tuple(observers)
         self.context = dict(context or {})  # added to the run's record (RunInfo.context)
         self.logging_on = logging_on
@@ -126,7 +145,8 @@ class Simulation:
         if span <= 0 or span % self.step_size_ns:
             raise OrchestratorError(
                 f"stop time {stop_time!r} s is not start {start_time!r} s plus a positive whole number of base "
-                f"steps of {self.step_size!r} s")
+                f"steps of {self.step_size!r} s"
+            )
         n_stop = span // self.step_size_ns
         alg = ALGORITHMS[self.algorithm_name](**self.algorithm_options)
         self.algorithm = alg
@@ -135,10 +155,18 @@ class Simulation:
         try:
             instances = self._instantiate()
             alg.setup(self.structure, instances, self.step_size_ns, start_ns, stop_ns)
-            info = RunInfo(structure=self.structure, algorithm=alg.name, start_time=start_ns / NS_PER_S,
-                           stop_time=stop_ns / NS_PER_S, step_size=self.step_size, n_stop=n_stop,
-                           output_names=alg.output_names, reader=alg.reader, output_type=alg.output_type,
-                           context=self.context)
+            info = RunInfo(
+                structure=self.structure,
+                algorithm=alg.name,
+                start_time=start_ns / NS_PER_S,
+                stop_time=stop_ns / NS_PER_S,
+                step_size=self.step_size,
+                n_stop=n_stop,
+                output_names=alg.output_names,
+                reader=alg.reader,
+                output_type=alg.output_type,
+                context=self.context,
+            )
             for ob in self.observers:
                 ob.on_setup(info)
                 notified.append(ob)
@@ -175,6 +203,13 @@ class Simulation:
             raise
         finally:
             self._free()
-        return RunResult(algorithm=alg.name, start_time=start_ns / NS_PER_S, stop_time=alg.time,
-                         step_size=self.step_size, steps=n_stop, order=tuple(alg.order), wall_time=wall,
-                         profile=alg.profile(wall))
+        return RunResult(
+            algorithm=alg.name,
+            start_time=start_ns / NS_PER_S,
+            stop_time=alg.time,
+            step_size=self.step_size,
+            steps=n_stop,
+            order=tuple(alg.order),
+            wall_time=wall,
+            profile=alg.profile(wall),
+        )

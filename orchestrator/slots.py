@@ -12,6 +12,7 @@ Units convert when the FMU's ``<Unit>`` has the same base-unit exponents as the 
 slot's unit (components/units.py), exactly the rule the connections use (structure.unit_conversion).
 ``template_parameter`` converts a value the template sets (in the slot's unit) into the FMU's unit.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -65,8 +66,9 @@ class SlotContract:
         return next((v for v in self.variables if v.name == name and v.causality == causality), None)
 
     def of(self, causality: str, *, optional: bool | None = None) -> tuple[SlotVariable, ...]:
-        return tuple(v for v in self.variables if v.causality == causality
-                     and (optional is None or v.optional == optional))
+        return tuple(
+            v for v in self.variables if v.causality == causality and (optional is None or v.optional == optional)
+        )
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -122,8 +124,9 @@ def _load(path: Path) -> dict[tuple[str, str | None], SlotContract]:
             extra = _entries({k: v for k, v in rtable.items() if k in CAUSALITIES}, f"{where}.roles.{role}", problems)
             clash = {(v.name, v.causality) for v in base} & {(v.name, v.causality) for v in extra}
             problems += [f"{where}.roles.{role}: {c} {n!r} is already in the slot's own contract" for n, c in clash]
-            contracts[(slot, role)] = SlotContract(slot, role, f"{descr}; {rtable.get('description', '')}",
-                                                   tuple(base) + tuple(extra))
+            contracts[(slot, role)] = SlotContract(
+                slot, role, f"{descr}; {rtable.get('description', '')}", tuple(base) + tuple(extra)
+            )
     problems.raise_if_any(ScenarioError, path)
     return contracts
 
@@ -148,8 +151,10 @@ def contract(slot: str, role: str | None = None, path: str | Path = CONTRACT_FIL
         raise ScenarioError(f"unknown slot {slot!r}: expected one of {', '.join(slot_names(path))}")
     if role is not None and (slot, role) not in all_:
         known = roles(slot, path)
-        raise ScenarioError(f"slot {slot!r} has no role {role!r}" + (f": expected one of {', '.join(known)}"
-                                                                     if known else " (it has no roles)"))
+        raise ScenarioError(
+            f"slot {slot!r} has no role {role!r}"
+            + (f": expected one of {', '.join(known)}" if known else " (it has no roles)")
+        )
     return all_[(slot, role)]
 
 
@@ -176,11 +181,14 @@ def unit_problem(info: FmuInfo, var: Variable, want: str | None) -> str | None:
         return None
     mine = info.units.get(var.unit)
     if mine is None:
-        return (f"unit {var.unit!r} has no <Unit> definition in the FMU, so it cannot be converted to the slot's "
-                f"{want!r}")
+        return (
+            f"unit {var.unit!r} has no <Unit> definition in the FMU, so it cannot be converted to the slot's {want!r}"
+        )
     if mine.conversion_to(project_unit(want)) is None:
-        return (f"unit {var.unit!r} [{mine.base_text()}] is incompatible with the slot's {want!r} "
-                f"[{project_unit(want).base_text()}]")
+        return (
+            f"unit {var.unit!r} [{mine.base_text()}] is incompatible with the slot's {want!r} "
+            f"[{project_unit(want).base_text()}]"
+        )
     return None
 
 
@@ -250,8 +258,13 @@ def conversions(info: FmuInfo, slot: str, role: str | None = None) -> list[str]:
     out = []
     for sv in c.variables:
         var = info.variables.get(sv.name)
-        if (var is None or var.type != "Real" or sv.type != "Real" or var.unit in (None, sv.unit)
-                or unit_problem(info, var, sv.unit)):
+        if (
+            var is None
+            or var.type != "Real"
+            or sv.type != "Real"
+            or var.unit in (None, sv.unit)
+            or unit_problem(info, var, sv.unit)
+        ):
             continue
         if sv.causality == "output":
             gain, offset = unit_gain(info, var, sv.unit)
@@ -307,6 +320,8 @@ def conversion_report(scenario, structure) -> list[str]:
                 if sv is None or var is None or sv.type != "Real" or var.unit in (None, sv.unit):
                     continue
                 gain, offset = unit_gain(info, var, sv.unit)
-                lines.append(f"{name}.{pname} = {value!r} {var.unit} (= {(float(value) - offset) / gain!r} {sv.unit}, "
-                             f"the slot's unit)")
+                lines.append(
+                    f"{name}.{pname} = {value!r} {var.unit} (= {(float(value) - offset) / gain!r} {sv.unit}, "
+                    f"the slot's unit)"
+                )
     return lines

@@ -10,6 +10,7 @@ Units come from each FMU's own UnitDefinitions: two units convert when they have
 exponents (value_target = gain * value_source + offset); a variable without a unit converts to nothing and
 from nothing (gain 1), as FMI leaves such values uninterpreted.
 """
+
 from __future__ import annotations
 
 import math
@@ -122,16 +123,25 @@ class SystemStructure:
 
     def unconnected_inputs(self) -> tuple[Endpoint, ...]:
         """Inputs no connection feeds, in component then model-description order."""
-        return tuple((c.name, v.name) for c in self.components for v in self.fmus[c.name].inputs
-                     if (c.name, v.name) not in self.connections)
+        return tuple(
+            (c.name, v.name)
+            for c in self.components
+            for v in self.fmus[c.name].inputs
+            if (c.name, v.name) not in self.connections
+        )
 
 
 # ------------------------------------------------------------------------------------------------------
 # validation
 
 
-_PYTHON_TYPES = {"Real": "a number", "Integer": "an integer", "Enumeration": "an integer",
-                 "Boolean": "true or false", "String": "a string"}
+_PYTHON_TYPES = {
+    "Real": "a number",
+    "Integer": "an integer",
+    "Enumeration": "an integer",
+    "Boolean": "true or false",
+    "String": "a string",
+}
 
 
 def _type_problem(var: Variable, value: Any) -> str | None:
@@ -203,14 +213,15 @@ class _Checker:
                 head = endpoint.rsplit(".", 1)[0]
                 self.add(where, f"{role} {endpoint!r}: names no component{close_match(head, self.components)}")
                 return None
-            return best, endpoint[len(best) + 1:]
+            return best, endpoint[len(best) + 1 :]
         if not (isinstance(endpoint, tuple) and len(endpoint) == 2 and all(isinstance(x, str) for x in endpoint)):
             self.add(where, f"{role} {endpoint!r}: expected (component, variable)")
             return None
         return endpoint
 
-    def resolve(self, where: str, endpoint: Endpoint | None, role: str,
-                causalities: tuple[str, ...]) -> tuple[FmuInfo, Variable] | None:
+    def resolve(
+        self, where: str, endpoint: Endpoint | None, role: str, causalities: tuple[str, ...]
+    ) -> tuple[FmuInfo, Variable] | None:
         """The FMU and variable of ``endpoint`` (problems recorded; None if it does not resolve)."""
         if endpoint is None:
             return None
@@ -241,10 +252,16 @@ class _Checker:
                 self.add(f"components[{i}]", f"expected a Component, got {type(c).__name__}")
                 continue
             where = self.where_component(c, i)
-            if (not isinstance(c.name, str) or not c.name.strip() or c.name != c.name.strip()
-                    or c.name.startswith(".") or c.name.endswith(".")):
-                self.add(where, f"component name {c.name!r}: expected a non-empty name without surrounding spaces "
-                                f"or dots")
+            if (
+                not isinstance(c.name, str)
+                or not c.name.strip()
+                or c.name != c.name.strip()
+                or c.name.startswith(".")
+                or c.name.endswith(".")
+            ):
+                self.add(
+                    where, f"component name {c.name!r}: expected a non-empty name without surrounding spaces or dots"
+                )
                 continue
             if c.name in first:
                 self.add(where, f"duplicate component name {c.name!r} (first declared at {first[c.name]})")
@@ -261,16 +278,21 @@ class _Checker:
                 continue
             self.infos[c.name] = info
             if current_platform() not in info.platforms:
-                self.add(where, f"{info.path.name}: no binary for platform {current_platform()} "
-                                f"(has: {', '.join(info.platforms) or 'none'})")
+                self.add(
+                    where,
+                    f"{info.path.name}: no binary for platform {current_platform()} "
+                    f"(has: {', '.join(info.platforms) or 'none'})",
+                )
             self.check_values(where, c, info)
         full: dict[str, str] = {}
         for name, info in self.infos.items():
             for o in info.outputs:
                 key = f"{name}.{o.name}"
                 if key in full:  # the results call outputs "<component>.<variable>", and both may have dots
-                    self.add(self.components[name].location or f"component {name!r}",
-                             f"output {o.name!r} of {name!r} and an output of {full[key]!r} are both called {key!r}")
+                    self.add(
+                        self.components[name].location or f"component {name!r}",
+                        f"output {o.name!r} of {name!r} and an output of {full[key]!r} are both called {key!r}",
+                    )
                 else:
                     full[key] = name
         shared: dict[Path, list[str]] = {}
@@ -279,14 +301,18 @@ class _Checker:
                 shared.setdefault(info.path.resolve(), []).append(name)
         for path, names in shared.items():
             if len(names) > 1:
-                self.add(self.components[names[1]].location or f"component {names[1]!r}",
-                         f"{path.name} can be instantiated only once per process, but components "
-                         f"{', '.join(repr(n) for n in names)} all use it")
+                self.add(
+                    self.components[names[1]].location or f"component {names[1]!r}",
+                    f"{path.name} can be instantiated only once per process, but components "
+                    f"{', '.join(repr(n) for n in names)} all use it",
+                )
 
     def check_values(self, where: str, c: Component, info: FmuInfo) -> None:
         # (what, the values, the causality they need, where else a value of that name belongs)
-        for what, values, causality, other in (("parameter", c.parameters, "parameter", ("input", "start_values")),
-                                               ("start value", c.start_values, "input", ("parameter", "parameters"))):
+        for what, values, causality, other in (
+            ("parameter", c.parameters, "parameter", ("input", "start_values")),
+            ("start value", c.start_values, "input", ("parameter", "parameters")),
+        ):
             for name, value in values.items():
                 var = info.variables.get(name)
                 label = f"{info.path.name}: {what} {name!r}"
@@ -322,8 +348,11 @@ class _Checker:
             if tgt_ep is None:
                 continue
             if tgt_ep in by_target:
-                self.add(where, f"input {'.'.join(tgt_ep)} already has a source: {by_target[tgt_ep].label} "
-                                f"(at {where_of[tgt_ep]}); one source per input")
+                self.add(
+                    where,
+                    f"input {'.'.join(tgt_ep)} already has a source: {by_target[tgt_ep].label} "
+                    f"(at {where_of[tgt_ep]}); one source per input",
+                )
                 continue
             cn = replace(cn, source=src_ep if src_ep is not None else cn.source, target=tgt_ep)
             by_target[tgt_ep] = cn
@@ -366,12 +395,16 @@ class _Checker:
             info, var = got
             label = f"event target {'.'.join(ev.target)} ({info.path.name})"
             if var.causality == "parameter" and var.variability != "tunable":
-                self.add(where, f"{label}: a {var.variability} parameter cannot change during a run "
-                                f"(only tunable ones)")
+                self.add(
+                    where, f"{label}: a {var.variability} parameter cannot change during a run (only tunable ones)"
+                )
                 continue
             if ev.target in by_target:
-                self.add(where, f"{label}: the input is connected ({by_target[ev.target].label}), so the connection "
-                                f"would overwrite the event's value")
+                self.add(
+                    where,
+                    f"{label}: the input is connected ({by_target[ev.target].label}), so the connection "
+                    f"would overwrite the event's value",
+                )
                 continue
             bad = _type_problem(var, ev.value)
             if bad:
@@ -379,8 +412,13 @@ class _Checker:
         return resolved
 
 
-def build_structure(components: Iterable[Component], connections: Iterable[Connection] = (),
-                    events: Iterable[Event] = (), *, strict: bool = True) -> SystemStructure:
+def build_structure(
+    components: Iterable[Component],
+    connections: Iterable[Connection] = (),
+    events: Iterable[Event] = (),
+    *,
+    strict: bool = True,
+) -> SystemStructure:
     """Validate a system and return its immutable structure; raises StructureError with every problem.
 
     ``strict=False`` accepts FMUs whose model description fails FMPy's validation (see ``read_fmu``).
@@ -395,8 +433,12 @@ def build_structure(components: Iterable[Component], connections: Iterable[Conne
     # stable: events at the same time keep their order
     ordered_events = tuple(sorted(resolved_events, key=lambda e: float(e.time)))
     return SystemStructure(
-        components=comps, connections=MappingProxyType(dict(by_target)), events=ordered_events,
-        conversions=MappingProxyType(conversions), fmus=MappingProxyType(dict(chk.infos)))
+        components=comps,
+        connections=MappingProxyType(dict(by_target)),
+        events=ordered_events,
+        conversions=MappingProxyType(conversions),
+        fmus=MappingProxyType(dict(chk.infos)),
+    )
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -415,8 +457,10 @@ def describe(structure: SystemStructure) -> str:
     for c in s.components:
         info = s.fmus[c.name]
         where = f"   [{c.location}]" if c.location else ""
-        lines.append(f"  {c.name:<{width}}  {c.fmu} ({info.model_name}, FMI {info.fmi_version})"
-                     f"  step multiple {c.step_multiple}{where}")
+        lines.append(
+            f"  {c.name:<{width}}  {c.fmu} ({info.model_name}, FMI {info.fmi_version})"
+            f"  step multiple {c.step_multiple}{where}"
+        )
         for title, values in (("parameters", c.parameters), ("start values", c.start_values)):
             if values:
                 lines.append(f"  {'':<{width}}    {title}: " + ", ".join(f"{k} = {_fmt(v)}" for k, v in values.items()))

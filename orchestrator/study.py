@@ -43,6 +43,7 @@ The recommendation is, per algorithm, the largest step whose run is stable and w
 the fastest of those (CPU time of the run: on a shared machine the wall time also measures the
 neighbours), which is what the shipped scenarios use.
 """
+
 from __future__ import annotations
 
 import json
@@ -65,8 +66,14 @@ from .errors import ScenarioError
 log = logging.getLogger("traverse.study")
 
 DEFAULT_STEPS = (0.25e-3, 0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3)
-DEFAULT_ALGORITHMS = ("jacobi", "gauss-seidel", "jacobi-extrapolated", "gauss-seidel-extrapolated",
-                      "jacobi-iterative", "gauss-seidel-iterative")
+DEFAULT_ALGORITHMS = (
+    "jacobi",
+    "gauss-seidel",
+    "jacobi-extrapolated",
+    "gauss-seidel-extrapolated",
+    "jacobi-iterative",
+    "gauss-seidel-iterative",
+)
 DEFAULT_STOP = 30.0  # s: the leader's turn at 20 s is inside, where the hose-driver coupling is stiffest
 
 # (key, label, unit)
@@ -88,8 +95,12 @@ _COLUMNS = {  # signal -> result column suffixes of one vehicle
     "pressure": "steering.pressure",
 }
 # Which base algorithm an option is measured against (zero-order hold at the same step).
-BASELINE = {"jacobi-extrapolated": "jacobi", "jacobi-iterative": "jacobi",
-            "gauss-seidel-extrapolated": "gauss-seidel", "gauss-seidel-iterative": "gauss-seidel"}
+BASELINE = {
+    "jacobi-extrapolated": "jacobi",
+    "jacobi-iterative": "jacobi",
+    "gauss-seidel-extrapolated": "gauss-seidel",
+    "gauss-seidel-iterative": "gauss-seidel",
+}
 
 
 @dataclass(frozen=True)
@@ -135,8 +146,10 @@ def parse_budget(text: str | None, base: Sequence[Limit] = DEFAULT_BUDGET) -> tu
         if signal not in SIGNAL_KEYS:
             from components.problems import close_match
 
-            problems.append(f"budget item {item!r}: unknown signal {signal!r}; signals are {', '.join(SIGNAL_KEYS)}"
-                            + close_match(signal, SIGNAL_KEYS))
+            problems.append(
+                f"budget item {item!r}: unknown signal {signal!r}; signals are {', '.join(SIGNAL_KEYS)}"
+                + close_match(signal, SIGNAL_KEYS)
+            )
             continue
         if value.strip() == "off":
             limits.pop(signal, None)
@@ -174,9 +187,14 @@ def sample_mask(time: np.ndarray, sample_time: float) -> np.ndarray:
     return np.abs(time - k * sample_time) > 1e-9 * max(1.0, float(np.max(np.abs(time))) if len(time) else 1.0)
 
 
-def signal_errors(cosim: Mapping[str, np.ndarray], cosim_time: np.ndarray, reference: Mapping[str, np.ndarray],
-                  reference_time: np.ndarray, roles: Mapping[str, str], sample_time: float
-                  ) -> dict[str, dict[str, float]]:
+def signal_errors(
+    cosim: Mapping[str, np.ndarray],
+    cosim_time: np.ndarray,
+    reference: Mapping[str, np.ndarray],
+    reference_time: np.ndarray,
+    roles: Mapping[str, str],
+    sample_time: float,
+) -> dict[str, dict[str, float]]:
     """{signal: {"max": e, "rms": e}} of the co-simulation against the reference (see the module doc).
 
     Both runs must cover the same output grid; the controller sample instants are left out.
@@ -185,8 +203,10 @@ def signal_errors(cosim: Mapping[str, np.ndarray], cosim_time: np.ndarray, refer
     if n == 0:
         raise SimulationError("no common output points between the co-simulation and the reference")
     if np.max(np.abs(cosim_time[:n] - reference_time[:n])) > 1e-9:
-        raise SimulationError("the co-simulation and the reference do not share their output times "
-                              "(output_interval must be a multiple of the step)")
+        raise SimulationError(
+            "the co-simulation and the reference do not share their output times "
+            "(output_interval must be a multiple of the step)"
+        )
     keep = sample_mask(reference_time[:n], sample_time)
     out: dict[str, dict[str, float]] = {}
 
@@ -243,8 +263,11 @@ class CaseResult:
         """The largest error / limit over the budget (<= 1: within budget); inf if unstable."""
         if self.status != "ok":
             return math.inf
-        ratios = [self.error(lim.signal, lim.metric) / lim.value for lim in budget
-                  if not math.isnan(self.error(lim.signal, lim.metric))]
+        ratios = [
+            self.error(lim.signal, lim.metric) / lim.value
+            for lim in budget
+            if not math.isnan(self.error(lim.signal, lim.metric))
+        ]
         return max(ratios) if ratios else math.nan
 
     def meets(self, budget: Sequence[Limit]) -> bool:
@@ -263,20 +286,32 @@ def _prepared(scenario_path: str, overrides, fmu_dir):
     return _PREPARED[key]
 
 
-def run_case(scenario_path: str, algorithm: str, step: float, stop: float, *, overrides=None, fmu_dir=None,
-             reference=None, algorithm_options=None) -> tuple[CaseResult, dict[str, np.ndarray] | None]:
+def run_case(
+    scenario_path: str,
+    algorithm: str,
+    step: float,
+    stop: float,
+    *,
+    overrides=None,
+    fmu_dir=None,
+    reference=None,
+    algorithm_options=None,
+) -> tuple[CaseResult, dict[str, np.ndarray] | None]:
     """Co-simulate one (algorithm, step) to ``stop``; with ``reference`` = (time, columns, roles, Ts) the
     errors are filled in. Returns the result and the recorded columns (None if unstable)."""
     from orchestrator.experiment import run_experiment
     from orchestrator.observers import MemoryRecorder
 
     experiment = _prepared(scenario_path, overrides, fmu_dir).replace(
-        step=step, stop=stop, algorithm=algorithm, algorithm_options=dict(algorithm_options or {}))
+        step=step, stop=stop, algorithm=algorithm, algorithm_options=dict(algorithm_options or {})
+    )
     scenario, roles = experiment.description, vehicle_roles(experiment.description)
     interval = round(scenario.output_interval / step)
     if interval < 1 or abs(interval * step - scenario.output_interval) > 1e-9 * scenario.output_interval:
-        raise ScenarioError(f"step {step!r} s: the output interval {scenario.output_interval!r} s of "
-                            f"{scenario.path} is not a whole number of steps")
+        raise ScenarioError(
+            f"step {step!r} s: the output interval {scenario.output_interval!r} s of "
+            f"{scenario.path} is not a whole number of steps"
+        )
     rec = MemoryRecorder(recorded_columns(roles), interval=interval)
     case = CaseResult(algorithm=algorithm, step=step, status="ok")
     try:
@@ -294,9 +329,16 @@ def run_case(scenario_path: str, algorithm: str, step: float, stop: float, *, ov
     group_steps = p.iterated_steps + p.held_steps
     if group_steps:
         case.evaluations_per_step = p.iterations / group_steps
-    case.profile = {"do_step": dict(p.do_step), "exchange": p.exchange, "master": p.master, "state": p.state,
-                    "total": p.total, "iterations": p.iterations, "iterated_steps": p.iterated_steps,
-                    "held_steps": p.held_steps}
+    case.profile = {
+        "do_step": dict(p.do_step),
+        "exchange": p.exchange,
+        "master": p.master,
+        "state": p.state,
+        "total": p.total,
+        "iterations": p.iterations,
+        "iterated_steps": p.iterated_steps,
+        "held_steps": p.held_steps,
+    }
     data = {name: rec[name] for name in rec.columns}
     data["time"] = rec.time
     if reference is not None:
@@ -307,8 +349,16 @@ def run_case(scenario_path: str, algorithm: str, step: float, stop: float, *, ov
 
 def _worker(args):
     scenario_path, algorithm, step, stop, overrides, fmu_dir, reference, options = args
-    case, _ = run_case(scenario_path, algorithm, step, stop, overrides=overrides, fmu_dir=fmu_dir,
-                       reference=reference, algorithm_options=options)
+    case, _ = run_case(
+        scenario_path,
+        algorithm,
+        step,
+        stop,
+        overrides=overrides,
+        fmu_dir=fmu_dir,
+        reference=reference,
+        algorithm_options=options,
+    )
     return case
 
 
@@ -339,12 +389,18 @@ class StudyResult:
 
 # Errors below these are at the accuracy of the reference itself (its absolute tolerances, components/
 # monolithic.py): no convergence order is read from them.
-NOISE_FLOOR = {"leader_position": 1e-5, "follower_position": 1e-5, "heading": 1e-7, "speed": 1e-5,
-               "engine_speed": 1e-3, "drawbar": 1e-7, "pressure": 10.0}
+NOISE_FLOOR = {
+    "leader_position": 1e-5,
+    "follower_position": 1e-5,
+    "heading": 1e-7,
+    "speed": 1e-5,
+    "engine_speed": 1e-3,
+    "drawbar": 1e-7,
+    "pressure": 10.0,
+}
 
 
-def observed_orders(cases: Sequence[CaseResult], metric_of: Mapping[str, str], points: int = 4
-                    ) -> dict[str, float]:
+def observed_orders(cases: Sequence[CaseResult], metric_of: Mapping[str, str], points: int = 4) -> dict[str, float]:
     """Least-squares slope of log(error) over log(step) per signal, from the smallest stable steps of one
     algorithm (at most ``points`` of them); NaN where fewer than two errors stand above
     :data:`NOISE_FLOOR` (a signal the window does not excite, such as the pressure before the turn)."""
@@ -378,12 +434,20 @@ def _machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAULT_STEPS,
-                   algorithms: Sequence[str] = DEFAULT_ALGORITHMS, budget: Sequence[Limit] = DEFAULT_BUDGET,
-                   stop: float | None = DEFAULT_STOP, out: str | Path | None = None, jobs: int = 1,
-                   overrides: Mapping[str, Any] | None = None, fmu_dir=None,
-                   algorithm_options: Mapping[str, Mapping[str, Any]] | None = None,
-                   progress: Callable[[str], None] | None = None) -> StudyResult:
+def run_step_study(
+    scenario_path: str | Path,
+    *,
+    steps: Sequence[float] = DEFAULT_STEPS,
+    algorithms: Sequence[str] = DEFAULT_ALGORITHMS,
+    budget: Sequence[Limit] = DEFAULT_BUDGET,
+    stop: float | None = DEFAULT_STOP,
+    out: str | Path | None = None,
+    jobs: int = 1,
+    overrides: Mapping[str, Any] | None = None,
+    fmu_dir=None,
+    algorithm_options: Mapping[str, Mapping[str, Any]] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> StudyResult:
     """Run the study (see the module docstring); with ``out`` write its table, plots and recommendation.
 
     ``jobs`` > 1 runs the co-simulations in that many processes (wall times then share the machine).
@@ -394,8 +458,9 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
     from orchestrator.api import run_reference_scenario
     from orchestrator.scenario import load_scenario
 
-    problems = [f"algorithm {a!r}: unknown; expected one of {sorted(ALGORITHMS)}" for a in algorithms
-                if a not in ALGORITHMS]
+    problems = [
+        f"algorithm {a!r}: unknown; expected one of {sorted(ALGORITHMS)}" for a in algorithms if a not in ALGORITHMS
+    ]
     steps = tuple(sorted({float(h) for h in steps}))
     problems += [f"step {h!r}: expected a positive number of seconds" for h in steps if not h > 0]
     if not algorithms or not steps:
@@ -408,8 +473,9 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
     if scenario.start != 0.0:
         raise ScenarioError(f"{scenario.path}: simulation.start = {scenario.start}: the reference starts at 0")
     if not scenario.vehicles:
-        raise ScenarioError(f"{scenario.path}: the step study compares vehicles with the monolithic reference; "
-                            f"the scenario has none")
+        raise ScenarioError(
+            f"{scenario.path}: the step study compares vehicles with the monolithic reference; the scenario has none"
+        )
     say = progress or (lambda text: None)
     fmu_dir = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
     if fmu_dir == DEFAULT_FMU_DIR:
@@ -425,15 +491,29 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
     Ts = sample_time(vehicle_specs(scenario))
     reference = (ref.time, {k: np.asarray(v) for k, v in ref.columns.items()}, roles, Ts)
     say(f"reference: {ref.wall_time:.1f} s wall")
-    tasks = [(scenario_path, a, h, stop, dict(overrides or {}), str(fmu_dir), reference,
-              dict((algorithm_options or {}).get(a, {}))) for a in algorithms for h in steps]
+    tasks = [
+        (
+            scenario_path,
+            a,
+            h,
+            stop,
+            dict(overrides or {}),
+            str(fmu_dir),
+            reference,
+            dict((algorithm_options or {}).get(a, {})),
+        )
+        for a in algorithms
+        for h in steps
+    ]
     cases: list[CaseResult] = []
 
     def report(case: CaseResult) -> None:
         if case.status == "ok":
-            say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: {case.cpu_time:6.1f} s CPU, "
+            say(
+                f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: {case.cpu_time:6.1f} s CPU, "
                 f"{case.wall_time:6.1f} s wall, {case.real_time_factor:5.2f}x real time, "
-                f"worst error/budget {case.budget_ratio(budget):.3g}")
+                f"worst error/budget {case.budget_ratio(budget):.3g}"
+            )
         else:
             say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: unstable at t = {case.failed_at:.3f} s")
 
@@ -457,9 +537,16 @@ def run_step_study(scenario_path: str | Path, *, steps: Sequence[float] = DEFAUL
     return result
 
 
-def summarize(scenario: str, stop: float, steps: Sequence[float], algorithms: Sequence[str],
-              budget: Sequence[Limit], cases: Sequence[CaseResult], reference_wall_time: float,
-              reference_cpu_time: float) -> StudyResult:
+def summarize(
+    scenario: str,
+    stop: float,
+    steps: Sequence[float],
+    algorithms: Sequence[str],
+    budget: Sequence[Limit],
+    cases: Sequence[CaseResult],
+    reference_wall_time: float,
+    reference_cpu_time: float,
+) -> StudyResult:
     """Orders, stability limits and the recommendation from the study's runs."""
     metric_of = {lim.signal: lim.metric for lim in budget}
     orders, limits, recommended = {}, {}, {}
@@ -469,18 +556,44 @@ def summarize(scenario: str, stop: float, steps: Sequence[float], algorithms: Se
         stable = [c.step for c in mine if c.status == "ok"]
         unstable = [c for c in mine if c.status != "ok"]
         first_bad = min(unstable, key=lambda c: c.step) if unstable else None
-        limits[a] = {"largest_stable": max(stable) if stable else None,
-                     "smallest_unstable": first_bad.step if first_bad else None,
-                     "failed_at": first_bad.failed_at if first_bad else None}
+        limits[a] = {
+            "largest_stable": max(stable) if stable else None,
+            "smallest_unstable": first_bad.step if first_bad else None,
+            "failed_at": first_bad.failed_at if first_bad else None,
+        }
         good = [c for c in mine if c.meets(budget)]
         recommended[a] = max(c.step for c in good) if good else None
-    picks = [c for a in algorithms for c in cases if c.algorithm == a and (r := recommended[a]) is not None
-             and abs(c.step - r) < 1e-15]
+    picks = [
+        c
+        for a in algorithms
+        for c in cases
+        if c.algorithm == a and (r := recommended[a]) is not None and abs(c.step - r) < 1e-15
+    ]
     best = min(picks, key=lambda c: c.cpu_time) if picks else None
-    recommendation = None if best is None else {
-        "algorithm": best.algorithm, "step": best.step, "wall_time": best.wall_time, "cpu_time": best.cpu_time,
-        "real_time_factor": best.real_time_factor, "budget_ratio": best.budget_ratio(budget)}
-    return StudyResult(scenario=scenario, stop=stop, steps=tuple(steps), algorithms=tuple(algorithms),
-                       budget=tuple(budget), cases=list(cases), reference_wall_time=reference_wall_time,
-                       reference_cpu_time=reference_cpu_time, orders=orders, stability_limit=limits,
-                       recommended=recommended, recommendation=recommendation, machine=_machine())
+    recommendation = (
+        None
+        if best is None
+        else {
+            "algorithm": best.algorithm,
+            "step": best.step,
+            "wall_time": best.wall_time,
+            "cpu_time": best.cpu_time,
+            "real_time_factor": best.real_time_factor,
+            "budget_ratio": best.budget_ratio(budget),
+        }
+    )
+    return StudyResult(
+        scenario=scenario,
+        stop=stop,
+        steps=tuple(steps),
+        algorithms=tuple(algorithms),
+        budget=tuple(budget),
+        cases=list(cases),
+        reference_wall_time=reference_wall_time,
+        reference_cpu_time=reference_cpu_time,
+        orders=orders,
+        stability_limit=limits,
+        recommended=recommended,
+        recommendation=recommendation,
+        machine=_machine(),
+    )

@@ -1,4 +1,5 @@
 """The step study's output: its table (Markdown, CSV, JSON) and its figures."""
+
 from __future__ import annotations
 
 import csv
@@ -23,8 +24,18 @@ def _fmt(x: float, digits: int = 3) -> str:
 
 def table_rows(result: StudyResult) -> list[list[str]]:
     """The study table: one row per (algorithm, step)."""
-    head = ["algorithm", "step_s", "status", "failed_at_s", "wall_s", "cpu_s", "real_time_factor", "cpu_vs_reference",
-            "evaluations_per_step", "budget_ratio"]
+    head = [
+        "algorithm",
+        "step_s",
+        "status",
+        "failed_at_s",
+        "wall_s",
+        "cpu_s",
+        "real_time_factor",
+        "cpu_vs_reference",
+        "evaluations_per_step",
+        "budget_ratio",
+    ]
     for key in SIGNAL_KEYS:
         head += [f"{key}_max", f"{key}_rms"]
     rows = [head]
@@ -33,10 +44,18 @@ def table_rows(result: StudyResult) -> list[list[str]]:
             c = result.case(a, h)
             if c is None:
                 continue
-            row = [a, repr(h), c.status, "" if c.failed_at is None else repr(c.failed_at),
-                   _fmt(c.wall_time, 4), _fmt(c.cpu_time, 4), _fmt(c.real_time_factor, 4),
-                   _fmt(c.cpu_time / result.reference_cpu_time, 4) if c.status == "ok" else "",
-                   _fmt(c.evaluations_per_step, 3), _fmt(c.budget_ratio(result.budget), 4)]
+            row = [
+                a,
+                repr(h),
+                c.status,
+                "" if c.failed_at is None else repr(c.failed_at),
+                _fmt(c.wall_time, 4),
+                _fmt(c.cpu_time, 4),
+                _fmt(c.real_time_factor, 4),
+                _fmt(c.cpu_time / result.reference_cpu_time, 4) if c.status == "ok" else "",
+                _fmt(c.evaluations_per_step, 3),
+                _fmt(c.budget_ratio(result.budget), 4),
+            ]
             for key in SIGNAL_KEYS:
                 row += [_fmt(c.error(key, "max"), 4), _fmt(c.error(key, "rms"), 4)]
             rows.append(row)
@@ -44,37 +63,54 @@ def table_rows(result: StudyResult) -> list[list[str]]:
 
 
 def markdown(result: StudyResult) -> str:
-    lines = [f"# Step study: {Path(result.scenario).name}, 0-{result.stop:g} s",
-             "",
-             f"Reference: monolithic Radau (rtol 1e-7), {result.reference_wall_time:.1f} s wall, "
-             f"{result.reference_cpu_time:.1f} s CPU. Machine: {result.machine}.",
-             "",
-             "Budget: " + ", ".join(lim.label for lim in result.budget) + ".",
-             ""]
+    lines = [
+        f"# Step study: {Path(result.scenario).name}, 0-{result.stop:g} s",
+        "",
+        f"Reference: monolithic Radau (rtol 1e-7), {result.reference_wall_time:.1f} s wall, "
+        f"{result.reference_cpu_time:.1f} s CPU. Machine: {result.machine}.",
+        "",
+        "Budget: " + ", ".join(lim.label for lim in result.budget) + ".",
+        "",
+    ]
     if result.recommendation:
         r = result.recommendation
-        lines += [f"**Recommended: {r['algorithm']} at h = {r['step'] * 1e3:g} ms** ({r['cpu_time']:.1f} s CPU, "
-                  f"{r['wall_time']:.1f} s wall, {r['real_time_factor']:.2f}x real time; worst error "
-                  f"{r['budget_ratio']:.2f} of its budget).", ""]
+        lines += [
+            f"**Recommended: {r['algorithm']} at h = {r['step'] * 1e3:g} ms** ({r['cpu_time']:.1f} s CPU, "
+            f"{r['wall_time']:.1f} s wall, {r['real_time_factor']:.2f}x real time; worst error "
+            f"{r['budget_ratio']:.2f} of its budget).",
+            "",
+        ]
     else:
         lines += ["**No step of any algorithm meets the budget.**", ""]
-    lines += ["| algorithm | largest step within budget | largest stable step | unstable from (fails at) |"
-              + " observed order (" + ", ".join(SIGNAL_KEYS) + ") |",
-              "|---|---|---|---|---|"]
+    lines += [
+        "| algorithm | largest step within budget | largest stable step | unstable from (fails at) |"
+        + " observed order ("
+        + ", ".join(SIGNAL_KEYS)
+        + ") |",
+        "|---|---|---|---|---|",
+    ]
     for a in result.algorithms:
         lim = result.stability_limit[a]
         rec = result.recommended[a]
-        unstable = (f"{lim['smallest_unstable'] * 1e3:g} ms (t = {lim['failed_at']:.2f} s)"
-                    if lim["smallest_unstable"] is not None else "none tried")
+        unstable = (
+            f"{lim['smallest_unstable'] * 1e3:g} ms (t = {lim['failed_at']:.2f} s)"
+            if lim["smallest_unstable"] is not None
+            else "none tried"
+        )
         stable = f"{lim['largest_stable'] * 1e3:g} ms" if lim["largest_stable"] is not None else "none"
         orders = ", ".join(_fmt(result.orders[a][k], 2) or "-" for k in SIGNAL_KEYS)
         lines.append(f"| {a} | {f'{rec * 1e3:g} ms' if rec else 'none'} | {stable} | {unstable} | {orders} |")
-    lines += ["", "Errors against the reference (the budget's metric; bold: over budget), CPU and wall time of "
-              "the run, real-time factor (wall), mean evaluations per iterated group step; `unstable` rows say "
-              "where the coupling diverged:", ""]
+    lines += [
+        "",
+        "Errors against the reference (the budget's metric; bold: over budget), CPU and wall time of "
+        "the run, real-time factor (wall), mean evaluations per iterated group step; `unstable` rows say "
+        "where the coupling diverged:",
+        "",
+    ]
     metric_of = {lim.signal: lim.metric for lim in result.budget}
     head = ["algorithm", "h [ms]", "cpu [s]", "wall [s]", "x real time", "evals/step"] + [
-        f"{k} {metric_of.get(k, 'max')} [{u}]" for k, _, u in SIGNALS]
+        f"{k} {metric_of.get(k, 'max')} [{u}]" for k, _, u in SIGNALS
+    ]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for a in result.algorithms:
         for h in result.steps:
@@ -84,8 +120,14 @@ def markdown(result: StudyResult) -> str:
             if c.status != "ok":
                 lines.append(f"| {a} | {h * 1e3:g} | unstable at t = {c.failed_at:.3f} s |" + " |" * (len(head) - 3))
                 continue
-            cells = [a, f"{h * 1e3:g}", f"{c.cpu_time:.1f}", f"{c.wall_time:.1f}", f"{c.real_time_factor:.2f}",
-                     _fmt(c.evaluations_per_step, 3)]
+            cells = [
+                a,
+                f"{h * 1e3:g}",
+                f"{c.cpu_time:.1f}",
+                f"{c.wall_time:.1f}",
+                f"{c.real_time_factor:.2f}",
+                _fmt(c.evaluations_per_step, 3),
+            ]
             for k in SIGNAL_KEYS:
                 m = metric_of.get(k, "max")
                 e = c.error(k, m)
@@ -97,10 +139,14 @@ def markdown(result: StudyResult) -> str:
             lines.append("| " + " | ".join(cells) + " |")
     comp = [a for a in result.algorithms if BASELINE.get(a) in result.algorithms]
     if comp:
-        lines += ["", "Each coupling option against zero-order hold at the same step (worst error / budget, "
-                  "option vs its base; CPU time ratio option / base):", "",
-                  "| option | " + " | ".join(f"{h * 1e3:g} ms" for h in result.steps) + " |",
-                  "|---|" + "---|" * len(result.steps)]
+        lines += [
+            "",
+            "Each coupling option against zero-order hold at the same step (worst error / budget, "
+            "option vs its base; CPU time ratio option / base):",
+            "",
+            "| option | " + " | ".join(f"{h * 1e3:g} ms" for h in result.steps) + " |",
+            "|---|" + "---|" * len(result.steps),
+        ]
         for a in comp:
             cells = []
             for h in result.steps:
@@ -109,8 +155,10 @@ def markdown(result: StudyResult) -> str:
                     cells.append("")
                     continue
                 rc, rb = c.budget_ratio(result.budget), b.budget_ratio(result.budget)
-                txt = (f"{_fmt(rc, 2) if math.isfinite(rc) else 'unstable'} vs "
-                       f"{_fmt(rb, 2) if math.isfinite(rb) else 'unstable'}")
+                txt = (
+                    f"{_fmt(rc, 2) if math.isfinite(rc) else 'unstable'} vs "
+                    f"{_fmt(rb, 2) if math.isfinite(rb) else 'unstable'}"
+                )
                 if c.status == "ok" and b.status == "ok":
                     txt += f"; cpu x{c.cpu_time / b.cpu_time:.2f}"
                 cells.append(txt)
@@ -133,15 +181,27 @@ def write_study(result: StudyResult, out: str | Path) -> list[Path]:
     js = out / "study.json"
     from .run_metadata import environment, file_sha256
 
-    doc = {"run": {**environment(), "kind": "step study", "source": result.scenario,
-                   "source_sha256": file_sha256(result.scenario)},
-           "scenario": result.scenario, "stop": result.stop, "steps": list(result.steps),
-           "algorithms": list(result.algorithms), "budget": [asdict(b) for b in result.budget],
-           "reference_wall_time": result.reference_wall_time, "reference_cpu_time": result.reference_cpu_time,
-           "orders": result.orders,
-           "stability_limit": result.stability_limit, "recommended": result.recommended,
-           "recommendation": result.recommendation, "machine": result.machine,
-           "cases": [asdict(c) for c in result.cases]}
+    doc = {
+        "run": {
+            **environment(),
+            "kind": "step study",
+            "source": result.scenario,
+            "source_sha256": file_sha256(result.scenario),
+        },
+        "scenario": result.scenario,
+        "stop": result.stop,
+        "steps": list(result.steps),
+        "algorithms": list(result.algorithms),
+        "budget": [asdict(b) for b in result.budget],
+        "reference_wall_time": result.reference_wall_time,
+        "reference_cpu_time": result.reference_cpu_time,
+        "orders": result.orders,
+        "stability_limit": result.stability_limit,
+        "recommended": result.recommended,
+        "recommendation": result.recommendation,
+        "machine": result.machine,
+        "cases": [asdict(c) for c in result.cases],
+    }
     js.write_text(json.dumps(doc, indent=1, default=lambda x: None))
     paths.append(js)
     paths += plot_study(result, out)
@@ -168,12 +228,22 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
             bad = [c.step for c in cases if c is not None and c.status != "ok"]
             line = None
             if ok:
-                line, = ax.loglog([p[0] * 1e3 for p in ok], [p[1] for p in ok], marker=markers[j % len(markers)],
-                                  label=f"{a} (order {_fmt(result.orders[a][key], 2) or '-'})")
+                (line,) = ax.loglog(
+                    [p[0] * 1e3 for p in ok],
+                    [p[1] for p in ok],
+                    marker=markers[j % len(markers)],
+                    label=f"{a} (order {_fmt(result.orders[a][key], 2) or '-'})",
+                )
             if bad:
                 color = line.get_color() if line is not None else None
-                ax.scatter([h * 1e3 for h in bad], [0.92] * len(bad), marker="x", color=color,
-                           transform=ax.get_xaxis_transform(), zorder=5)
+                ax.scatter(
+                    [h * 1e3 for h in bad],
+                    [0.92] * len(bad),
+                    marker="x",
+                    color=color,
+                    transform=ax.get_xaxis_transform(),
+                    zorder=5,
+                )
         if key in limit_of:
             ax.axhline(limit_of[key], color="k", ls="--", lw=1)
         ax.plot(hs * 1e3, 0.8 * ax.get_ylim()[1] * hs / hs.max(), color="0.7", lw=0.8, ls=":")
@@ -193,8 +263,11 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
     ax.set_xlabel("step h [ms]")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=6.5)
-    fig.suptitle(f"Co-simulation against the monolithic reference: {Path(result.scenario).name}, 0-{result.stop:g} s "
-                 f"(x: unstable; dashed: budget; dotted: first order)", fontsize=11)
+    fig.suptitle(
+        f"Co-simulation against the monolithic reference: {Path(result.scenario).name}, 0-{result.stop:g} s "
+        f"(x: unstable; dashed: budget; dotted: first order)",
+        fontsize=11,
+    )
     fig.tight_layout()
     errors = out / "errors.png"
     fig.savefig(errors, dpi=110)
@@ -204,8 +277,12 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
     for j, a in enumerate(result.algorithms):
         pts = [c for c in (result.case(a, h) for h in result.steps) if c is not None and c.status == "ok"]
         if pts:
-            ax.loglog([c.cpu_time for c in pts], [c.budget_ratio(result.budget) for c in pts],
-                      marker=markers[j % len(markers)], label=a)
+            ax.loglog(
+                [c.cpu_time for c in pts],
+                [c.budget_ratio(result.budget) for c in pts],
+                marker=markers[j % len(markers)],
+                label=a,
+            )
             for c in pts:
                 ax.annotate(f"{c.step * 1e3:g}", (c.cpu_time, c.budget_ratio(result.budget)), fontsize=6)
     ax.axhline(1.0, color="k", ls="--", lw=1, label="budget")

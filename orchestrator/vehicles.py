@@ -11,6 +11,7 @@ set on every instance of the vehicle whose FMU has that parameter (``engine.J_e`
 the clutch, whose eq. 47 uses it), so the components of one tractor stay consistent. An override that no
 instance of the vehicle has is an error, with a suggestion.
 """
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -69,8 +70,9 @@ def driver_parameters(driver: Mapping[str, Any]) -> dict[str, str]:
     """A scenario's leader schedule and way points as the leader-driver FMU's String parameters."""
     out = {}
     if "schedule_t" in driver:
-        out["driver.schedule"] = format_table(zip(driver["schedule_t"], driver["schedule_throttle"],
-                                                  driver["schedule_gear"]))
+        out["driver.schedule"] = format_table(
+            zip(driver["schedule_t"], driver["schedule_throttle"], driver["schedule_gear"])
+        )
     if "waypoints" in driver:
         wps = driver["waypoints"]
         sw = list(driver.get("switch_times", []))
@@ -122,13 +124,16 @@ def controller_step_multiple(sample_time: float, base_step: float) -> int:
 
 def trim_parameters(state: Mapping[str, float], gear: int) -> dict[str, dict[str, Any]]:
     """Initial-state FMU parameters of one tractor from its straight-line steady state."""
-    body = {f"initial.{k}": float(v) for k, v in state.items()
-            if k not in ("engine_speed", "pressure", "shift_deviation")}
+    body = {
+        f"initial.{k}": float(v) for k, v in state.items() if k not in ("engine_speed", "pressure", "shift_deviation")
+    }
     return {
         "body": body,
         "engine": {"initial.speed": float(state["engine_speed"])},
         "steering": {"initial.pressure": float(state.get("pressure", 0.0))},
-        "clutch_transmission": {"initial.gear": int(gear), "initial.locked": True,
-                                "initial.shift_deviation": float(state.get("shift_deviation", 0.0))},
+        "clutch_transmission": {
+            "initial.gear": int(gear),
+            "initial.locked": True,
+            "initial.shift_deviation": float(state.get("shift_deviation", 0.0)),
+        },
     }
-

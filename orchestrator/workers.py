@@ -6,6 +6,7 @@ caller has (an address or a Client), used as it is. Results come back as they fi
 (:meth:`WorkerPool.as_completed`) or in submission order (:meth:`WorkerPool.map`); a task whose worker
 died comes back as that exception, so one lost case never ends the others.
 """
+
 from __future__ import annotations
 
 import logging
@@ -70,8 +71,9 @@ class WorkerPool:
         drop_fmu_resource_paths()
         return self._client
 
-    def as_completed(self, fn: Callable[[Any], Any], tasks: Sequence[T], *, key: Callable[[T], str] | None = None,
-                     retries: int = 0) -> Iterator[tuple[T, Any, BaseException | None]]:
+    def as_completed(
+        self, fn: Callable[[Any], Any], tasks: Sequence[T], *, key: Callable[[T], str] | None = None, retries: int = 0
+    ) -> Iterator[tuple[T, Any, BaseException | None]]:
         """``(task, fn(task), None)`` for each task as it finishes, or ``(task, None, exception)`` where it
         raised or its worker was lost. Leaving the loop early (an exception, Ctrl-C) cancels what is left.
         ``key`` names each task on the cluster (it must be unique there)."""

@@ -1,4 +1,5 @@
 """Shared fixtures: the parameter set, and the example FMUs built once per test session."""
+
 from __future__ import annotations
 
 import pytest

@@ -6,6 +6,7 @@ exact discrete recursion a test can rebuild in a few lines. It offers exactly wh
 instance (precompiled batches, doStep, FMU states, the one status check) and can be told to answer a call
 with another status, to test how a master reacts.
 """
+
 from __future__ import annotations
 
 import logging
@@ -25,13 +26,34 @@ def fake_info(name: str, n: int = 1, feedthrough: bool = False) -> FmuInfo:
         variables[f"u{k}"] = Variable(f"u{k}", k, "Real", "input", "continuous", None, None, 0.0)
     for k in range(n):
         deps = (f"u{k}",) if feedthrough else ()
-        variables[f"y{k}"] = Variable(f"y{k}", n + k, "Real", "output", "continuous", None, None, None,
-                                      dependencies=deps, initial_dependencies=deps)
-    return FmuInfo(path=Path(f"{name}.fmu"), fmi_version="2.0", model_name=name, model_identifier=name,
-                   guid=name, description="", generation_tool="tests/fakes.py",
-                   variables=MappingProxyType(variables), units=MappingProxyType({}),
-                   can_handle_variable_step=True, can_get_and_set_state=True, can_serialize_state=False,
-                   only_one_per_process=False, platforms=("fake",))
+        variables[f"y{k}"] = Variable(
+            f"y{k}",
+            n + k,
+            "Real",
+            "output",
+            "continuous",
+            None,
+            None,
+            None,
+            dependencies=deps,
+            initial_dependencies=deps,
+        )
+    return FmuInfo(
+        path=Path(f"{name}.fmu"),
+        fmi_version="2.0",
+        model_name=name,
+        model_identifier=name,
+        guid=name,
+        description="",
+        generation_tool="tests/fakes.py",
+        variables=MappingProxyType(variables),
+        units=MappingProxyType({}),
+        can_handle_variable_step=True,
+        can_get_and_set_state=True,
+        can_serialize_state=False,
+        only_one_per_process=False,
+        platforms=("fake",),
+    )
 
 
 def fake_structure(infos: dict[str, FmuInfo], connections: list[tuple[str, str]]) -> SystemStructure:
@@ -40,10 +62,13 @@ def fake_structure(infos: dict[str, FmuInfo], connections: list[tuple[str, str]]
     for src, tgt in connections:
         (sc, sv), (tc, tv) = src.split("."), tgt.split(".")
         conns[(tc, tv)] = Connection((sc, sv), (tc, tv))
-    return SystemStructure(components=tuple(Component(n, info.path) for n, info in infos.items()),
-                           connections=MappingProxyType(conns), events=(),
-                           conversions=MappingProxyType({t: (1.0, 0.0) for t in conns}),
-                           fmus=MappingProxyType(dict(infos)))
+    return SystemStructure(
+        components=tuple(Component(n, info.path) for n, info in infos.items()),
+        connections=MappingProxyType(conns),
+        events=(),
+        conversions=MappingProxyType({t: (1.0, 0.0) for t in conns}),
+        fmus=MappingProxyType(dict(infos)),
+    )
 
 
 class _Batch:

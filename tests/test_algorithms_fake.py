@@ -4,6 +4,7 @@ Two integrators coupled both ways, a' = b and b' = a (A.y0 -> B.u0, B.y0 -> A.u0
 Euler over its held input: Jacobi, Gauss-Seidel and the iterated master each give a recursion written
 out here by hand, compared bit for bit (or, iterated, to the implicit Euler step it converges to).
 """
+
 from __future__ import annotations
 
 import logging

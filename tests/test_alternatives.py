@@ -9,6 +9,7 @@ FMUs, and each of them running in the paper's section-4 scenario.
 * rigid follower: slot point and commands by hand in a simple geometry, the yaw feed-forward; in the scenario
   (`traverse compare-followers`) it copies the leader's drawbar oscillation where the paper's follower does not.
 """
+
 from __future__ import annotations
 
 import csv
@@ -21,16 +22,10 @@ from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 from scipy.interpolate import PchipInterpolator
 
-from components.alternatives import (
-    MonotoneCubic,
-    RigidFollowerModel,
-    RigidFormationFollower,
-    TableEngine,
-    TableEngineModel,
-    TanhClutchTransmissionModel,
-)
+from components.alternatives import MonotoneCubic, TableEngine, TableEngineModel, TanhClutchTransmissionModel
 from components.errors import ParameterError
 from components.fmu.build import ALTERNATIVE_FMUS
+from components.rigid_follower import RigidFollowerModel, RigidFormationFollower
 from orchestrator.api import prepare_system
 from orchestrator.cli import main
 from orchestrator.observers import MemoryRecorder, Observer
@@ -103,12 +98,15 @@ def test_interpolation_matches_scipy_pchip(params):
         assert np.max(np.abs([f(v) for v in t] - PchipInterpolator(xs, ys)(t))) < 1e-12
 
 
-@pytest.mark.parametrize("xs, ys, words", [
-    ([1300, 1300, 1400], [1, 2, 3], "strictly increasing"),
-    ([1300], [2530], "at least two"),
-    ([1300, 1400], [2530], "equal count"),
-    ([1300, float("nan")], [1, 2], "finite"),
-])
+@pytest.mark.parametrize(
+    "xs, ys, words",
+    [
+        ([1300, 1300, 1400], [1, 2, 3], "strictly increasing"),
+        ([1300], [2530], "at least two"),
+        ([1300, 1400], [2530], "equal count"),
+        ([1300, float("nan")], [1, 2], "finite"),
+    ],
+)
 def test_bad_tables_are_parameter_errors(xs, ys, words):
     with pytest.raises(ParameterError, match=words):
         MonotoneCubic(xs, ys, "engine.torque_table_rpm")
@@ -173,8 +171,13 @@ def _clutch(gear=12):
 def test_tanh_clutch_torque_and_speeds_by_hand():
     m = _clutch(12)
     w_in = 1.512 * 0.5 * 27.35316 * (4.4 + 4.6)  # 186.1109 rad/s
-    for name, value in (("sprocket_speed_left", 4.4), ("sprocket_speed_right", 4.6), ("engine_speed", w_in + 0.7),
-                        ("clutch_command", 0.8), ("gear_command", 12)):
+    for name, value in (
+        ("sprocket_speed_left", 4.4),
+        ("sprocket_speed_right", 4.6),
+        ("engine_speed", w_in + 0.7),
+        ("clutch_command", 0.8),
+        ("gear_command", 12),
+    ):
         m.set_input(name, value)
     out = m.outputs()
     tau = 0.8 * 1800.0 * 0.6043677771171636  # tanh(0.7) = 0.60437
@@ -251,7 +254,7 @@ def test_rigid_follower_reference_point_and_commands_by_hand(params):
     v_d = v_slot - 0.1 * (np.array([103.0, -3.56]) - p_ref)
     e2 = math.degrees(math.atan2(v_d[1], v_d[0])) - 80.0
     speed2 = float(np.hypot(*v_d)) - 0.012  # 6.4 m/s asked for: a follower nearly that fast keeps the
-    v_e2 = 0.012                              # throttle inside its limits, so the PI sum can be checked
+    v_e2 = 0.012  # throttle inside its limits, so the PI sum can be checked
     out2 = f.update(0.1, 103.0, -3.56, math.radians(80.0), speed2, lx, ly, h, 4.0, 0.9, 11)
     assert f.leader_yaw_rate == pytest.approx(omega, rel=1e-9)
     assert f.reference_point == pytest.approx(tuple(p_ref), abs=1e-12)
@@ -273,8 +276,18 @@ def test_rigid_follower_starts_on_its_slot_in_the_paper_case(params):
 def test_rigid_follower_model_gives_the_steering_angle_in_rad():
     m = RigidFollowerModel()
     m.initialize(0.0)
-    values = dict(x=103.0, y=-4.0, heading=math.radians(80.0), speed=4.39, leader_x=100.0, leader_y=50.0,
-                  leader_heading=math.pi / 2, leader_speed=4.0, leader_throttle=0.9, leader_gear=11)
+    values = dict(
+        x=103.0,
+        y=-4.0,
+        heading=math.radians(80.0),
+        speed=4.39,
+        leader_x=100.0,
+        leader_y=50.0,
+        leader_heading=math.pi / 2,
+        leader_speed=4.0,
+        leader_throttle=0.9,
+        leader_gear=11,
+    )
     for n, v in values.items():
         m.set_input(n, v)
     m.do_step(0.0, 0.1)
@@ -283,13 +296,31 @@ def test_rigid_follower_model_gives_the_steering_angle_in_rad():
     assert {v.name: v.unit for v in m.OUTPUTS}["steering_angle"] == "rad"
 
 
-@pytest.mark.parametrize("cls, inputs", [
-    (TableEngineModel, dict(throttle=0.7, clutch_torque=800.0, pump_torque=20.0, clutch_locked=False)),
-    (TanhClutchTransmissionModel, dict(engine_speed=190.0, sprocket_speed_left=3.0, sprocket_speed_right=3.1,
-                                       gear_command=10)),
-    (RigidFollowerModel, dict(x=70.0, y=208.0, heading=0.05, speed=3.0, leader_x=121.0, leader_y=210.0,
-                              leader_heading=-0.02, leader_speed=3.2, leader_throttle=0.9, leader_gear=10)),
-])
+@pytest.mark.parametrize(
+    "cls, inputs",
+    [
+        (TableEngineModel, dict(throttle=0.7, clutch_torque=800.0, pump_torque=20.0, clutch_locked=False)),
+        (
+            TanhClutchTransmissionModel,
+            dict(engine_speed=190.0, sprocket_speed_left=3.0, sprocket_speed_right=3.1, gear_command=10),
+        ),
+        (
+            RigidFollowerModel,
+            dict(
+                x=70.0,
+                y=208.0,
+                heading=0.05,
+                speed=3.0,
+                leader_x=121.0,
+                leader_y=210.0,
+                leader_heading=-0.02,
+                leader_speed=3.2,
+                leader_throttle=0.9,
+                leader_gear=10,
+            ),
+        ),
+    ],
+)
 def test_model_state_round_trips(cls, inputs):
     a = cls()
     a.initialize(0.0)
@@ -319,6 +350,7 @@ def _nudge(value):
 def _affected(cls, inputs, parameters, steps):
     """Per input, the outputs that change when only that input changes (at a communication point after
     ``steps`` steps; before the first step if 0)."""
+
     def fresh():
         m = cls()
         for n, v in parameters.items():
@@ -341,16 +373,53 @@ def _affected(cls, inputs, parameters, steps):
 
 
 DEPENDENCY_CASES = [
-    (TableEngineModel, {"initial.speed": 2100.0}, [
-        dict(throttle=0.7, clutch_torque=800.0, pump_torque=20.0, clutch_locked=True, transmission_input_speed=2050.0),
-        dict(throttle=0.7, clutch_torque=800.0, pump_torque=20.0, clutch_locked=False,
-             transmission_input_speed=2050.0)]),
-    (TanhClutchTransmissionModel, {"initial.gear": 10}, [
-        dict(engine_speed=200.0, gear_command=10, clutch_command=0.9, sprocket_speed_left=3.8,
-             sprocket_speed_right=3.7)]),
-    (RigidFollowerModel, {}, [
-        dict(x=70.5, y=208.7, heading=0.03, speed=3.0, leader_x=120.0, leader_y=210.0, leader_heading=0.01,
-             leader_speed=3.05, leader_throttle=0.9, leader_gear=10)]),
+    (
+        TableEngineModel,
+        {"initial.speed": 2100.0},
+        [
+            dict(
+                throttle=0.7, clutch_torque=800.0, pump_torque=20.0, clutch_locked=True, transmission_input_speed=2050.0
+            ),
+            dict(
+                throttle=0.7,
+                clutch_torque=800.0,
+                pump_torque=20.0,
+                clutch_locked=False,
+                transmission_input_speed=2050.0,
+            ),
+        ],
+    ),
+    (
+        TanhClutchTransmissionModel,
+        {"initial.gear": 10},
+        [
+            dict(
+                engine_speed=200.0,
+                gear_command=10,
+                clutch_command=0.9,
+                sprocket_speed_left=3.8,
+                sprocket_speed_right=3.7,
+            )
+        ],
+    ),
+    (
+        RigidFollowerModel,
+        {},
+        [
+            dict(
+                x=70.5,
+                y=208.7,
+                heading=0.03,
+                speed=3.0,
+                leader_x=120.0,
+                leader_y=210.0,
+                leader_heading=0.01,
+                leader_speed=3.05,
+                leader_throttle=0.9,
+                leader_gear=10,
+            )
+        ],
+    ),
 ]
 
 
@@ -392,9 +461,14 @@ class _InputProbe(Observer):
         if n % self.every:
             return
         inst = dict(zip(self.sim.algorithm.names, self.sim.algorithm.instances))
-        self.rows.append((t, inst["leader.engine"].get(["speed", "transmission_input_speed"]),
-                          inst["leader.clutch_transmission"].get(["engine_speed", "input_speed"]),
-                          inst["leader.steering"].get(["engine_speed"])[0]))
+        self.rows.append(
+            (
+                t,
+                inst["leader.engine"].get(["speed", "transmission_input_speed"]),
+                inst["leader.clutch_transmission"].get(["engine_speed", "input_speed"]),
+                inst["leader.steering"].get(["engine_speed"])[0],
+            )
+        )
 
 
 TANH_STEP = 2.5e-4
@@ -402,14 +476,31 @@ TANH_STEP = 2.5e-4
 
 @pytest.fixture(scope="module")
 def alt_run():
-    _, structure = prepare_system(PAPER, step=TANH_STEP, overrides={
-        "vehicles.leader.fmus.engine": "engine_table", "vehicles.follower.fmus.clutch_transmission": "clutch_tanh"})
-    names = ["leader.engine.speed", "leader.engine.torque", "leader.controller.throttle", "leader.body.speed",
-             "leader.clutch_transmission.locked", "follower.engine.speed", "follower.engine.torque",
-             "follower.steering.pump_torque", "follower.clutch_transmission.clutch_torque",
-             "follower.clutch_transmission.slip_speed", "follower.clutch_transmission.locked",
-             "follower.clutch_transmission.input_speed", "follower.body.speed", "follower.controller.clutch_command",
-             "follower.controller.throttle"]
+    _, structure = prepare_system(
+        PAPER,
+        step=TANH_STEP,
+        overrides={
+            "vehicles.leader.fmus.engine": "engine_table",
+            "vehicles.follower.fmus.clutch_transmission": "clutch_tanh",
+        },
+    )
+    names = [
+        "leader.engine.speed",
+        "leader.engine.torque",
+        "leader.controller.throttle",
+        "leader.body.speed",
+        "leader.clutch_transmission.locked",
+        "follower.engine.speed",
+        "follower.engine.torque",
+        "follower.steering.pump_torque",
+        "follower.clutch_transmission.clutch_torque",
+        "follower.clutch_transmission.slip_speed",
+        "follower.clutch_transmission.locked",
+        "follower.clutch_transmission.input_speed",
+        "follower.body.speed",
+        "follower.controller.clutch_command",
+        "follower.controller.throttle",
+    ]
     mem = MemoryRecorder(names, interval=1)
     probe = _InputProbe(40)
     sim = Simulation(structure, TANH_STEP, "jacobi", [mem, probe])
@@ -451,8 +542,9 @@ def test_tanh_clutch_slips_throughout_and_the_engine_balance_closes(alt_run):
     t = mem.time
     slip, tau_c = mem["follower.clutch_transmission.slip_speed"], mem["follower.clutch_transmission.clutch_torque"]
     assert np.all(mem["follower.clutch_transmission.locked"] == 0)
-    assert np.allclose(tau_c, mem["follower.controller.clutch_command"] * TAU_FD * np.tanh(slip / LAMBDA),
-                       rtol=1e-12, atol=1e-9)
+    assert np.allclose(
+        tau_c, mem["follower.controller.clutch_command"] * TAU_FD * np.tanh(slip / LAMBDA), rtol=1e-12, atol=1e-9
+    )
     # the engine shaft (eq. 40) across three FMUs, J_e dw/dt = tau_e - zeta_e w - tau_c - tau_pump, over each
     # step: the clutch and pump torques held from its start (zero-order hold), the engine's own terms by the
     # trapezoid rule; steps that start with a new throttle command (held value != recorded value) are left out
@@ -525,10 +617,11 @@ def test_compare_command_writes_the_figure_and_the_numbers(compare_run):
     late = col["time"] >= 20.0
     for v in rows:
         assert float(rows[v]["max_drawbar_deg_after"]) == pytest.approx(
-            np.degrees(np.max(np.abs(col[f"{v}.body.drawbar_angle"][late]))), rel=1e-12)
+            np.degrees(np.max(np.abs(col[f"{v}.body.drawbar_angle"][late]))), rel=1e-12
+        )
     for v in ("follower_flexible", "follower_rigid"):
         err = np.linalg.norm(_slot_error(col, v), axis=1)
-        assert float(rows[v]["error_rms"]) == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=1e-9)
+        assert float(rows[v]["error_rms"]) == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-9)
         assert float(rows[v]["error_max"]) == pytest.approx(err.max(), rel=1e-9)
     assert "follower_rigid" in text and "formation error RMS [m]" in text  # the table is printed too
     assert (out / "followers.md").read_text().count("\n") == 5

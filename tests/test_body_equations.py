@@ -4,6 +4,7 @@ The generated code is compared with a fresh sympy derivation, with the kinetic e
 independently in numpy (mass matrix = Hessian of T; energy and momentum conservation of the
 force-free system), with the typed Appendix A, and with its own regeneration.
 """
+
 from __future__ import annotations
 
 import re
@@ -24,6 +25,7 @@ GENERATED = Path(be.__file__)
 def db():
     pytest.importorskip("sympy")
     from components.derivation import derive_body
+
     return derive_body
 
 
@@ -42,6 +44,7 @@ def full_mass_matrix(phi, psi, p):
 # ---------------------------------------------------------------------------------------------
 # Kinematics written directly from eq. 5, independent of the derivation.
 
+
 def unit_x(a):
     return np.array([np.cos(a), np.sin(a)])
 
@@ -53,15 +56,13 @@ def unit_y(a):
 def positions(q, p):
     X, Y, th, phi, psi = q
     r_T = np.array([X, Y])
-    r_SD = (r_T - p["L_TA"] * unit_x(th) - p["L_A"] * unit_x(th + phi)
-            - (p["L_SD"] / 2 + p["L_TS"]) * unit_x(th + psi))
+    r_SD = r_T - p["L_TA"] * unit_x(th) - p["L_A"] * unit_x(th + phi) - (p["L_SD"] / 2 + p["L_TS"]) * unit_x(th + psi)
     return r_T, r_SD
 
 
 def coordinate_rates(theta, body):
     vx, vy, thd, phid, psid = body
-    return np.array([vx * np.cos(theta) - vy * np.sin(theta), vy * np.cos(theta) + vx * np.sin(theta),
-                     thd, phid, psid])
+    return np.array([vx * np.cos(theta) - vy * np.sin(theta), vy * np.cos(theta) + vx * np.sin(theta), thd, phid, psid])
 
 
 def kinetic_energy_from_positions(q, body, p, h=1e-5):
@@ -70,8 +71,7 @@ def kinetic_energy_from_positions(q, body, p, h=1e-5):
     (rT_p, rSD_p), (rT_m, rSD_m) = positions(q + h * qd, p), positions(q - h * qd, p)
     v_T, v_SD = (rT_p - rT_m) / (2 * h), (rSD_p - rSD_m) / (2 * h)
     thd, psid = body[2], body[4]
-    return 0.5 * (p["m_T"] * v_T @ v_T + p["J_T"] * thd ** 2
-                  + p["m_SD"] * v_SD @ v_SD + p["J_SD"] * (thd + psid) ** 2)
+    return 0.5 * (p["m_T"] * v_T @ v_T + p["J_T"] * thd**2 + p["m_SD"] * v_SD @ v_SD + p["J_SD"] * (thd + psid) ** 2)
 
 
 def cg_velocities(q, body, p):
@@ -79,8 +79,12 @@ def cg_velocities(q, body, p):
     th, phi, psi = q[2:5]
     _, _, thd, phid, psid = body
     v_T = coordinate_rates(th, body)[:2]
-    v_SD = (v_T - p["L_TA"] * thd * unit_y(th) - p["L_A"] * (thd + phid) * unit_y(th + phi)
-            - (p["L_SD"] / 2 + p["L_TS"]) * (thd + psid) * unit_y(th + psi))
+    v_SD = (
+        v_T
+        - p["L_TA"] * thd * unit_y(th)
+        - p["L_A"] * (thd + phid) * unit_y(th + phi)
+        - (p["L_SD"] / 2 + p["L_TS"]) * (thd + psid) * unit_y(th + psi)
+    )
     return v_T, v_SD
 
 
@@ -90,30 +94,39 @@ def invariants(y, p):
     r_T, r_SD = positions(q, p)
     v_T, v_SD = cg_velocities(q, body, p)
     thd, psid = body[2], body[4]
-    T = 0.5 * (p["m_T"] * v_T @ v_T + p["J_T"] * thd ** 2
-               + p["m_SD"] * v_SD @ v_SD + p["J_SD"] * (thd + psid) ** 2)
+    T = 0.5 * (p["m_T"] * v_T @ v_T + p["J_T"] * thd**2 + p["m_SD"] * v_SD @ v_SD + p["J_SD"] * (thd + psid) ** 2)
     momentum = p["m_T"] * v_T + p["m_SD"] * v_SD
 
     def cross(a, b):
         return a[0] * b[1] - a[1] * b[0]
 
-    spin = (p["m_T"] * cross(r_T, v_T) + p["J_T"] * thd
-            + p["m_SD"] * cross(r_SD, v_SD) + p["J_SD"] * (thd + psid))
+    spin = p["m_T"] * cross(r_T, v_T) + p["J_T"] * thd + p["m_SD"] * cross(r_SD, v_SD) + p["J_SD"] * (thd + psid)
     return T, momentum, spin
 
 
 # ---------------------------------------------------------------------------------------------
 # 1. Generated code == fresh derivation
 
+
 def random_case(rng):
     case = dict(
-        phi=rng.uniform(-1.5, 1.5), psi=rng.uniform(-1.5, 1.5),
-        vx=rng.uniform(-5, 5), vy=rng.uniform(-2, 2), thd=rng.uniform(-1, 1),
-        phid=rng.uniform(-1, 1), psid=rng.uniform(-1, 1),
-        m_T=rng.uniform(1e3, 1e5), m_SD=rng.uniform(1e3, 2e5),
-        J_T=rng.uniform(1e4, 1e6), J_SD=rng.uniform(1e5, 1e7),
-        L_TA=rng.uniform(0.1, 3), L_A=rng.uniform(0.2, 3), L_SD=rng.uniform(1, 30),
-        L_TS=rng.uniform(0.5, 10), b=rng.uniform(1, 4), x_lat=rng.uniform(0.2, 2),
+        phi=rng.uniform(-1.5, 1.5),
+        psi=rng.uniform(-1.5, 1.5),
+        vx=rng.uniform(-5, 5),
+        vy=rng.uniform(-2, 2),
+        thd=rng.uniform(-1, 1),
+        phid=rng.uniform(-1, 1),
+        psid=rng.uniform(-1, 1),
+        m_T=rng.uniform(1e3, 1e5),
+        m_SD=rng.uniform(1e3, 2e5),
+        J_T=rng.uniform(1e4, 1e6),
+        J_SD=rng.uniform(1e5, 1e7),
+        L_TA=rng.uniform(0.1, 3),
+        L_A=rng.uniform(0.2, 3),
+        L_SD=rng.uniform(1, 30),
+        L_TS=rng.uniform(0.5, 10),
+        b=rng.uniform(1, 4),
+        x_lat=rng.uniform(0.2, 2),
     )
     for name in ("F_L", "F_R", "R_L", "R_R", "R_lLF", "R_lLR", "R_lRF", "R_lRR", "R_SDx", "R_SDy"):
         case[name] = rng.uniform(-1e5, 1e5)
@@ -123,6 +136,7 @@ def random_case(rng):
 @pytest.mark.slow
 def test_generated_code_equals_fresh_derivation(db, derivation):
     import sympy as sp
+
     S = derivation.symbols
     targets = [
         (be.mass_matrix, db.MASS_MATRIX_ARGS, [derivation.M[i, j] for i, j in db.UPPER_TRIANGLE]),
@@ -143,8 +157,12 @@ def test_generated_code_equals_fresh_derivation(db, derivation):
 
 def test_generated_signatures(db):
     import inspect
-    for func, args in ((be.mass_matrix, db.MASS_MATRIX_ARGS), (be.force_vector, db.FORCE_VECTOR_ARGS),
-                       (be.sled_velocity_frame3, db.SLED_VELOCITY_ARGS)):
+
+    for func, args in (
+        (be.mass_matrix, db.MASS_MATRIX_ARGS),
+        (be.force_vector, db.FORCE_VECTOR_ARGS),
+        (be.sled_velocity_frame3, db.SLED_VELOCITY_ARGS),
+    ):
         assert tuple(inspect.signature(func).parameters) == args
     M = be.mass_matrix(0.3, -0.2, *(PAPER[k] for k in MASS_PARAMS))
     assert len(M) == 15 and all(type(m) is float for m in M)
@@ -154,12 +172,20 @@ def test_generated_signatures(db):
 # ---------------------------------------------------------------------------------------------
 # 2. Mass matrix == Hessian of T in the body velocities, and SPD
 
+
 @pytest.mark.parametrize("seed", range(5))
 def test_mass_matrix_is_hessian_of_kinetic_energy(seed):
     rng = np.random.default_rng(seed)
     p = dict(PAPER) if seed == 0 else {k: PAPER[k] * rng.uniform(0.3, 3) for k in MASS_PARAMS}
-    q = np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-np.pi, np.pi),
-                  rng.uniform(-1.4, 1.4), rng.uniform(-1.4, 1.4)])
+    q = np.array(
+        [
+            rng.uniform(-50, 50),
+            rng.uniform(-50, 50),
+            rng.uniform(-np.pi, np.pi),
+            rng.uniform(-1.4, 1.4),
+            rng.uniform(-1.4, 1.4),
+        ]
+    )
     M = full_mass_matrix(q[3], q[4], p)
 
     # T is exactly quadratic in the body velocities, so a central second difference about zero
@@ -211,8 +237,9 @@ Y0 = np.array([0.0, 0.0, 0.0, 0.2, -0.3, 3.0, 0.2, 0.3, -0.5, 0.4])
 
 def integrate(p, t_end, extra_force=None):
     t_eval = np.linspace(0.0, t_end, 201)
-    sol = solve_ivp(force_free_rhs(p, extra_force), (0.0, t_end), Y0, method="DOP853",
-                    rtol=1e-10, atol=1e-10, t_eval=t_eval)
+    sol = solve_ivp(
+        force_free_rhs(p, extra_force), (0.0, t_end), Y0, method="DOP853", rtol=1e-10, atol=1e-10, t_eval=t_eval
+    )
     assert sol.success, sol.message
     return sol
 
@@ -251,6 +278,7 @@ def test_energy_check_detects_the_appendix_coriolis_typos():
 # ---------------------------------------------------------------------------------------------
 # 4. Appendix A: the docstring's discrepancy list is what the derivation finds
 
+
 def docstring_classification():
     found = re.findall(r"^\* (A\.\d+|eq\. 29) \[(typo|reading)\]:", be.__doc__, flags=re.MULTILINE)
     labels = [label for label, _ in found]
@@ -277,6 +305,7 @@ def test_appendix_discrepancy_list_matches_derivation(db, derivation):
 
 def test_appendix_typos_are_what_the_docstring_says(db, derivation):
     import sympy as sp
+
     S = derivation.symbols
     diff = {(r.label, r.entry): r.difference for r in db.compare(derivation)}
     assert diff[("A.16", "M(6,6)")] == 0
@@ -316,6 +345,7 @@ def test_eq29_is_wrong_and_the_stated_corrections_fix_it(db, derivation):
 
 # ---------------------------------------------------------------------------------------------
 # 5. Regeneration is reproducible
+
 
 def test_generator_reproduces_committed_module(db, derivation, tmp_path):
     out = db.write_module(tmp_path / "body_equations.py", derivation)

@@ -1,4 +1,5 @@
 """The `traverse` command line end to end: run, expand, validate, inspect, plot, reference; bad input."""
+
 from __future__ import annotations
 
 import csv
@@ -45,8 +46,14 @@ def test_run_writes_results_plots_and_a_completed_status(short_run):
     t = col["time"]
     # Integer time: the 0.02 s output grid lands exactly on the stop time.
     assert len(t) == 26 and t[-1] == 0.5 and np.allclose(np.diff(t), 0.02, atol=1e-12)
-    for name in ("leader.body.x", "follower.engine.speed_rpm", "leader.clutch_transmission.locked",
-                 "follower.steering.pressure", "leader.controller.throttle", "follower.controller.longitudinal_error"):
+    for name in (
+        "leader.body.x",
+        "follower.engine.speed_rpm",
+        "leader.clutch_transmission.locked",
+        "follower.steering.pressure",
+        "leader.controller.throttle",
+        "follower.controller.longitudinal_error",
+    ):
         assert name in col
     assert (out / "paths.png").stat().st_size > 10_000 and (out / "signals.png").stat().st_size > 10_000
     status = json.loads((out / "results.csv.status.json").read_text())
@@ -96,7 +103,9 @@ def test_expand_prints_the_tractor_wiring(capsys):
 
 
 def test_validate_reports_every_problem_with_its_key(tmp_path, capsys):
-    bad = _scenario(tmp_path, """
+    bad = _scenario(
+        tmp_path,
+        """
 [simulation]
 stop = 1.0
 [vehicles.leader]
@@ -106,7 +115,8 @@ positon = [0.0, 0.0]
 controller = "follower"
 leader = "leadr"
 position = [0.0, 0.0]
-""")
+""",
+    )
     assert main(["validate", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "vehicles.leader.positon" in err and "did you mean 'position'" in err
@@ -115,9 +125,9 @@ position = [0.0, 0.0]
 
 
 def test_an_override_no_fmu_uses_is_named_with_a_suggestion(tmp_path, capsys):
-    text = PAPER.read_text().replace("[vehicles.follower]\n",
-                                     '[vehicles.follower.parameters]\n"terrain.phi_dge" = 20.0\n\n'
-                                     '[vehicles.follower]\n', 1)
+    text = PAPER.read_text().replace(
+        "[vehicles.follower]\n", '[vehicles.follower.parameters]\n"terrain.phi_dge" = 20.0\n\n[vehicles.follower]\n', 1
+    )
     path = _scenario(tmp_path, text)
     assert main(["validate", str(path)]) == 2
     err = capsys.readouterr().err

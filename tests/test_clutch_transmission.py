@@ -5,6 +5,7 @@ Parameter values used by hand (components/parameters.toml [clutch], [transmissio
   J_e = 15 kg m^2, J_t = 150 kg m^2, zeta_e = 1 N m s/rad, zeta_t = 10 N m s/rad, r = 0.7851 m,
   g_FD = 27.35316, delta_t = 0.25 s, the 16 gear ratios below.
 """
+
 from __future__ import annotations
 
 import copy
@@ -19,8 +20,24 @@ from components.clutch_transmission import ClutchTransmission
 from components.errors import InputRangeError, ParameterError
 from components.parameters import load_parameters
 
-RATIOS = [8.44205, 6.64811, 5.25283, 4.13660, 3.47409, 3.08571, 2.73585, 2.43000,
-          2.16166, 1.92000, 1.70231, 1.51200, 1.26984, 1.00000, 0.79012, 0.62222]
+RATIOS = [
+    8.44205,
+    6.64811,
+    5.25283,
+    4.13660,
+    3.47409,
+    3.08571,
+    2.73585,
+    2.43000,
+    2.16166,
+    1.92000,
+    1.70231,
+    1.51200,
+    1.26984,
+    1.00000,
+    0.79012,
+    0.62222,
+]
 G_FD, R = 27.35316, 0.7851
 TAU_FD, TAU_FS, LAM = 1800.0, 2200.0, 1.0
 J_E, J_T, ZETA_E, ZETA_T = 15.0, 150.0, 1.0, 10.0
@@ -29,8 +46,13 @@ DELTA_T = 0.25
 
 def test_parameter_file_matches_the_values_of_this_test(params):
     c, t = params["clutch"], params["transmission"]
-    assert (c["tau_f_max_d"], c["tau_f_max_s"], c["lambda"], c["arm_slip"],
-            c["lock_slip"]) == (TAU_FD, TAU_FS, LAM, 2.0, 1.0)
+    assert (c["tau_f_max_d"], c["tau_f_max_s"], c["lambda"], c["arm_slip"], c["lock_slip"]) == (
+        TAU_FD,
+        TAU_FS,
+        LAM,
+        2.0,
+        1.0,
+    )
     assert (c["J_t"], c["zeta_t"], params["engine"]["J_e"], params["engine"]["zeta_e"]) == (J_T, ZETA_T, J_E, ZETA_E)
     assert t["gear_ratios"] == RATIOS and t["g_FD"] == G_FD and t["delta_t"] == DELTA_T
     assert params["body"]["r"] == R
@@ -39,21 +61,26 @@ def test_parameter_file_matches_the_values_of_this_test(params):
 # ------------------------------------------------------------------------------------------------------------
 # slip torque (eq. 46)
 
-@pytest.mark.parametrize("slip,gamma,hand", [
-    (0.5, 1.0, 831.811),     # 1800 tanh(0.5)
-    (2.0, 0.5, 867.625),     # 900 tanh(2)
-    (-1.0, 1.0, -1370.869),  # odd in the slip speed
-    (0.25, 0.8, 352.683),    # 1440 tanh(0.25)
-    (0.0, 1.0, 0.0),
-    (30.0, 1.0, 1800.0),     # saturates at Gamma tau_fd
-    (30.0, 0.0, 0.0),        # disengaged clutch carries nothing
-])
+
+@pytest.mark.parametrize(
+    "slip,gamma,hand",
+    [
+        (0.5, 1.0, 831.811),  # 1800 tanh(0.5)
+        (2.0, 0.5, 867.625),  # 900 tanh(2)
+        (-1.0, 1.0, -1370.869),  # odd in the slip speed
+        (0.25, 0.8, 352.683),  # 1440 tanh(0.25)
+        (0.0, 1.0, 0.0),
+        (30.0, 1.0, 1800.0),  # saturates at Gamma tau_fd
+        (30.0, 0.0, 0.0),  # disengaged clutch carries nothing
+    ],
+)
 def test_slip_torque_is_the_tanh_law(params, slip, gamma, hand):
     ct = ClutchTransmission(params, gear=9, locked=False)
     w_in = 200.0
     assert ct.slip_torque(w_in + slip, w_in, gamma) == pytest.approx(hand, rel=1e-6, abs=1e-9)
     assert ct.slip_torque(w_in + slip, w_in, gamma) == pytest.approx(
-        gamma * TAU_FD * math.tanh(slip / LAM), rel=1e-12, abs=1e-12)
+        gamma * TAU_FD * math.tanh(slip / LAM), rel=1e-12, abs=1e-12
+    )
     # Slipping, the transmission input torque is the clutch torque (eq. 48), whatever the engine torque.
     assert ct.input_torque(2400.0, 50.0, w_in + slip, w_in, gamma) == pytest.approx(hand, rel=1e-6, abs=1e-9)
 
@@ -68,6 +95,7 @@ def test_locked_input_torque_is_engine_minus_pump_torque(params):
 # ------------------------------------------------------------------------------------------------------------
 # eq. 47 and the stick/slip rules (eqs. 50-51)
 
+
 def hand_tau47(tau_e, F_sum, gear, omega_e, zeta_t=ZETA_T):
     tau_load = F_sum * R / (RATIOS[gear - 1] * G_FD)  # eq. 45 reflected to the clutch (paper-notes 15)
     return (J_T * tau_e + J_E * tau_load - (J_T * ZETA_E - J_E * zeta_t) * omega_e) / (J_E + J_T)
@@ -80,7 +108,8 @@ def test_eq47_lock_torque_by_hand(params):
     # tau_c = (150 * 2250 + 15 * 2012.20) / 165 = 2228.38 N m.
     assert ct.lock_torque(2250.0, 0.0, 200.0, 53000.0, 53000.0) == pytest.approx(2228.382, rel=1e-6)
     assert ct.lock_torque(2250.0, 0.0, 200.0, 53000.0, 53000.0) == pytest.approx(
-        hand_tau47(2250.0, 106000.0, 12, 200.0), rel=1e-12)
+        hand_tau47(2250.0, 106000.0, 12, 200.0), rel=1e-12
+    )
     # As printed, eq. 47 has no pump term (clutch.tau_c47_includes_pump = false).
     assert ct.lock_torque(2250.0, 300.0, 200.0, 53000.0, 53000.0) == pytest.approx(2228.382, rel=1e-6)
     # The load split between the tracks does not matter.
@@ -93,14 +122,16 @@ def test_eq47_speed_term_with_unequal_damping():
     # (150 * 1 - 15 * 5) = 75: tau_c = (150 * 2200 + 15 * 2012.20 - 75 * 200) / 165 = 2092.02 N m.
     assert ct.lock_torque(2200.0, 0.0, 200.0, 53000.0, 53000.0) == pytest.approx(2092.018, rel=1e-6)
     assert ct.lock_torque(2200.0, 0.0, 200.0, 53000.0, 53000.0) == pytest.approx(
-        hand_tau47(2200.0, 106000.0, 12, 200.0, zeta_t=5.0), rel=1e-12)
+        hand_tau47(2200.0, 106000.0, 12, 200.0, zeta_t=5.0), rel=1e-12
+    )
 
 
 def test_eq47_with_pump_term_option():
     p = load_parameters(overrides={"clutch.tau_c47_includes_pump": True})
     ct = ClutchTransmission(p, gear=12, locked=True)
     assert ct.lock_torque(2250.0, 300.0, 200.0, 53000.0, 53000.0) == pytest.approx(
-        hand_tau47(2250.0 - 300.0, 106000.0, 12, 200.0), rel=1e-12)
+        hand_tau47(2250.0 - 300.0, 106000.0, 12, 200.0), rel=1e-12
+    )
 
 
 def test_break_away_stick_to_slip(params):
@@ -127,11 +158,11 @@ def test_lock_up_needs_arming_then_small_slip_and_capacity(params):
     # Not armed: even zero slip does not lock (this is what prevents re-locking right after a break-away).
     assert ct.update_mode(w_in + 0.0, w_in, 1000.0, 1.0) is False and not ct.locked and not ct.armed
     assert ct.update_mode(w_in + 1.9, w_in, 1000.0, 1.0) is False and not ct.armed  # below arm_slip = 2
-    assert ct.update_mode(w_in + 2.1, w_in, 1000.0, 1.0) is False and ct.armed       # armed, still slipping
+    assert ct.update_mode(w_in + 2.1, w_in, 1000.0, 1.0) is False and ct.armed  # armed, still slipping
     assert ct.update_mode(w_in + 1.2, w_in, 1000.0, 1.0) is False and not ct.locked  # 1.2 > lock_slip = 1
     assert ct.update_mode(w_in + 0.8, w_in, 2300.0, 1.0) is False and not ct.locked  # |tau_c47| > 2200
     assert ct.update_mode(w_in + 0.8, w_in, 2150.0, 0.9) is False and not ct.locked  # > Gamma 2200 = 1980
-    assert ct.update_mode(w_in - 0.8, w_in, 2150.0, 1.0) is True                     # eq. 50 (both signs)
+    assert ct.update_mode(w_in - 0.8, w_in, 2150.0, 1.0) is True  # eq. 50 (both signs)
     assert ct.locked and not ct.armed
 
 
@@ -184,6 +215,7 @@ def test_get_set_state_round_trip(params):
 # ------------------------------------------------------------------------------------------------------------
 # commands
 
+
 @pytest.mark.parametrize("bad", [0, 17, 2.5, float("nan"), -1, float("inf"), 16.0001])
 def test_invalid_gear_command_is_an_error_naming_the_input(params, bad):
     ct = ClutchTransmission(params, gear=9, locked=True)
@@ -222,6 +254,7 @@ def test_unimplemented_models_are_parameter_errors():
 # ------------------------------------------------------------------------------------------------------------
 # transmission: static relations (eqs. 42-44, 54-55) and shift transients (eqs. 52-53, deviation form)
 
+
 @pytest.mark.parametrize("gear", range(1, 17))
 def test_static_ratios_in_every_gear(params, gear):
     ct = ClutchTransmission(params, gear=gear, locked=True)
@@ -259,8 +292,15 @@ def test_upshift_starts_at_old_ratio_and_relaxes_with_delta_t(params):
     # so tau_out starts at g_old tau_in = 3242.49 N m (eq. 52's stated initial value) ...
     assert ct.output_torque(tau_in, d0) == pytest.approx(2.16166 * tau_in, rel=1e-12)
     # ... and relaxes to g_new tau_in = 2880 N m as d' = -d / delta_t.
-    sol = solve_ivp(lambda t, d: [ct.deviation_rate(d[0])], (0.0, 6 * DELTA_T), [d0], method="RK45",
-                    rtol=1e-10, atol=1e-10, t_eval=[DELTA_T, 2 * DELTA_T, 6 * DELTA_T])
+    sol = solve_ivp(
+        lambda t, d: [ct.deviation_rate(d[0])],
+        (0.0, 6 * DELTA_T),
+        [d0],
+        method="RK45",
+        rtol=1e-10,
+        atol=1e-10,
+        t_eval=[DELTA_T, 2 * DELTA_T, 6 * DELTA_T],
+    )
     tau_out = [ct.output_torque(tau_in, d) for d in sol.y[0]]
     remaining = [(t - 2880.0) / (3242.49 - 2880.0) for t in tau_out]
     assert remaining[0] == pytest.approx(0.36788, rel=1e-5)  # e^-1 at t = delta_t

@@ -1,4 +1,5 @@
 """Tests of components/controllers.py against scipy, hand calculations and brute force."""
+
 from __future__ import annotations
 
 import json
@@ -131,8 +132,14 @@ def test_wrap_angle_interval_and_values():
 
 # Paper section 4: throttle [0.9, 0.9, 0.9, 0.98] and gear [9, 10, 11, 12] from t = [0, 3, 8, 20] s.
 SCHEDULE_CASES = [
-    (0.0, 0.9, 9), (2.9, 0.9, 9), (3.0, 0.9, 10), (7.99, 0.9, 10),
-    (8.0, 0.9, 11), (19.9, 0.9, 11), (20.0, 0.98, 12), (59.9, 0.98, 12),
+    (0.0, 0.9, 9),
+    (2.9, 0.9, 9),
+    (3.0, 0.9, 10),
+    (7.99, 0.9, 10),
+    (8.0, 0.9, 11),
+    (19.9, 0.9, 11),
+    (20.0, 0.98, 12),
+    (59.9, 0.98, 12),
 ]
 
 
@@ -290,7 +297,7 @@ def test_waypoint_offset_lies_right_of_the_leader(heading):
     # Follower 50 m behind the leader along its heading, so that the new point is not deleted.
     xf, yf = xl - 50 * math.cos(heading), yl - 50 * math.sin(heading)
     wm.update(xl, yl, heading, 3.0, xf, yf, heading)
-    (px, py), = wm.waypoints
+    ((px, py),) = wm.waypoints
     assert (px, py) == pytest.approx(_right_of(xl, yl, heading, 1.0), abs=1e-12)
     # z of heading x (point - leader) is negative for a point on the right.
     cross = math.cos(heading) * (py - yl) - math.sin(heading) * (px - xl)
@@ -334,7 +341,8 @@ def test_waypoint_selection_matches_brute_force_on_a_curved_track():
         xf += 3.0 * math.cos(hf)
         yf += 3.0 * math.sin(hf)
         expected_kept = [
-            p for p in wm.waypoints + [_right_of(xl, yl, hl, 1.0)]
+            p
+            for p in wm.waypoints + [_right_of(xl, yl, hl, 1.0)]
             if math.cos(math.atan2(p[1] - yf, p[0] - xf) - hf) >= 0.0
         ]
         sel = wm.update(xl, yl, hl, 3.0, xf, yf, hf)
@@ -366,9 +374,16 @@ def test_waypoints_reject_non_finite():
 
 def _paper_start(follower_x=70.0):
     return dict(
-        x=follower_x, y=209.0, heading=0.0, speed=V0,
-        leader_x=120.0, leader_y=210.0, leader_heading=0.0, leader_speed=V0,
-        leader_throttle=0.9, leader_gear=9,
+        x=follower_x,
+        y=209.0,
+        heading=0.0,
+        speed=V0,
+        leader_x=120.0,
+        leader_y=210.0,
+        leader_heading=0.0,
+        leader_speed=V0,
+        leader_throttle=0.9,
+        leader_gear=9,
     )
 
 
@@ -465,8 +480,13 @@ def test_follower_rejects_bad_gear_and_non_finite(params):
     a["leader_gear"] = 9.5
     with pytest.raises(InputRangeError, match="leader gear"):
         Follower(params).update(0.0, **a)
-    for key, name in [("x", "follower x"), ("leader_y", "leader y"), ("heading", "follower heading"),
-                      ("leader_throttle", "leader throttle"), ("speed", "follower speed")]:
+    for key, name in [
+        ("x", "follower x"),
+        ("leader_y", "leader y"),
+        ("heading", "follower heading"),
+        ("leader_throttle", "leader throttle"),
+        ("speed", "follower speed"),
+    ]:
         a = _paper_start()
         a[key] = float("inf")
         with pytest.raises(InputRangeError, match=name):

@@ -8,6 +8,7 @@ step study (orchestrator/study.py: positions, speed, engine speed, ... against
 orchestrator.api.run_reference_scenario with the same stop), and so is the order: the least-squares slope
 of log(error) over log(h) for h = 2, 1, 0.5 ms.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -80,8 +81,9 @@ def test_budget_from_the_command_line_overrides_the_default():
     from orchestrator.errors import ScenarioError
     from orchestrator.study import parse_budget
 
-    budget = {b.signal: (b.metric, b.value) for b in parse_budget("follower_position=0.05,engine_speed.max=100,"
-                                                                 "pressure=off")}
+    budget = {
+        b.signal: (b.metric, b.value) for b in parse_budget("follower_position=0.05,engine_speed.max=100,pressure=off")
+    }
     assert budget["follower_position"] == ("max", 0.05) and budget["engine_speed"] == ("max", 100.0)
     assert "pressure" not in budget and budget["heading"] == ("max", 1e-3)
     with pytest.raises(ScenarioError, match="did you mean 'heading'"):

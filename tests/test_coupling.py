@@ -5,6 +5,7 @@ step of a constant) or by RK4 sub-steps, so what the master holds each input at 
 the tests rebuild that recursion by hand (or take the closed form of the scheme it must equal) and compare
 to round-off, then check the error against the continuous solution at the order the scheme promises.
 """
+
 from __future__ import annotations
 
 import math
@@ -43,9 +44,10 @@ def run(structure, h, stop, algorithm, **options):
 
 
 def ramp_into_integrator(fmus):
-    return build_structure([Component("R", fmus["example_ramp"], parameters={"slope": 1.0}),
-                            Component("I", fmus["example_integrator"])],
-                           [Connection(("R", "y"), ("I", "u"))])
+    return build_structure(
+        [Component("R", fmus["example_ramp"], parameters={"slope": 1.0}), Component("I", fmus["example_integrator"])],
+        [Connection(("R", "y"), ("I", "u"))],
+    )
 
 
 def test_extrapolated_hold_is_the_mid_step_value_of_a_ramp(fmus):
@@ -70,11 +72,17 @@ def test_extrapolated_hold_is_the_mid_step_value_of_a_ramp(fmus):
 
 def oscillator(fmus):
     return build_structure(
-        [Component("I1", fmus["example_integrator"], parameters={"initial.x": 1.0}),
-         Component("G", fmus["example_gain"], parameters={"k": -1.0}),
-         Component("I2", fmus["example_integrator"])],
-        [Connection(("I2", "y"), ("G", "u")), Connection(("G", "y"), ("I1", "u")),
-         Connection(("I1", "y"), ("I2", "u"))])
+        [
+            Component("I1", fmus["example_integrator"], parameters={"initial.x": 1.0}),
+            Component("G", fmus["example_gain"], parameters={"k": -1.0}),
+            Component("I2", fmus["example_integrator"]),
+        ],
+        [
+            Connection(("I2", "y"), ("G", "u")),
+            Connection(("G", "y"), ("I1", "u")),
+            Connection(("I1", "y"), ("I2", "u")),
+        ],
+    )
 
 
 A_OSC = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -134,8 +142,9 @@ def test_a_step_whose_iteration_fails_is_halved_and_iqn_ils_needs_no_halving(fmu
     rec, result = run(structure, 3.0, 30.0, "jacobi-iterative", **fixed_point)
     assert result.profile.split_steps == result.steps
     half = np.linalg.solve(np.eye(2) - 0.75 * A_OSC, np.eye(2) + 0.75 * A_OSC)
-    np.testing.assert_allclose([rec["I1.y"][-1], rec["I2.y"][-1]],
-                               np.linalg.matrix_power(half, 2 * result.steps) @ [1.0, 0.0], atol=1e-8)
+    np.testing.assert_allclose(
+        [rec["I1.y"][-1], rec["I2.y"][-1]], np.linalg.matrix_power(half, 2 * result.steps) @ [1.0, 0.0], atol=1e-8
+    )
     # at h = 64 not even a sixteenth (4 > 2) contracts
     with pytest.raises(IterationError) as info:
         run(structure, 64.0, 640.0, "jacobi-iterative", **{**fixed_point, "max_iterations": 30})
@@ -155,32 +164,47 @@ M1, C1, M2, C2, DC = 1.0, 10.0, 2.0, 20.0, 0.5
 
 def two_masses(fmus, cc):
     return build_structure(
-        [Component("m1", fmus["example_mass"], parameters={"m": M1, "c": C1, "initial.x": 0.1}),
-         Component("spring", fmus["example_coupling"], parameters={"c": cc, "d": DC}),
-         Component("m2", fmus["example_mass"], parameters={"m": M2, "c": C2})],
-        [Connection(("m1", "x"), ("spring", "x1")), Connection(("m1", "v"), ("spring", "v1")),
-         Connection(("m2", "x"), ("spring", "x2")), Connection(("m2", "v"), ("spring", "v2")),
-         Connection(("spring", "F1"), ("m1", "F")), Connection(("spring", "F2"), ("m2", "F"))])
+        [
+            Component("m1", fmus["example_mass"], parameters={"m": M1, "c": C1, "initial.x": 0.1}),
+            Component("spring", fmus["example_coupling"], parameters={"c": cc, "d": DC}),
+            Component("m2", fmus["example_mass"], parameters={"m": M2, "c": C2}),
+        ],
+        [
+            Connection(("m1", "x"), ("spring", "x1")),
+            Connection(("m1", "v"), ("spring", "v1")),
+            Connection(("m2", "x"), ("spring", "x2")),
+            Connection(("m2", "v"), ("spring", "v2")),
+            Connection(("spring", "F1"), ("m1", "F")),
+            Connection(("spring", "F2"), ("m2", "F")),
+        ],
+    )
 
 
 def system_matrix(cc):
-    return np.array([[0, 1, 0, 0],
-                     [-(C1 + cc) / M1, -DC / M1, cc / M1, DC / M1],
-                     [0, 0, 0, 1],
-                     [cc / M2, DC / M2, -(C2 + cc) / M2, -DC / M2]])
+    return np.array(
+        [
+            [0, 1, 0, 0],
+            [-(C1 + cc) / M1, -DC / M1, cc / M1, DC / M1],
+            [0, 0, 0, 1],
+            [cc / M2, DC / M2, -(C2 + cc) / M2, -DC / M2],
+        ]
+    )
 
 
 def final_state(rec):
     return np.array([rec["m1.x"][-1], rec["m1.v"][-1], rec["m2.x"][-1], rec["m2.v"][-1]])
 
 
-@pytest.mark.parametrize("algorithm, options", [("jacobi-extrapolated", {}),
-                                                ("jacobi-iterative", {"theta": 0.5, "rtol": 1e-10})])
+@pytest.mark.parametrize(
+    "algorithm, options", [("jacobi-extrapolated", {}), ("jacobi-iterative", {"theta": 0.5, "rtol": 1e-10})]
+)
 def test_coupled_masses_converge_second_order(fmus, algorithm, options):
     structure = two_masses(fmus, 50.0)
     exact = expm(system_matrix(50.0) * 0.5) @ np.array([0.1, 0.0, 0.0, 0.0])
-    errors = [np.linalg.norm(final_state(run(structure, h, 0.5, algorithm, **options)[0]) - exact)
-              for h in (0.004, 0.002, 0.001)]
+    errors = [
+        np.linalg.norm(final_state(run(structure, h, 0.5, algorithm, **options)[0]) - exact)
+        for h in (0.004, 0.002, 0.001)
+    ]
     assert all(3.5 < errors[i] / errors[i + 1] < 4.5 for i in range(2)), errors
 
 
@@ -189,14 +213,16 @@ def test_gauss_seidel_interpolation_stays_first_order_through_a_feedthrough_elem
     # stepped, which still uses m2's own position of t_n: the documented first-order case
     structure = two_masses(fmus, 50.0)
     exact = expm(system_matrix(50.0) * 0.5) @ np.array([0.1, 0.0, 0.0, 0.0])
-    errors = [np.linalg.norm(final_state(run(structure, h, 0.5, "gauss-seidel-extrapolated")[0]) - exact)
-              for h in (0.004, 0.002, 0.001)]
+    errors = [
+        np.linalg.norm(final_state(run(structure, h, 0.5, "gauss-seidel-extrapolated")[0]) - exact)
+        for h in (0.004, 0.002, 0.001)
+    ]
     assert all(1.8 < errors[i] / errors[i + 1] < 2.2 for i in range(2)), errors
 
 
 def energy(rec, cc):
     x1, v1, x2, v2 = (np.asarray(rec[n]) for n in ("m1.x", "m1.v", "m2.x", "m2.v"))
-    return 0.5 * (M1 * v1 ** 2 + M2 * v2 ** 2 + C1 * x1 ** 2 + C2 * x2 ** 2 + cc * (x2 - x1) ** 2)
+    return 0.5 * (M1 * v1**2 + M2 * v2**2 + C1 * x1**2 + C2 * x2**2 + cc * (x2 - x1) ** 2)
 
 
 @pytest.mark.parametrize("theta", [0.5, 1.0])
@@ -229,7 +255,8 @@ def test_sampled_components_are_left_to_zero_order_hold():
     assert sampled_components(structure) == {"leader.controller", "follower.controller"}
     assert coupling_groups(structure) == tuple(
         tuple(f"{v}.{slot}" for slot in ("engine", "clutch_transmission", "steering", "body"))
-        for v in ("leader", "follower"))
+        for v in ("leader", "follower")
+    )
     extrapolated = set(extrapolated_connections(structure))
     assert ("leader.controller", "x") not in extrapolated  # a controller samples its inputs at an instant
     assert ("leader.body", "sprocket_torque_left") in extrapolated
@@ -242,5 +269,6 @@ def test_options_are_checked_before_any_fmu_is_loaded(fmus):
         Simulation(structure, 0.1, "jacobi-iterative", algorithm_options={"theta": 0.2})
     with pytest.raises(OrchestratorError, match="does not take"):
         Simulation(structure, 0.1, "jacobi", algorithm_options={"rtol": 1e-6})
-    assert {"jacobi-extrapolated", "gauss-seidel-extrapolated", "jacobi-iterative",
-            "gauss-seidel-iterative"} <= set(ALGORITHMS)
+    assert {"jacobi-extrapolated", "gauss-seidel-extrapolated", "jacobi-iterative", "gauss-seidel-iterative"} <= set(
+        ALGORITHMS
+    )

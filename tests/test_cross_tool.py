@@ -25,6 +25,7 @@ the steering step). ecos also counts time by adding the step (after 1500 steps o
 each tolerance is far below what a wrong parameter set, a lost schedule or a missed shift would change
 (metres, radians, whole gears).
 """
+
 from __future__ import annotations
 
 import json
@@ -42,10 +43,25 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "leader_follower.toml"
 STOP, STEP, EVERY = 10.0, 1e-3, 20  # s, s, base steps between samples
 # The comparison is with Jacobi at 1 ms, the master libcosim and ecos run (the scenario's own default differs).
-OVERRIDES = {"simulation.stop": STOP, "simulation.step": STEP, "simulation.algorithm": "jacobi",
-             "vehicles.leader.driver.waypoint_switch_times": [5.0]}
-SIGNALS = [f"{v}.{s}" for v in ("leader", "follower") for s in (
-    "body.x", "body.y", "body.heading", "body.speed", "body.drawbar_angle", "engine.speed", "steering.pressure")]
+OVERRIDES = {
+    "simulation.stop": STOP,
+    "simulation.step": STEP,
+    "simulation.algorithm": "jacobi",
+    "vehicles.leader.driver.waypoint_switch_times": [5.0],
+}
+SIGNALS = [
+    f"{v}.{s}"
+    for v in ("leader", "follower")
+    for s in (
+        "body.x",
+        "body.y",
+        "body.heading",
+        "body.speed",
+        "body.drawbar_angle",
+        "engine.speed",
+        "steering.pressure",
+    )
+]
 GEARS = ["leader.clutch_transmission.gear", "follower.clutch_transmission.gear"]
 
 
@@ -106,13 +122,19 @@ def run_ecos(ssp: str, probes: list[list[str]], n_steps: int, every: int, step: 
     return {"time": times, "rows": rows}
 
 
-def start_tool(tool: str, ssp: Path, out: Path, probes: list[tuple[str, str, str]], stop: float, step: float,
-               every: int) -> subprocess.Popen:
+def start_tool(
+    tool: str, ssp: Path, out: Path, probes: list[tuple[str, str, str]], stop: float, step: float, every: int
+) -> subprocess.Popen:
     """Start ``tool`` ("libcosim" or "ecos") on ``ssp`` in a subprocess writing ``out`` (JSON)."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     job = {"probes": [list(p) for p in probes], "steps": round(stop / step), "every": every, "step": step}
-    return subprocess.Popen([sys.executable, __file__, tool, str(ssp), str(out), json.dumps(job)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    return subprocess.Popen(
+        [sys.executable, __file__, tool, str(ssp), str(out), json.dumps(job)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
 
 
 def finish_tool(tool: str, proc: subprocess.Popen, out: Path, timeout: float = 600):
@@ -124,8 +146,10 @@ def finish_tool(tool: str, proc: subprocess.Popen, out: Path, timeout: float = 6
         log, _ = proc.communicate()
         log = f"timed out after {timeout} s\n{log}"
     if proc.returncode != 0:
-        return (f"fail: {tool} run exited with {proc.returncode} (a negative code is a signal: -11 is a segfault):"
-                f"\n{log[-3000:]}")
+        return (
+            f"fail: {tool} run exited with {proc.returncode} (a negative code is a signal: -11 is a segfault):"
+            f"\n{log[-3000:]}"
+        )
     data = json.loads(out.read_text())
     return np.array(data["time"]), np.array(data["rows"], dtype=float)
 
@@ -228,7 +252,7 @@ def test_exported_ssp_runs_in_other_tool_like_ours(runs, tool):
             ok = np.array_equal(tool_v[name], mine)
             report.append(f"{name}: {'identical' if ok else 'differs'}")
             continue
-        peak, rms = float(abs(diff).max()), float(np.sqrt(np.mean(diff ** 2)))
+        peak, rms = float(abs(diff).max()), float(np.sqrt(np.mean(diff**2)))
         if kind in SMOOTH:
             ok = peak <= SMOOTH[kind]
             report.append(f"{name}: max {peak:.2e} (tolerance {SMOOTH[kind]:g})")
@@ -260,8 +284,9 @@ def leader_at_start():
         gain, offset = structure.conversions[(comp, var)]
         value = memory[".".join(cn.source)][0]
         kind = structure.variable(comp, var).type
-        inputs.setdefault(comp, {})[var] = (bool(value) if kind == "Boolean" else int(value) if kind == "Integer"
-                                            else gain * float(value) + offset)
+        inputs.setdefault(comp, {})[var] = (
+            bool(value) if kind == "Boolean" else int(value) if kind == "Integer" else gain * float(value) + offset
+        )
     return structure, inputs
 
 
@@ -280,18 +305,31 @@ def test_each_fmu_alone_in_fmpy_matches_our_master(leader_at_start, slot):
     info = structure.fmus[comp.name]
     starts = {**comp.parameters, **inputs.get(comp.name, {})}
     outputs = [o.name for o in info.outputs]
-    result = simulate_fmu(str(comp.fmu), start_time=0.0, stop_time=1.0, step_size=STEP, output_interval=STEP,
-                          start_values=starts, output=outputs)
-    alone = build_structure([Component("alone", comp.fmu, parameters=comp.parameters,
-                                       start_values=inputs.get(comp.name, {}))])
+    result = simulate_fmu(
+        str(comp.fmu),
+        start_time=0.0,
+        stop_time=1.0,
+        step_size=STEP,
+        output_interval=STEP,
+        start_values=starts,
+        output=outputs,
+    )
+    alone = build_structure(
+        [Component("alone", comp.fmu, parameters=comp.parameters, start_values=inputs.get(comp.name, {}))]
+    )
     memory = MemoryRecorder([f"alone.{o}" for o in outputs])
     with Simulation(alone, STEP, "jacobi", [memory]) as sim:
         sim.run(1.0)
     assert len(result) == len(memory) == 1001
     np.testing.assert_allclose(result["time"], memory.time, rtol=0, atol=1e-12)
     for o in outputs:
-        np.testing.assert_allclose(np.asarray(result[o], dtype=float), memory[f"alone.{o}"].astype(float),
-                                   rtol=1e-12, atol=1e-9, err_msg=f"{info.path.name}: {o}")
+        np.testing.assert_allclose(
+            np.asarray(result[o], dtype=float),
+            memory[f"alone.{o}"].astype(float),
+            rtol=1e-12,
+            atol=1e-9,
+            err_msg=f"{info.path.name}: {o}",
+        )
         assert np.all(np.isfinite(np.asarray(result[o], dtype=float)))
     if slot == "body":
         # trimmed straight-line steady state with its own steady sprocket torques: x advances at vx
@@ -305,7 +343,6 @@ def test_each_fmu_alone_in_fmpy_matches_our_master(leader_at_start, slot):
     if slot == "engine":
         # clutch locked: the engine shaft turns with the transmission input
         np.testing.assert_allclose(result["speed"], inputs[comp.name]["transmission_input_speed"], rtol=1e-12)
-
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ must show up as a failing hand calculation, not silently move the expected numbe
   P_max = 424.4 kW at Omega_0 = 1865 rpm, a = 0.6526, b = 1.6948, c = 1.3474 (Simscape diesel),
   Omega_gov = 2300 rpm, chi = 10 rad/s, J_e = 15 kg m^2, zeta_e = 1 N m s/rad.
 """
+
 from __future__ import annotations
 
 import math
@@ -54,8 +55,12 @@ def test_polynomial_has_its_power_maximum_one_at_n_equal_1():
 #   1600 rpm: n = 0.85791, poly = 1.1149, tanh(7.330) = 1       -> 2422.7 N m, 405.9 kW
 #   1865 rpm: n = 1,       poly = 1,      tanh(4.555) = 0.99978 -> 2172.6 N m, 424.3 kW
 #   2100 rpm: n = 1.12601, poly = 0.8526, tanh(2.094) = 0.97012 -> 1797.4 N m, 395.3 kW
-HAND_TABLE = [(1300.0, 2562.6, 348.9e3), (1600.0, 2422.7, 405.9e3), (1865.0, 2172.6, 424.3e3),
-              (2100.0, 1797.4, 395.3e3)]
+HAND_TABLE = [
+    (1300.0, 2562.6, 348.9e3),
+    (1600.0, 2422.7, 405.9e3),
+    (1865.0, 2172.6, 424.3e3),
+    (2100.0, 1797.4, 395.3e3),
+]
 
 
 @pytest.mark.parametrize("rpm,tau_hand,power_hand", HAND_TABLE)
@@ -91,8 +96,9 @@ def test_maximum_power_is_P_max_at_Omega_0_reduced_only_by_the_taper(engine):
     taper = math.tanh((2300.0 - 1865.0) * RPM / 10.0)
     assert taper == pytest.approx(0.999779, abs=1e-6)
     assert engine.torque(OMEGA_0, 1.0) * OMEGA_0 == pytest.approx(P_MAX * taper, rel=1e-12)
-    best = minimize_scalar(lambda w: -engine.torque(w, 1.0) * w, bounds=(1300 * RPM, 2300 * RPM),
-                           method="bounded", options={"xatol": 1e-6})
+    best = minimize_scalar(
+        lambda w: -engine.torque(w, 1.0) * w, bounds=(1300 * RPM, 2300 * RPM), method="bounded", options={"xatol": 1e-6}
+    )
     # The taper's slope shifts the maximum slightly below Omega_0; the power there is within 0.03 % of P_max.
     assert -best.fun == pytest.approx(P_MAX, rel=3e-4)
     assert -best.fun <= P_MAX
@@ -140,15 +146,17 @@ def test_acceleration_of_eq_40(engine):
     # Free engine at 2100 rpm, full throttle, no load: w' = (1797.4 - 219.9) / 15 = 105.17 rad/s^2.
     w = 2100 * RPM
     tau = engine.torque(w, 1.0)
-    assert engine.acceleration(w, tau, 0.0, 0.0) == pytest.approx((hand_torque(2100, 1.0) - ZETA_E * w) / J_E,
-                                                                  rel=1e-12)
+    assert engine.acceleration(w, tau, 0.0, 0.0) == pytest.approx(
+        (hand_torque(2100, 1.0) - ZETA_E * w) / J_E, rel=1e-12
+    )
     assert engine.acceleration(w, tau, 0.0, 0.0) == pytest.approx(105.17, rel=1e-3)
     # A clutch torque above the engine torque decelerates it.
     assert engine.acceleration(w, tau, 2000.0, 0.0) < 0.0
 
 
-@pytest.mark.parametrize("raw,clamped", [(-0.3, 0.0), (0.0, 0.0), (0.42, 0.42), (1.0, 1.0), (1.7, 1.0),
-                                         (-math.inf, 0.0), (math.inf, 1.0)])
+@pytest.mark.parametrize(
+    "raw,clamped", [(-0.3, 0.0), (0.0, 0.0), (0.42, 0.42), (1.0, 1.0), (1.7, 1.0), (-math.inf, 0.0), (math.inf, 1.0)]
+)
 def test_throttle_is_clamped_to_the_unit_interval(raw, clamped):
     assert Engine.check_throttle(raw) == clamped
 

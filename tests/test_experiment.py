@@ -1,5 +1,6 @@
 """The one experiment path: TOML scenarios and SSP systems load into the same Experiment, which every
 caller runs with run_experiment."""
+
 from __future__ import annotations
 
 import tomllib
@@ -26,8 +27,12 @@ def project_fmus():
 def test_a_scenario_loads_with_its_own_settings_and_the_overrides():
     sim = tomllib.loads(SCENARIO.read_text())["simulation"]
     exp = load_experiment(SCENARIO, stop=1.0, algorithm="gauss-seidel")
-    assert (exp.start, exp.stop, exp.step, exp.output_interval) == (sim["start"], 1.0, sim["step"],
-                                                                    sim["output_interval"])
+    assert (exp.start, exp.stop, exp.step, exp.output_interval) == (
+        sim["start"],
+        1.0,
+        sim["step"],
+        sim["output_interval"],
+    )
     assert exp.algorithm == "gauss-seidel" and exp.source == SCENARIO
     assert exp.sample_time == load_parameters()["scenario"]["Ts"]
     assert exp.recording_interval == round(sim["output_interval"] / sim["step"])
@@ -69,4 +74,3 @@ def test_a_scenario_run_is_a_dataframe_for_a_notebook_and_unpacks_as_before():
     meta = run.metadata
     assert meta["stop"] == 0.2 and meta["steps"] == result.steps and meta["algorithm"] == run.experiment.algorithm
     assert meta["fmus"]["leader.body"].endswith("body.fmu")
-

@@ -8,6 +8,7 @@ always resolved by name from each FMU's modelDescription.xml. Physics numbers th
 independent computation are written out here (values of components/parameters.toml, checked against the
 file first, so that a changed parameter file shows up as a failing hand calculation).
 """
+
 from __future__ import annotations
 
 import json
@@ -66,11 +67,25 @@ def test_parameter_file_has_the_values_of_the_hand_calculations():
     p = load_parameters()
     e, t, s = p["engine"], p["transmission"], p["steering"]
     assert (e["P_max"], e["Omega_0_rpm"], e["Omega_gov_rpm"], e["a"], e["b"], e["c"]) == (
-        P_MAX, 1865.0, 2300.0, A_POLY, B_POLY, C_POLY)
+        P_MAX,
+        1865.0,
+        2300.0,
+        A_POLY,
+        B_POLY,
+        C_POLY,
+    )
     assert (e["chi"], e["J_e"], e["zeta_e"]) == (CHI, J_E, ZETA_E)
     assert (t["gear_ratios"][8], t["gear_ratios"][9], t["g_FD"], t["delta_t"]) == (G9, G10, G_FD, DELTA_T)
-    assert (s["D_M"], s["D_P_max"], s["V_h"], s["beta"], s["g_P"], s["g_ST"], s["alpha_max_deg"],
-            s["steer_torque_factor"]) == (D_M, D_P_MAX, V_H, BETA, G_P, G_ST, ALPHA_MAX, STEER_F)
+    assert (
+        s["D_M"],
+        s["D_P_max"],
+        s["V_h"],
+        s["beta"],
+        s["g_P"],
+        s["g_ST"],
+        s["alpha_max_deg"],
+        s["steer_torque_factor"],
+    ) == (D_M, D_P_MAX, V_H, BETA, G_P, G_ST, ALPHA_MAX, STEER_F)
     assert (p["clutch"]["model"], t["shift_model"]) == ("stick_slip", "deviation")
 
 
@@ -88,8 +103,7 @@ _MESSAGES: dict[str, list[tuple[int, str, str]]] = {}  # instance name -> (statu
 
 
 def _log(_env, instance, status, category, message):
-    _MESSAGES.setdefault(instance.decode(), []).append(
-        (status, (category or b"").decode(), (message or b"").decode()))
+    _MESSAGES.setdefault(instance.decode(), []).append((status, (category or b"").decode(), (message or b"").decode()))
 
 
 # One callback structure for every instance (FMPy's variadic-formatting proxy is installed on it once);
@@ -105,6 +119,8 @@ def _install_logger():
     # orchestrator, in other test modules) receives every message. Re-install ours before each instance.
     _CALLBACKS.logger = _LOG_FUNCTION
     addLoggerProxy(byref(_CALLBACKS))
+
+
 _COUNT = [0]
 
 
@@ -126,16 +142,30 @@ _CAST = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
 class Slave:
     """One FMU2Slave instance with its variables addressed by name (value references from the XML)."""
 
-    def __init__(self, fmu: Built, parameters: dict | None = None, *, start: float = 0.0, init: bool = True,
-                 logging_on: bool = True, tag: str = ""):
+    def __init__(
+        self,
+        fmu: Built,
+        parameters: dict | None = None,
+        *,
+        start: float = 0.0,
+        init: bool = True,
+        logging_on: bool = True,
+        tag: str = "",
+    ):
         _COUNT[0] += 1
         self.name = f"{fmu.key}{tag}#{_COUNT[0]}"
         self.vars = fmu.variables
         self.out_names = [v.variable.name for v in fmu.md.outputs]
-        self._out_vr = {t: [(self.vars[n].valueReference, n) for n in self.out_names if self.vars[n].type == t]
-                        for t in ("Real", "Integer", "Boolean")}
-        self.fmu = FMU2Slave(guid=fmu.md.guid, unzipDirectory=fmu.unzipped,
-                             modelIdentifier=fmu.md.coSimulation.modelIdentifier, instanceName=self.name)
+        self._out_vr = {
+            t: [(self.vars[n].valueReference, n) for n in self.out_names if self.vars[n].type == t]
+            for t in ("Real", "Integer", "Boolean")
+        }
+        self.fmu = FMU2Slave(
+            guid=fmu.md.guid,
+            unzipDirectory=fmu.unzipped,
+            modelIdentifier=fmu.md.coSimulation.modelIdentifier,
+            instanceName=self.name,
+        )
         _install_logger()
         self.fmu.instantiate(callbacks=_CALLBACKS, loggingOn=logging_on)
         self.fmu.setupExperiment(startTime=start)
@@ -169,15 +199,22 @@ class Slave:
     def get(self, name):
         v = self.vars[name]
         vr = [v.valueReference]
-        getter = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger, "Boolean": self.fmu.getBoolean,
-                  "String": self.fmu.getString}[v.type]
+        getter = {
+            "Real": self.fmu.getReal,
+            "Integer": self.fmu.getInteger,
+            "Boolean": self.fmu.getBoolean,
+            "String": self.fmu.getString,
+        }[v.type]
         value = getter(vr)[0]
         return value.decode() if isinstance(value, bytes) else _CAST[v.type](value)
 
     def outputs(self) -> dict:
         out = {}
-        for t, getter in (("Real", self.fmu.getReal), ("Integer", self.fmu.getInteger),
-                          ("Boolean", self.fmu.getBoolean)):
+        for t, getter in (
+            ("Real", self.fmu.getReal),
+            ("Integer", self.fmu.getInteger),
+            ("Boolean", self.fmu.getBoolean),
+        ):
             pairs = self._out_vr[t]
             if pairs:
                 for (_, n), value in zip(pairs, getter([vr for vr, _ in pairs])):
@@ -203,8 +240,9 @@ def fmus(fmu_dir, tmp_path_factory) -> dict[str, Built]:
     out = {}
     for spec in FMUS:
         path = spec.path(fmu_dir)
-        out[spec.key] = Built(spec.key, path, extract(str(path), str(root / spec.key)),
-                              read_model_description(str(path)))
+        out[spec.key] = Built(
+            spec.key, path, extract(str(path), str(root / spec.key)), read_model_description(str(path))
+        )
     return out
 
 
@@ -217,6 +255,7 @@ def rewrite_zip(src: Path, dst: Path, replace: dict[str, bytes]) -> None:
 
 # ------------------------------------------------------------------------------------------------------
 # input schedules: (t, h, inputs) per communication step, generated here (time-varying, some random)
+
 
 def _steps(key: str, n: int) -> list[tuple[float, float]]:
     base = 0.02 if SPEC[key].slot == "controller" else 1e-3
@@ -238,47 +277,84 @@ def schedule(key: str, n: int = 300, variant: int = 0) -> list[tuple[float, floa
         r = float(rng.uniform(-1.0, 1.0))
         s = math.sin(2 * math.pi * 2.0 * t + variant)
         if key == "engine":
-            u = {"throttle": 0.55 + 0.35 * a * math.sin(2 * math.pi * 3.0 * t), "clutch_torque": 1200 + 300 * s,
-                 "pump_torque": 50 + 20 * r, "clutch_locked": (k // 60) % 2 == 1,
-                 "transmission_input_speed": 200 + 10 * a * math.sin(2 * math.pi * 2.0 * t)}
+            u = {
+                "throttle": 0.55 + 0.35 * a * math.sin(2 * math.pi * 3.0 * t),
+                "clutch_torque": 1200 + 300 * s,
+                "pump_torque": 50 + 20 * r,
+                "clutch_locked": (k // 60) % 2 == 1,
+                "transmission_input_speed": 200 + 10 * a * math.sin(2 * math.pi * 2.0 * t),
+            }
         elif key == "clutch_transmission":
             gear = 9 if k < 120 else 10
             wl, wr = 1.0 + 0.01 * s, 1.0 - 0.01 * s
             w_in = (G9 if gear == 9 else G10) * 0.5 * G_FD * (wl + wr)
             # locked, then a torque the clutch cannot hold (slips), a large slip (arms), then small slip (relocks)
-            slip, torque = (0.0, 1500.0) if k < 50 else (0.5, 5000.0) if k < 100 else (5.0, 1500.0) if k < 150 \
-                else (0.3, 1500.0)
-            u = {"engine_speed": w_in + slip * a, "engine_torque": torque + 50 * r, "pump_torque": 80 + 10 * s,
-                 "gear_command": gear + (variant if k >= 200 else 0), "clutch_command": 0.95 + 0.05 * s,
-                 "sprocket_speed_left": wl, "sprocket_speed_right": wr,
-                 "traction_force_left": 15000 + 1000 * r, "traction_force_right": 15000 - 1000 * s}
+            slip, torque = (
+                (0.0, 1500.0) if k < 50 else (0.5, 5000.0) if k < 100 else (5.0, 1500.0) if k < 150 else (0.3, 1500.0)
+            )
+            u = {
+                "engine_speed": w_in + slip * a,
+                "engine_torque": torque + 50 * r,
+                "pump_torque": 80 + 10 * s,
+                "gear_command": gear + (variant if k >= 200 else 0),
+                "clutch_command": 0.95 + 0.05 * s,
+                "sprocket_speed_left": wl,
+                "sprocket_speed_right": wr,
+                "traction_force_left": 15000 + 1000 * r,
+                "traction_force_right": 15000 - 1000 * s,
+            }
         elif key == "steering":
-            u = {"steering_angle": 60 * a * math.sin(2 * math.pi * 1.0 * t), "engine_speed": 200 + 5 * s,
-                 "transmission_torque": 3000 + 500 * r, "sprocket_speed_left": 1.0 + 0.1 * s,
-                 "sprocket_speed_right": 1.0 - 0.1 * s}
+            u = {
+                "steering_angle": 60 * a * math.sin(2 * math.pi * 1.0 * t),
+                "engine_speed": 200 + 5 * s,
+                "transmission_torque": 3000 + 500 * r,
+                "sprocket_speed_left": 1.0 + 0.1 * s,
+                "sprocket_speed_right": 1.0 - 0.1 * s,
+            }
         elif key == "body":
             u = {"sprocket_torque_left": 25000 * a + 3000 * s, "sprocket_torque_right": 25000 * a + 3000 * r}
         elif key == "leader_driver":
-            u = {"x": 120 + 3 * t, "y": 210 + 2 * a * math.sin(t), "heading": 0.05 * math.sin(t) + 0.01 * r,
-                 "speed": 3 + 0.1 * r}
+            u = {
+                "x": 120 + 3 * t,
+                "y": 210 + 2 * a * math.sin(t),
+                "heading": 0.05 * math.sin(t) + 0.01 * r,
+                "speed": 3 + 0.1 * r,
+            }
         else:
-            u = {"x": 70 + 3 * t, "y": 209 + a * math.sin(0.5 * t), "heading": 0.02 * math.sin(t),
-                 "speed": 3 + 0.2 * math.sin(t), "leader_x": 120 + 3.1 * t, "leader_y": 210 + 0.5 * math.sin(0.3 * t),
-                 "leader_heading": 0.01 * math.cos(t) + 0.001 * r, "leader_speed": 3.1,
-                 "leader_throttle": 0.9 - 0.05 * variant, "leader_gear": 9 if t < 4 else 10}
+            u = {
+                "x": 70 + 3 * t,
+                "y": 209 + a * math.sin(0.5 * t),
+                "heading": 0.02 * math.sin(t),
+                "speed": 3 + 0.2 * math.sin(t),
+                "leader_x": 120 + 3.1 * t,
+                "leader_y": 210 + 0.5 * math.sin(0.3 * t),
+                "leader_heading": 0.01 * math.cos(t) + 0.001 * r,
+                "leader_speed": 3.1,
+                "leader_throttle": 0.9 - 0.05 * variant,
+                "leader_gear": 9 if t < 4 else 10,
+            }
         out.append((t, h, u))
     return out
 
 
 # non-default parameters (so that parameter passing is exercised), per variant
 PARAMETERS = {
-    "engine": [{"engine.J_e": 12.0, "integrator.max_step": 4e-4, "initial.speed": 190.0},
-               {"engine.J_e": 18.0, "initial.speed": 210.0}],
+    "engine": [
+        {"engine.J_e": 12.0, "integrator.max_step": 4e-4, "initial.speed": 190.0},
+        {"engine.J_e": 18.0, "initial.speed": 210.0},
+    ],
     "clutch_transmission": [{"clutch.tau_f_max_s": 2100.0}, {"clutch.lock_slip": 0.8, "initial.shift_deviation": 50.0}],
     "steering": [{"initial.pressure": 5e5}, {"initial.pressure": -2e5, "steering.V_h": 7e-3}],
-    "body": [{"initial.vx": 1.0, "initial.sprocket_speed_left": 1.3, "initial.sprocket_speed_right": 1.3},
-             {"initial.vx": 2.0, "initial.x": 5.0, "initial.sprocket_speed_left": 2.6,
-              "initial.sprocket_speed_right": 2.6, "integrator.max_step": 5e-4}],
+    "body": [
+        {"initial.vx": 1.0, "initial.sprocket_speed_left": 1.3, "initial.sprocket_speed_right": 1.3},
+        {
+            "initial.vx": 2.0,
+            "initial.x": 5.0,
+            "initial.sprocket_speed_left": 2.6,
+            "initial.sprocket_speed_right": 2.6,
+            "integrator.max_step": 5e-4,
+        },
+    ],
     "leader_driver": [{"control.Kp_theta": 2.5}, {"control.Ki_theta": 0.1}],
     "follower": [{"control.k_x": 0.12}, {"control.Kp_v": 4.0}],
 }
@@ -316,14 +392,19 @@ def run_model(key: str, parameters: dict, sched) -> list[dict]:
 # ------------------------------------------------------------------------------------------------------
 # 1. validation
 
+
 @pytest.mark.parametrize("key", KEYS)
 def test_fmpy_validation_finds_no_problem(fmus, key):
     assert validate_fmu(str(fmus[key].path)) == []
 
 
 def test_fmpy_validate_cli_exit_code(fmus, tmp_path):
-    ok = subprocess.run([sys.executable, "-m", "fmpy", "validate", str(fmus["clutch_transmission"].path)],
-                        capture_output=True, text=True, timeout=60)
+    ok = subprocess.run(
+        [sys.executable, "-m", "fmpy", "validate", str(fmus["clutch_transmission"].path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert ok.returncode == 0, ok.stdout + ok.stderr
     # The check can fail: the same FMU with pythonfmu's bare ModelStructure (no InitialUnknowns).
     src = fmus["clutch_transmission"].path
@@ -331,12 +412,13 @@ def test_fmpy_validate_cli_exit_code(fmus, tmp_path):
     start, end = xml.index("<InitialUnknowns>"), xml.index("</InitialUnknowns>") + len("</InitialUnknowns>")
     broken = tmp_path / "broken.fmu"
     rewrite_zip(src, broken, {"modelDescription.xml": (xml[:start] + xml[end:]).encode()})
-    bad = subprocess.run([sys.executable, "-m", "fmpy", "validate", str(broken)], capture_output=True, text=True,
-                         timeout=60)
+    bad = subprocess.run(
+        [sys.executable, "-m", "fmpy", "validate", str(broken)], capture_output=True, text=True, timeout=60
+    )
     assert bad.returncode == 1 and "InitialUnknowns" in bad.stdout + bad.stderr
 
 
-_INSTANTIATE_AGAIN = textwrap.dedent('''
+_INSTANTIATE_AGAIN = textwrap.dedent("""
     import gc, sys
     from fmpy import read_model_description, extract
     from fmpy.fmi2 import FMU2Slave
@@ -359,7 +441,7 @@ _INSTANTIATE_AGAIN = textwrap.dedent('''
                 keep.append(f)
             gc.collect()
         print("ok", md.modelName, flush=True)
-''')
+""")
 
 
 def test_instantiating_an_fmu_again_does_not_kill_the_host(fmus, tmp_path):
@@ -368,8 +450,13 @@ def test_instantiating_an_fmu_again_does_not_kill_the_host(fmus, tmp_path):
     subprocess, so that a regression fails this test instead of killing the test session."""
     script = tmp_path / "again.py"
     script.write_text(_INSTANTIATE_AGAIN)
-    r = subprocess.run([sys.executable, "-I", str(script)] + [str(fmus[k].path) for k in KEYS], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-I", str(script)] + [str(fmus[k].path) for k in KEYS],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, f"the host died (return code {r.returncode}) after: {r.stdout!r} {r.stderr[-500:]}"
     assert r.stdout.count("ok ") == len(KEYS)
 
@@ -379,11 +466,20 @@ def test_instantiating_an_fmu_again_does_not_kill_the_host(fmus, tmp_path):
 
 # Unit definitions every FMU must agree with (SI base-unit exponents, factor), written out independently.
 KNOWN_UNITS = {
-    "rad/s": ({"rad": 1, "s": -1}, 1.0), "rpm": ({"rad": 1, "s": -1}, 2 * math.pi / 60),
-    "deg": ({"rad": 1}, math.pi / 180), "N.m": ({"kg": 1, "m": 2, "s": -2}, 1.0),
-    "W": ({"kg": 1, "m": 2, "s": -3}, 1.0), "Pa": ({"kg": 1, "m": -1, "s": -2}, 1.0),
-    "N": ({"kg": 1, "m": 1, "s": -2}, 1.0), "m": ({"m": 1}, 1.0), "m/s": ({"m": 1, "s": -1}, 1.0), "s": ({"s": 1}, 1.0),
-    "kg.m2": ({"kg": 1, "m": 2}, 1.0), "m3/rad": ({"m": 3, "rad": -1}, 1.0), "1": ({}, 1.0), "rad": ({"rad": 1}, 1.0),
+    "rad/s": ({"rad": 1, "s": -1}, 1.0),
+    "rpm": ({"rad": 1, "s": -1}, 2 * math.pi / 60),
+    "deg": ({"rad": 1}, math.pi / 180),
+    "N.m": ({"kg": 1, "m": 2, "s": -2}, 1.0),
+    "W": ({"kg": 1, "m": 2, "s": -3}, 1.0),
+    "Pa": ({"kg": 1, "m": -1, "s": -2}, 1.0),
+    "N": ({"kg": 1, "m": 1, "s": -2}, 1.0),
+    "m": ({"m": 1}, 1.0),
+    "m/s": ({"m": 1, "s": -1}, 1.0),
+    "s": ({"s": 1}, 1.0),
+    "kg.m2": ({"kg": 1, "m": 2}, 1.0),
+    "m3/rad": ({"m": 3, "rad": -1}, 1.0),
+    "1": ({}, 1.0),
+    "rad": ({"rad": 1}, 1.0),
 }
 
 
@@ -412,8 +508,9 @@ def test_model_description_is_complete(fmus, key):
             assert unit, f"{name}: Real variable without a unit"
             assert unit in units, f"{name}: unit {unit!r} is not in UnitDefinitions"
         else:
-            assert sv.get("variability") in ("constant", "fixed", "tunable", "discrete"), \
+            assert sv.get("variability") in ("constant", "fixed", "tunable", "discrete"), (
                 f"{name}: {typed.tag} variable needs an explicit non-continuous variability"
+            )
         if sv.get("causality") == "parameter":
             assert sv.get("variability") in ("fixed", "tunable"), name
             assert sv.get("initial") in (None, "exact") and typed.get("start") is not None, name
@@ -451,11 +548,18 @@ class _Reads(dict):
         return super().get(key, default)
 
 
-PHYSICS = {"engine": Engine, "clutch_transmission": ClutchTransmission, "steering": Steering, "body": Body,
-           "leader_driver": LeaderDriver, "follower": Follower}
+PHYSICS = {
+    "engine": Engine,
+    "clutch_transmission": ClutchTransmission,
+    "steering": Steering,
+    "body": Body,
+    "leader_driver": LeaderDriver,
+    "follower": Follower,
+}
 # Leader keys that the FMU carries as its two table parameters (driver.schedule, driver.waypoints).
-LEADER_TABLE_KEYS = {("scenario", k) for k in ("schedule_t", "schedule_throttle", "schedule_gear", "leader_wp",
-                                               "leader_wp_switch")}
+LEADER_TABLE_KEYS = {
+    ("scenario", k) for k in ("schedule_t", "schedule_throttle", "schedule_gear", "leader_wp", "leader_wp_switch")
+}
 
 
 def physics_reads(key) -> set[tuple[str, str]]:
@@ -478,8 +582,9 @@ def _start(var):
 
 def test_engine_physics_reads_the_documented_keys():
     # spot check of the recorder against engine.py's docstring and constructor, by hand
-    assert physics_reads("engine") == {("engine", k) for k in (
-        "P_max", "Omega_0_rpm", "Omega_gov_rpm", "a", "b", "c", "chi", "J_e", "zeta_e")}
+    assert physics_reads("engine") == {
+        ("engine", k) for k in ("P_max", "Omega_0_rpm", "Omega_gov_rpm", "a", "b", "c", "chi", "J_e", "zeta_e")
+    }
 
 
 @pytest.mark.parametrize("key", KEYS)
@@ -501,8 +606,11 @@ def test_every_parameter_the_physics_reads_is_an_fmu_parameter_with_the_file_def
         var = variables[name]
         assert var.causality == "parameter" and var.variability in ("fixed", "tunable"), name
         got = _start(var)
-        assert got == value and type(got) is (float if type(value) is int and var.type == "Real" else type(value)), \
-            (name, got, value)
+        assert got == value and type(got) is (float if type(value) is int and var.type == "Real" else type(value)), (
+            name,
+            got,
+            value,
+        )
     # the parameters beyond the file are the documented extras only
     extra = {n for n, v in variables.items() if v.causality == "parameter"} - set(expected)
     assert all(n.split(".")[0] in ("initial", "integrator", "driver") for n in extra), sorted(extra)
@@ -517,6 +625,7 @@ def test_every_parameter_the_physics_reads_is_an_fmu_parameter_with_the_file_def
 
 # ------------------------------------------------------------------------------------------------------
 # 3. direct dependencies, measured
+
 
 def _perturbed(var, value):
     if var.type == "Boolean":
@@ -552,30 +661,109 @@ def declared(fmu: Built, part: str) -> set[tuple[str, str]]:
 _W_IN = G9 * 0.5 * G_FD * 2.0  # transmission input speed in gear 9 with both drivers at 1 rad/s
 POINTS = {
     "engine": [  # unlocked: speed is the state; locked: speed is the transmission input speed
-        ({"initial.speed": 200.0}, {"throttle": 0.6, "clutch_torque": 900.0, "pump_torque": 40.0,
-                                    "clutch_locked": False, "transmission_input_speed": 150.0}),
-        ({"initial.speed": 200.0}, {"throttle": 0.6, "clutch_torque": 900.0, "pump_torque": 40.0,
-                                    "clutch_locked": True, "transmission_input_speed": 210.0})],
+        (
+            {"initial.speed": 200.0},
+            {
+                "throttle": 0.6,
+                "clutch_torque": 900.0,
+                "pump_torque": 40.0,
+                "clutch_locked": False,
+                "transmission_input_speed": 150.0,
+            },
+        ),
+        (
+            {"initial.speed": 200.0},
+            {
+                "throttle": 0.6,
+                "clutch_torque": 900.0,
+                "pump_torque": 40.0,
+                "clutch_locked": True,
+                "transmission_input_speed": 210.0,
+            },
+        ),
+    ],
     "clutch_transmission": [  # locked (eq. 49), and slipping with eq. 47's pump term switched on and
         # J_t zeta_e != J_e zeta_t (with the file's values eq. 47's engine-speed coefficient is exactly 0)
-        ({}, {"engine_speed": _W_IN, "engine_torque": 1500.0, "pump_torque": 100.0, "gear_command": 9,
-              "clutch_command": 0.8, "sprocket_speed_left": 1.0, "sprocket_speed_right": 1.0,
-              "traction_force_left": 20000.0, "traction_force_right": 21000.0}),
-        ({"initial.locked": False, "clutch.tau_c47_includes_pump": True, "clutch.zeta_t": 5.0},
-         {"engine_speed": _W_IN + 0.5, "engine_torque": 1500.0, "pump_torque": 100.0, "gear_command": 9,
-          "clutch_command": 0.8, "sprocket_speed_left": 1.0, "sprocket_speed_right": 1.0,
-          "traction_force_left": 20000.0, "traction_force_right": 21000.0})],
-    "steering": [({"initial.pressure": 2e6}, {"steering_angle": 40.0, "engine_speed": 200.0,
-                                             "transmission_torque": 3000.0, "sprocket_speed_left": 1.0,
-                                             "sprocket_speed_right": 1.1})],
-    "body": [({"initial.vx": 2.0, "initial.sprocket_speed_left": 2.6, "initial.sprocket_speed_right": 2.6},
-              {"sprocket_torque_left": 30000.0, "sprocket_torque_right": 32000.0})],
+        (
+            {},
+            {
+                "engine_speed": _W_IN,
+                "engine_torque": 1500.0,
+                "pump_torque": 100.0,
+                "gear_command": 9,
+                "clutch_command": 0.8,
+                "sprocket_speed_left": 1.0,
+                "sprocket_speed_right": 1.0,
+                "traction_force_left": 20000.0,
+                "traction_force_right": 21000.0,
+            },
+        ),
+        (
+            {"initial.locked": False, "clutch.tau_c47_includes_pump": True, "clutch.zeta_t": 5.0},
+            {
+                "engine_speed": _W_IN + 0.5,
+                "engine_torque": 1500.0,
+                "pump_torque": 100.0,
+                "gear_command": 9,
+                "clutch_command": 0.8,
+                "sprocket_speed_left": 1.0,
+                "sprocket_speed_right": 1.0,
+                "traction_force_left": 20000.0,
+                "traction_force_right": 21000.0,
+            },
+        ),
+    ],
+    "steering": [
+        (
+            {"initial.pressure": 2e6},
+            {
+                "steering_angle": 40.0,
+                "engine_speed": 200.0,
+                "transmission_torque": 3000.0,
+                "sprocket_speed_left": 1.0,
+                "sprocket_speed_right": 1.1,
+            },
+        )
+    ],
+    "body": [
+        (
+            {"initial.vx": 2.0, "initial.sprocket_speed_left": 2.6, "initial.sprocket_speed_right": 2.6},
+            {"sprocket_torque_left": 30000.0, "sprocket_torque_right": 32000.0},
+        )
+    ],
     "leader_driver": [({}, {"x": 120.0, "y": 200.0, "heading": 0.1, "speed": 3.0})],
     "follower": [  # leader moving; leader at Algorithm 1's speed threshold (1e-3 m/s), not yet laying points
-        ({}, {"x": 70.0, "y": 205.0, "heading": 0.02, "speed": 3.0, "leader_x": 120.0, "leader_y": 210.0,
-              "leader_heading": 0.01, "leader_speed": 3.0, "leader_throttle": 0.5, "leader_gear": 9}),
-        ({}, {"x": 70.0, "y": 205.0, "heading": 0.02, "speed": 3.0, "leader_x": 120.0, "leader_y": 210.0,
-              "leader_heading": 0.01, "leader_speed": 1e-3, "leader_throttle": 0.5, "leader_gear": 9})],
+        (
+            {},
+            {
+                "x": 70.0,
+                "y": 205.0,
+                "heading": 0.02,
+                "speed": 3.0,
+                "leader_x": 120.0,
+                "leader_y": 210.0,
+                "leader_heading": 0.01,
+                "leader_speed": 3.0,
+                "leader_throttle": 0.5,
+                "leader_gear": 9,
+            },
+        ),
+        (
+            {},
+            {
+                "x": 70.0,
+                "y": 205.0,
+                "heading": 0.02,
+                "speed": 3.0,
+                "leader_x": 120.0,
+                "leader_y": 210.0,
+                "leader_heading": 0.01,
+                "leader_speed": 1e-3,
+                "leader_throttle": 0.5,
+                "leader_gear": 9,
+            },
+        ),
+    ],
 }
 
 
@@ -617,6 +805,7 @@ def test_declared_dependencies_are_the_measured_direct_feedthrough(fmus, key):
 # ------------------------------------------------------------------------------------------------------
 # 4. FMU against its model class, and against independent computations
 
+
 @pytest.mark.parametrize("key", KEYS)
 def test_fmu_reproduces_its_model_class(fmus, key):
     sched = schedule(key)
@@ -635,7 +824,7 @@ def test_fmu_reproduces_its_model_class(fmus, key):
         assert values["locked"] == {True, False} and values["gear"] == {9, 10}
 
 
-_BUNDLED_DRIVER = textwrap.dedent('''
+_BUNDLED_DRIVER = textwrap.dedent("""
     import json, sys
     assert "components" not in sys.modules
     from fmpy import read_model_description, extract
@@ -687,7 +876,7 @@ _BUNDLED_DRIVER = textwrap.dedent('''
     result["blocked"] = blocked
     result["numpy_loaded"] = "numpy" in sys.modules
     print(json.dumps(result))
-''')
+""")
 
 
 def test_fmus_run_on_their_bundled_sources_alone_without_numpy(fmu_dir, tmp_path):
@@ -698,17 +887,30 @@ def test_fmus_run_on_their_bundled_sources_alone_without_numpy(fmu_dir, tmp_path
     Jacobian, tests/test_models.py)."""
     job = []
     for spec in ALL_FMUS:
-        slot = {"engine_table": "engine", "clutch_tanh": "clutch_transmission",
-                "follower_rigid": "follower"}.get(spec.key, spec.key)  # whose inputs it takes
+        slot = {"engine_table": "engine", "clutch_tanh": "clutch_transmission", "follower_rigid": "follower"}.get(
+            spec.key, spec.key
+        )  # whose inputs it takes
         parameters = PARAMETERS[spec.key][0] if spec.key in PARAMETERS else {}
         inputs = {v.name for v in spec.model_class.INPUTS}
-        job.append([spec.key, str(spec.path(fmu_dir)), parameters,
-                    [(t, h, {n: v for n, v in u.items() if n in inputs}) for t, h, u in schedule(slot, 150)]])
+        job.append(
+            [
+                spec.key,
+                str(spec.path(fmu_dir)),
+                parameters,
+                [(t, h, {n: v for n, v in u.items() if n in inputs}) for t, h, u in schedule(slot, 150)],
+            ]
+        )
     (tmp_path / "job.json").write_text(json.dumps(job))
     (tmp_path / "driver.py").write_text(_BUNDLED_DRIVER)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    r = subprocess.run([sys.executable, "-I", str(tmp_path / "driver.py"), str(tmp_path / "job.json")],
-                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-I", str(tmp_path / "driver.py"), str(tmp_path / "job.json")],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     result = json.loads(r.stdout.strip().splitlines()[-1])
     assert "resources" in Path(result["components"]).parts and not result["components"].startswith(str(PROJECT))
@@ -716,8 +918,9 @@ def test_fmus_run_on_their_bundled_sources_alone_without_numpy(fmu_dir, tmp_path
     assert sorted(result["runs"]) == sorted(s.key for s in ALL_FMUS)
     for key, _, parameters, sched in job:
         want = run_model(key, parameters, [(t, h, u) for t, h, u in sched])
-        got = [{n: (bool(v) if isinstance(want[0][n], bool) else v) for n, v in r_.items()}
-               for r_ in result["runs"][key]]
+        got = [
+            {n: (bool(v) if isinstance(want[0][n], bool) else v) for n, v in r_.items()} for r_ in result["runs"][key]
+        ]
         assert got == want, key
 
 
@@ -750,8 +953,13 @@ def test_steering_pressure_and_torques_against_eqs_56_64(fmus):
     """Constant inputs: P_h(t) = P0 + beta/V_h (D_P g_P w_e - D_M g_ST (w_R - w_L)) t exactly (eqs. 58-60)."""
     alpha, w_e, w_l, w_r, tau_out, p0, h = 50.0, 200.0, 1.0, 1.2, 3000.0, 1e5, 1e-3
     s = Slave(fmus["steering"], {"initial.pressure": p0})
-    for name, v in (("steering_angle", alpha), ("engine_speed", w_e), ("sprocket_speed_left", w_l),
-                    ("sprocket_speed_right", w_r), ("transmission_torque", tau_out)):
+    for name, v in (
+        ("steering_angle", alpha),
+        ("engine_speed", w_e),
+        ("sprocket_speed_left", w_l),
+        ("sprocket_speed_right", w_r),
+        ("transmission_torque", tau_out),
+    ):
         s.set(name, v)
     d_p = alpha / ALPHA_MAX * D_P_MAX
     rate = BETA / V_H * (d_p * G_P * w_e - D_M * G_ST * (w_r - w_l))
@@ -772,9 +980,17 @@ def test_shift_deviation_decays_exponentially_while_locked(fmus):
     tau_e, tau_p, h = 1500.0, 100.0, 1e-3
     s = Slave(fmus["clutch_transmission"])
     w_in = G9 * 0.5 * G_FD * 2.0
-    for name, v in (("engine_speed", w_in), ("engine_torque", tau_e), ("pump_torque", tau_p), ("gear_command", 9),
-                    ("clutch_command", 1.0), ("sprocket_speed_left", 1.0), ("sprocket_speed_right", 1.0),
-                    ("traction_force_left", 0.0), ("traction_force_right", 0.0)):
+    for name, v in (
+        ("engine_speed", w_in),
+        ("engine_torque", tau_e),
+        ("pump_torque", tau_p),
+        ("gear_command", 9),
+        ("clutch_command", 1.0),
+        ("sprocket_speed_left", 1.0),
+        ("sprocket_speed_right", 1.0),
+        ("traction_force_left", 0.0),
+        ("traction_force_right", 0.0),
+    ):
         s.set(name, v)
     tau_in = tau_e - tau_p
     for k in range(400):
@@ -793,6 +1009,7 @@ def test_shift_deviation_decays_exponentially_while_locked(fmus):
 
 # ------------------------------------------------------------------------------------------------------
 # 5. FMU state
+
 
 def _rec(slave: Slave, sched) -> list[dict]:
     return run_fmu(slave, sched)[:-1] + [slave.outputs()]
@@ -844,6 +1061,7 @@ def test_fmu_state_round_trips_bit_for_bit(fmus, key):
 # ------------------------------------------------------------------------------------------------------
 # 6. side by side
 
+
 def test_twelve_instances_side_by_side_are_independent(fmus):
     n = 120
     configs = [(key, variant) for key in KEYS for variant in (0, 1)]
@@ -881,6 +1099,7 @@ def test_twelve_instances_side_by_side_are_independent(fmus):
 
 # ------------------------------------------------------------------------------------------------------
 # 7. errors
+
 
 def _failed_step(slave: Slave, t=0.5, h=1e-3) -> int:
     with pytest.raises(FMICallException) as info:
@@ -969,6 +1188,7 @@ def test_errors_reach_the_python_logger_even_with_fmi_logging_off(fmus, caplog):
 # ------------------------------------------------------------------------------------------------------
 # 8. reproducible build, staleness
 
+
 @pytest.mark.slow
 def test_build_is_byte_identical_and_fresh(fmu_dir, tmp_path):
     again = tmp_path / "again"
@@ -996,11 +1216,21 @@ def test_stale_fmus_reports_a_changed_hash_and_a_missing_fmu(fmu_dir, tmp_path):
     stale = {spec.key: reason for spec, reason in stale_fmus(copy)}
     assert set(stale) == {"engine", "body"}
     assert "stale" in stale["engine"] and "missing" in stale["body"]
-    check = subprocess.run([sys.executable, "-m", "components.fmu.build", "--out", str(copy), "--check"],
-                           cwd=PROJECT, capture_output=True, text=True, timeout=60)
+    check = subprocess.run(
+        [sys.executable, "-m", "components.fmu.build", "--out", str(copy), "--check"],
+        cwd=PROJECT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert check.returncode == 1 and "engine.fmu is stale" in check.stdout
-    fresh = subprocess.run([sys.executable, "-m", "components.fmu.build", "--out", str(fmu_dir), "--check"],
-                           cwd=PROJECT, capture_output=True, text=True, timeout=60)
+    fresh = subprocess.run(
+        [sys.executable, "-m", "components.fmu.build", "--out", str(fmu_dir), "--check"],
+        cwd=PROJECT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert fresh.returncode == 0, fresh.stdout
 
 
@@ -1024,13 +1254,23 @@ def test_an_fmu_carries_and_hashes_only_what_its_model_imports(fmu_dir, tmp_path
         path.write_text(path.read_text() + "\n# touched\n")
     assert stale_fmus(fmu_dir) == []
     with zipfile.ZipFile(fmu_dir / "engine.fmu") as z:
-        carried = {n.removeprefix("resources/components/") for n in z.namelist()
-                   if n.startswith("resources/components/")}
+        carried = {
+            n.removeprefix("resources/components/") for n in z.namelist() if n.startswith("resources/components/")
+        }
     assert {"engine.py", "models.py", "fmu/skin.py", "parameters.toml"} <= carried
-    assert not carried & {"monolithic.py", "tractor.py", "examples.py", "alternatives.py", "fmu/build.py",
-                          "derivation/derive_body.py"}
+    assert not carried & {
+        "monolithic.py",
+        "tractor.py",
+        "examples.py",
+        "alternatives.py",
+        "fmu/build.py",
+        "derivation/derive_body.py",
+    }
     # an alternative's own module counts for its FMU only
-    alt = sources / "alternatives.py"
+    rigid = sources / "rigid_follower.py"
+    rigid.write_text(rigid.read_text() + "\n# touched\n")
+    assert {spec.key for spec, _ in stale_fmus(fmu_dir, build.ALL_FMUS)} == {"follower_rigid"}
+    alt = sources / "alternatives.py"  # the table engine and the tanh clutch
     alt.write_text(alt.read_text() + "\n# touched\n")
     assert {spec.key for spec, _ in stale_fmus(fmu_dir, build.ALL_FMUS)} == {s.key for s in build.ALTERNATIVE_FMUS}
 
@@ -1038,12 +1278,19 @@ def test_an_fmu_carries_and_hashes_only_what_its_model_imports(fmu_dir, tmp_path
 # ------------------------------------------------------------------------------------------------------
 # 9. interface table
 
+
 def test_interface_table_in_docs_is_current():
     doc = PROJECT / "docs" / "fmu-interfaces.md"
-    assert doc.read_text(encoding="utf-8") == interface_table.render(), \
+    assert doc.read_text(encoding="utf-8") == interface_table.render(), (
         "docs/fmu-interfaces.md is stale: run `python -m components.fmu.interface_table`"
-    r = subprocess.run([sys.executable, "-m", "components.fmu.interface_table", "--check"], cwd=PROJECT,
-                       capture_output=True, text=True, timeout=60)
+    )
+    r = subprocess.run(
+        [sys.executable, "-m", "components.fmu.interface_table", "--check"],
+        cwd=PROJECT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
 
 
@@ -1066,7 +1313,11 @@ def test_interface_table_agrees_with_the_model_description(fmus, key):
     for r, sv in zip(rows, svs):
         typed = sv[0]
         assert (r["causality"], r["variability"], r["type"], r["description"]) == (
-            sv.get("causality"), sv.get("variability"), typed.tag, sv.get("description")), r["name"]
+            sv.get("causality"),
+            sv.get("variability"),
+            typed.tag,
+            sv.get("description"),
+        ), r["name"]
         assert r["unit"] == (typed.get("unit") or ""), r["name"]
         start = typed.get("start")
         if start is None:

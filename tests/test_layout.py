@@ -1,4 +1,5 @@
 """The layout rules later work must keep: small modules, ctypes only in the FMI layer, one-way dependencies."""
+
 from __future__ import annotations
 
 import ast
@@ -38,14 +39,20 @@ def imported_modules(path: Path) -> set[str]:
 
 
 def test_only_the_fmi_layer_imports_ctypes():
-    users = [rel for rel, path in modules() if rel.startswith("orchestrator/")
-             and not rel.startswith("orchestrator/fmi/") and "ctypes" in imported_modules(path)]
+    users = [
+        rel
+        for rel, path in modules()
+        if rel.startswith("orchestrator/")
+        and not rel.startswith("orchestrator/fmi/")
+        and "ctypes" in imported_modules(path)
+    ]
     assert users == []
 
 
 def test_the_physics_does_not_import_the_orchestrator():
-    users = [rel for rel, path in modules() if rel.startswith("components/")
-             and "orchestrator" in imported_modules(path)]
+    users = [
+        rel for rel, path in modules() if rel.startswith("components/") and "orchestrator" in imported_modules(path)
+    ]
     assert users == []
 
 
@@ -86,17 +93,19 @@ def test_one_error_hierarchy_each_error_defined_in_the_layer_that_raises_it():
         assert issubclass(cls, TraverseError), f"{module}.{name} is not a TraverseError"
         layer = module.split(".")[0]
         subclassed = any(cls in getattr(importlib.import_module(m), n).__mro__[1:] for m, n in found)
-        assert name in raised[layer] or subclassed or name == "TraverseError", \
+        assert name in raised[layer] or subclassed or name == "TraverseError", (
             f"{module}.{name} is never raised in {layer}/: define it in the layer that raises it"
+        )
 
 
 # --- repeated blocks ----------------------------------------------------------------------------------------
 # A block is six consecutive code lines; two blocks repeat each other when every line has the same shape:
 # the same tokens with every name, number and string replaced by a placeholder (comments and blank lines
 # skipped). Declarations are not logic and do not count: imports, annotations, signatures (def, class,
-# decorators), and lines that name nothing but what they assign or call with literals (`x = 0.0`,
-# `parser.add_argument("--out", help="...")`, `_real_in("speed", "m/s", "...")`); a block repeats only if
-# at least four of its lines are logic. A shape found in more than eight places is an idiom, not a copy.
+# decorators), one item of a bracketed list per line (an argument, `"speed": self.speed,`), and lines that
+# name nothing but what they assign or call with literals (`x = 0.0`, `parser.add_argument("--out",
+# help="...")`, `_real_in("speed", "m/s", "...")`); a block repeats only if at least four of its lines are
+# logic. A shape found in more than eight places is an idiom, not a copy.
 BLOCK, LOGIC_LINES, IDIOM_PLACES = 6, 4, 8
 
 
@@ -106,8 +115,12 @@ def line_shapes(path: Path) -> list[tuple[int, str]]:
     import tokenize
 
     skip = {tokenize.COMMENT, tokenize.NL, tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT, tokenize.ENDMARKER}
-    strings = {tokenize.STRING, getattr(tokenize, "FSTRING_START", -1), getattr(tokenize, "FSTRING_MIDDLE", -1),
-               getattr(tokenize, "FSTRING_END", -1)}
+    strings = {
+        tokenize.STRING,
+        getattr(tokenize, "FSTRING_START", -1),
+        getattr(tokenize, "FSTRING_MIDDLE", -1),
+        getattr(tokenize, "FSTRING_END", -1),
+    }
     lines: dict[int, list[str]] = {}
     first = ""  # the first token of the current statement: an import's continuation lines are the import's
     for tok in tokenize.generate_tokens(io.StringIO(path.read_text(encoding="utf-8")).readline):
@@ -129,17 +142,19 @@ def line_shapes(path: Path) -> list[tuple[int, str]]:
 def is_declaration(shape: str) -> bool:
     if shape.startswith(("import ", "from ", "N : ", "def ", "class ", "@")):  # and signatures
         return True
+    if shape.endswith(","):  # one item of a bracketed list: an argument, a dict entry, an element
+        return True
     t = shape.replace("N . N =", "").replace("N =", "").split()
     i = 0
     while i + 2 < len(t) and t[i] == "N" and t[i + 1] == ".":  # a leading callee: obj.method(
         i += 2
     if i + 1 < len(t) and t[i] == "N" and t[i + 1] == "(":
-        t = t[i + 2:]
+        t = t[i + 2 :]
     return "N" not in t
 
 
 def repeated_blocks(files=None) -> list[str]:
-    """"a.py:10 ~ b.py:40" for each pair of places whose blocks repeat each other (``files``: (name, path)
+    """ "a.py:10 ~ b.py:40" for each pair of places whose blocks repeat each other (``files``: (name, path)
     pairs, default every module of the project)."""
     places: dict[tuple[str, ...], list[tuple[str, int, int]]] = {}
     for rel, path in files if files is not None else modules():
@@ -147,7 +162,7 @@ def repeated_blocks(files=None) -> list[str]:
             continue
         shapes = line_shapes(path)
         for i in range(len(shapes) - BLOCK + 1):
-            block = shapes[i:i + BLOCK]
+            block = shapes[i : i + BLOCK]
             key = tuple(s for _, s in block)
             if sum(not is_declaration(s) for s in key) >= LOGIC_LINES:
                 places.setdefault(key, []).append((rel, block[0][0], block[-1][0]))
@@ -156,7 +171,7 @@ def repeated_blocks(files=None) -> list[str]:
         if not 2 <= len(where) <= IDIOM_PLACES:
             continue
         for a, (fa, sa, ea) in enumerate(where):
-            for fb, sb, _ in where[a + 1:]:
+            for fb, sb, _ in where[a + 1 :]:
                 if fa != fb or sb > ea:  # overlapping windows of one run are not a repeat
                     found.add(f"{fa}:{sa} ~ {fb}:{sb}")
     return sorted(found)

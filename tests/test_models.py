@@ -1,6 +1,7 @@
 """The ComponentModel contract (components/models.py) without FMI: parameter flattening, parameters set after
 initialization, RK4 sub-stepping against a hand-coded RK4, variable communication steps, state capture,
 and the sampled controllers' integer sample counting."""
+
 from __future__ import annotations
 
 import copy
@@ -17,8 +18,14 @@ from components.integrators import inverse
 from components.models import BodyModel
 from components.parameters import load_parameters
 
-MODEL_CLASSES = (models.EngineModel, models.ClutchTransmissionModel, models.SteeringModel, models.BodyModel,
-                 models.LeaderDriverModel, models.FollowerModel)
+MODEL_CLASSES = (
+    models.EngineModel,
+    models.ClutchTransmissionModel,
+    models.SteeringModel,
+    models.BodyModel,
+    models.LeaderDriverModel,
+    models.FollowerModel,
+)
 
 # components/parameters.toml [engine], written out (test_engine.py checks them against the file)
 RPM = 2.0 * math.pi / 60.0
@@ -34,8 +41,10 @@ def hand_torque(w, throttle):
 
 def hand_rk4(w, h, substeps, throttle, tau_c, tau_p, J=J_E):
     """Classical RK4 of J w' = tau_e(w) - zeta_e w - tau_c - tau_p in ``substeps`` equal steps."""
+
     def f(v):
         return (hand_torque(v, throttle) - ZETA_E * v - tau_c - tau_p) / J
+
     dt = h / substeps
     for _ in range(substeps):
         k1 = f(w)
@@ -71,6 +80,7 @@ def count_derivative_calls(m):
 
 # ------------------------------------------------------------------------------------------------------
 # parameters
+
 
 @pytest.mark.parametrize("cls", MODEL_CLASSES, ids=lambda c: c.__name__)
 def test_flatten_unflatten_round_trip(cls):
@@ -118,8 +128,12 @@ def test_parameter_after_initialization_keeps_the_clutch_modes_and_shift_deviati
     m = models.ClutchTransmissionModel()
     m.initialize(0.0)
     w_in = 2.16166 * 27.35316
-    for n, v in (("engine_speed", w_in + 5.0), ("engine_torque", 5000.0), ("sprocket_speed_left", 1.0),
-                 ("sprocket_speed_right", 1.0)):
+    for n, v in (
+        ("engine_speed", w_in + 5.0),
+        ("engine_torque", 5000.0),
+        ("sprocket_speed_left", 1.0),
+        ("sprocket_speed_right", 1.0),
+    ):
         m.set_input(n, v)
     m.do_step(0.0, 1e-3)  # unlocks
     m.set_input("gear_command", 10)
@@ -130,10 +144,14 @@ def test_parameter_after_initialization_keeps_the_clutch_modes_and_shift_deviati
     assert m.ct.tau_fs_max == 2500.0 and m.ct.get_state() == state and m.d == d
 
 
-@pytest.mark.parametrize("cls,name,value,attr", [
-    (models.SteeringModel, "steering.V_h", 7.0e-3, lambda m: m.steering.V_h),
-    (models.BodyModel, "body.m_T", 26000.0, lambda m: m.body.m_T),
-], ids=["steering", "body"])
+@pytest.mark.parametrize(
+    "cls,name,value,attr",
+    [
+        (models.SteeringModel, "steering.V_h", 7.0e-3, lambda m: m.steering.V_h),
+        (models.BodyModel, "body.m_T", 26000.0, lambda m: m.body.m_T),
+    ],
+    ids=["steering", "body"],
+)
 def test_parameter_after_initialization_keeps_continuous_states(cls, name, value, attr):
     m = cls()
     m.initialize(0.0)
@@ -152,14 +170,26 @@ def _leader_inputs(m, k):
 
 
 def _follower_inputs(m, k):
-    for n, v in (("x", 70.0 + 0.3 * k), ("y", 205.0), ("heading", 0.02), ("speed", 3.0), ("leader_x", 120.0 + 0.31 * k),
-                 ("leader_y", 210.0), ("leader_heading", 0.01), ("leader_speed", 3.1), ("leader_throttle", 0.9),
-                 ("leader_gear", 9)):
+    for n, v in (
+        ("x", 70.0 + 0.3 * k),
+        ("y", 205.0),
+        ("heading", 0.02),
+        ("speed", 3.0),
+        ("leader_x", 120.0 + 0.31 * k),
+        ("leader_y", 210.0),
+        ("leader_heading", 0.01),
+        ("leader_speed", 3.1),
+        ("leader_throttle", 0.9),
+        ("leader_gear", 9),
+    ):
         m.set_input(n, v)
 
 
-@pytest.mark.parametrize("cls,set_inputs", [(models.LeaderDriverModel, _leader_inputs),
-                                            (models.FollowerModel, _follower_inputs)], ids=["leader", "follower"])
+@pytest.mark.parametrize(
+    "cls,set_inputs",
+    [(models.LeaderDriverModel, _leader_inputs), (models.FollowerModel, _follower_inputs)],
+    ids=["leader", "follower"],
+)
 def test_parameter_after_initialization_keeps_the_controller_memory(cls, set_inputs):
     m = cls()
     m.initialize(0.0)
@@ -185,9 +215,18 @@ def test_parameter_after_initialization_keeps_the_controller_memory(cls, set_inp
 # ------------------------------------------------------------------------------------------------------
 # sub-stepping, variable steps
 
-@pytest.mark.parametrize("max_step,h,substeps", [
-    (2.5e-4, 1e-3, 4), (3e-4, 1e-3, 4), (1e-3, 1e-3, 1), (1e-3, 2.5e-3, 3), (1e-3, 3e-3, 3), (1e-3, 1e-4, 1),
-])
+
+@pytest.mark.parametrize(
+    "max_step,h,substeps",
+    [
+        (2.5e-4, 1e-3, 4),
+        (3e-4, 1e-3, 4),
+        (1e-3, 1e-3, 1),
+        (1e-3, 2.5e-3, 3),
+        (1e-3, 3e-3, 3),
+        (1e-3, 1e-4, 1),
+    ],
+)
 def test_rk4_substeps_are_ceil_h_over_max_step(max_step, h, substeps):
     m = engine(max_step)
     calls = count_derivative_calls(m)
@@ -269,8 +308,9 @@ def test_ros2_body_is_second_order_and_stable_beyond_the_rk4_limit():
 
     stop = 4.0
     first = solve_ivp(rhs, (0.0, 1.0), x0, method="Radau", rtol=1e-10, atol=1e-10, args=torques(0.0))
-    ref = solve_ivp(rhs, (1.0, stop), first.y[:, -1], method="Radau", rtol=1e-10, atol=1e-10,
-                    args=torques(1.0)).y[:, -1]
+    ref = solve_ivp(rhs, (1.0, stop), first.y[:, -1], method="Radau", rtol=1e-10, atol=1e-10, args=torques(1.0)).y[
+        :, -1
+    ]
     errors = {}
     for max_step in (5e-3, 1e-2, 2e-2):
         m, _ = _body_at_trim("ros2", max_step)
@@ -282,8 +322,9 @@ def test_ros2_body_is_second_order_and_stable_beyond_the_rk4_limit():
     # the explicit method at 5 ms is past its stability limit (h lambda = -13): the driver speeds jump
     # about from sub-step to sub-step, held in bounds only by the traction's saturation
     x = _drive_body(_body_at_trim("rk4", 5e-3)[0], torques, stop, 0.02)
-    assert abs(x[10] - ref[10]) > 100 * abs(_drive_body(_body_at_trim("ros2", 5e-3)[0], torques, stop, 0.02)[10]
-                                            - ref[10])
+    assert abs(x[10] - ref[10]) > 100 * abs(
+        _drive_body(_body_at_trim("ros2", 5e-3)[0], torques, stop, 0.02)[10] - ref[10]
+    )
 
 
 def test_ros2_keeps_a_steady_state_and_reuses_its_jacobian():
@@ -329,6 +370,7 @@ def test_state_is_json_and_restores_into_a_new_model(cls):
 
 # ------------------------------------------------------------------------------------------------------
 # sampled controllers: t_k = k Ts with integer k
+
 
 def test_leader_samples_only_at_multiples_of_ts_with_float_accumulated_time():
     m = models.LeaderDriverModel()

@@ -8,6 +8,7 @@ at (70, 209) m, both heading 0; the leader's schedule is throttle 0.9/0.9/0.9/0.
 One full 60 s run (module fixture, ~15 s) checks the paper's qualitative results; short runs check the output
 format and clutch events.
 """
+
 from __future__ import annotations
 
 import csv
@@ -23,10 +24,31 @@ from components.parameters import load_parameters
 from components.tractor import SIGNALS
 
 SCENARIO_FILE = Path(__file__).resolve().parents[1] / "scenarios" / "leader_follower.toml"
-DRIVER = dict(schedule_t=[0.0, 3.0, 8.0, 20.0], schedule_throttle=[0.9, 0.9, 0.9, 0.98], schedule_gear=[9, 10, 11, 12],
-              waypoints=[[1000.0, 210.0], [1000.0, 20.0]], switch_times=[20.0])
-RATIOS = [8.44205, 6.64811, 5.25283, 4.13660, 3.47409, 3.08571, 2.73585, 2.43000,
-          2.16166, 1.92000, 1.70231, 1.51200, 1.26984, 1.00000, 0.79012, 0.62222]
+DRIVER = dict(
+    schedule_t=[0.0, 3.0, 8.0, 20.0],
+    schedule_throttle=[0.9, 0.9, 0.9, 0.98],
+    schedule_gear=[9, 10, 11, 12],
+    waypoints=[[1000.0, 210.0], [1000.0, 20.0]],
+    switch_times=[20.0],
+)
+RATIOS = [
+    8.44205,
+    6.64811,
+    5.25283,
+    4.13660,
+    3.47409,
+    3.08571,
+    2.73585,
+    2.43000,
+    2.16166,
+    1.92000,
+    1.70231,
+    1.51200,
+    1.26984,
+    1.00000,
+    0.79012,
+    0.62222,
+]
 G_FD = 27.35316
 RPM = 2 * math.pi / 60
 CONTROLLER_COLUMNS = ("throttle", "gear_command", "steering_angle", "clutch_command")
@@ -35,10 +57,22 @@ FOLLOWER_COLUMNS = ("longitudinal_error", "lateral_error", "speed_reference")
 
 def convoy(terrain=None, overrides=None):
     return [
-        VehicleSpec(name="leader", params=load_parameters(terrain=terrain, overrides=overrides),
-                    controller="leader_driver", position=(120.0, 210.0), heading=0.0, driver=dict(DRIVER)),
-        VehicleSpec(name="follower", params=load_parameters(terrain=terrain, overrides=overrides),
-                    controller="follower", position=(70.0, 209.0), heading=0.0, leader="leader"),
+        VehicleSpec(
+            name="leader",
+            params=load_parameters(terrain=terrain, overrides=overrides),
+            controller="leader_driver",
+            position=(120.0, 210.0),
+            heading=0.0,
+            driver=dict(DRIVER),
+        ),
+        VehicleSpec(
+            name="follower",
+            params=load_parameters(terrain=terrain, overrides=overrides),
+            controller="follower",
+            position=(70.0, 209.0),
+            heading=0.0,
+            leader="leader",
+        ),
     ]
 
 
@@ -70,6 +104,7 @@ def test_convoy_matches_the_scenario_file():
 
 # ------------------------------------------------------------------------------------------------------------
 # output format
+
 
 @pytest.mark.slow
 def test_output_grid_is_integer_multiples_of_the_interval(full, short):
@@ -114,6 +149,7 @@ def test_short_run_equals_the_start_of_the_long_run(full, short):
 
 def test_bad_stop_time_or_output_interval_is_rejected():
     from components.errors import ConvoyError
+
     with pytest.raises(ConvoyError, match="multiple of the sample time"):
         MonolithicConvoy(convoy()).run(1.05)
     with pytest.raises(ConvoyError, match="divide the sample time"):
@@ -122,6 +158,7 @@ def test_bad_stop_time_or_output_interval_is_rejected():
 
 # ------------------------------------------------------------------------------------------------------------
 # the scenario: schedule, shifts, the right turn
+
 
 @pytest.mark.slow
 def test_gears_follow_the_schedule(full):
@@ -148,8 +185,11 @@ def test_shift_deviation_decays_with_delta_t(full):
     assert np.allclose(d[m], d0 * np.exp(-(t[m] - 3.0) / 0.25), rtol=1e-4, atol=0.01)
     # and before the shift the static relation tau_out = g_9 tau_in holds (d = 0)
     pre = window(full, 1.0, 2.98)
-    assert np.allclose(full["leader.clutch_transmission.output_torque"][pre],
-                       2.16166 * full["leader.clutch_transmission.clutch_torque"][pre], rtol=1e-12)
+    assert np.allclose(
+        full["leader.clutch_transmission.output_torque"][pre],
+        2.16166 * full["leader.clutch_transmission.clutch_torque"][pre],
+        rtol=1e-12,
+    )
 
 
 @pytest.mark.slow
@@ -187,13 +227,18 @@ def test_signal_relations_hold_in_the_output(full):
         assert np.allclose(c("engine.power"), c("engine.torque") * c("engine.speed"), rtol=1e-12)
         assert np.allclose(c("engine.speed_rpm") * RPM, c("engine.speed"), rtol=1e-12)
         # eq. 63 + 64: the sprocket torques add up to g_FD tau_out (the steer torque only redistributes)
-        assert np.allclose(c("steering.sprocket_torque_left") + c("steering.sprocket_torque_right"),
-                           G_FD * c("clutch_transmission.output_torque"), rtol=1e-9, atol=1e-6)
+        assert np.allclose(
+            c("steering.sprocket_torque_left") + c("steering.sprocket_torque_right"),
+            G_FD * c("clutch_transmission.output_torque"),
+            rtol=1e-9,
+            atol=1e-6,
+        )
         # pump torque D_P P_h with D_P = alpha / 170 deg * 120e-6 m^3/rad (alpha within +-170 here)
         alpha = c("controller.steering_angle")
         assert np.all(np.abs(alpha) <= 170.0)
-        assert np.allclose(c("steering.pump_torque"), alpha / 170.0 * 120e-6 * c("steering.pressure"),
-                           rtol=1e-9, atol=1e-9)
+        assert np.allclose(
+            c("steering.pump_torque"), alpha / 170.0 * 120e-6 * c("steering.pressure"), rtol=1e-9, atol=1e-9
+        )
         # locked clutch: omega_e = omega_t,in = g 1/2 g_FD (omega_L + omega_R) (eqs. 41-44)
         locked = c("clutch_transmission.locked") == 1
         g = np.array([RATIOS[int(k) - 1] for k in c("clutch_transmission.gear")])
@@ -225,6 +270,7 @@ def test_formation_at_the_start(full):
 # ------------------------------------------------------------------------------------------------------------
 # section 4, qualitatively
 
+
 @pytest.mark.slow
 def test_section_4_drawbar_oscillation(full):
     after = full.time >= 20.0
@@ -239,8 +285,9 @@ def test_section_4_follower_keeps_formation(full):
     assert np.abs(full["follower.controller.longitudinal_error"]).max() < 2.0
     assert np.abs(full["follower.controller.lateral_error"]).max() < 10.0
     # and it really follows: still about 50 m behind the leader at the end
-    gap = math.hypot(full["leader.body.x"][-1] - full["follower.body.x"][-1],
-                     full["leader.body.y"][-1] - full["follower.body.y"][-1])
+    gap = math.hypot(
+        full["leader.body.x"][-1] - full["follower.body.x"][-1], full["leader.body.y"][-1] - full["follower.body.y"][-1]
+    )
     assert 45.0 < gap < 55.0
 
 
@@ -252,6 +299,7 @@ def test_section_4_leader_top_speed(full):
 
 # ------------------------------------------------------------------------------------------------------------
 # clutch events
+
 
 @pytest.mark.slow
 def test_reduced_gamma_makes_the_clutch_slip_at_the_first_upshift():

@@ -5,6 +5,7 @@ equal sub-steps with their inputs held, so what a master feeds them determines t
 test rebuilds that recursion in numpy and compares to round-off, then checks the co-simulation error
 against the continuous solution (first order in h for both Jacobi and Gauss-Seidel: it halves when h does).
 """
+
 from __future__ import annotations
 
 import math
@@ -34,7 +35,7 @@ def run(structure, h, stop, algorithm="jacobi", interval=1, start=0.0):
 
 def rk4_factor(z: float, m: int) -> float:
     """Amplification of m RK4 steps of y' = lambda y with lambda dt = z."""
-    return (1 + z + z * z / 2 + z ** 3 / 6 + z ** 4 / 24) ** m
+    return (1 + z + z * z / 2 + z**3 / 6 + z**4 / 24) ** m
 
 
 def substeps(h: float, max_step: float) -> int:
@@ -47,11 +48,17 @@ def substeps(h: float, max_step: float) -> int:
 
 def oscillator(fmus):
     return build_structure(
-        [Component("I1", fmus["example_integrator"], parameters={"initial.x": 1.0}),
-         Component("G", fmus["example_gain"], parameters={"k": -1.0}),
-         Component("I2", fmus["example_integrator"])],
-        [Connection(("I2", "y"), ("G", "u")), Connection(("G", "y"), ("I1", "u")),
-         Connection(("I1", "y"), ("I2", "u"))])
+        [
+            Component("I1", fmus["example_integrator"], parameters={"initial.x": 1.0}),
+            Component("G", fmus["example_gain"], parameters={"k": -1.0}),
+            Component("I2", fmus["example_integrator"]),
+        ],
+        [
+            Connection(("I2", "y"), ("G", "u")),
+            Connection(("G", "y"), ("I1", "u")),
+            Connection(("I1", "y"), ("I2", "u")),
+        ],
+    )
 
 
 def oscillator_recursion(h: float, n: int, gauss_seidel: bool) -> np.ndarray:
@@ -103,8 +110,10 @@ LAG_A, LAG_B, K_B = 1.0, 0.5, 2.0
 
 
 def lag_chain(fmus):
-    comps = [Component("A", fmus["example_lag"], parameters={"T": LAG_A}, start_values={"u": 1.0}),
-             Component("B", fmus["example_lag"], parameters={"T": LAG_B, "K": K_B})]
+    comps = [
+        Component("A", fmus["example_lag"], parameters={"T": LAG_A}, start_values={"u": 1.0}),
+        Component("B", fmus["example_lag"], parameters={"T": LAG_B, "K": K_B}),
+    ]
     return build_structure(comps, [Connection(("A", "y"), ("B", "u"))])
 
 
@@ -150,19 +159,31 @@ M1, C1, M2, C2, CC, DC = 1.0, 10.0, 2.0, 20.0, 50.0, 0.5
 
 def two_masses(fmus):
     return build_structure(
-        [Component("m1", fmus["example_mass"], parameters={"m": M1, "c": C1, "initial.x": 0.1}),
-         Component("spring", fmus["example_coupling"], parameters={"c": CC, "d": DC}),
-         Component("m2", fmus["example_mass"], parameters={"m": M2, "c": C2})],
-        [Connection(("m1", "x"), ("spring", "x1")), Connection(("m1", "v"), ("spring", "v1")),
-         Connection(("m2", "x"), ("spring", "x2")), Connection(("m2", "v"), ("spring", "v2")),
-         Connection(("spring", "F1"), ("m1", "F")), Connection(("spring", "F2"), ("m2", "F"))])
+        [
+            Component("m1", fmus["example_mass"], parameters={"m": M1, "c": C1, "initial.x": 0.1}),
+            Component("spring", fmus["example_coupling"], parameters={"c": CC, "d": DC}),
+            Component("m2", fmus["example_mass"], parameters={"m": M2, "c": C2}),
+        ],
+        [
+            Connection(("m1", "x"), ("spring", "x1")),
+            Connection(("m1", "v"), ("spring", "v1")),
+            Connection(("m2", "x"), ("spring", "x2")),
+            Connection(("m2", "v"), ("spring", "v2")),
+            Connection(("spring", "F1"), ("m1", "F")),
+            Connection(("spring", "F2"), ("m2", "F")),
+        ],
+    )
 
 
 def two_masses_exact(t):
-    A = np.array([[0, 1, 0, 0],
-                  [-(C1 + CC) / M1, -DC / M1, CC / M1, DC / M1],
-                  [0, 0, 0, 1],
-                  [CC / M2, DC / M2, -(C2 + CC) / M2, -DC / M2]])
+    A = np.array(
+        [
+            [0, 1, 0, 0],
+            [-(C1 + CC) / M1, -DC / M1, CC / M1, DC / M1],
+            [0, 0, 0, 1],
+            [CC / M2, DC / M2, -(C2 + CC) / M2, -DC / M2],
+        ]
+    )
     return expm(A * t) @ np.array([0.1, 0.0, 0.0, 0.0])
 
 
@@ -187,12 +208,17 @@ def test_coupled_masses_converge_first_order(fmus, algorithm):
 
 def reversed_chain(fmus):
     """R -> G1 -> G2 -> G3, every gain a direct feedthrough, declared in reverse."""
-    comps = [Component("G3", fmus["example_gain"], parameters={"k": 5.0}),
-             Component("G2", fmus["example_gain"], parameters={"k": 3.0}),
-             Component("G1", fmus["example_gain"], parameters={"k": 2.0}),
-             Component("R", fmus["example_ramp"], parameters={"slope": 1.0})]
-    conns = [Connection(("G2", "y"), ("G3", "u")), Connection(("G1", "y"), ("G2", "u")),
-             Connection(("R", "y"), ("G1", "u"))]
+    comps = [
+        Component("G3", fmus["example_gain"], parameters={"k": 5.0}),
+        Component("G2", fmus["example_gain"], parameters={"k": 3.0}),
+        Component("G1", fmus["example_gain"], parameters={"k": 2.0}),
+        Component("R", fmus["example_ramp"], parameters={"slope": 1.0}),
+    ]
+    conns = [
+        Connection(("G2", "y"), ("G3", "u")),
+        Connection(("G1", "y"), ("G2", "u")),
+        Connection(("R", "y"), ("G1", "u")),
+    ]
     return build_structure(comps, conns)
 
 
@@ -217,7 +243,14 @@ def test_exchange_is_one_batched_get_and_one_set_per_fmu(fmus):
         sim.run(0.2)
         schedule = sim.algorithm.exchange_schedule()
     assert [(c, d) for c, d, _, _ in schedule] == [
-        ("R", "get"), ("G1", "set"), ("G1", "get"), ("G2", "set"), ("G2", "get"), ("G3", "set"), ("G3", "get")]
+        ("R", "get"),
+        ("G1", "set"),
+        ("G1", "get"),
+        ("G2", "set"),
+        ("G2", "get"),
+        ("G3", "set"),
+        ("G3", "get"),
+    ]
 
 
 def test_exchange_between_fmus_feeding_each_other_splits_only_the_reads_it_must(fmus):
@@ -226,17 +259,21 @@ def test_exchange_between_fmus_feeding_each_other_splits_only_the_reads_it_must(
         sim.run(0.02)
         schedule = sim.algorithm.exchange_schedule()
     calls = [(c, d, names) for c, d, _, names in schedule]
-    assert calls[:4] == [("m1", "get", ["x", "v"]), ("m2", "get", ["x", "v"]),
-                         ("spring", "set", ["x1", "v1", "x2", "v2"]), ("spring", "get", ["F1", "F2"])]
-    assert sorted(calls[4:]) == [("m1", "get", ["a"]), ("m1", "set", ["F"]), ("m2", "get", ["a"]),
-                                 ("m2", "set", ["F"])]
+    assert calls[:4] == [
+        ("m1", "get", ["x", "v"]),
+        ("m2", "get", ["x", "v"]),
+        ("spring", "set", ["x1", "v1", "x2", "v2"]),
+        ("spring", "get", ["F1", "F2"]),
+    ]
+    assert sorted(calls[4:]) == [("m1", "get", ["a"]), ("m1", "set", ["F"]), ("m2", "get", ["a"]), ("m2", "set", ["F"])]
     assert calls.index(("m1", "set", ["F"])) < calls.index(("m1", "get", ["a"]))
 
 
 def test_algebraic_loop_is_reported_with_its_variables(fmus):
     structure = build_structure(
         [Component("G1", fmus["example_gain"]), Component("G2", fmus["example_gain"])],
-        [Connection(("G1", "y"), ("G2", "u")), Connection(("G2", "y"), ("G1", "u"))])
+        [Connection(("G1", "y"), ("G2", "u")), Connection(("G2", "y"), ("G1", "u"))],
+    )
     assert algebraic_loops(structure) == [["G1.u", "G1.y", "G2.u", "G2.y", "G1.u"]]
     with Simulation(structure, 0.1) as sim:
         with pytest.raises(AlgebraicLoopError) as err:
@@ -258,10 +295,13 @@ def test_loop_through_a_state_is_no_algebraic_loop(fmus):
 def multirate(fmus):
     """A fast ramp (y = t) feeding a slow integrator (every 4 steps) feeding a fast gain (k = 2)."""
     return build_structure(
-        [Component("R", fmus["example_ramp"]),
-         Component("I", fmus["example_integrator"], step_multiple=4),
-         Component("G", fmus["example_gain"], parameters={"k": 2.0})],
-        [Connection(("R", "y"), ("I", "u")), Connection(("I", "y"), ("G", "u"))])
+        [
+            Component("R", fmus["example_ramp"]),
+            Component("I", fmus["example_integrator"], step_multiple=4),
+            Component("G", fmus["example_gain"], parameters={"k": 2.0}),
+        ],
+        [Connection(("R", "y"), ("I", "u")), Connection(("I", "y"), ("G", "u"))],
+    )
 
 
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
@@ -317,9 +357,12 @@ def test_recording_interval_decimates_and_keeps_the_end(fmus):
 
 def test_unit_conversion_rpm_to_rad_per_s(fmus):
     structure = build_structure(
-        [Component("src", fmus["example_rpm_source"], parameters={"value": 60.0}),
-         Component("shaft", fmus["example_shaft"])],
-        [Connection(("src", "speed"), ("shaft", "speed"))])
+        [
+            Component("src", fmus["example_rpm_source"], parameters={"value": 60.0}),
+            Component("shaft", fmus["example_shaft"]),
+        ],
+        [Connection(("src", "speed"), ("shaft", "speed"))],
+    )
     gain, offset = structure.conversions[("shaft", "speed")]
     assert gain == pytest.approx(2 * math.pi / 60, rel=1e-15) and offset == 0.0
     assert "[rpm -> rad/s]" in describe(structure)
@@ -331,10 +374,13 @@ def test_unit_conversion_rpm_to_rad_per_s(fmus):
 
 def test_events_set_inputs_and_tunable_parameters_on_the_grid(fmus):
     structure = build_structure(
-        [Component("S", fmus["example_switch"], start_values={"a": 4.0, "b": -1.0}),
-         Component("G", fmus["example_gain"], parameters={"k": 1.0})],
+        [
+            Component("S", fmus["example_switch"], start_values={"a": 4.0, "b": -1.0}),
+            Component("G", fmus["example_gain"], parameters={"k": 1.0}),
+        ],
         [Connection(("S", "y"), ("G", "u"))],
-        [Event(0.5, ("S", "on"), True), Event(0.8, ("G", "k"), 10.0)])
+        [Event(0.5, ("S", "on"), True), Event(0.8, ("G", "k"), 10.0)],
+    )
     rec, _ = run(structure, 0.1, 1.0)
     t = rec.time
     expected_s = np.where(t >= 0.5 - 1e-12, 4.0, -1.0)
@@ -344,8 +390,10 @@ def test_events_set_inputs_and_tunable_parameters_on_the_grid(fmus):
 
 
 def test_event_off_the_grid_is_an_error(fmus):
-    structure = build_structure([Component("S", fmus["example_switch"])],
-                                events=[Event(0.55, ("S", "on"), True, location="scenario.toml: events[0]")])
+    structure = build_structure(
+        [Component("S", fmus["example_switch"])],
+        events=[Event(0.55, ("S", "on"), True, location="scenario.toml: events[0]")],
+    )
     with Simulation(structure, 0.1) as sim:
         with pytest.raises(StructureError) as err:
             sim.run(1.0)
@@ -356,10 +404,14 @@ def test_event_off_the_grid_is_an_error(fmus):
 def test_dotted_instance_names_and_string_references(fmus):
     # vehicles name their instances "<vehicle>.<slot>": references split at the longest instance name
     structure = build_structure(
-        [Component("leader.ramp", fmus["example_ramp"]), Component("leader.gain", fmus["example_gain"]),
-         Component("leader", fmus["example_gain"], parameters={"k": -1.0})],
+        [
+            Component("leader.ramp", fmus["example_ramp"]),
+            Component("leader.gain", fmus["example_gain"]),
+            Component("leader", fmus["example_gain"], parameters={"k": -1.0}),
+        ],
         [Connection("leader.ramp.y", "leader.gain.u"), Connection(("leader.gain", "y"), "leader.u")],
-        [Event(0.5, "leader.gain.k", 4.0)])
+        [Event(0.5, "leader.gain.k", 4.0)],
+    )
     assert list(structure.connections) == [("leader.gain", "u"), ("leader", "u")]
     assert structure.connections[("leader", "u")].source == ("leader.gain", "y")
     assert structure.events[0].target == ("leader.gain", "k")
@@ -367,10 +419,15 @@ def test_dotted_instance_names_and_string_references(fmus):
     k = np.where(rec.time >= 0.5, 4.0, 1.0)
     np.testing.assert_array_equal(rec["leader.gain.y"], k * rec.time)
     np.testing.assert_array_equal(rec["leader.y"], -k * rec.time)
-    with pytest.raises(StructureError, match=r"source 'leadr.ramp.y': names no component \(did you mean "
-                                             r"'leader.ramp'\?\)"):
-        build_structure([Component("leader.ramp", fmus["example_ramp"]), Component("g", fmus["example_gain"])],
-                        [Connection("leadr.ramp.y", "g.u")])
+    with pytest.raises(
+        StructureError,
+        match=r"source 'leadr.ramp.y': names no component \(did you mean "
+        r"'leader.ramp'\?\)",
+    ):
+        build_structure(
+            [Component("leader.ramp", fmus["example_ramp"]), Component("g", fmus["example_gain"])],
+            [Connection("leadr.ramp.y", "g.u")],
+        )
 
 
 def test_start_time_other_than_zero(fmus):

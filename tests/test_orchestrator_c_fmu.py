@@ -5,6 +5,7 @@ It differs from the pythonfmu FMUs wherever a master could have leaned on them: 
 its own UnitDefinitions, a String parameter and output, a Boolean output, errors logged through the
 variadic FMI logger with printf arguments, and no FMU-state support.
 """
+
 from __future__ import annotations
 
 import math
@@ -204,8 +205,9 @@ def c_fmu(tmp_path_factory):
     src.write_text(textwrap.dedent(SOURCE))
     lib = d / "CScaler.so"
     headers = Path(fmpy.__file__).parent / "c-code"
-    subprocess.run([cc, "-shared", "-fPIC", "-O1", f"-I{headers}", "-o", str(lib), str(src)], check=True,
-                   capture_output=True)
+    subprocess.run(
+        [cc, "-shared", "-fPIC", "-O1", f"-I{headers}", "-o", str(lib), str(src)], check=True, capture_output=True
+    )
     fmu = d / "cscaler.fmu"
     with zipfile.ZipFile(fmu, "w") as z:
         z.writestr("modelDescription.xml", MODEL_DESCRIPTION)
@@ -224,7 +226,14 @@ def test_c_fmu_passes_fmpy_validation_and_reads(c_fmu):
     assert validate_fmu(str(c_fmu)) == []
     info = read_fmu(c_fmu)
     assert {n: v.value_reference for n, v in info.variables.items()} == {
-        "k": 5, "u": 10, "y": 11, "steps": 20, "positive": 21, "label": 30, "label_out": 31}
+        "k": 5,
+        "u": 10,
+        "y": 11,
+        "steps": 20,
+        "positive": 21,
+        "label": 30,
+        "label_out": 31,
+    }
     assert info.feedthrough("y") == ("u",) and info.feedthrough("steps") == ()
     assert not info.can_get_and_set_state
 
@@ -232,9 +241,12 @@ def test_c_fmu_passes_fmpy_validation_and_reads(c_fmu):
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
 def test_c_fmu_runs_with_units_strings_and_booleans(c_fmu, rpm_fmu, algorithm):
     structure = build_structure(
-        [Component("C", c_fmu, parameters={"k": 3.0, "label": "tractor"}),
-         Component("src", rpm_fmu, parameters={"value": 30.0})],
-        [Connection("src.speed", "C.u")])
+        [
+            Component("C", c_fmu, parameters={"k": 3.0, "label": "tractor"}),
+            Component("src", rpm_fmu, parameters={"value": 30.0}),
+        ],
+        [Connection("src.speed", "C.u")],
+    )
     rec = MemoryRecorder()
     with Simulation(structure, 0.25, algorithm, [rec]) as sim:
         result = sim.run(1.0)

@@ -1,4 +1,5 @@
 """Runs that stop early: the typed error, what the observers keep, and freed instances."""
+
 from __future__ import annotations
 
 import json
@@ -18,9 +19,13 @@ def fmus(example_fmus):
 
 
 def faulty_chain(fmus, **parameters):
-    return build_structure([Component("F", fmus["example_faulty"], parameters=parameters),
-                            Component("G", fmus["example_gain"], parameters={"k": 3.0})],
-                           [Connection(("F", "y"), ("G", "u"))])
+    return build_structure(
+        [
+            Component("F", fmus["example_faulty"], parameters=parameters),
+            Component("G", fmus["example_gain"], parameters={"k": 3.0}),
+        ],
+        [Connection(("F", "y"), ("G", "u"))],
+    )
 
 
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
@@ -38,8 +43,10 @@ def test_fmu_error_mid_run(fmus, tmp_path, algorithm):
     lines = csv.read_text().splitlines()
     assert lines[0] == "time,F.y,G.y"
     assert [float(line.split(",")[0]) for line in lines[1:-1]] == [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
-    assert lines[-1].startswith("# run stopped at t = 0.5 s (step 5): instance 'F' (example_faulty.fmu): "
-                                "fmi2DoStep returned discard at t = 0.5 s: ")
+    assert lines[-1].startswith(
+        "# run stopped at t = 0.5 s (step 5): instance 'F' (example_faulty.fmu): "
+        "fmi2DoStep returned discard at t = 0.5 s: "
+    )
     status = json.loads((tmp_path / "out.csv.status.json").read_text())
     assert status["completed"] is False and status["stopped_at"] == 0.5 and status["step"] == 5
     assert "deliberate failure" in status["reason"]
@@ -64,8 +71,11 @@ def test_nan_crossing_a_connection_is_caught_where_it_appears(fmus, tmp_path, al
 def test_completed_run_sidecar_and_progress(fmus, tmp_path):
     csv = tmp_path / "ok.csv"
     reports = []
-    with Simulation(faulty_chain(fmus, fail_time=10.0), 0.1,
-                    observers=[CsvRecorder(csv, ["G.y"], interval=5), ProgressObserver(reports.append, 0.0)]) as sim:
+    with Simulation(
+        faulty_chain(fmus, fail_time=10.0),
+        0.1,
+        observers=[CsvRecorder(csv, ["G.y"], interval=5), ProgressObserver(reports.append, 0.0)],
+    ) as sim:
         result = sim.run(1.0)
     assert csv.read_text().splitlines() == ["time,G.y", "0.0,0.0", "0.5,1.5", "1.0,3.0"]
     status = json.loads((tmp_path / "ok.csv.status.json").read_text())

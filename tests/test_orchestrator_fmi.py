@@ -1,4 +1,5 @@
 """FMU loading: what read_fmu reports, one-line reasons for unusable files, checked instance calls."""
+
 from __future__ import annotations
 
 import textwrap
@@ -62,16 +63,19 @@ ME_ONLY = """<?xml version="1.0" encoding="UTF-8"?>
 NO_BINARY = ME_ONLY.replace('<ModelExchange modelIdentifier="Me"/>', '<CoSimulation modelIdentifier="Me"/>')
 
 
-@pytest.mark.parametrize("case, expected", [
-    ("missing", "no such file"),
-    ("directory", "is a directory, not an FMU file"),
-    ("broken_zip", "not an FMU: not a zip archive"),
-    ("no_description", "not an FMU: the archive has no modelDescription.xml"),
-    ("bad_xml", "modelDescription.xml is not well-formed XML"),
-    ("fmi1", 'an FMI 1.0 FMU (fmiVersion="1.0"): only FMI 2.0 co-simulation FMUs are supported'),
-    ("fmi3", 'an FMI 3.0 FMU (fmiVersion="3.0"): only FMI 2.0 co-simulation FMUs are supported'),
-    ("me_only", "a model-exchange-only FMU without <CoSimulation>: only FMI 2.0 co-simulation FMUs are supported"),
-])
+@pytest.mark.parametrize(
+    "case, expected",
+    [
+        ("missing", "no such file"),
+        ("directory", "is a directory, not an FMU file"),
+        ("broken_zip", "not an FMU: not a zip archive"),
+        ("no_description", "not an FMU: the archive has no modelDescription.xml"),
+        ("bad_xml", "modelDescription.xml is not well-formed XML"),
+        ("fmi1", 'an FMI 1.0 FMU (fmiVersion="1.0"): only FMI 2.0 co-simulation FMUs are supported'),
+        ("fmi3", 'an FMI 3.0 FMU (fmiVersion="3.0"): only FMI 2.0 co-simulation FMUs are supported'),
+        ("me_only", "a model-exchange-only FMU without <CoSimulation>: only FMI 2.0 co-simulation FMUs are supported"),
+    ],
+)
 def test_unusable_files_get_a_one_line_reason_naming_the_file(tmp_path, case, expected):
     path = tmp_path / f"{case}.fmu"
     if case == "directory":
@@ -108,7 +112,8 @@ def raw_pythonfmu(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("raw")
     script = d / "traverse_test_raw_doubler.py"  # pythonfmu imports it by this name: keep it unique
-    script.write_text(textwrap.dedent('''
+    script.write_text(
+        textwrap.dedent("""
         from pythonfmu import Fmi2Causality, Fmi2Slave, Integer, Real
 
         class RawDoubler(Fmi2Slave):
@@ -125,7 +130,8 @@ def raw_pythonfmu(tmp_path_factory):
                 self.y = 2.0 * self.u
                 self.steps += 1
                 return True
-    '''))
+    """)
+    )
     return FmuBuilder.build_FMU(script, dest=d)
 
 
@@ -136,8 +142,8 @@ def test_invalid_model_description_strict_and_lenient(fmus, raw_pythonfmu):
     assert info.problems and info.variables["steps"].variability == "discrete"
     assert info.variables["y"].dependencies is None and info.feedthrough("y") == ("u",)
     structure = build_structure(
-        [Component("R", fmus["example_ramp"]), Component("D", raw_pythonfmu)], [Connection("R.y", "D.u")],
-        strict=False)
+        [Component("R", fmus["example_ramp"]), Component("D", raw_pythonfmu)], [Connection("R.y", "D.u")], strict=False
+    )
     rec = MemoryRecorder()
     with Simulation(structure, 0.5, observers=[rec]) as sim:
         sim.run(2.0)
@@ -148,10 +154,14 @@ def test_invalid_model_description_strict_and_lenient(fmus, raw_pythonfmu):
 def test_undeclared_dependencies_make_a_feedback_an_algebraic_loop(fmus, raw_pythonfmu):
     structure = build_structure(
         [Component("D", raw_pythonfmu), Component("G", fmus["example_gain"])],
-        [Connection("D.y", "G.u"), Connection("G.y", "D.u")], strict=False)
+        [Connection("D.y", "G.u"), Connection("G.y", "D.u")],
+        strict=False,
+    )
     assert algebraic_loops(structure) == [["D.u", "D.y", "G.u", "G.y", "D.u"]]
-    with Simulation(structure, 0.1) as sim, pytest.raises(AlgebraicLoopError, match="D.y: the FMU declares no "
-                                                                                   "dependencies"):
+    with (
+        Simulation(structure, 0.1) as sim,
+        pytest.raises(AlgebraicLoopError, match="D.y: the FMU declares no dependencies"),
+    ):
         sim.run(1.0)
 
 

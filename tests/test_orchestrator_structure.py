@@ -1,4 +1,5 @@
 """System structure: validation reports every problem at once with its location; the result is immutable."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -18,11 +19,17 @@ def fmus(example_fmus):
 def test_every_problem_at_once_with_locations_and_suggestions(fmus, tmp_path):
     missing = tmp_path / "nowhere.fmu"
     comps = [
-        Component("G", fmus["example_gain"], parameters={"kk": 1.0, "u": 2.0}, start_values={"y": 0.0},
-                  location="s.toml: components.G"),
+        Component(
+            "G",
+            fmus["example_gain"],
+            parameters={"kk": 1.0, "u": 2.0},
+            start_values={"y": 0.0},
+            location="s.toml: components.G",
+        ),
         Component("G", fmus["example_gain"], location="s.toml: components.G2"),
-        Component("I", fmus["example_integrator"], step_multiple=0, parameters={"k": "two"},
-                  location="s.toml: components.I"),
+        Component(
+            "I", fmus["example_integrator"], step_multiple=0, parameters={"k": "two"}, location="s.toml: components.I"
+        ),
         Component("M", missing, location="s.toml: components.M"),
         Component("R", fmus["example_rpm_source"], location="s.toml: components.R"),
         Component("S", fmus["example_switch"], start_values={"on": 1}, location="s.toml: components.S"),
@@ -77,9 +84,13 @@ def test_every_problem_at_once_with_locations_and_suggestions(fmus, tmp_path):
 
 def test_a_valid_structure_is_immutable_and_resolved(fmus):
     s = build_structure(
-        [Component("R", fmus["example_rpm_source"]), Component("Sh", fmus["example_shaft"]),
-         Component("G", fmus["example_gain"], parameters={"k": 2.0})],
-        [Connection("R.speed", "Sh.speed")])
+        [
+            Component("R", fmus["example_rpm_source"]),
+            Component("Sh", fmus["example_shaft"]),
+            Component("G", fmus["example_gain"], parameters={"k": 2.0}),
+        ],
+        [Connection("R.speed", "Sh.speed")],
+    )
     assert s.names == ("R", "Sh", "G")
     assert list(s.connections) == [("Sh", "speed")]
     assert s.conversions[("Sh", "speed")] == pytest.approx((2 * math.pi / 60, 0.0), rel=1e-15)
@@ -95,11 +106,14 @@ def test_a_valid_structure_is_immutable_and_resolved(fmus):
 
 def test_describe_lists_components_connections_conversions_and_open_inputs(fmus):
     s = build_structure(
-        [Component("R", fmus["example_rpm_source"], parameters={"value": 120.0}, location="s.toml: R"),
-         Component("Sh", fmus["example_shaft"], step_multiple=2),
-         Component("S", fmus["example_switch"], start_values={"a": 3.0})],
+        [
+            Component("R", fmus["example_rpm_source"], parameters={"value": 120.0}, location="s.toml: R"),
+            Component("Sh", fmus["example_shaft"], step_multiple=2),
+            Component("S", fmus["example_switch"], start_values={"a": 3.0}),
+        ],
         [Connection("R.speed", "Sh.speed")],
-        [Event(1.0, "S.on", True)])
+        [Event(1.0, "S.on", True)],
+    )
     text = describe(s)
     assert "R   " in text and "step multiple 2" in text and "[s.toml: R]" in text
     assert "parameters: value = 120.0" in text
@@ -111,5 +125,7 @@ def test_describe_lists_components_connections_conversions_and_open_inputs(fmus)
 def test_radian_to_dimensionless_is_incompatible(fmus):
     # FMI counts rad as a base unit of its own: an angle does not silently become a pure number
     with pytest.raises(StructureError, match=r"incompatible units 'rad' \[rad\] -> '1' \[1\]"):
-        build_structure([Component("Sh", fmus["example_shaft"]), Component("S", fmus["example_switch"])],
-                        [Connection("Sh.angle", "S.b")])
+        build_structure(
+            [Component("Sh", fmus["example_shaft"]), Component("S", fmus["example_switch"])],
+            [Connection("Sh.angle", "S.b")],
+        )

@@ -1,4 +1,5 @@
 """The problem collector the readers share (components/problems.py)."""
+
 from __future__ import annotations
 
 import pytest
@@ -19,7 +20,10 @@ def test_every_problem_raised_at_once_with_its_source():
     problems.unknown("simulation.stpo", "stpo", ["stop", "step", "start"])
     with pytest.raises(ScenarioError) as err:
         problems.raise_if_any(ScenarioError, "a.toml")
-    assert err.value.problems == ["simulation.stop: missing",
-                                  "simulation.stpo: unknown key 'stpo' (did you mean 'stop'?)"]
-    assert str(err.value) == ("a.toml: 2 problem(s)\n  simulation.stop: missing\n"
-                              "  simulation.stpo: unknown key 'stpo' (did you mean 'stop'?)")
+    assert err.value.problems == [
+        "simulation.stop: missing",
+        "simulation.stpo: unknown key 'stpo' (did you mean 'stop'?)",
+    ]
+    assert str(err.value) == (
+        "a.toml: 2 problem(s)\n  simulation.stop: missing\n  simulation.stpo: unknown key 'stpo' (did you mean 'stop'?)"
+    )

@@ -3,6 +3,7 @@ own needs, the project's FMUs fit them, a wrong FMU is rejected with every probl
 `traverse check-slot` and the scenario expansion), convertible units are accepted and converted (connections
 and the template's parameters), optional variables are left unwired, and swapping one slot changes nothing else.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -53,8 +54,15 @@ def test_contracts_cover_exactly_what_the_template_wires_and_sets():
         for name in values:
             assert contract(slot).variable(name, "parameter") is not None, (slot, name)
             used.add((slot, name, "parameter"))
-    driver = driver_parameters({"schedule_t": [0.0], "schedule_throttle": [0.9], "schedule_gear": [9],
-                                "waypoints": [[1.0, 2.0]], "switch_times": []})
+    driver = driver_parameters(
+        {
+            "schedule_t": [0.0],
+            "schedule_throttle": [0.9],
+            "schedule_gear": [9],
+            "waypoints": [[1.0, 2.0]],
+            "switch_times": [],
+        }
+    )
     for name in driver:
         assert contract("controller", "leader_driver").variable(name, "parameter") is not None
         used.add(("controller", name, "parameter"))
@@ -119,8 +127,7 @@ def wrong_engine(tmp_path_factory):
 EXPECTED = {
     "clutch_torque": "input 'clutch_torque' is an output, the slot needs an input",
     "clutch_locked": "input 'clutch_locked' is Real, the slot needs Boolean",
-    "transmission_input_speed": "input 'transmission_input_speed' unit 'm' [m] is incompatible with the slot's "
-                                "'rad/s'",
+    "transmission_input_speed": "input 'transmission_input_speed' unit 'm' [m] is incompatible with the slot's 'rad/s'",
     "pump_torque": "input 'pump_torque' has no unit; the slot needs 'N.m'",
     "torque": "output 'torque' is missing (the slot requires a Real output [N.m]",
     "speed_rpm": "output 'speed_rpm' (optional, but if declared it must fit) unit 'W'",
@@ -152,13 +159,17 @@ def test_check_slot_command_lists_every_problem_and_fails(wrong_engine, fmu_dir,
 
 def test_a_scenario_with_a_wrong_fmu_in_a_slot_lists_every_problem(wrong_engine, fmu_dir):
     with pytest.raises(ScenarioError) as info:
-        prepare_system(PAPER, fmu_dir=fmu_dir, overrides={"vehicles.leader.fmus.engine": str(wrong_engine),
-                                                          "vehicles.follower.fmus.controller": "engine"})
+        prepare_system(
+            PAPER,
+            fmu_dir=fmu_dir,
+            overrides={"vehicles.leader.fmus.engine": str(wrong_engine), "vehicles.follower.fmus.controller": "engine"},
+        )
     problems = info.value.problems
     leader = [p for p in problems if "vehicles.leader.fmus.engine: slot 'engine': wrong_engine.fmu" in p]
     assert len(leader) == len(EXPECTED)
-    follower = [p for p in problems if "vehicles.follower.fmus.controller: slot 'controller' (role 'follower'): "
-                                       "engine.fmu" in p]
+    follower = [
+        p for p in problems if "vehicles.follower.fmus.controller: slot 'controller' (role 'follower'): engine.fmu" in p
+    ]
     # 3 own-pose inputs missing, 'speed' an output and in rad/s (two problems), 'throttle' an input, 3 commands
     # missing, 4 leader inputs missing
     assert len(follower) == 3 + 2 + 1 + 3 + 4
@@ -174,7 +185,7 @@ def test_a_unit_without_a_definition_cannot_be_converted(fmu_dir, tmp_path):
             if item.filename == "modelDescription.xml":
                 text = data.decode()
                 start = text.index('<Unit name="rpm">')
-                data = (text[:start] + text[text.index("</Unit>", start) + len("</Unit>"):]).encode()
+                data = (text[:start] + text[text.index("</Unit>", start) + len("</Unit>") :]).encode()
             zout.writestr(item, data)
     problems = [p for p in check_slot(dst, "engine") if "no <Unit> definition" in p]
     assert {p.split("'")[3] for p in problems} == {"transmission_input_speed", "speed", "initial.speed"}
@@ -190,14 +201,28 @@ class DegreeBody(ComponentModel):
     name = "body"
     model_name = "TraverseTestDegreeBody"
     description = "Body interface in other units"
-    INPUTS = (Var("sprocket_torque_left", "Real", "input", "N.m", "", 0.0),
-              Var("sprocket_torque_right", "Real", "input", "N.m", "", 0.0))
-    OUTPUTS = tuple(Var(n, "Real", "output", u, "") for n, u in (
-        ("x", "m"), ("y", "m"), ("heading", "deg"), ("speed", "m/s"), ("sprocket_speed_left", "rpm"),
-        ("sprocket_speed_right", "rpm"), ("traction_force_left", "kN"), ("traction_force_right", "kN"),
-        ("slip_left", None)))
-    EXTRA_PARAMETERS = tuple(Var(n, "Real", "parameter", u, "", 0.0, variability="fixed") for n, u in (
-        ("initial.x", "m"), ("initial.y", "m"), ("initial.heading", "deg")))
+    INPUTS = (
+        Var("sprocket_torque_left", "Real", "input", "N.m", "", 0.0),
+        Var("sprocket_torque_right", "Real", "input", "N.m", "", 0.0),
+    )
+    OUTPUTS = tuple(
+        Var(n, "Real", "output", u, "")
+        for n, u in (
+            ("x", "m"),
+            ("y", "m"),
+            ("heading", "deg"),
+            ("speed", "m/s"),
+            ("sprocket_speed_left", "rpm"),
+            ("sprocket_speed_right", "rpm"),
+            ("traction_force_left", "kN"),
+            ("traction_force_right", "kN"),
+            ("slip_left", None),
+        )
+    )
+    EXTRA_PARAMETERS = tuple(
+        Var(n, "Real", "parameter", u, "", 0.0, variability="fixed")
+        for n, u in (("initial.x", "m"), ("initial.y", "m"), ("initial.heading", "deg"))
+    )
 
     def _build_physics(self, params):
         pass
@@ -215,8 +240,7 @@ def test_convertible_units_fit_and_the_template_values_are_converted(tmp_path):
     assert "output 'traction_force_left': kN -> N (x 1000.0)" in lines
     assert f"output 'sprocket_speed_right': rpm -> rad/s (x {math.pi / 30!r})" in lines
     assert len(lines) == 6  # heading, 2 speeds, 2 forces, initial.heading; slip_left ('1') has no unit: fine
-    assert template_parameter(info, "body", None, "initial.heading", 0.5) == pytest.approx(28.64788975654116,
-                                                                                           rel=1e-15)
+    assert template_parameter(info, "body", None, "initial.heading", 0.5) == pytest.approx(28.64788975654116, rel=1e-15)
     assert template_parameter(info, "body", None, "initial.x", 70.0) == 70.0
 
 
@@ -246,24 +270,31 @@ def test_swapping_the_engine_changes_only_that_slot(fmu_dir):
             assert (a.fmu.name, b.fmu.name) == ("engine.fmu", "engine_table.fmu")
             assert set(b.parameters) == {"initial.speed"}
             # the trim's 230.56 rad/s arrives in the table engine's rpm
-            assert b.parameters["initial.speed"] == pytest.approx(a.parameters["initial.speed"] * 30 / math.pi,
-                                                                  rel=1e-14)
+            assert b.parameters["initial.speed"] == pytest.approx(
+                a.parameters["initial.speed"] * 30 / math.pi, rel=1e-14
+            )
         else:
             assert (a.fmu, dict(a.parameters), a.step_multiple) == (b.fmu, dict(b.parameters), b.step_multiple), a.name
     assert {t: c.source for t, c in base.connections.items()} == {t: c.source for t, c in swapped.connections.items()}
     changed = {t for t in base.conversions if base.conversions[t] != swapped.conversions[t]}
-    assert changed == {("leader.clutch_transmission", "engine_speed"), ("leader.steering", "engine_speed"),
-                       ("leader.engine", "transmission_input_speed")}
+    assert changed == {
+        ("leader.clutch_transmission", "engine_speed"),
+        ("leader.steering", "engine_speed"),
+        ("leader.engine", "transmission_input_speed"),
+    }
     assert swapped.conversions[("leader.steering", "engine_speed")] == (math.pi / 30, 0.0)
 
 
 def test_optional_variables_a_model_lacks_are_not_wired(fmu_dir):
     _, base = prepare_system(PAPER, fmu_dir=fmu_dir)
-    _, tanh = prepare_system(PAPER, fmu_dir=fmu_dir,
-                             overrides={"vehicles.follower.fmus.clutch_transmission": "clutch_tanh"})
+    _, tanh = prepare_system(
+        PAPER, fmu_dir=fmu_dir, overrides={"vehicles.follower.fmus.clutch_transmission": "clutch_tanh"}
+    )
     dropped = set(base.connections) - set(tanh.connections)
-    assert dropped == {("follower.clutch_transmission", n) for n in
-                       ("engine_torque", "pump_torque", "traction_force_left", "traction_force_right")}
+    assert dropped == {
+        ("follower.clutch_transmission", n)
+        for n in ("engine_torque", "pump_torque", "traction_force_left", "traction_force_right")
+    }
     assert set(tanh.connections) <= set(base.connections)
     params = dict(tanh.component("follower.clutch_transmission").parameters)
     assert params == {"initial.gear": 9, "initial.shift_deviation": 0.0}  # no initial.locked: no stick state
@@ -272,39 +303,50 @@ def test_optional_variables_a_model_lacks_are_not_wired(fmu_dir):
 
 def test_expand_reports_the_unit_conversions(tmp_path, capsys):
     scenario = tmp_path / "swapped.toml"
-    scenario.write_text(PAPER.read_text() + '\n[vehicles.leader.fmus]\nengine = "engine_table"\n\n'
-                        '[vehicles.follower.fmus]\ncontroller = "follower_rigid"\n')
+    scenario.write_text(
+        PAPER.read_text() + '\n[vehicles.leader.fmus]\nengine = "engine_table"\n\n'
+        '[vehicles.follower.fmus]\ncontroller = "follower_rigid"\n'
+    )
     assert main(["expand", str(scenario)]) == 0
     out = capsys.readouterr().out
-    report = out[out.index("unit conversions ("):].splitlines()
+    report = out[out.index("unit conversions (") :].splitlines()
     assert report[0] == "unit conversions (5):"
-    assert f"  leader.engine.speed -> leader.clutch_transmission.engine_speed: rpm -> rad/s (x {math.pi / 30!r})" \
-        in report
-    assert f"  follower.controller.steering_angle -> follower.steering.steering_angle: rad -> deg " \
+    assert (
+        f"  leader.engine.speed -> leader.clutch_transmission.engine_speed: rpm -> rad/s (x {math.pi / 30!r})" in report
+    )
+    assert (
+        f"  follower.controller.steering_angle -> follower.steering.steering_angle: rad -> deg "
         f"(x {180 / math.pi!r})" in report
-    assert any(line.startswith("  leader.engine.initial.speed = 2201.7") and line.endswith("rad/s, the slot's unit)")
-               for line in report)
+    )
+    assert any(
+        line.startswith("  leader.engine.initial.speed = 2201.7") and line.endswith("rad/s, the slot's unit)")
+        for line in report
+    )
 
 
 def test_check_info_on_a_role_the_fmu_does_not_play(fmu_dir):
     info = read_fmu(fmu_dir / "leader_driver.fmu")
     problems = check_info(info, "controller", "follower")
     assert len(problems) == 4 and all("leader_driver.fmu: input 'leader_" in p for p in problems)
-    with pytest.raises(ScenarioError, match="slot 'controller' has no role 'pilot': expected one of leader_driver, "
-                                            "follower"):
+    with pytest.raises(
+        ScenarioError, match="slot 'controller' has no role 'pilot': expected one of leader_driver, follower"
+    ):
         contract("controller", "pilot")
 
 
 def test_a_broken_contract_file_names_every_bad_key(tmp_path):
     bad = tmp_path / "contracts.toml"
-    bad.write_text('[slots.engine.inputs]\nthrottle = { type = "Float", unit = "1" }\n'
-                   'speed = { type = "Real", unit = "furlong" }\ngear = { type = "Integer", unit = "1", '
-                   'colour = "red" }\n')
+    bad.write_text(
+        '[slots.engine.inputs]\nthrottle = { type = "Float", unit = "1" }\n'
+        'speed = { type = "Real", unit = "furlong" }\ngear = { type = "Integer", unit = "1", '
+        'colour = "red" }\n'
+    )
     with pytest.raises(ScenarioError) as info:
         contracts(bad)
     text = "\n".join(info.value.problems)
     assert "slots.engine.inputs.throttle.type: expected one of Real, Integer, Boolean, String, got 'Float'" in text
     assert "slots.engine.inputs.speed.unit: a Real needs a unit of components/units.py, got 'furlong'" in text
-    assert ("slots.engine.inputs.gear.colour: unknown key 'colour' (expected one of type, unit, optional, "
-            "description)") in text
+    assert (
+        "slots.engine.inputs.gear.colour: unknown key 'colour' (expected one of type, unit, optional, description)"
+    ) in text
     assert "slots.engine.inputs.gear.unit: only a Real has a unit (Integer)" in text

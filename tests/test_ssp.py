@@ -4,6 +4,7 @@ what cannot travel, unit conversions, step multiples, the hand-written SSPs of s
 The runs in libcosim and ecos of the exported paper scenario are in test_cross_tool.py; here the
 hand-written SSPs run in the tool whose conventions they follow (in a subprocess, see there).
 """
+
 from __future__ import annotations
 
 import math
@@ -37,8 +38,12 @@ ROOT = Path(__file__).resolve().parents[1]
 HAND = ROOT / "scenarios" / "ssp"
 SCENARIO = ROOT / "scenarios" / "leader_follower.toml"
 # Pinned to Jacobi at 1 ms, the step and master these export/import checks were written for.
-OVERRIDES = {"simulation.stop": 2.0, "simulation.step": 1e-3, "simulation.algorithm": "jacobi",
-             "vehicles.leader.driver.waypoint_switch_times": [1.0]}
+OVERRIDES = {
+    "simulation.stop": 2.0,
+    "simulation.step": 1e-3,
+    "simulation.algorithm": "jacobi",
+    "vehicles.leader.driver.waypoint_switch_times": [1.0],
+}
 C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
@@ -58,16 +63,28 @@ def _ssd(archive: Path):
 # names
 
 
-@pytest.mark.parametrize("name", ["leader.engine", "follower.clutch_transmission", "tractor_2.body", "Engine",
-                                  "a.b.c", "x1.y2_z3"])
+@pytest.mark.parametrize(
+    "name", ["leader.engine", "follower.clutch_transmission", "tractor_2.body", "Engine", "a.b.c", "x1.y2_z3"]
+)
 def test_element_names_are_c_identifiers_and_map_back(name):
     element = ssp_name(name)
     assert C_IDENTIFIER.fullmatch(element)
     assert instance_name(element) == name
 
 
-@pytest.mark.parametrize("name", ["tractor-1.body", "_leader.engine", "leader_.engine", "lead__er.body", "2nd.body",
-                                  "leader..engine", "leader.engine ", "ä.body"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "tractor-1.body",
+        "_leader.engine",
+        "leader_.engine",
+        "lead__er.body",
+        "2nd.body",
+        "leader..engine",
+        "leader.engine ",
+        "ä.body",
+    ],
+)
 def test_names_outside_the_mapping_are_refused_by_name(name):
     with pytest.raises(SspError, match=re.escape(repr(name))):
         ssp_name(name)
@@ -124,8 +141,9 @@ def test_export_keeps_to_what_libcosim_ecos_and_fmpy_read(exported):
     assert all(C_IDENTIFIER.fullmatch(c.get("name")) for c in components)
     for c in components:  # parameters only in referenced .ssv files (FMPy ignores inline ones)
         assert c.find("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues", NS) is None
-        assert c.find("ssd:ParameterBindings/ssd:ParameterBinding", NS).get("source") == \
-               f"resources/{c.get('name')}.ssv"
+        assert (
+            c.find("ssd:ParameterBindings/ssd:ParameterBinding", NS).get("source") == f"resources/{c.get('name')}.ssv"
+        )
     exp = root.find("ssd:DefaultExperiment", NS)
     assert (float(exp.get("startTime")), float(exp.get("stopTime"))) == (0.0, 2.0)
     fsa = exp.find("ssd:Annotations/ssc:Annotation/osp:Algorithm/osp:FixedStepAlgorithm", NS)
@@ -179,8 +197,9 @@ def test_import_of_the_export_is_the_same_system_and_runs_the_same(exported):
             for name, value in theirs.parameters.items():
                 assert value == ours.parameters.get(name, info.variables[name].start), (ours.name, name)
             assert dict(theirs.start_values) == dict(ours.start_values)
-        assert {t: c.source for t, c in imported.connections.items()} == \
-               {t: c.source for t, c in structure.connections.items()}
+        assert {t: c.source for t, c in imported.connections.items()} == {
+            t: c.source for t, c in structure.connections.items()
+        }
         assert dict(imported.conversions) == dict(structure.conversions)
         names = [f"leader.body.{v}" for v in ("x", "y", "heading")] + ["follower.engine.speed"]
         a = _run(structure, 1.2, variables=names, interval=100)
@@ -198,14 +217,20 @@ def test_import_of_the_export_is_the_same_system_and_runs_the_same(exported):
 
 @pytest.fixture(scope="module")
 def examples(tmp_path_factory):
-    return build_examples(tmp_path_factory.mktemp("example_fmus"),
-                          ["example_ramp", "example_gain", "example_rpm_source", "example_shaft"])
+    return build_examples(
+        tmp_path_factory.mktemp("example_fmus"), ["example_ramp", "example_gain", "example_rpm_source", "example_shaft"]
+    )
 
 
 def test_events_cannot_travel_the_export_says_so_and_the_import_applies_none(examples, tmp_path, caplog):
-    s = build_structure([Component("src", examples["example_ramp"], parameters={"slope": 1.0}),
-                         Component("amp", examples["example_gain"], parameters={"k": 2.0})],
-                        [Connection(("src", "y"), ("amp", "u"))], [Event(0.5, ("amp", "k"), 3.0)])
+    s = build_structure(
+        [
+            Component("src", examples["example_ramp"], parameters={"slope": 1.0}),
+            Component("amp", examples["example_gain"], parameters={"k": 2.0}),
+        ],
+        [Connection(("src", "y"), ("amp", "u"))],
+        [Event(0.5, ("amp", "k"), 3.0)],
+    )
     with caplog.at_level("WARNING", logger="traverse.ssp"):
         result = export_ssp(s, tmp_path / "ev.ssp", stop=1.0, step=1e-3)
     assert any("1 timed event(s) cannot travel" in w for w in result.warnings)
@@ -223,9 +248,13 @@ def test_events_cannot_travel_the_export_says_so_and_the_import_applies_none(exa
 
 
 def test_a_unit_conversion_travels_as_linear_transformation(examples, tmp_path):
-    s = build_structure([Component("src", examples["example_rpm_source"], parameters={"value": 600.0}),
-                         Component("shaft", examples["example_shaft"])],
-                        [Connection(("src", "speed"), ("shaft", "speed"))])
+    s = build_structure(
+        [
+            Component("src", examples["example_rpm_source"], parameters={"value": 600.0}),
+            Component("shaft", examples["example_shaft"]),
+        ],
+        [Connection(("src", "speed"), ("shaft", "speed"))],
+    )
     result = export_ssp(s, tmp_path / "rpm.ssp", stop=0.1, step=1e-3)
     root = _ssd(result.path)
     lt = root.find("ssd:System/ssd:Connections/ssd:Connection/ssc:LinearTransformation", NS)
@@ -252,8 +281,10 @@ def test_a_unit_conversion_travels_as_linear_transformation(examples, tmp_path):
 
 
 def test_a_slower_component_travels_as_osp_step_size_hint(examples, tmp_path):
-    s = build_structure([Component("src", examples["example_ramp"], step_multiple=4),
-                         Component("amp", examples["example_gain"])], [Connection(("src", "y"), ("amp", "u"))])
+    s = build_structure(
+        [Component("src", examples["example_ramp"], step_multiple=4), Component("amp", examples["example_gain"])],
+        [Connection(("src", "y"), ("amp", "u"))],
+    )
     result = export_ssp(s, tmp_path / "mr.ssp", stop=0.1, step=1e-3)
     hint = _ssd(result.path).find(".//ssd:Component[@name='src']/ssd:Annotations/ssc:Annotation/osp:StepSizeHint", NS)
     assert float(hint.get("value")) == pytest.approx(4e-3)
@@ -277,8 +308,9 @@ def project_fmus():
     return DEFAULT_FMU_DIR
 
 
-@pytest.mark.parametrize("name", ["osp_single_tractor", "ecos_engine_bench", "standard_engine_bench",
-                                  "standard_nested_unsupported"])
+@pytest.mark.parametrize(
+    "name", ["osp_single_tractor", "ecos_engine_bench", "standard_engine_bench", "standard_nested_unsupported"]
+)
 def test_hand_written_ssps_are_schema_valid(name):
     assert validate_ssp(HAND / name) == []
 
@@ -287,14 +319,28 @@ def test_hand_written_ssps_are_schema_valid(name):
 @pytest.mark.cross_tool
 def test_osp_style_tractor_runs_here_and_in_libcosim(project_fmus, tmp_path):
     system, s = import_ssp(HAND / "osp_single_tractor")
-    assert (system.stop, system.step) == (4.0, 1e-3) and \
-           s.names == ("Engine", "Transmission", "Steering", "Body", "Driver")
+    assert (system.stop, system.step) == (4.0, 1e-3) and s.names == (
+        "Engine",
+        "Transmission",
+        "Steering",
+        "Body",
+        "Driver",
+    )
     assert s.component("Driver").parameters["driver.waypoints"] == "0 1000 210; 2 1000 150"
-    probes = [("Body", "x", "Real"), ("Body", "y", "Real"), ("Body", "heading", "Real"),
-              ("Transmission", "gear", "Integer")]
+    probes = [
+        ("Body", "x", "Real"),
+        ("Body", "y", "Real"),
+        ("Body", "heading", "Real"),
+        ("Transmission", "gear", "Integer"),
+    ]
     missing = cross._tool_available("libcosimpy")
-    proc = None if missing else cross.start_tool("libcosim", HAND / "osp_single_tractor", tmp_path / "lc.json", probes,
-                                                 system.stop, system.step, 20)
+    proc = (
+        None
+        if missing
+        else cross.start_tool(
+            "libcosim", HAND / "osp_single_tractor", tmp_path / "lc.json", probes, system.stop, system.step, 20
+        )
+    )
     ours = _run(s, system.stop, variables=[f"{i}.{v}" for i, v, _ in probes], interval=20)
     t, x, heading = ours.time, ours["Body.x"], ours["Body.heading"]
     vx = s.component("Body").parameters["initial.vx"]
@@ -318,12 +364,20 @@ def test_osp_style_tractor_runs_here_and_in_libcosim(project_fmus, tmp_path):
 def test_ecos_style_engine_bench_runs_here_and_in_ecos(project_fmus, tmp_path):
     system, s = import_ssp(HAND / "ecos_engine_bench")
     assert dict(s.component("engine").parameters) == {"initial.speed": 200.0}
-    assert dict(s.component("engine").start_values) == {"throttle": 0.9, "clutch_locked": False,
-                                                         "clutch_torque": 1000.0}
+    assert dict(s.component("engine").start_values) == {
+        "throttle": 0.9,
+        "clutch_locked": False,
+        "clutch_torque": 1000.0,
+    }
     probes = [("engine", "speed", "Real"), ("engine", "torque", "Real")]
     missing = cross._tool_available("ecospy")
-    proc = None if missing else cross.start_tool("ecos", HAND / "ecos_engine_bench", tmp_path / "ec.json", probes,
-                                                 system.stop, system.step, 10)
+    proc = (
+        None
+        if missing
+        else cross.start_tool(
+            "ecos", HAND / "ecos_engine_bench", tmp_path / "ec.json", probes, system.stop, system.step, 10
+        )
+    )
     ours = _run(s, system.stop, variables=["engine.speed", "engine.torque", "pump.pump_torque"], interval=10)
     w, tau, t = ours["engine.speed"], ours["engine.torque"], ours.time
     info = s.fmus["engine"]
@@ -362,12 +416,16 @@ def test_unsupported_standard_features_are_each_named_with_their_line():
     with pytest.raises(SspError) as err:
         import_ssp(ssd.parent, step=1e-3)
     text = "\n".join(err.value.problems)
-    for line, what in ((15, "system-level connectors are not supported"), (15, "SignalDictionaries are not supported"),
-                       (21, "nested systems are not supported"), (32, "a referenced SSD/SSP is not supported"),
-                       (33, "only relative paths and file: URIs are supported (not proxyfmu:)"),
-                       (36, "ParameterMapping is not supported"),
-                       (54, "connections to system-level connectors are not supported"),
-                       (55, "connections to system-level connectors are not supported")):
+    for line, what in (
+        (15, "system-level connectors are not supported"),
+        (15, "SignalDictionaries are not supported"),
+        (21, "nested systems are not supported"),
+        (32, "a referenced SSD/SSP is not supported"),
+        (33, "only relative paths and file: URIs are supported (not proxyfmu:)"),
+        (36, "ParameterMapping is not supported"),
+        (54, "connections to system-level connectors are not supported"),
+        (55, "connections to system-level connectors are not supported"),
+    ):
         assert f"{ssd}:{line}: " in text and what in text, (line, what, text)
     assert len(err.value.problems) == 8
 
@@ -384,8 +442,10 @@ def test_import_errors_name_the_file_and_what_is_wrong(project_fmus, tmp_path):
     text = text.replace("../../../fmus/steering.fmu", str(project_fmus / "steering.fmu"))
     ssd.write_text(text.replace('name="speed" kind="output"', 'name="speed" kind="input"'))
     (bench / "ssv" / "initialValues_pump.ssv").write_text(
-        (HAND / "ecos_engine_bench" / "ssv" / "initialValues_pump.ssv").read_text()
-        .replace('<ssv:Real value="0"/>', '<ssv:String value="straight"/>'))
+        (HAND / "ecos_engine_bench" / "ssv" / "initialValues_pump.ssv")
+        .read_text()
+        .replace('<ssv:Real value="0"/>', '<ssv:String value="straight"/>')
+    )
     with pytest.raises(SspError) as err:
         import_ssp(bench)
     text = "\n".join(err.value.problems)
@@ -417,8 +477,13 @@ def test_errors_inside_an_archive_name_the_member_and_line(exported, tmp_path):
             if item.filename == "resources/leader__engine.ssv":
                 data = re.sub(rb'<ssv:Real value="424400.0"/>', b'<ssv:String value="big"/>', data)
             dst.writestr(item, data)
-    with pytest.raises(SspError, match=re.escape(f"{bad}!resources/leader__engine.ssv:4: parameter 'engine.P_max': "
-                                                 f"a String value for engine.P_max, which is Real")):
+    with pytest.raises(
+        SspError,
+        match=re.escape(
+            f"{bad}!resources/leader__engine.ssv:4: parameter 'engine.P_max': "
+            f"a String value for engine.P_max, which is Real"
+        ),
+    ):
         import_ssp(bad)
 
 

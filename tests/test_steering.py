@@ -4,6 +4,7 @@ Values of components/parameters.toml [steering] used by hand: D_M = 105e-6 m^3/r
 V_h = 6.6e-3 m^3, beta = 2.79e9 Pa, g_P = 1, g_ST = 160, alpha_max = 170 deg, steer_torque_factor = 0.5;
 g_FD = 27.35316; J_S = 300 kg m^2 (driver inertia, [body]).
 """
+
 from __future__ import annotations
 
 import math
@@ -32,10 +33,20 @@ def test_parameter_file_matches_the_values_of_this_test(params):
     assert params["transmission"]["g_FD"] == G_FD and params["body"]["J_S"] == J_S
 
 
-@pytest.mark.parametrize("alpha,hand", [
-    (0.0, 0.0), (85.0, 60e-6), (-42.5, -30e-6), (170.0, 120e-6), (-170.0, -120e-6),
-    (171.0, 120e-6), (400.0, 120e-6), (-1000.0, -120e-6), (math.inf, 120e-6),
-])
+@pytest.mark.parametrize(
+    "alpha,hand",
+    [
+        (0.0, 0.0),
+        (85.0, 60e-6),
+        (-42.5, -30e-6),
+        (170.0, 120e-6),
+        (-170.0, -120e-6),
+        (171.0, 120e-6),
+        (400.0, 120e-6),
+        (-1000.0, -120e-6),
+        (math.inf, 120e-6),
+    ],
+)
 def test_pump_displacement_is_linear_and_saturates_at_170_deg(steering, alpha, hand):
     assert steering.pump_displacement(alpha) == pytest.approx(hand, rel=1e-12, abs=1e-20)
 
@@ -137,8 +148,12 @@ def test_the_steering_model_steps_its_pressure_exactly_in_one_step(params):
     m = SteeringModel(params)
     m.parameter_values["initial.pressure"] = 1.0e6
     m.initialize(0.0)
-    for name, value in (("steering_angle", 34.0), ("engine_speed", 220.0), ("sprocket_speed_left", 5.2),
-                        ("sprocket_speed_right", 5.3)):
+    for name, value in (
+        ("steering_angle", 34.0),
+        ("engine_speed", 220.0),
+        ("sprocket_speed_left", 5.2),
+        ("sprocket_speed_right", 5.3),
+    ):
         m.set_input(name, value)
     m.do_step(0.0, 0.02)
     rate = BETA / V_H * (34.0 / 170.0 * D_P_MAX * G_P * 220.0 - D_M * G_ST * (5.3 - 5.2))

@@ -1,5 +1,6 @@
 """`traverse study-step`: the summary (orders, stability limits, recommendation) from known errors, and a
 short run of the command writing its table and plots."""
+
 from __future__ import annotations
 
 import json
@@ -19,14 +20,18 @@ def case(algorithm, h, *, order=1.0, fraction_at_10ms=0.5, cpu=None, unstable_at
         return CaseResult(algorithm=algorithm, step=h, status="unstable", failed_at=unstable_at)
     ratio = fraction_at_10ms * (h / 1e-2) ** order
     errors = {s: {METRIC[s]: ratio * LIMIT[s]} for s in SIGNAL_KEYS}
-    return CaseResult(algorithm=algorithm, step=h, status="ok", errors=errors,
-                      cpu_time=cpu if cpu is not None else 0.05 / h)
+    return CaseResult(
+        algorithm=algorithm, step=h, status="ok", errors=errors, cpu_time=cpu if cpu is not None else 0.05 / h
+    )
 
 
 def test_summary_orders_limits_and_the_fastest_run_within_budget():
     steps = (1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
-    cases = ([case("a", h, order=1.0) for h in steps[:4]] + [case("a", 2e-2, unstable_at=21.5)]
-             + [case("b", h, order=2.0, fraction_at_10ms=2.0, cpu=0.02 / h) for h in steps])
+    cases = (
+        [case("a", h, order=1.0) for h in steps[:4]]
+        + [case("a", 2e-2, unstable_at=21.5)]
+        + [case("b", h, order=2.0, fraction_at_10ms=2.0, cpu=0.02 / h) for h in steps]
+    )
     result = summarize("x.toml", 30.0, steps, ("a", "b"), DEFAULT_BUDGET, cases, 1.0, 1.0)
     for signal in SIGNAL_KEYS:
         assert result.orders["a"][signal] == pytest.approx(1.0, abs=1e-9)
@@ -54,16 +59,36 @@ def test_study_step_command_writes_its_table_plots_and_recommendation(tmp_path, 
 
     out = tmp_path / "study"
     # 0-3.4 s: the leader's shift at 3 s, which Gauss-Seidel meets at either step
-    assert main(["study-step", "scenarios/leader_follower.toml", "--steps", "0.01", "0.02", "--algorithms",
-                 "gauss-seidel", "gauss-seidel-iterative", "--stop", "3.4", "--out", str(out), "-q"]) == 0
+    assert (
+        main(
+            [
+                "study-step",
+                "scenarios/leader_follower.toml",
+                "--steps",
+                "0.01",
+                "0.02",
+                "--algorithms",
+                "gauss-seidel",
+                "gauss-seidel-iterative",
+                "--stop",
+                "3.4",
+                "--out",
+                str(out),
+                "-q",
+            ]
+        )
+        == 0
+    )
     for name in ("study.md", "study.csv", "study.json", "errors.png", "wall_time.png"):
         assert (out / name).stat().st_size > 500, name
     data = json.loads((out / "study.json").read_text())
     cases = data["cases"]
-    assert {(c["algorithm"], c["step"]) for c in cases} == {(a, h) for a in ("gauss-seidel", "gauss-seidel-iterative")
-                                                           for h in (0.01, 0.02)}
+    assert {(c["algorithm"], c["step"]) for c in cases} == {
+        (a, h) for a in ("gauss-seidel", "gauss-seidel-iterative") for h in (0.01, 0.02)
+    }
     assert all(c["status"] == "ok" for c in cases)
     rec = data["recommendation"]
+
     # the recommendation is the cheapest run within budget among each master's largest such step
     def ratio(c):
         values = [c["errors"][s][METRIC[s]] / LIMIT[s] for s in SIGNAL_KEYS]

@@ -4,6 +4,7 @@ The Dask tests share one cluster and the small sweep scenarios/sweeps/smoke.toml
 checked against the same cases run one by one in this process (orchestrator.api.run_scenario, `traverse
 run`), with the metrics recomputed here by numpy.
 """
+
 from __future__ import annotations
 
 import csv
@@ -49,11 +50,18 @@ def test_grid_cases_overrides_and_stable_ids(tmp_path):
     sweep = load_sweep(SMOKE)
     cases = sweep.cases()
     assert len(cases) == 6
-    assert [dict(c.params) for c in cases[:4]] == [{"Kp_theta": 2.0, "eta": 0.11}, {"Kp_theta": 2.0, "eta": 0.08},
-                                                   {"Kp_theta": 4.0, "eta": 0.11}, {"Kp_theta": 4.0, "eta": 0.08}]
-    assert cases[3].overrides == {"simulation.stop": 1.5, "vehicles.follower.position": [70.0, 205.0],
-                                  "vehicles.follower.parameters.control.Kp_theta": 4.0,
-                                  'parameters."sled.eta"': 0.08}
+    assert [dict(c.params) for c in cases[:4]] == [
+        {"Kp_theta": 2.0, "eta": 0.11},
+        {"Kp_theta": 2.0, "eta": 0.08},
+        {"Kp_theta": 4.0, "eta": 0.11},
+        {"Kp_theta": 4.0, "eta": 0.08},
+    ]
+    assert cases[3].overrides == {
+        "simulation.stop": 1.5,
+        "vehicles.follower.position": [70.0, 205.0],
+        "vehicles.follower.parameters.control.Kp_theta": 4.0,
+        'parameters."sled.eta"': 0.08,
+    }
     assert cases[4].params == {"parameters.terrain.preset": "no_such_soil"}
     ids = [c.case_id for c in cases]
     assert len(set(ids)) == 6 and ids == [c.case_id for c in load_sweep(SMOKE).cases()]
@@ -105,7 +113,10 @@ values = ["snow_us", "snow_sweden"]
 def test_scenario_axis_selects_files_and_hashes_each(tmp_path):
     two = write(tmp_path / "two.toml", SCENARIO.read_text())
     other = write(tmp_path / "other.toml", SCENARIO.read_text().replace("stop = 60.0", "stop = 30.0"))
-    sweep = load_sweep(write(tmp_path / "s.toml", """
+    sweep = load_sweep(
+        write(
+            tmp_path / "s.toml",
+            """
 [sweep]
 scenario = "two.toml"
 [[axes]]
@@ -115,7 +126,9 @@ values = ["two.toml", "other.toml"]
 name = "D_LA"
 key = "vehicles.follower.parameters.control.D_LA"
 values = [20.0]
-"""))
+""",
+        )
+    )
     a, b = sweep.cases()
     assert (a.scenario, b.scenario) == (two, other)
     assert a.params == {"scenario": "two.toml", "D_LA": 20.0} and "scenario" not in a.overrides
@@ -123,7 +136,9 @@ values = [20.0]
 
 
 def test_invalid_sweep_files_list_every_problem(tmp_path):
-    bad = write(tmp_path / "bad.toml", f"""
+    bad = write(
+        tmp_path / "bad.toml",
+        f"""
 [sweep]
 scenario = "{SCENARIO}"
 method = "random"
@@ -137,13 +152,19 @@ variable = "follower.body.speed"
 name = "s"
 kind = "below"
 variable = "follower.body.speed"
-""")
+""",
+    )
     with pytest.raises(SweepError) as info:
         load_sweep(bad)
     text = str(info.value)
     assert str(bad) in text
-    for expected in ("sweep.samples", "sweep.seed", "axes[0]: expected 'values", "metrics[0].kind",
-                     "metrics[1].threshold"):
+    for expected in (
+        "sweep.samples",
+        "sweep.seed",
+        "axes[0]: expected 'values",
+        "metrics[0].kind",
+        "metrics[1].threshold",
+    ):
         assert expected in text, expected
     with pytest.raises(SweepError, match="sweep.scenario"):
         load_sweep(write(tmp_path / "missing.toml", '[sweep]\nscenario = "nope.toml"\n[[cases]]\nx = 1\n'))
@@ -153,8 +174,10 @@ def test_metric_kinds_against_closed_forms():
     t = np.linspace(0.0, 4.0, 40001)
     A = 3.0
     x = A * np.sin(2 * np.pi * 0.5 * t)  # two full periods
+
     def m(kind, **kw):
         return Metric("m", kind, "x", **kw).compute(t, {"x": x})
+
     assert m("rms") == pytest.approx(A / math.sqrt(2), rel=1e-6)
     assert abs(m("mean")) < 1e-9
     assert m("max_abs") == pytest.approx(A, rel=1e-6)
@@ -167,8 +190,9 @@ def test_metric_kinds_against_closed_forms():
     # several matched outputs: extremes over all, integrals summed
     two = {"a": np.ones_like(t), "b": -np.ones_like(t)}
     assert Metric("m", "min", "*").compute(t, two) == -1.0
-    assert Metric("m", "integral", "*").compute(t, {"a": np.ones_like(t),
-                                                    "b": 2 * np.ones_like(t)}) == pytest.approx(12.0)
+    assert Metric("m", "integral", "*").compute(t, {"a": np.ones_like(t), "b": 2 * np.ones_like(t)}) == pytest.approx(
+        12.0
+    )
     with pytest.raises(Exception, match="no samples"):
         m("max", after=5.0)
 
@@ -243,7 +267,7 @@ def test_metrics_match_the_cases_run_one_by_one(smoke_run):
         e = rec["follower.controller.longitudinal_error"]
         row = table.loc[i]
         assert row["drawbar_max_deg"] == pytest.approx(np.degrees(np.abs(d[t >= 0.5]).max()), rel=1e-12)
-        assert row["long_err_rms"] == pytest.approx(np.sqrt(np.trapezoid(e ** 2, t) / (t[-1] - t[0])), rel=1e-9)
+        assert row["long_err_rms"] == pytest.approx(np.sqrt(np.trapezoid(e**2, t) / (t[-1] - t[0])), rel=1e-9)
         assert row["lat_err_max"] == pytest.approx(np.abs(rec["follower.controller.lateral_error"]).max(), rel=1e-12)
         speeds = np.minimum(rec["leader.body.speed"], rec["follower.body.speed"])
         assert row["min_speed"] == pytest.approx(speeds.min(), rel=1e-12)
@@ -308,7 +332,9 @@ def test_table_and_time_series_match_traverse_run(client, tmp_path):
     from orchestrator.cli import main
     from orchestrator.plots import read_results as read_run
 
-    sweep = write(tmp_path / "one.toml", f"""
+    sweep = write(
+        tmp_path / "one.toml",
+        f"""
 [sweep]
 scenario = "{SCENARIO}"
 timeseries = ["follower.body.speed", "follower.engine.power"]
@@ -322,7 +348,8 @@ variable = "follower.engine.power"
 name = "vmin"
 kind = "min"
 variable = "follower.body.speed"
-""")
+""",
+    )
     table = run_sweep(sweep, out=tmp_path / "sweep", client=client)
     assert list(table["status"]) == [STATUS_OK], list(table["error"])
     assert main(["run", str(SCENARIO), "--stop", "1.0", "--out", str(tmp_path / "run"), "--no-plots", "-q"]) == 0
@@ -337,7 +364,9 @@ variable = "follower.body.speed"
 @pytest.mark.slow
 @pytest.mark.dask
 def test_a_killed_workers_case_completes_after_retry(client, tmp_path):
-    sweep = write(tmp_path / "kill.toml", f"""
+    sweep = write(
+        tmp_path / "kill.toml",
+        f"""
 [sweep]
 scenario = "{SCENARIO}"
 [sweep.overrides]
@@ -350,7 +379,8 @@ values = [-1.0, -2.0, -3.0]
 name = "lat"
 kind = "max_abs"
 variable = "follower.controller.lateral_error"
-""")
+""",
+    )
     pids = client.run(os.getpid)  # worker address -> pid
     killed = {}
 

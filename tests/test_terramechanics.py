@@ -5,6 +5,7 @@ A = 2.97 m^2, l = 3.25 m, track width b = 0.9144 m (the "b" of eqs. 23-24, paper
 g = 9.81 m/s^2; sled eta = 0.11, m_B = 10000 kg, N = 8; lateral m_rho = -0.0433, h_rho = 0.3004, rho_min = 0.01 m.
 Terrains: the default [terrain] and Wong's three snow presets (Theory of Ground Vehicles, Table 2.3).
 """
+
 from __future__ import annotations
 
 import math
@@ -62,6 +63,7 @@ def test_parameter_file_matches_the_values_of_this_test(params):
 # ------------------------------------------------------------------------------------------------------------
 # traction (eq. 22)
 
+
 # Default terrain, F_max = 2.97 * 17200 + 122625 * tan(21.5 deg) = 51084 + 48303.3 = 99387.3 N, l/K = 93.177:
 #   i = 0.01: 1 - (1 - e^-0.93177) / 0.93177 = 0.349469 -> 34732.8 N
 #   i = 0.05: 1 - (1 - e^-4.6588) / 4.6588   = 0.787388 -> 78256.4 N
@@ -110,6 +112,7 @@ def test_traction_is_odd_monotone_continuous_and_below_its_limit():
 # ------------------------------------------------------------------------------------------------------------
 # sinkage and compaction resistance (eqs. 23-24)
 
+
 @pytest.mark.parametrize("name", list(TERRAINS))
 def test_sinkage_and_compaction_resistance(name):
     n, k_c, k_phi, c, phi, K = TERRAINS[name]
@@ -145,15 +148,19 @@ def test_compaction_resistance_opposes_motion():
 # ------------------------------------------------------------------------------------------------------------
 # slip ratio
 
-@pytest.mark.parametrize("omega,v,hand", [
-    (4.0, 2.8, 1.0 - 2.8 / (0.7851 * 4.0)),        # driving: 1 - v / (r omega) = 0.108394
-    (3.89935, 3.01811, 1.0 - 3.01811 / (0.7851 * 3.89935)),
-    (2.0, 2.0, 0.7851 * 2.0 / 2.0 - 1.0),          # r omega < v: skid, -0.21490
-    (3.0, 2.8, 0.7851 * 3.0 / 2.8 - 1.0),          # skid: r omega / v - 1 = -0.158821
-    (0.0, 1.5, -1.0),                              # locked tracks sliding: full skid
-    (5.0, 0.0, 1.0),                               # spinning on the spot: full slip
-    (-4.0, -2.8, -(1.0 - 2.8 / (0.7851 * 4.0))),   # reversing: traction points backwards
-])
+
+@pytest.mark.parametrize(
+    "omega,v,hand",
+    [
+        (4.0, 2.8, 1.0 - 2.8 / (0.7851 * 4.0)),  # driving: 1 - v / (r omega) = 0.108394
+        (3.89935, 3.01811, 1.0 - 3.01811 / (0.7851 * 3.89935)),
+        (2.0, 2.0, 0.7851 * 2.0 / 2.0 - 1.0),  # r omega < v: skid, -0.21490
+        (3.0, 2.8, 0.7851 * 3.0 / 2.8 - 1.0),  # skid: r omega / v - 1 = -0.158821
+        (0.0, 1.5, -1.0),  # locked tracks sliding: full skid
+        (5.0, 0.0, 1.0),  # spinning on the spot: full slip
+        (-4.0, -2.8, -(1.0 - 2.8 / (0.7851 * 4.0))),  # reversing: traction points backwards
+    ],
+)
 def test_slip_ratio_definitions(omega, v, hand):
     t = terramechanics()
     # The max(r omega, v) of the denominator is smoothed over 0.01 m/s: a relative error below 3e-5 here.
@@ -179,21 +186,22 @@ def test_slip_ratio_at_standstill_is_zero_and_continuous():
 # ------------------------------------------------------------------------------------------------------------
 # lateral resistance (eqs. 25-26)
 
+
 def test_lateral_coefficient_log_law_and_clips():
     t = terramechanics()
     # rho where h_rho + m_rho ln rho = 0: exp(0.3004 / 0.0433) = 1030.34 m
     assert t.rho_zero == pytest.approx(math.exp(0.3004 / 0.0433), rel=1e-12)
     assert t.rho_zero == pytest.approx(1030.34, rel=1e-5)
     for speed, yaw, hand in [
-        (3.0, 0.3, 0.3004 - 0.0433 * math.log(10.0)),   # rho = 10 m: 0.200698
+        (3.0, 0.3, 0.3004 - 0.0433 * math.log(10.0)),  # rho = 10 m: 0.200698
         (3.0, 0.03, 0.3004 - 0.0433 * math.log(100.0)),  # rho = 100 m: 0.100996
         (3.0, -0.03, 0.3004 - 0.0433 * math.log(100.0)),  # sign of the yaw rate does not matter
         (3.0, 3.0 / 1000.0, 0.3004 - 0.0433 * math.log(1000.0)),  # just inside the clip: 0.001299
-        (3.0, 3.0 / 1100.0, 0.0),                       # beyond rho_zero: clipped at 0, not negative
-        (3.0, 0.0, 0.0),                                # straight running: rho = inf
+        (3.0, 3.0 / 1100.0, 0.0),  # beyond rho_zero: clipped at 0, not negative
+        (3.0, 0.0, 0.0),  # straight running: rho = inf
         (0.0, 0.0, 0.0),
         (1e-4, 0.5, 0.3004 - 0.0433 * math.log(0.01)),  # rho = 2e-4 m < rho_min: 0.499804
-        (0.0, 0.5, 0.3004 - 0.0433 * math.log(0.01)),   # turning on the spot
+        (0.0, 0.5, 0.3004 - 0.0433 * math.log(0.01)),  # turning on the spot
     ]:
         assert t.lateral_coefficient(speed, yaw) == pytest.approx(hand, rel=1e-12, abs=1e-15), (speed, yaw)
     # mu_r decreases with the turning radius (paper-notes item 7) and is continuous at rho_zero
@@ -220,6 +228,7 @@ def test_positive_lateral_slope_is_rejected():
 # ------------------------------------------------------------------------------------------------------------
 # sled (eqs. 27-33)
 
+
 def test_sled_resistance_magnitude_and_direction():
     t = terramechanics()
     assert R_SD == pytest.approx(86328.0, rel=1e-12)  # 0.11 * 10000 * 9.81 * 8 = 86.3 kN
@@ -242,12 +251,16 @@ def test_sled_resistance_magnitude_and_direction():
 # ------------------------------------------------------------------------------------------------------------
 # mobility on Wong's presets (paper-notes "Terrain choice")
 
-@pytest.mark.parametrize("name,need_hand,towable", [
-    (None, 88276.5, True),
-    ("snow_us", 97110.9, False),
-    ("snow_us_harrison", 95783.6, True),
-    ("snow_sweden", 106291.0, True),
-])
+
+@pytest.mark.parametrize(
+    "name,need_hand,towable",
+    [
+        (None, 88276.5, True),
+        ("snow_us", 97110.9, False),
+        ("snow_us_harrison", 95783.6, True),
+        ("snow_sweden", 106291.0, True),
+    ],
+)
 def test_traction_limit_against_sled_and_compaction_resistance(name, need_hand, towable):
     t = terramechanics(name)
     need = R_SD + 2 * HAND[name][1]

@@ -9,6 +9,7 @@ K = 0.03488 m, n = 1, k_c = 0, k_phi = 800 kN/m^3; sled eta m_B g N = 0.11 * 100
 P_max = 424.4 kW at 1865 rpm, a, b, c = 0.6526, 1.6948, 1.3474, governor 2300 rpm, chi = 10 rad/s;
 g_FD = 27.35316 and the 16 gear ratios.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,8 +31,24 @@ A, L, B_TRACK = 2.97, 3.25, 0.9144
 W = M_T * G / 2.0
 C_SNOW, PHI, K_SHEAR, K_PHI = 17.2e3, math.radians(21.5), 0.03488, 800.0e3
 R_SD = 0.11 * 10000.0 * G * 8
-RATIOS = [8.44205, 6.64811, 5.25283, 4.13660, 3.47409, 3.08571, 2.73585, 2.43000,
-          2.16166, 1.92000, 1.70231, 1.51200, 1.26984, 1.00000, 0.79012, 0.62222]
+RATIOS = [
+    8.44205,
+    6.64811,
+    5.25283,
+    4.13660,
+    3.47409,
+    3.08571,
+    2.73585,
+    2.43000,
+    2.16166,
+    1.92000,
+    1.70231,
+    1.51200,
+    1.26984,
+    1.00000,
+    0.79012,
+    0.62222,
+]
 G_FD = 27.35316
 # Absolute tolerances per state (15: 12 body, omega_e, P_h, d), as in components/monolithic.py.
 ATOL = np.array((1e-6, 1e-6, 1e-8, 1e-8, 1e-8, 1e-7, 1e-7, 1e-8, 1e-8, 1e-8, 1e-7, 1e-7, 1e-6, 1.0, 1e-3))
@@ -39,6 +56,7 @@ ATOL = np.array((1e-6, 1e-6, 1e-8, 1e-8, 1e-8, 1e-7, 1e-7, 1e-8, 1e-8, 1e-8, 1e-
 
 # ------------------------------------------------------------------------------------------------------------
 # hand-written straight-line equations
+
 
 def hand_traction(i):
     return (A * C_SNOW + W * math.tan(PHI)) * (1.0 - K_SHEAR / (i * L) * (1.0 - math.exp(-i * L / K_SHEAR)))
@@ -85,19 +103,29 @@ def ode(tractor):
         dx = [0.0] * N_STATES
         tractor.rhs(y.tolist(), 0, dx)
         return dx
+
     return f
 
 
 def test_parameter_file_matches_the_values_of_this_test(params):
     b, t = params["body"], params["terrain"]
     assert (b["m_T"], b["m_SD"], b["J_S"], b["zeta"], b["r"], b["A"], b["l"], b["track_width"]) == (
-        M_T, M_SD, J_S, ZETA, R, A, L, B_TRACK)
+        M_T,
+        M_SD,
+        J_S,
+        ZETA,
+        R,
+        A,
+        L,
+        B_TRACK,
+    )
     assert (t["c"], t["phi_deg"], t["K"], t["n"], t["k_c"], t["k_phi"]) == (C_SNOW, 21.5, K_SHEAR, 1.0, 0.0, K_PHI)
     assert params["transmission"]["gear_ratios"] == RATIOS and params["transmission"]["g_FD"] == G_FD
 
 
 # ------------------------------------------------------------------------------------------------------------
 # solve_spd5
+
 
 def test_solve_spd5_matches_numpy_on_random_spd_matrices():
     rng = np.random.default_rng(2024)
@@ -115,6 +143,7 @@ def test_solve_spd5_matches_numpy_on_random_spd_matrices():
 
 def test_solve_spd5_on_the_body_mass_matrix(params):
     from components import body_equations as eq
+
     body = Body(params)
     iu = np.triu_indices(5)
     for phi, psi in [(0.0, 0.0), (0.3, -0.2), (-1.0, 0.8)]:
@@ -129,6 +158,7 @@ def test_solve_spd5_on_the_body_mass_matrix(params):
 # ------------------------------------------------------------------------------------------------------------
 # body symmetry
 
+
 def test_body_is_mirror_symmetric(params):
     # Mirroring about the X axis (Y, theta, phi, psi, v_y and all rates change sign; left and right swap) must
     # mirror the derivatives: no hidden handedness in the derivation or the terrain forces.
@@ -136,9 +166,22 @@ def test_body_is_mirror_symmetric(params):
     rng = np.random.default_rng(5)
     sign = np.array([1, -1, -1, -1, -1, 1, -1, -1, -1, -1, 1, 1], dtype=float)
     for _ in range(50):
-        s = np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-3, 3), rng.uniform(-0.5, 0.5),
-                      rng.uniform(-0.5, 0.5), rng.uniform(0.5, 4), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3),
-                      rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(1, 6), rng.uniform(1, 6)])
+        s = np.array(
+            [
+                rng.uniform(-50, 50),
+                rng.uniform(-50, 50),
+                rng.uniform(-3, 3),
+                rng.uniform(-0.5, 0.5),
+                rng.uniform(-0.5, 0.5),
+                rng.uniform(0.5, 4),
+                rng.uniform(-0.5, 0.5),
+                rng.uniform(-0.3, 0.3),
+                rng.uniform(-0.3, 0.3),
+                rng.uniform(-0.3, 0.3),
+                rng.uniform(1, 6),
+                rng.uniform(1, 6),
+            ]
+        )
         tau_L, tau_R = rng.uniform(0, 4e4, size=2)
         m = s * sign
         m[10], m[11] = s[11], s[10]
@@ -155,6 +198,7 @@ def test_body_is_mirror_symmetric(params):
 
 # ------------------------------------------------------------------------------------------------------------
 # straight-line steady state
+
 
 def test_trim_gear_9_against_the_hand_equations(params):
     v, w, i = hand_steady_state(9, 0.9)
@@ -174,8 +218,23 @@ def test_trim_gear_9_against_the_hand_equations(params):
     assert sig["body"]["traction_force_left"] == pytest.approx(hand_compaction() + R_SD / 2, rel=1e-5)
 
 
-@pytest.mark.parametrize("gear,throttle", [(1, 0.9), (3, 0.9), (5, 0.3), (9, 0.6), (10, 0.6), (12, 0.98),
-                                           (13, 0.9), (14, 1.0), (6, 0.3), (12, 0.6), (14, 0.9), (16, 1.0)])
+@pytest.mark.parametrize(
+    "gear,throttle",
+    [
+        (1, 0.9),
+        (3, 0.9),
+        (5, 0.3),
+        (9, 0.6),
+        (10, 0.6),
+        (12, 0.98),
+        (13, 0.9),
+        (14, 1.0),
+        (6, 0.3),
+        (12, 0.6),
+        (14, 0.9),
+        (16, 1.0),
+    ],
+)
 def test_trim_in_other_gears_against_the_hand_equations(params, gear, throttle):
     hand = hand_steady_state(gear, throttle)
     if hand is None:
@@ -226,6 +285,7 @@ def test_straight_run_settles_at_the_hand_steady_state(params):
 # ------------------------------------------------------------------------------------------------------------
 # turning
 
+
 @pytest.fixture(scope="module")
 def turns():
     params = load_parameters()
@@ -234,8 +294,9 @@ def turns():
     for alpha in (30.0, -30.0):
         tr = Tractor(params, gear=9, locked=True)
         tr.set_commands(0.9, alpha, 1.0)
-        runs[alpha] = solve_ivp(ode(tr), (0.0, 10.0), x0, method="Radau", rtol=1e-8, atol=ATOL,
-                                t_eval=np.linspace(0.0, 10.0, 201))
+        runs[alpha] = solve_ivp(
+            ode(tr), (0.0, 10.0), x0, method="Radau", rtol=1e-8, atol=ATOL, t_eval=np.linspace(0.0, 10.0, 201)
+        )
     return runs
 
 
@@ -278,6 +339,7 @@ def test_steady_turn_is_set_by_the_pump_motor_flow_balance(turns):
 # ------------------------------------------------------------------------------------------------------------
 # shifting a locked tractor
 
+
 def test_apply_gear_slaves_engine_speed_and_starts_the_deviation(params):
     x = list(trim(params, gear=9, throttle=0.9))
     tr = Tractor(params, gear=9, locked=True)
@@ -308,6 +370,7 @@ def test_update_clutch_unlocks_when_gamma_is_too_small(params):
 
 # ------------------------------------------------------------------------------------------------------------
 # coasting: dissipation
+
 
 @pytest.mark.parametrize("locked", [True, False])
 def test_coast_with_throttle_zero_dissipates_to_rest(params, locked):

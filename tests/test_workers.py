@@ -1,6 +1,7 @@
 """The one worker pool (orchestrator/workers.py) on a local cluster of two processes: results in order
 or as they finish, a failing task reported beside the others, and the step study run in it giving the
 numbers of the study run in this process."""
+
 from __future__ import annotations
 
 import os

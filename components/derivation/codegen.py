@@ -1,4 +1,5 @@
 """Code generation of the derivation: components/body_equations.py printed from the sympy expressions."""
+
 from __future__ import annotations
 
 import textwrap
@@ -37,8 +38,7 @@ class _MathPrinter(PythonCodePrinter):
         return "0.5"
 
 
-def _function_source(name: str, args: tuple[str, ...], exprs: list[sp.Expr], doc: str,
-                     S: dict[str, sp.Symbol]) -> str:
+def _function_source(name: str, args: tuple[str, ...], exprs: list[sp.Expr], doc: str, S: dict[str, sp.Symbol]) -> str:
     allowed = {S[a] for a in args}
     for e in exprs:
         extra = e.free_symbols - allowed
@@ -82,7 +82,7 @@ def _docstring(d: Derivation) -> str:
         "exact sled CG velocity on i3 and j3 (paper-notes item 12).",
         "",
         "Discrepancies with Appendix A and eq. 29 (checked symbolically by the generator and by",
-        "tests/test_body_equations.py; \"derived - printed\" with x_lat = l/4):",
+        'tests/test_body_equations.py; "derived - printed" with x_lat = l/4):',
         "",
     ]
     for label, (kind, text) in DISCREPANCIES.items():
@@ -95,8 +95,9 @@ def _docstring(d: Derivation) -> str:
         lines.extend(_wrap(entry))
     agreeing = [label for label in APPENDIX_A if label not in DISCREPANCIES]
     lines.append("")
-    lines.extend(_wrap(f"All other Appendix A entries ({', '.join(_label_ranges(agreeing))}) equal "
-                       "the derivation as printed."))
+    lines.extend(
+        _wrap(f"All other Appendix A entries ({', '.join(_label_ranges(agreeing))}) equal the derivation as printed.")
+    )
     return "\n".join(lines)
 
 
@@ -114,8 +115,7 @@ def _label_ranges(labels: list[str]) -> list[str]:
 
 
 def _wrap(text: str, width: int = 96) -> list[str]:
-    return textwrap.wrap(text, width=width, subsequent_indent="  ", break_long_words=False,
-                         break_on_hyphens=False)
+    return textwrap.wrap(text, width=width, subsequent_indent="  ", break_long_words=False, break_on_hyphens=False)
 
 
 def generate_source(d: Derivation) -> str:
@@ -135,16 +135,18 @@ def generate_source(d: Derivation) -> str:
         "",
         "",
         _function_source(
-            "mass_matrix", MASS_MATRIX_ARGS, [d.M[i, j] for i, j in UPPER_TRIANGLE],
-            "Upper triangle of the 5x5 body mass matrix, row by row (15 floats).", S),
+            "mass_matrix",
+            MASS_MATRIX_ARGS,
+            [d.M[i, j] for i, j in UPPER_TRIANGLE],
+            "Upper triangle of the 5x5 body mass matrix, row by row (15 floats).",
+            S,
+        ),
+        "",
+        _function_source("force_vector", FORCE_VECTOR_ARGS, list(d.B), "Body force vector B1..B5 (5 floats).", S),
         "",
         _function_source(
-            "force_vector", FORCE_VECTOR_ARGS, list(d.B),
-            "Body force vector B1..B5 (5 floats).", S),
-        "",
-        _function_source(
-            "sled_velocity_frame3", SLED_VELOCITY_ARGS, list(d.v3),
-            "Sled CG velocity components (v . i3, v . j3).", S),
+            "sled_velocity_frame3", SLED_VELOCITY_ARGS, list(d.v3), "Sled CG velocity components (v . i3, v . j3).", S
+        ),
     ]
     return "\n".join(parts)
 

@@ -18,6 +18,7 @@ Running ``python -m components.derivation.derive_body [OUTPUT]`` derives the mod
 comparison with the typed Appendix A (and eq. 29) and writes the generated scalar-Python module
 (default ``components/body_equations.py``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,13 +36,52 @@ DEFAULT_OUTPUT = Path(__file__).resolve().parents[1] / "body_equations.py"
 # and as the names used in the typed Appendix A expressions.
 SYMBOL_NAMES = (
     # state: orientation angles and body velocities (eq. 20, rates of phiL/phiR named omegaL/omegaR)
-    "theta", "phi", "psi", "vx", "vy", "thd", "phid", "psid", "omegaL", "omegaR",
+    "theta",
+    "phi",
+    "psi",
+    "vx",
+    "vy",
+    "thd",
+    "phid",
+    "psid",
+    "omegaL",
+    "omegaR",
     # body accelerations
-    "vxd", "vyd", "thdd", "phidd", "psidd", "omegaLd", "omegaRd",
+    "vxd",
+    "vyd",
+    "thdd",
+    "phidd",
+    "psidd",
+    "omegaLd",
+    "omegaRd",
     # inertial and geometric parameters
-    "m_T", "m_SD", "J_T", "J_SD", "J_S", "L_TA", "L_A", "L_SD", "L_TS", "b", "l", "x_lat", "r", "zeta",
+    "m_T",
+    "m_SD",
+    "J_T",
+    "J_SD",
+    "J_S",
+    "L_TA",
+    "L_A",
+    "L_SD",
+    "L_TS",
+    "b",
+    "l",
+    "x_lat",
+    "r",
+    "zeta",
     # applied forces and torques
-    "F_L", "F_R", "R_L", "R_R", "R_lLF", "R_lLR", "R_lRF", "R_lRR", "R_SDx", "R_SDy", "tau_L", "tau_R",
+    "F_L",
+    "F_R",
+    "R_L",
+    "R_R",
+    "R_lLF",
+    "R_lLR",
+    "R_lRF",
+    "R_lRR",
+    "R_SDx",
+    "R_SDy",
+    "tau_L",
+    "tau_R",
 )
 
 BODY_ACCELERATIONS = ("vxd", "vyd", "thdd", "phidd", "psidd")
@@ -49,9 +89,31 @@ DRIVER_ACCELERATIONS = ("omegaLd", "omegaRd")
 
 MASS_MATRIX_ARGS = ("phi", "psi", "m_T", "m_SD", "J_T", "J_SD", "L_TA", "L_A", "L_SD", "L_TS")
 FORCE_VECTOR_ARGS = (
-    "phi", "psi", "vx", "vy", "thd", "phid", "psid",
-    "F_L", "F_R", "R_L", "R_R", "R_lLF", "R_lLR", "R_lRF", "R_lRR", "R_SDx", "R_SDy",
-    "m_T", "m_SD", "L_TA", "L_A", "L_SD", "L_TS", "b", "x_lat",
+    "phi",
+    "psi",
+    "vx",
+    "vy",
+    "thd",
+    "phid",
+    "psid",
+    "F_L",
+    "F_R",
+    "R_L",
+    "R_R",
+    "R_lLF",
+    "R_lLR",
+    "R_lRF",
+    "R_lRR",
+    "R_SDx",
+    "R_SDy",
+    "m_T",
+    "m_SD",
+    "L_TA",
+    "L_A",
+    "L_SD",
+    "L_TS",
+    "b",
+    "x_lat",
 )
 SLED_VELOCITY_ARGS = ("phi", "psi", "vx", "vy", "thd", "phid", "psid", "L_TA", "L_A", "L_SD", "L_TS")
 
@@ -67,73 +129,87 @@ UPPER_TRIANGLE = tuple((i, j) for i in range(5) for j in range(i, 5))
 APPENDIX_A: dict[str, tuple[tuple[str, ...], str]] = {
     "A.1": (("M(1,1)",), "m_SD + m_T"),
     "A.2": (("M(1,2)", "M(2,1)"), "0"),
-    "A.3": (("M(1,3)", "M(3,1)"),
-            "1/2*m_SD*(2*L_A*sin(phi) + L_SD*sin(psi) + 2*L_TS*sin(psi))"),
+    "A.3": (("M(1,3)", "M(3,1)"), "1/2*m_SD*(2*L_A*sin(phi) + L_SD*sin(psi) + 2*L_TS*sin(psi))"),
     "A.4": (("M(1,4)", "M(4,1)"), "L_A*m_SD*sin(phi)"),
     "A.5": (("M(1,5)", "M(5,1)"), "1/2*m_SD*sin(psi)*(L_SD + 2*L_TS)"),
     "A.6": (("M(2,2)",), "m_SD + m_T"),
-    "A.7": (("M(2,3)", "M(3,2)"),
-            "-1/2*m_SD*(2*L_TA + 2*L_A*cos(phi) + L_SD*cos(psi) + 2*L_TS*cos(psi))"),
+    "A.7": (("M(2,3)", "M(3,2)"), "-1/2*m_SD*(2*L_TA + 2*L_A*cos(phi) + L_SD*cos(psi) + 2*L_TS*cos(psi))"),
     "A.8": (("M(2,4)", "M(4,2)"), "-L_A*m_SD*cos(phi)"),
     "A.9": (("M(2,5)",), "-1/2*m_SD*cos(psi)*(L_SD + 2*L_TS)"),
-    "A.10": (("M(3,3)",),
-             "m_SD*L_TA**2 + 2*m_SD*cos(phi)*L_TA*L_A + m_SD*cos(psi)*L_TA*L_SD"
-             " + 2*m_SD*cos(psi)*L_TA*L_TS + m_SD*L_A**2 + m_SD*cos(phi - psi)*L_A*L_SD"
-             " + 2*m_SD*cos(phi - psi)*L_A*L_TS + 1/4*m_SD*L_SD**2 + m_SD*L_SD*L_TS"
-             " + m_SD*L_TS**2 + J_SD + J_T"),
-    "A.11": (("M(3,4)", "M(4,3)"),
-             "1/2*(L_A*m_SD*(2*L_A + 2*L_TA*cos(phi) + L_SD*cos(phi - psi) + 2*L_TS*cos(phi - psi)))"),
-    "A.12": (("M(3,5)", "M(5,3)"),
-             "J_SD + 1/4*L_SD**2*m_SD + L_TS**2*m_SD + L_SD*L_TS*m_SD"
-             " + 1/2*(L_TA*L_SD*m_SD*cos(psi)) + L_TA*L_TS*m_SD*cos(psi)"
-             " + 1/2*L_A*L_SD*m_SD*cos(phi - psi) + L_A*L_TS*m_SD*cos(phi - psi)"),
+    "A.10": (
+        ("M(3,3)",),
+        "m_SD*L_TA**2 + 2*m_SD*cos(phi)*L_TA*L_A + m_SD*cos(psi)*L_TA*L_SD"
+        " + 2*m_SD*cos(psi)*L_TA*L_TS + m_SD*L_A**2 + m_SD*cos(phi - psi)*L_A*L_SD"
+        " + 2*m_SD*cos(phi - psi)*L_A*L_TS + 1/4*m_SD*L_SD**2 + m_SD*L_SD*L_TS"
+        " + m_SD*L_TS**2 + J_SD + J_T",
+    ),
+    "A.11": (
+        ("M(3,4)", "M(4,3)"),
+        "1/2*(L_A*m_SD*(2*L_A + 2*L_TA*cos(phi) + L_SD*cos(phi - psi) + 2*L_TS*cos(phi - psi)))",
+    ),
+    "A.12": (
+        ("M(3,5)", "M(5,3)"),
+        "J_SD + 1/4*L_SD**2*m_SD + L_TS**2*m_SD + L_SD*L_TS*m_SD"
+        " + 1/2*(L_TA*L_SD*m_SD*cos(psi)) + L_TA*L_TS*m_SD*cos(psi)"
+        " + 1/2*L_A*L_SD*m_SD*cos(phi - psi) + L_A*L_TS*m_SD*cos(phi - psi)",
+    ),
     "A.13": (("M(4,4)",), "L_A**2*m_SD"),
     "A.14": (("M(4,5)", "M(5,4)"), "1/2*L_A*m_SD*cos(phi - psi)*(L_SD + 2*L_TS)"),
     "A.15": (("M(5,5)",), "1/4*m_SD*L_SD**2 + m_SD*L_SD*L_TS + m_SD*L_TS**2 + J_SD"),
     "A.16": (("M(6,6)", "M(6,7)"), "J_S"),
-    "A.17": (("B(1,1)",),
-             "F_L + F_R - R_L - R_R + R_SDx*cos(psi)"
-             " - R_SDy*sin(psi) + thd*m_SD*vy + thd*m_T*vx"
-             " - L_TA*thd**2*m_SD - phid**2*L_A*m_SD*cos(phi)"
-             " - thd**2*L_A*m_SD*cos(phi) - 1/2*psid**2*L_SD*m_SD*cos(psi)"
-             " - 1/2*thd**2*L_SD*m_SD*cos(psi) - psid**2*L_TS*m_SD*cos(psi)"
-             " - thd**2*L_TS*m_SD*cos(psi) - 2*phid*thd*L_A*m_SD*cos(phi)"
-             " - psid*thd*L_SD*m_SD*cos(psi) - 2*psid*thd*L_TS*m_SD*cos(psi)"),
-    "A.18": (("B(2,1)",),
-             "R_lLF + R_lLR + R_lRF + R_lRR + R_SDy*cos(psi)"
-             " + R_SDx*sin(psi) - thd*m_SD*vx - thd*m_T*vy"
-             " - phid**2*L_A*m_SD*sin(phi) - thd**2*L_A*m_SD*sin(phi)"
-             " - 1/2*psid**2*L_SD*m_SD*sin(psi) - 1/2*thd**2*L_SD*m_SD*sin(psi)"
-             " - psid**2*L_TS*m_SD*sin(psi) - thd**2*L_TS*m_SD*sin(psi)"
-             " - 2*phid*thd*L_A*m_SD*sin(phi) - psid*thd*L_SD*m_SD*sin(psi)"
-             " - 2*psid*thd*L_TS*m_SD*sin(psi)"),
-    "A.19": (("B(3,1)",),
-             "1/2*F_R*b - 1/2*F_L*b + 1/2*R_L*b - 1/2*R_R*b - 1/2*R_SDy*L_SD"
-             " - R_SDy*L_TS + 1/4*l*R_lLF - 1/4*l*R_lLR + 1/4*l*R_lRF - 1/4*l*R_lRR"
-             " - R_SDy*L_A*cos(phi - psi) + R_SDx*L_A*sin(phi - psi)"
-             " - R_SDy*L_TA*cos(psi) - R_SDx*L_TA*sin(psi) + L_TA*thd*m_SD*vx"
-             " + L_TA*phid**2*L_A*m_SD*sin(phi) + 1/2*L_TA*psid**2*L_SD*m_SD*sin(psi)"
-             " + L_TA*psid**2*L_TS*m_SD*sin(psi) + 1/2*phid**2*L_A*L_SD*m_SD*sin(phi - psi)"
-             " + phid**2*L_A*L_TS*m_SD*sin(phi - psi) - 1/2*psid**2*L_A*L_SD*m_SD*sin(phi - psi)"
-             " - psid**2*L_A*L_TS*m_SD*sin(phi - psi) + thd*L_A*m_SD*vx*cos(phi)"
-             " + 1/2*thd*L_SD*m_SD*vx*cos(psi) + thd*L_TS*m_SD*vx*cos(psi)"
-             " + thd*L_A*m_SD*vy*sin(phi) + 1/2*thd*L_SD*m_SD*vy*sin(psi)"
-             " + thd*L_TS*m_SD*vy*sin(psi) + 2*L_TA*phid*thd*L_A*m_SD*sin(phi)"
-             " + L_TA*psid*thd*L_SD*m_SD*sin(psi) + 2*L_TA*psid*thd*L_TS*m_SD*sin(psi)"
-             " + phid*thd*L_A*L_SD*m_SD*sin(phi - psi) + 2*phid*thd*L_A*L_TS*m_SD*sin(phi - psi)"
-             " - psid*thd*L_A*L_SD*m_SD*sin(phi - psi) - 2*psid*thd*L_A*L_TS*m_SD*sin(phi - psi)"),
-    "A.20": (("B(4,1)",),
-             "-1/2*L_A*(2*R_SDy*cos(phi - psi) - 2*R_SDx*sin(phi - psi)"
-             " + psid**2*L_SD*m_SD*sin(phi - psi) + thd**2*L_SD*m_SD*sin(phi - psi)"
-             " + 2*psid**2*L_TS*m_SD*sin(phi - psi) + 2*thd**2*L_TS*m_SD*sin(phi - psi)"
-             " - 2*thd*m_SD*vx*cos(phi) - 2*thd*m_SD*vy*sin(phi)"
-             " + 2*L_TA*thd**2*m_SD*sin(phi) + 2*psid*thd*L_SD*m_SD*sin(phi - psi)"
-             " + 4*psid*thd*L_TS*m_SD*sin(phi - psi))"),
-    "A.21": (("B(5,1)",),
-             "1/2*(L_SD + 2*L_TS)*(phid**2*L_A*m_SD*sin(phi - psi) - R_SDy"
-             " + thd**2*L_A*m_SD*sin(phi - psi) + thd*m_SD*vx*cos(psi)"
-             " + thd*m_SD*vy*sin(psi) - L_TA*thd**2*m_SD*sin(psi)"
-             " + 2*phid*thd*L_A*m_SD*sin(phi - psi))"),
+    "A.17": (
+        ("B(1,1)",),
+        "F_L + F_R - R_L - R_R + R_SDx*cos(psi)"
+        " - R_SDy*sin(psi) + thd*m_SD*vy + thd*m_T*vx"
+        " - L_TA*thd**2*m_SD - phid**2*L_A*m_SD*cos(phi)"
+        " - thd**2*L_A*m_SD*cos(phi) - 1/2*psid**2*L_SD*m_SD*cos(psi)"
+        " - 1/2*thd**2*L_SD*m_SD*cos(psi) - psid**2*L_TS*m_SD*cos(psi)"
+        " - thd**2*L_TS*m_SD*cos(psi) - 2*phid*thd*L_A*m_SD*cos(phi)"
+        " - psid*thd*L_SD*m_SD*cos(psi) - 2*psid*thd*L_TS*m_SD*cos(psi)",
+    ),
+    "A.18": (
+        ("B(2,1)",),
+        "R_lLF + R_lLR + R_lRF + R_lRR + R_SDy*cos(psi)"
+        " + R_SDx*sin(psi) - thd*m_SD*vx - thd*m_T*vy"
+        " - phid**2*L_A*m_SD*sin(phi) - thd**2*L_A*m_SD*sin(phi)"
+        " - 1/2*psid**2*L_SD*m_SD*sin(psi) - 1/2*thd**2*L_SD*m_SD*sin(psi)"
+        " - psid**2*L_TS*m_SD*sin(psi) - thd**2*L_TS*m_SD*sin(psi)"
+        " - 2*phid*thd*L_A*m_SD*sin(phi) - psid*thd*L_SD*m_SD*sin(psi)"
+        " - 2*psid*thd*L_TS*m_SD*sin(psi)",
+    ),
+    "A.19": (
+        ("B(3,1)",),
+        "1/2*F_R*b - 1/2*F_L*b + 1/2*R_L*b - 1/2*R_R*b - 1/2*R_SDy*L_SD"
+        " - R_SDy*L_TS + 1/4*l*R_lLF - 1/4*l*R_lLR + 1/4*l*R_lRF - 1/4*l*R_lRR"
+        " - R_SDy*L_A*cos(phi - psi) + R_SDx*L_A*sin(phi - psi)"
+        " - R_SDy*L_TA*cos(psi) - R_SDx*L_TA*sin(psi) + L_TA*thd*m_SD*vx"
+        " + L_TA*phid**2*L_A*m_SD*sin(phi) + 1/2*L_TA*psid**2*L_SD*m_SD*sin(psi)"
+        " + L_TA*psid**2*L_TS*m_SD*sin(psi) + 1/2*phid**2*L_A*L_SD*m_SD*sin(phi - psi)"
+        " + phid**2*L_A*L_TS*m_SD*sin(phi - psi) - 1/2*psid**2*L_A*L_SD*m_SD*sin(phi - psi)"
+        " - psid**2*L_A*L_TS*m_SD*sin(phi - psi) + thd*L_A*m_SD*vx*cos(phi)"
+        " + 1/2*thd*L_SD*m_SD*vx*cos(psi) + thd*L_TS*m_SD*vx*cos(psi)"
+        " + thd*L_A*m_SD*vy*sin(phi) + 1/2*thd*L_SD*m_SD*vy*sin(psi)"
+        " + thd*L_TS*m_SD*vy*sin(psi) + 2*L_TA*phid*thd*L_A*m_SD*sin(phi)"
+        " + L_TA*psid*thd*L_SD*m_SD*sin(psi) + 2*L_TA*psid*thd*L_TS*m_SD*sin(psi)"
+        " + phid*thd*L_A*L_SD*m_SD*sin(phi - psi) + 2*phid*thd*L_A*L_TS*m_SD*sin(phi - psi)"
+        " - psid*thd*L_A*L_SD*m_SD*sin(phi - psi) - 2*psid*thd*L_A*L_TS*m_SD*sin(phi - psi)",
+    ),
+    "A.20": (
+        ("B(4,1)",),
+        "-1/2*L_A*(2*R_SDy*cos(phi - psi) - 2*R_SDx*sin(phi - psi)"
+        " + psid**2*L_SD*m_SD*sin(phi - psi) + thd**2*L_SD*m_SD*sin(phi - psi)"
+        " + 2*psid**2*L_TS*m_SD*sin(phi - psi) + 2*thd**2*L_TS*m_SD*sin(phi - psi)"
+        " - 2*thd*m_SD*vx*cos(phi) - 2*thd*m_SD*vy*sin(phi)"
+        " + 2*L_TA*thd**2*m_SD*sin(phi) + 2*psid*thd*L_SD*m_SD*sin(phi - psi)"
+        " + 4*psid*thd*L_TS*m_SD*sin(phi - psi))",
+    ),
+    "A.21": (
+        ("B(5,1)",),
+        "1/2*(L_SD + 2*L_TS)*(phid**2*L_A*m_SD*sin(phi - psi) - R_SDy"
+        " + thd**2*L_A*m_SD*sin(phi - psi) + thd*m_SD*vx*cos(psi)"
+        " + thd*m_SD*vy*sin(psi) - L_TA*thd**2*m_SD*sin(psi)"
+        " + 2*phid*thd*L_A*m_SD*sin(phi - psi))",
+    ),
     "A.22": (("B(6,1)",), "tau_L - F_L*r - zeta*omegaL"),
     "A.23": (("B(7,1)",), "tau_R - F_R*r - zeta*omegaR"),
 }
@@ -147,30 +223,40 @@ LEVER_EQ14 = "l/2"
 # the printed expression matches once the OCR/notation is read as stated. compare() must confirm
 # exactly this classification, otherwise the generator refuses to write the module.
 DISCREPANCIES: dict[str, tuple[str, str]] = {
-    "A.7": ("reading",
-            'prints "M(2,3) = 3,2 = ...": the symmetric partner M(3,2) is meant. Derived '
-            "M(2,3) = M(3,2) equals the printed expression."),
-    "A.9": ("reading",
-            "lists no symmetric partner. Derived M(5,2) = M(2,5), equal to the printed expression."),
-    "A.16": ("typo",
-             'prints "M(6,6) = M(6,7) = J_S". Derived (used): M(6,6) = M(7,7) = J_S and '
-             "M(6,7) = M(7,6) = 0; the two drivers are not inertially coupled."),
-    "A.17": ("typo",
-             'prints "+ thd m_T v_x". Derived (used): "+ thd m_T v_y", the same centripetal form as '
-             'the "+ thd m_SD v_y" term; all other terms match.'),
-    "A.18": ("typo",
-             'prints "- thd m_T v_y". Derived (used): "- thd m_T v_x", as the "- thd m_SD v_x" '
-             "term; all other terms match."),
-    "A.19": ("reading",
-             'prints "1/4 IR_ILF - 1/4 IR_ILLR + 1/4 IR_IRF - 1/4 IR_IRR", OCR for '
-             "(1/4) l (R_lLF - R_lLR + R_lRF - R_lRR). Derived: x_lat (R_lLF - R_lLR + R_lRF - R_lRR), "
-             "so B(3,1) matches only with the lever x_lat = l/4 (the half-track centroid); eq. 14's "
-             "l/2 does not. force_vector() takes x_lat as an argument (the project passes l/4)."),
-    "eq. 29": ("typo",
-               "the printed sled velocity drops theta_dot from the drawbar and sled rotation terms "
-               "(phi and psi are relative to frame 1, so the absolute rates are thd + phid and "
-               "thd + psid) and adds v_x i1 + v_y j1 without rotating it into frame 3. Derived "
-               "(used, sled_velocity_frame3): v_SD . i3 and v_SD . j3 of the exact kinematics."),
+    "A.7": (
+        "reading",
+        'prints "M(2,3) = 3,2 = ...": the symmetric partner M(3,2) is meant. Derived '
+        "M(2,3) = M(3,2) equals the printed expression.",
+    ),
+    "A.9": ("reading", "lists no symmetric partner. Derived M(5,2) = M(2,5), equal to the printed expression."),
+    "A.16": (
+        "typo",
+        'prints "M(6,6) = M(6,7) = J_S". Derived (used): M(6,6) = M(7,7) = J_S and '
+        "M(6,7) = M(7,6) = 0; the two drivers are not inertially coupled.",
+    ),
+    "A.17": (
+        "typo",
+        'prints "+ thd m_T v_x". Derived (used): "+ thd m_T v_y", the same centripetal form as '
+        'the "+ thd m_SD v_y" term; all other terms match.',
+    ),
+    "A.18": (
+        "typo",
+        'prints "- thd m_T v_y". Derived (used): "- thd m_T v_x", as the "- thd m_SD v_x" term; all other terms match.',
+    ),
+    "A.19": (
+        "reading",
+        'prints "1/4 IR_ILF - 1/4 IR_ILLR + 1/4 IR_IRF - 1/4 IR_IRR", OCR for '
+        "(1/4) l (R_lLF - R_lLR + R_lRF - R_lRR). Derived: x_lat (R_lLF - R_lLR + R_lRF - R_lRR), "
+        "so B(3,1) matches only with the lever x_lat = l/4 (the half-track centroid); eq. 14's "
+        "l/2 does not. force_vector() takes x_lat as an argument (the project passes l/4).",
+    ),
+    "eq. 29": (
+        "typo",
+        "the printed sled velocity drops theta_dot from the drawbar and sled rotation terms "
+        "(phi and psi are relative to frame 1, so the absolute rates are thd + phid and "
+        "thd + psid) and adds v_x i1 + v_y j1 without rotating it into frame 3. Derived "
+        "(used, sled_velocity_frame3): v_SD . i3 and v_SD . j3 of the exact kinematics.",
+    ),
 }
 
 
@@ -184,12 +270,12 @@ class Derivation:
     """Result of derive(): body block (5x5, 5x1), full 7-DOF system, sled velocity in frame 3."""
 
     symbols: dict[str, sp.Symbol]
-    M: sp.Matrix          # 5x5 body block of the mass matrix
-    B: sp.Matrix          # 5x1 body block of the force vector
-    v3: sp.Matrix         # 2x1 sled CG velocity components on i3, j3
-    M_full: sp.Matrix     # 7x7, rows/columns ordered as the body accelerations
-    B_full: sp.Matrix     # 7x1
-    T: sp.Expr            # kinetic energy in body velocities (theta eliminated)
+    M: sp.Matrix  # 5x5 body block of the mass matrix
+    B: sp.Matrix  # 5x1 body block of the force vector
+    v3: sp.Matrix  # 2x1 sled CG velocity components on i3, j3
+    M_full: sp.Matrix  # 7x7, rows/columns ordered as the body accelerations
+    B_full: sp.Matrix  # 7x1
+    T: sp.Expr  # kinetic energy in body velocities (theta eliminated)
 
 
 def _canonical(expr: sp.Expr, angles) -> sp.Expr:
@@ -204,7 +290,7 @@ def _canonical(expr: sp.Expr, angles) -> sp.Expr:
         s, c = sp.sin(a), sp.cos(a)
         e = e.replace(
             lambda x, s=s: x.is_Pow and x.base == s and x.exp.is_Integer and x.exp >= 2,
-            lambda x, s=s, c=c: s ** (x.exp % 2) * (1 - c ** 2) ** (x.exp // 2),
+            lambda x, s=s, c=c: s ** (x.exp % 2) * (1 - c**2) ** (x.exp // 2),
         )
     return sp.expand(e)
 
@@ -218,8 +304,7 @@ def derive() -> Derivation:
     S = make_symbols()
     g = S.__getitem__
     t = sp.Symbol("t", real=True)
-    X, Y, th, ph, ps, pL, pR = (sp.Function(n, real=True)(t)
-                                for n in ("X", "Y", "theta", "phi", "psi", "phiL", "phiR"))
+    X, Y, th, ph, ps, pL, pR = (sp.Function(n, real=True)(t) for n in ("X", "Y", "theta", "phi", "psi", "phiL", "phiR"))
     q = [X, Y, th, ph, ps, pL, pR]
 
     def axes(a):
@@ -235,9 +320,13 @@ def derive() -> Derivation:
     v_T = r_T.diff(t)
     v_SD = r_SD.diff(t)
     thdot, psdot = th.diff(t), ps.diff(t)
-    T = (g("m_T") * v_T.dot(v_T) / 2 + g("J_T") * thdot ** 2 / 2
-         + g("m_SD") * v_SD.dot(v_SD) / 2 + g("J_SD") * (thdot + psdot) ** 2 / 2
-         + g("J_S") * (pL.diff(t) ** 2 + pR.diff(t) ** 2) / 2)
+    T = (
+        g("m_T") * v_T.dot(v_T) / 2
+        + g("J_T") * thdot**2 / 2
+        + g("m_SD") * v_SD.dot(v_SD) / 2
+        + g("J_SD") * (thdot + psdot) ** 2 / 2
+        + g("J_S") * (pL.diff(t) ** 2 + pR.diff(t) ** 2) / 2
+    )
 
     b2, xl, l2 = g("b") / 2, g("x_lat"), g("l") / 2
     # (force vector in frame 0, point of application) per eq. 14.
@@ -273,12 +362,19 @@ def derive() -> Derivation:
         Y.diff(t, 2): vyd * c + vxd * s + thd * (vx * c - vy * s),
         X.diff(t): vx * c - vy * s,
         Y.diff(t): vy * c + vx * s,
-        th.diff(t, 2): g("thdd"), th.diff(t): thd,
-        ph.diff(t, 2): g("phidd"), ph.diff(t): g("phid"),
-        ps.diff(t, 2): g("psidd"), ps.diff(t): g("psid"),
-        pL.diff(t, 2): g("omegaLd"), pL.diff(t): g("omegaL"),
-        pR.diff(t, 2): g("omegaRd"), pR.diff(t): g("omegaR"),
-        th: th_s, ph: g("phi"), ps: g("psi"),
+        th.diff(t, 2): g("thdd"),
+        th.diff(t): thd,
+        ph.diff(t, 2): g("phidd"),
+        ph.diff(t): g("phid"),
+        ps.diff(t, 2): g("psidd"),
+        ps.diff(t): g("psid"),
+        pL.diff(t, 2): g("omegaLd"),
+        pL.diff(t): g("omegaL"),
+        pR.diff(t, 2): g("omegaRd"),
+        pR.diff(t): g("omegaR"),
+        th: th_s,
+        ph: g("phi"),
+        ps: g("psi"),
     }
     E = [e.xreplace(to_body) for e in eoms]
     E = [c * E[0] + s * E[1], -s * E[0] + c * E[1]] + E[2:]
@@ -304,12 +400,12 @@ def derive() -> Derivation:
         raise RuntimeError("M a - B does not reproduce the equations of motion")
 
     body_velocity = v_SD.xreplace(to_body)
-    v3 = sp.Matrix([body_form(body_velocity.dot(i3.xreplace(to_body))),
-                    body_form(body_velocity.dot(j3.xreplace(to_body)))])
+    v3 = sp.Matrix(
+        [body_form(body_velocity.dot(i3.xreplace(to_body))), body_form(body_velocity.dot(j3.xreplace(to_body)))]
+    )
     T_body = body_form(T.xreplace(to_body))
 
-    return Derivation(symbols=S, M=M_full[:5, :5], B=B_full[:5, :], v3=v3,
-                      M_full=M_full, B_full=B_full, T=T_body)
+    return Derivation(symbols=S, M=M_full[:5, :5], B=B_full[:5, :], v3=v3, M_full=M_full, B_full=B_full, T=T_body)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -318,8 +414,8 @@ def derive() -> Derivation:
 
 @dataclass(frozen=True)
 class EntryComparison:
-    label: str          # equation label, e.g. "A.17"
-    entry: str          # e.g. "B(1,1)"
+    label: str  # equation label, e.g. "A.17"
+    entry: str  # e.g. "B(1,1)"
     difference: sp.Expr  # derived - printed, 0 when they agree
 
     @property
@@ -334,10 +430,11 @@ def _angles(S):
 def parse_printed(text: str, S: dict[str, sp.Symbol]) -> sp.Expr:
     local = dict(S)
     local.update(sin=sp.sin, cos=sp.cos)
-    return sp.parse_expr(text, local_dict=local, global_dict={"Integer": sp.Integer,
-                                                              "Rational": sp.Rational,
-                                                              "Float": sp.Float,
-                                                              "Symbol": sp.Symbol})
+    return sp.parse_expr(
+        text,
+        local_dict=local,
+        global_dict={"Integer": sp.Integer, "Rational": sp.Rational, "Float": sp.Float, "Symbol": sp.Symbol},
+    )
 
 
 def derived_entry(d: Derivation, entry: str) -> sp.Expr:
@@ -391,6 +488,7 @@ def eq29_velocity(S: dict[str, sp.Symbol], corrected: bool = False) -> sp.Matrix
     are theta_dot, phi_dot, psi_dot. Corrected: v_x i1 + v_y j1 rotated by R_3/1, and the absolute
     rates thd, thd + phid, thd + psid of frames 1, 2, 3.
     """
+
     def R(a):
         return sp.Matrix([[sp.cos(a), sp.sin(a), 0], [-sp.sin(a), sp.cos(a), 0], [0, 0, 1]])
 
@@ -401,10 +499,12 @@ def eq29_velocity(S: dict[str, sp.Symbol], corrected: bool = False) -> sp.Matrix
     rate3 = thd + S["psid"] if corrected else S["psid"]
     v_tractor = sp.Matrix([S["vx"], S["vy"], 0])
     R31, R32 = R(psi), R(psi - phi)
-    v = ((R31 * v_tractor if corrected else v_tractor)
-         + R31 * (thd * k).cross(-S["L_TA"] * i)
-         + R32 * (rate2 * k).cross(-S["L_A"] * i)
-         + (rate3 * k).cross(-(S["L_SD"] / 2 + S["L_TS"]) * i))
+    v = (
+        (R31 * v_tractor if corrected else v_tractor)
+        + R31 * (thd * k).cross(-S["L_TA"] * i)
+        + R32 * (rate2 * k).cross(-S["L_A"] * i)
+        + (rate3 * k).cross(-(S["L_SD"] / 2 + S["L_TS"]) * i)
+    )
     return sp.Matrix(v[:2])
 
 
@@ -464,8 +564,12 @@ def write_module(path: Path | str = DEFAULT_OUTPUT, derivation: Derivation | Non
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("output", nargs="?", default=str(DEFAULT_OUTPUT),
-                        help="generated module (default: components/body_equations.py)")
+    parser.add_argument(
+        "output",
+        nargs="?",
+        default=str(DEFAULT_OUTPUT),
+        help="generated module (default: components/body_equations.py)",
+    )
     args = parser.parse_args(argv)
     d = derive()
     print(report(d))

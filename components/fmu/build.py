@@ -12,6 +12,7 @@ the GUID is derived from a hash of every source that goes into the FMU, which is
 module outside an FMU's closure (the monolithic reference, the derivation, the build itself) does not
 count: editing it leaves the FMU current.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -28,7 +29,7 @@ from xml.etree.ElementTree import tostring
 
 import pythonfmu
 
-from .. import alternatives, models
+from .. import alternatives, models, rigid_follower
 from ..model_base import ComponentModel
 from ..models import VERSION
 from .closure import payload
@@ -80,7 +81,7 @@ FMUS: tuple[FmuSpec, ...] = (
 ALTERNATIVE_FMUS: tuple[FmuSpec, ...] = (
     FmuSpec("engine_table", alternatives.TableEngineModel, "engine"),
     FmuSpec("clutch_tanh", alternatives.TanhClutchTransmissionModel, "clutch_transmission"),
-    FmuSpec("follower_rigid", alternatives.RigidFollowerModel, "controller"),
+    FmuSpec("follower_rigid", rigid_follower.RigidFollowerModel, "controller"),
 )
 ALL_FMUS: tuple[FmuSpec, ...] = FMUS + ALTERNATIVE_FMUS
 
@@ -105,8 +106,10 @@ def source_hash(spec: FmuSpec, scanned: dict[Path, list[str]] | None = None) -> 
     h = hashlib.sha256()
     h.update(f"{spec.key}:{spec.class_name}:{spec.script_name}:{pythonfmu.__version__}\n".encode())
     pythonfmu_dir = Path(pythonfmu.__file__).parent
-    for base, files in ((COMPONENTS_DIR, _component_files(spec, scanned)),
-                        (pythonfmu_dir, _pythonfmu_files() + _binaries())):
+    for base, files in (
+        (COMPONENTS_DIR, _component_files(spec, scanned)),
+        (pythonfmu_dir, _pythonfmu_files() + _binaries()),
+    ):
         for f in files:
             h.update(f.relative_to(base).as_posix().encode() + b"\0")
             h.update(hashlib.sha256(f.read_bytes()).digest())
@@ -158,8 +161,15 @@ def build_fmu(spec: FmuSpec, fmu_dir: str | Path = DEFAULT_FMU_DIR) -> Path:
     res = "resources/"
     entries[res + f"{spec.script_name}.py"] = _script(spec, digest).encode()
     entries[res + "slavemodule.txt"] = spec.script_name.encode()
-    entries[BUILD_INFO] = json.dumps({"source_hash": digest, "traverse_version": VERSION, "model": spec.class_name,
-                                      "pythonfmu_version": pythonfmu.__version__}, indent=1).encode()
+    entries[BUILD_INFO] = json.dumps(
+        {
+            "source_hash": digest,
+            "traverse_version": VERSION,
+            "model": spec.class_name,
+            "pythonfmu_version": pythonfmu.__version__,
+        },
+        indent=1,
+    ).encode()
     for f in _pythonfmu_files():
         entries[res + "pythonfmu/" + f.name] = f.read_bytes()
     for f in _component_files(spec):

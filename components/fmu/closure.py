@@ -5,6 +5,7 @@ anywhere in a module, a function's lazy import too (it might run), with the pack
 on the way. Editing a module outside an FMU's closure leaves that FMU current (its source hash is over the
 closure only).
 """
+
 from __future__ import annotations
 
 import re
@@ -46,7 +47,7 @@ def _imports(path: Path, name: str) -> list[str]:
     for dots, module, names in _FROM.findall(text):
         if dots:
             base = package.split(".")
-            base = base[:len(base) - (len(dots) - 1)]
+            base = base[: len(base) - (len(dots) - 1)]
             mod = ".".join(base + ([module] if module else []))
         else:
             mod = module
@@ -58,8 +59,9 @@ def _imports(path: Path, name: str) -> list[str]:
     return [m for m in found if m.split(".")[0] == PACKAGE]
 
 
-def import_closure(modules: Iterable[str], root: Path = COMPONENTS_DIR,
-                   scanned: dict[Path, list[str]] | None = None) -> list[Path]:
+def import_closure(
+    modules: Iterable[str], root: Path = COMPONENTS_DIR, scanned: dict[Path, list[str]] | None = None
+) -> list[Path]:
     """Every source file of ``components`` (at ``root``) that importing ``modules`` may load, sorted by
     relative path. ``scanned`` (path -> its imports) is a cache the caller keeps across closures: the
     FMUs' closures share most of their files."""
@@ -89,7 +91,8 @@ def data_files(root: Path = COMPONENTS_DIR) -> list[Path]:
     return sorted(root.glob("*.toml"))
 
 
-def payload(modules: Iterable[str], root: Path = COMPONENTS_DIR,
-            scanned: dict[Path, list[str]] | None = None) -> list[Path]:
+def payload(
+    modules: Iterable[str], root: Path = COMPONENTS_DIR, scanned: dict[Path, list[str]] | None = None
+) -> list[Path]:
     """What an FMU whose script imports ``modules`` carries of ``components`` (at ``root``)."""
     return import_closure(modules, root, scanned) + data_files(root)

@@ -7,6 +7,7 @@ InitialUnknowns where they differ). The variability is the one the skin (compone
     python -m components.fmu.interface_table            # writes docs/fmu-interfaces.md
     python -m components.fmu.interface_table --check    # exit 1 if docs/fmu-interfaces.md is not current
 """
+
 from __future__ import annotations
 
 import sys
@@ -42,8 +43,18 @@ def format_start(var: Var) -> str:
 def rows(spec: FmuSpec) -> list[dict[str, str]]:
     """One dict per variable of the FMU, in value-reference order, with the COLUMNS as keys."""
     model: ComponentModel = spec.model_class()
-    return [{"name": v.name, "causality": v.causality, "variability": variability(v), "type": v.type,
-             "unit": v.unit or "", "start": format_start(v), "description": v.description} for v in model.variables]
+    return [
+        {
+            "name": v.name,
+            "causality": v.causality,
+            "variability": variability(v),
+            "type": v.type,
+            "unit": v.unit or "",
+            "start": format_start(v),
+            "description": v.description,
+        }
+        for v in model.variables
+    ]
 
 
 def _cell(text: str) -> str:

@@ -14,6 +14,7 @@ reference counts and the host crashes later. A failed get returns NaN (Integer 0
 "") after logging the error, a failed set or initialization keeps the old value; either way the next
 doStep refuses to run and repeats the message.
 """
+
 from __future__ import annotations
 
 import logging
@@ -75,8 +76,13 @@ class ModelSlave(Fmi2Slave):
             getter = lambda n=name: model.parameter_values[n]  # noqa: E731
             setter = lambda v, n=name: self._set_parameter(n, v)  # noqa: E731
             variability = var.variability or "fixed"
-        kwargs = dict(causality=Fmi2Causality[var.causality], variability=Fmi2Variability[variability],
-                      description=var.description, getter=getter, setter=setter)
+        kwargs = dict(
+            causality=Fmi2Causality[var.causality],
+            variability=Fmi2Variability[variability],
+            description=var.description,
+            getter=getter,
+            setter=setter,
+        )
         if var.causality != "output":
             kwargs["start"] = var.start
         self.register_variable(_TYPES[var.type](name, **kwargs), nested=False)
@@ -112,8 +118,9 @@ class ModelSlave(Fmi2Slave):
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._error is not None:
-            msg = (f"{self.modelName} '{self.instance_name}': fmi2DoStep at t = {current_time!r} s refused: "
-                   f"{self._error}")
+            msg = (
+                f"{self.modelName} '{self.instance_name}': fmi2DoStep at t = {current_time!r} s refused: {self._error}"
+            )
             self.logger.error(msg)
             self.log(msg, Fmi2Status.error)
             return False

@@ -8,6 +8,7 @@
 * :mod:`.coupling` and :mod:`.iterative`: the iterated masters (coupling groups, IQN-ILS);
 * :mod:`.registry`: the master names.
 """
+
 from .base import NS_PER_S, Algorithm, Counters, Profile, to_ns
 from .coupling import IterationError
 from .fixed_step import GaussSeidel, GaussSeidelExtrapolated, Jacobi, JacobiExtrapolated
@@ -27,8 +28,28 @@ from .plan import Exchange, Step
 from .registry import ALGORITHMS
 
 __all__ = [
-    "ALGORITHMS", "NS_PER_S", "Algorithm", "Counters", "Exchange", "GaussSeidel", "GaussSeidelExtrapolated",
-    "GaussSeidelIterative", "IterationError", "Jacobi", "JacobiExtrapolated", "JacobiIterative", "Profile", "Step",
-    "algebraic_loops", "check_algebraic_loops", "component_graph", "coupling_groups", "extrapolated_connections",
-    "feedthrough_graph", "gauss_seidel_order", "sampled_components", "to_ns", "unit_order",
+    "ALGORITHMS",
+    "NS_PER_S",
+    "Algorithm",
+    "Counters",
+    "Exchange",
+    "GaussSeidel",
+    "GaussSeidelExtrapolated",
+    "GaussSeidelIterative",
+    "IterationError",
+    "Jacobi",
+    "JacobiExtrapolated",
+    "JacobiIterative",
+    "Profile",
+    "Step",
+    "algebraic_loops",
+    "check_algebraic_loops",
+    "component_graph",
+    "coupling_groups",
+    "extrapolated_connections",
+    "feedthrough_graph",
+    "gauss_seidel_order",
+    "sampled_components",
+    "to_ns",
+    "unit_order",
 ]

@@ -1,4 +1,5 @@
 """The base of every master: life cycle, integer time grid, events, the compiled step loop, counters."""
+
 from __future__ import annotations
 
 import abc
@@ -143,8 +144,14 @@ class Algorithm(abc.ABC):
         return self.names
 
     # --- set-up ------------------------------------------------------------------------------------------
-    def setup(self, structure: SystemStructure, instances: Mapping[str, Instance], step_size_ns: int,
-              start_ns: int = 0, stop_ns: int | None = None) -> None:
+    def setup(
+        self,
+        structure: SystemStructure,
+        instances: Mapping[str, Instance],
+        step_size_ns: int,
+        start_ns: int = 0,
+        stop_ns: int | None = None,
+    ) -> None:
         """Prepare to run ``structure`` on ``instances`` (name -> instantiated :class:`Instance`).
 
         Times are integer nanoseconds; without ``stop_ns`` the run is open-ended (no shortened last steps,
@@ -163,7 +170,8 @@ class Algorithm(abc.ABC):
             if span <= 0 or span % step_size_ns:
                 raise OrchestratorError(
                     f"stop time {stop_ns / NS_PER_S!r} s is not start {start_ns / NS_PER_S!r} s plus a positive "
-                    f"whole number of steps of {step_size_ns / NS_PER_S!r} s")
+                    f"whole number of steps of {step_size_ns / NS_PER_S!r} s"
+                )
         missing = [c.name for c in structure.components if c.name not in instances]
         if missing:
             raise OrchestratorError(f"no instance for component(s) {', '.join(missing)}")
@@ -198,7 +206,8 @@ class Algorithm(abc.ABC):
                         raise OrchestratorError(
                             f"component '{c.name}' (step multiple {k}) would need a shortened last step to end at "
                             f"the stop time (step {self.n_stop}), but its FMU does not declare "
-                            f"canHandleVariableCommunicationStepSize; choose a stop time at a multiple of {k} steps")
+                            f"canHandleVariableCommunicationStepSize; choose a stop time at a multiple of {k} steps"
+                        )
                     tails.add(last_start)
         self._tail_steps = frozenset(tails)
         self._compile()
@@ -211,8 +220,10 @@ class Algorithm(abc.ABC):
     def _compiled(self, due: tuple[bool, ...]) -> tuple[tuple, tuple]:
         """(step program, exchange) for a due pattern: the step from t_n, and the point-n exchange."""
         if due not in self._cache:
-            self._cache[due] = (self._compile_program(self._plan_step(due), due),
-                                self._compile_exchange(self.buffers.exchange_plan(due), held="point"))
+            self._cache[due] = (
+                self._compile_program(self._plan_step(due), due),
+                self._compile_exchange(self.buffers.exchange_plan(due), held="point"),
+            )
         return self._cache[due]
 
     def _setup_events(self) -> None:
@@ -231,9 +242,11 @@ class Algorithm(abc.ABC):
                 continue
             if offset % self.h_ns:
                 lo = self.start_ns + (offset // self.h_ns) * self.h_ns
-                problems.append(f"{where}: t = {ev.time!r} s is not on the communication grid (steps of "
-                                f"{self.h_ns / NS_PER_S!r} s from {self.start_ns / NS_PER_S!r} s; nearest "
-                                f"{lo / NS_PER_S!r} s and {(lo + self.h_ns) / NS_PER_S!r} s)")
+                problems.append(
+                    f"{where}: t = {ev.time!r} s is not on the communication grid (steps of "
+                    f"{self.h_ns / NS_PER_S!r} s from {self.start_ns / NS_PER_S!r} s; nearest "
+                    f"{lo / NS_PER_S!r} s and {(lo + self.h_ns) / NS_PER_S!r} s)"
+                )
                 continue
             n = offset // self.h_ns
             if self.n_stop is not None and n > self.n_stop:
@@ -258,8 +271,9 @@ class Algorithm(abc.ABC):
                 ops.append(extra)
         return tuple(ops)
 
-    def _compile_program(self, plan: Sequence[Step | Exchange], due: tuple[bool, ...],
-                         n_shorten: int | None = None) -> tuple:
+    def _compile_program(
+        self, plan: Sequence[Step | Exchange], due: tuple[bool, ...], n_shorten: int | None = None
+    ) -> tuple:
         program: list[StepCall | SweepExchange] = []
         for item in plan:
             if isinstance(item, Step):
@@ -332,8 +346,9 @@ class Algorithm(abc.ABC):
     def do_step(self, n: int) -> None:
         """Advance from t_n to t_{n+1}, then perform communication point n + 1."""
         if self._phase != "stepping" or n != self.n:
-            raise OrchestratorError(f"{type(self).__name__}.do_step({n}): expected step {self.n} in state "
-                                    f"'stepping' (state: {self._phase})")
+            raise OrchestratorError(
+                f"{type(self).__name__}.do_step({n}): expected step {self.n} in state 'stepping' (state: {self._phase})"
+            )
         if self.n_stop is not None and n >= self.n_stop:
             raise OrchestratorError(f"{type(self).__name__}.do_step({n}): the stop is step {self.n_stop}")
         self._phase = "failed"  # until the step completes
@@ -425,11 +440,20 @@ class Algorithm(abc.ABC):
         steps = {n: ns / NS_PER_S for n, ns in zip(self.names, c.step_ns, strict=True)}
         exchange = c.exchange_ns / NS_PER_S
         state = c.state_ns / NS_PER_S
-        return Profile(do_step=steps, do_step_calls=dict(zip(self.names, c.step_calls, strict=True)),
-                       exchange=exchange, master=max(0.0, total_s - exchange - state - sum(steps.values())),
-                       total=total_s, simulated=(self.n * self.h_ns) / NS_PER_S, state=state,
-                       iterations=c.iterations, iterated_steps=c.iterated_steps, held_steps=c.held_steps,
-                       event_steps=c.event_steps, split_steps=c.split_steps)
+        return Profile(
+            do_step=steps,
+            do_step_calls=dict(zip(self.names, c.step_calls, strict=True)),
+            exchange=exchange,
+            master=max(0.0, total_s - exchange - state - sum(steps.values())),
+            total=total_s,
+            simulated=(self.n * self.h_ns) / NS_PER_S,
+            state=state,
+            iterations=c.iterations,
+            iterated_steps=c.iterated_steps,
+            held_steps=c.held_steps,
+            event_steps=c.event_steps,
+            split_steps=c.split_steps,
+        )
 
 
 __all__ = ["NS_PER_S", "Algorithm", "Counters", "GetOp", "Profile", "SetOp", "to_ns"]

@@ -1,4 +1,5 @@
 """What the iterated masters keep per coupling group, and the quasi-Newton update they iterate with."""
+
 from __future__ import annotations
 
 import math
@@ -25,8 +26,16 @@ class IterationError(OrchestratorError, SimulationError):
     start; ``variable`` is the source with the largest scaled residual.
     """
 
-    def __init__(self, group: Sequence[str], time: float, step: int, evaluations: int, residual: float,
-                 variable: str, first_residual: float = math.nan):
+    def __init__(
+        self,
+        group: Sequence[str],
+        time: float,
+        step: int,
+        evaluations: int,
+        residual: float,
+        variable: str,
+        first_residual: float = math.nan,
+    ):
         self.group = tuple(group)
         self.time = time
         self.step = step
@@ -35,9 +44,11 @@ class IterationError(OrchestratorError, SimulationError):
         self.variable = variable
         self.diverged = residual > first_residual  # grew over the iteration, rather than stalling
         how = "diverged (the residual grew)" if self.diverged else "did not converge"
-        super().__init__(f"coupling iteration of {', '.join(self.group)} {how} in {evaluations} evaluations of "
-                         f"the step from t = {time!r} s (step {step}), halved down to 1/{2 ** MAX_SPLITS} of it: "
-                         f"largest scaled residual {residual:.3g} (first {first_residual:.3g}) on {variable}")
+        super().__init__(
+            f"coupling iteration of {', '.join(self.group)} {how} in {evaluations} evaluations of "
+            f"the step from t = {time!r} s (step {step}), halved down to 1/{2**MAX_SPLITS} of it: "
+            f"largest scaled residual {residual:.3g} (first {first_residual:.3g}) on {variable}"
+        )
 
 
 class IqnIls:
@@ -79,10 +90,10 @@ class IqnIls:
         if self.r_prev is not None:
             self.new_v.insert(0, r - self.r_prev)
             self.new_w.insert(0, f - self.f_prev)
-        cols_v = (self.new_v + self.old_v)[:len(r)]
+        cols_v = (self.new_v + self.old_v)[: len(r)]
         if self.accelerate and cols_v:
             V = np.column_stack(cols_v)
-            W = np.column_stack((self.new_w + self.old_w)[:len(r)])
+            W = np.column_stack((self.new_w + self.old_w)[: len(r)])
             alpha = np.linalg.lstsq(V, -r, rcond=1e-12)[0]
             us_next = f + W @ alpha
         else:
@@ -93,8 +104,8 @@ class IqnIls:
     def end(self) -> None:
         """The step converged: keep its pairs for the next ``reuse`` steps."""
         if self.reuse and self.new_v:
-            self.history_v = ([self.new_v] + self.history_v)[:self.reuse]
-            self.history_w = ([self.new_w] + self.history_w)[:self.reuse]
+            self.history_v = ([self.new_v] + self.history_v)[: self.reuse]
+            self.history_w = ([self.new_w] + self.history_w)[: self.reuse]
 
 
 @dataclass

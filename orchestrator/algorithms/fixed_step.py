@@ -1,4 +1,5 @@
 """The fixed-step masters: Jacobi and Gauss-Seidel, with zero-order or mid-step held inputs."""
+
 from __future__ import annotations
 
 from .base import Algorithm

@@ -2,6 +2,7 @@
 
 They depend on the :class:`SystemStructure` only, so a tool can show them without instantiating anything.
 """
+
 from __future__ import annotations
 
 import heapq
@@ -12,6 +13,7 @@ from ..errors import AlgebraicLoopError
 from ..structure import SystemStructure
 
 Node = tuple[str, str]  # (component, variable)
+
 
 def feedthrough_graph(structure: SystemStructure, *, initial: bool = False) -> dict[Node, list[Node]]:
     """Variable-level direct-feedthrough graph: connection source -> target, and, inside an FMU, input ->
@@ -126,8 +128,7 @@ def _undeclared_note(structure: SystemStructure, loops: list[list[Node]], initia
                 assumed.append(f"{comp}.{var}")
     if not assumed:
         return ""
-    return (f" ({', '.join(assumed)}: the FMU declares no dependencies, which FMI reads as depending on every "
-            f"input)")
+    return f" ({', '.join(assumed)}: the FMU declares no dependencies, which FMI reads as depending on every input)"
 
 
 def check_algebraic_loops(structure: SystemStructure) -> None:
@@ -136,8 +137,9 @@ def check_algebraic_loops(structure: SystemStructure) -> None:
         loops = _loops(structure, initial)
         if loops:
             note = _undeclared_note(structure, loops, initial)
-            raise AlgebraicLoopError([[f"{c}.{v}" for c, v in loop] for loop in loops],
-                                     (" during initialization" if initial else "") + note)
+            raise AlgebraicLoopError(
+                [[f"{c}.{v}" for c, v in loop] for loop in loops], (" during initialization" if initial else "") + note
+            )
 
 
 def component_graph(structure: SystemStructure) -> dict[str, list[str]]:
@@ -216,8 +218,6 @@ def coupling_groups(structure: SystemStructure) -> tuple[tuple[str, ...], ...]:
     return tuple(sorted(groups, key=lambda g: pos[g[0]]))
 
 
-
-
 def unit_order(structure: SystemStructure, groups: Sequence[tuple[str, ...]]) -> list[tuple[str, ...]]:
     """Groups and the remaining single components in Gauss-Seidel order of the collapsed graph
     (:func:`component_graph` with each group one node); ties and cycles keep the structure's order.
@@ -252,8 +252,10 @@ def unit_order(structure: SystemStructure, groups: Sequence[tuple[str, ...]]) ->
                 ssucc[sa].add(sb)
                 indeg[sb] += 1
     sampled = sampled_components(structure)
-    key = [(not all(len(units[u]) == 1 and units[u][0] in sampled for u in members),
-            min(first[u] for u in members)) for members in sccs]
+    key = [
+        (not all(len(units[u]) == 1 and units[u][0] in sampled for u in members), min(first[u] for u in members))
+        for members in sccs
+    ]
     heap = [(key[si], si) for si in range(len(sccs)) if indeg[si] == 0]
     heapq.heapify(heap)
     order: list[tuple[str, ...]] = []
@@ -265,4 +267,3 @@ def unit_order(structure: SystemStructure, groups: Sequence[tuple[str, ...]]) ->
             if indeg[sj] == 0:
                 heapq.heappush(heap, (key[sj], sj))
     return order
-

@@ -4,6 +4,7 @@
 inputs of :func:`.graph.extrapolated_connections` at the mid-step value of a line through the source's
 last two values (see the extrapolating masters in :mod:`.fixed_step`).
 """
+
 from __future__ import annotations
 
 import math
@@ -77,8 +78,9 @@ class MidStepHold(HoldStrategy):
         # Every output of discrete variability (gears, clutch states, controller commands): when one changes
         # the continuous signals jump with it (a shift makes the locked engine's speed jump), and a line
         # through a value before and one after the jump extrapolates nonsense, so that step holds.
-        self.discrete_watch = tuple(b.source((c, v.name)) for c in b.names for v in s.fmus[c].outputs
-                                    if v.variability == "discrete")
+        self.discrete_watch = tuple(
+            b.source((c, v.name)) for c in b.names for v in s.fmus[c].outputs if v.variability == "discrete"
+        )
         self.discrete_last: list | None = None
         self.hold_step = False
 

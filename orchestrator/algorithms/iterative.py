@@ -1,4 +1,5 @@
 """The iterated masters: tightly coupled groups repeated within each step until their couplings agree."""
+
 from __future__ import annotations
 
 import math
@@ -77,9 +78,17 @@ class JacobiIterative(Algorithm):
     name = "jacobi-iterative"
     gauss_seidel = False
 
-    def __init__(self, *, rtol: float | None = None, max_iterations: int = 40, theta: float = 1.0,
-                 predictor: str = "extrapolate", acceleration: str = "iqn-ils", reuse: int = 4,
-                 relaxation: float = 0.5):
+    def __init__(
+        self,
+        *,
+        rtol: float | None = None,
+        max_iterations: int = 40,
+        theta: float = 1.0,
+        predictor: str = "extrapolate",
+        acceleration: str = "iqn-ils",
+        reuse: int = 4,
+        relaxation: float = 0.5,
+    ):
         super().__init__()
         problems = []
         if rtol is not None and not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
@@ -119,12 +128,16 @@ class JacobiIterative(Algorithm):
     def _check_structure(self, structure: SystemStructure) -> None:
         multi = [c.name for c in structure.components if c.step_multiple != 1]
         if multi:
-            raise OrchestratorError(f"{type(self).__name__}: every component must step every base step; "
-                                    f"{', '.join(multi)} {'has' if len(multi) == 1 else 'have'} a step multiple")
+            raise OrchestratorError(
+                f"{type(self).__name__}: every component must step every base step; "
+                f"{', '.join(multi)} {'has' if len(multi) == 1 else 'have'} a step multiple"
+            )
         unable = [n for g in coupling_groups(structure) for n in g if not structure.fmus[n].can_get_and_set_state]
         if unable:
-            raise OrchestratorError(f"{type(self).__name__}: the FMUs of {', '.join(unable)} do not declare "
-                                    f"canGetAndSetFMUstate, which an iterated step needs (restoring the state)")
+            raise OrchestratorError(
+                f"{type(self).__name__}: the FMUs of {', '.join(unable)} do not declare "
+                f"canGetAndSetFMUstate, which an iterated step needs (restoring the state)"
+            )
 
     def _compile(self) -> None:
         s, b = self.structure, self.buffers
@@ -178,8 +191,9 @@ class JacobiIterative(Algorithm):
                     items.append((len(names), slots.setdefault(src, len(slots)), gain, offset))
                     names.append(u)
                 if names:
-                    batch = self.instances[i].batch("set", "Real", [info.variables[u].value_reference for u in names],
-                                                    names)
+                    batch = self.instances[i].batch(
+                        "set", "Real", [info.variables[u].value_reference for u in names], names
+                    )
                     held.append(SetCall.of(batch, tuple(items)))
             src_units = [s.variable(c, v).unit for c, v in slots]
             # sources of the members' discrete inputs: modes (Integer, Boolean: a gear, the clutch state) and
@@ -201,25 +215,45 @@ class JacobiIterative(Algorithm):
             fixed = {c for c in advanced if c in sampled and c in reread}
             # A held coupling input no output depends on directly (the body's sprocket torques) is set before
             # every evaluation's steps; setting it again after them would change nothing that is read.
-            overwritten = {(n, u) for n in unit for u in b.inputs_connected[b.index[n]]
-                           if s.connections[(n, u)].source[0] in members and (n, u) in couplings
-                           and not any(u in s.fmus[n].feedthrough(o.name) for o in s.fmus[n].outputs)}
-            inputs = tuple((n, u) for n in unit for u in b.inputs_connected[b.index[n]]
-                           if s.connections[(n, u)].source[0] not in fixed and (n, u) not in overwritten)
+            overwritten = {
+                (n, u)
+                for n in unit
+                for u in b.inputs_connected[b.index[n]]
+                if s.connections[(n, u)].source[0] in members
+                and (n, u) in couplings
+                and not any(u in s.fmus[n].feedthrough(o.name) for o in s.fmus[n].outputs)
+            }
+            inputs = tuple(
+                (n, u)
+                for n in unit
+                for u in b.inputs_connected[b.index[n]]
+                if s.connections[(n, u)].source[0] not in fixed and (n, u) not in overwritten
+            )
             outputs = tuple(node for n in unit for node in b.all_outputs(n))
             g = CouplingGroup(
-                names=unit, stores=tuple(self.instances[i].state_store() for i in indices),
+                names=unit,
+                stores=tuple(self.instances[i].state_store() for i in indices),
                 steps=tuple(self.instances[i].step_call(self._h[i], i) for i in indices),
                 micro=all(s.fmus[n].can_handle_variable_step for n in unit),
-                source_names=tuple(f"{c}.{v}" for c, v in slots), sources=tuple(b.source(x) for x in slots),
+                source_names=tuple(f"{c}.{v}" for c, v in slots),
+                sources=tuple(b.source(x) for x in slots),
                 same_unit=tuple(tuple(i for i, w in enumerate(src_units) if w == u) for u in src_units),
-                held=tuple(held), modes_in=tuple(b.source(x) for x in modes_src),
+                held=tuple(held),
+                modes_in=tuple(b.source(x) for x in modes_src),
                 commands_in=tuple(b.source(x) for x in commands_src),
-                discrete_out=tuple((batch.values, j) for i in indices for kind, batch in b.out_batch[i].items()
-                                   if kind in ("Integer", "Boolean") for j in range(batch.n)),
-                exchange=self._compile_exchange(Exchange(inputs, outputs + tuple(x for x in ext_outputs
-                                                                                 if x[0] not in fixed))),
-                refresh=refresh, secant=IqnIls(self.reuse, self.acceleration == "iqn-ils", self.relaxation))
+                discrete_out=tuple(
+                    (batch.values, j)
+                    for i in indices
+                    for kind, batch in b.out_batch[i].items()
+                    if kind in ("Integer", "Boolean")
+                    for j in range(batch.n)
+                ),
+                exchange=self._compile_exchange(
+                    Exchange(inputs, outputs + tuple(x for x in ext_outputs if x[0] not in fixed))
+                ),
+                refresh=refresh,
+                secant=IqnIls(self.reuse, self.acceleration == "iqn-ils", self.relaxation),
+            )
             self._units.append(g)
             self._groups.append(g)
             advanced.update(unit)
@@ -278,7 +312,7 @@ class JacobiIterative(Algorithm):
         d_modes = [src[j] for src, j in g.modes_in]
         d_commands = [src[j] for src, j in g.commands_in]
         d_out = [src[j] for src, j in g.discrete_out]
-        h = (self.time_of(n + 1) - t)
+        h = self.time_of(n + 1) - t
         start = t
         new_modes = g.last_modes is not None and (d_modes != g.last_modes or d_out != g.last_out)
         new_commands = g.last_commands is not None and d_commands != g.last_commands
@@ -330,8 +364,20 @@ class JacobiIterative(Algorithm):
         held = new_modes and not g.micro  # no micro-step possible: the step holds the values of t_n
         self._advance_group(g, n, t, start, h, t1, y_n, y_n if held else u, scale, held, 0)
 
-    def _advance_group(self, g: CouplingGroup, n: int, t: float, start: float, h: float, t1: float, y_n, u,
-                       scale, held: bool, depth: int) -> None:
+    def _advance_group(
+        self,
+        g: CouplingGroup,
+        n: int,
+        t: float,
+        start: float,
+        h: float,
+        t1: float,
+        y_n,
+        u,
+        scale,
+        held: bool,
+        depth: int,
+    ) -> None:
         """Take the group from ``start`` over ``h``: iterated, or, if the iteration fails, as two halves
         (each iterated from scratch; down to 1/16 of the step)."""
         states = self._save(g, t)
@@ -389,8 +435,9 @@ class JacobiIterative(Algorithm):
                 inst.check(call, status, t)
         self.counters.exchange_ns += perf_counter_ns() - t0
 
-    def _solve(self, g: CouplingGroup, states, n: int, start: float, h: float, t1: float, y_n, u, scale,
-               held_step: bool):
+    def _solve(
+        self, g: CouplingGroup, states, n: int, start: float, h: float, t1: float, y_n, u, scale, held_step: bool
+    ):
         """Iterate one interval to agreement; None when done, else (evaluations, residual, worst, first)."""
         secant = g.secant
         secant.begin()
@@ -438,7 +485,7 @@ class JacobiIterative(Algorithm):
                 _, us_b, f_b, r_b = best
                 secant.forget(r_b, f_b)
                 backtracks += 1
-                u = (us_b + self.relaxation * 0.5 ** backtracks * r_b) * scale
+                u = (us_b + self.relaxation * 0.5**backtracks * r_b) * scale
                 continue
             if best is None or err < best[0]:
                 best = (err, us, f, r)

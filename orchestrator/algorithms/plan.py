@@ -8,6 +8,7 @@ compiles to the slave's own precompiled doStep (``instance.step_call(h, index)``
 :class:`~orchestrator.fmi.StepCall`). Each operation is a small slotted object with ``run``; the step loop only
 calls them.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -126,8 +127,9 @@ class SetOp:
 
     def current(self) -> tuple:
         """The values this set would send now (converted)."""
-        return tuple(src[k] * gain + offset for _, src, k, gain, offset, _ in self.reals) + \
-            tuple(src[k] for _, src, k in self.plains)
+        return tuple(src[k] * gain + offset for _, src, k, gain, offset, _ in self.reals) + tuple(
+            src[k] for _, src, k in self.plains
+        )
 
     def run(self, t: float, n: int) -> None:
         values = self.values
@@ -152,8 +154,9 @@ class SweepExchange:
         self.ops = ops
 
 
-def schedule(structure: SystemStructure, names: Sequence[str], ex: Exchange,
-             feedthrough: dict[Node, tuple[str, ...]]) -> list[Call]:
+def schedule(
+    structure: SystemStructure, names: Sequence[str], ex: Exchange, feedthrough: dict[Node, tuple[str, ...]]
+) -> list[Call]:
     """Batch the exchange into calls (component, "get"|"set", call type, variables) in dependency order.
 
     Greedy: a call taking every remaining variable of its (component, direction, type) is made as soon
@@ -205,8 +208,9 @@ def schedule(structure: SystemStructure, names: Sequence[str], ex: Exchange,
         waited = {p for x in pending for p in needs[x]}
         for rule in ("unblocks", "waited", "any"):
             for key in sorted(keys, key=lambda k: k[1] != "get"):
-                ready = [x for x in remaining[key] if all(p in done for p in needs[x])
-                         and (rule == "any" or x in waited)]
+                ready = [
+                    x for x in remaining[key] if all(p in done for p in needs[x]) and (rule == "any" or x in waited)
+                ]
                 if ready and (rule != "unblocks" or unblocks(ready, pending)):
                     emit(key, ready)
                     break
@@ -249,10 +253,10 @@ class Buffers:
         # instance names may contain dots; build_structure has made sure no two outputs share a full name
         self.by_full_name = {f"{c}.{v}": (c, v) for c, v in self.out_pos}
         self.inputs_connected: list[list[str]] = [
-            [v.name for v in s.fmus[name].inputs if (name, v.name) in s.connections] for name in self.names]
+            [v.name for v in s.fmus[name].inputs if (name, v.name) in s.connections] for name in self.names
+        ]
         self.ft = {(c, o.name): s.fmus[c].feedthrough(o.name) for c in self.names for o in s.fmus[c].outputs}
-        self.ft_init = {(c, o.name): s.fmus[c].feedthrough(o.name, True) for c in self.names
-                        for o in s.fmus[c].outputs}
+        self.ft_init = {(c, o.name): s.fmus[c].feedthrough(o.name, True) for c in self.names for o in s.fmus[c].outputs}
         self._set_cache: dict[tuple, ValueBatch] = {}
 
     def source(self, node: Node) -> tuple[Any, int]:
@@ -274,8 +278,12 @@ class Buffers:
         stepped in this sweep (``advanced``), after reading those sources' outputs again unless they were
         (``reread``, which this updates). None when no input of ``members`` comes from a source that stepped."""
         s = self.structure
-        inputs = tuple((n, u) for n in members for u in self.inputs_connected[self.index[n]]
-                       if s.connections[(n, u)].source[0] in advanced)
+        inputs = tuple(
+            (n, u)
+            for n in members
+            for u in self.inputs_connected[self.index[n]]
+            if s.connections[(n, u)].source[0] in advanced
+        )
         sources: list[str] = []
         for node in inputs:
             source = s.connections[node].source[0]
@@ -292,7 +300,8 @@ class Buffers:
         if key not in self._set_cache:
             info = self.structure.fmus[comp]
             self._set_cache[key] = self.instances[self.index[comp]].batch(
-                "set", kind, [info.variables[n].value_reference for n in variables], variables)
+                "set", kind, [info.variables[n].value_reference for n in variables], variables
+            )
         return self._set_cache[key]
 
     def compile_exchange(self, ex: Exchange, initial: bool = False) -> list[GetOp | SetOp]:
@@ -307,8 +316,7 @@ class Buffers:
                     ops.append(GetOp(full, i))
                 else:  # a partial read lands in its own arrays, then in the component's buffer
                     info = s.fmus[comp]
-                    b = self.instances[i].batch("get", kind, [info.variables[n].value_reference for n in names],
-                                                names)
+                    b = self.instances[i].batch("get", kind, [info.variables[n].value_reference for n in names], names)
                     copies = tuple(Copy(full.values, self.out_pos[(comp, n)][1], j) for j, n in enumerate(names))
                     ops.append(GetOp(b, i, copies))
                 continue

@@ -1,4 +1,5 @@
 """Master names, as scenario files, SSP annotations and the command line spell them."""
+
 from __future__ import annotations
 
 from .base import Algorithm
@@ -7,6 +8,5 @@ from .iterative import GaussSeidelIterative, JacobiIterative
 
 ALGORITHMS: dict[str, type[Algorithm]] = {
     cls.name: cls
-    for cls in (Jacobi, GaussSeidel, JacobiExtrapolated, GaussSeidelExtrapolated, JacobiIterative,
-                GaussSeidelIterative)
+    for cls in (Jacobi, GaussSeidel, JacobiExtrapolated, GaussSeidelExtrapolated, JacobiIterative, GaussSeidelIterative)
 }

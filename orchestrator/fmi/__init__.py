@@ -5,6 +5,7 @@
 * :mod:`.instance`: checked instances (:class:`Instance`) and the precompiled calls a master's loop makes
   (:class:`ValueBatch`, :class:`StepCall`, :class:`StateStore`): the slave seam the algorithms see.
 """
+
 from .description import (
     BASE_UNITS,
     CALL_TYPES,
@@ -18,6 +19,19 @@ from .extraction import Extractions
 from .instance import FmuState, Instance, StateStore, StepCall, ValueBatch, decode_value, encode_value
 
 __all__ = [
-    "BASE_UNITS", "CALL_TYPES", "Extractions", "FmuInfo", "FmuState", "Instance", "StateStore", "StepCall",
-    "UnitDefinition", "ValueBatch", "Variable", "current_platform", "decode_value", "encode_value", "read_fmu",
+    "BASE_UNITS",
+    "CALL_TYPES",
+    "Extractions",
+    "FmuInfo",
+    "FmuState",
+    "Instance",
+    "StateStore",
+    "StepCall",
+    "UnitDefinition",
+    "ValueBatch",
+    "Variable",
+    "current_platform",
+    "decode_value",
+    "encode_value",
+    "read_fmu",
 ]

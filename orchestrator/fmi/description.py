@@ -5,6 +5,7 @@ causality, variability, unit, start value and, for outputs, the inputs they depe
 definitions by name. Anything that makes the file unusable raises :class:`FmuLoadError` with a one-line
 reason naming the file.
 """
+
 from __future__ import annotations
 
 import logging
@@ -197,8 +198,7 @@ def _read_fmu(path: Path, strict: bool) -> FmuInfo:
     if version != "2.0":
         major = version.split(".")[0]
         label = {"1": "an FMI 1.0", "3": "an FMI 3.0"}.get(major, f"an fmiVersion={version!r}")
-        raise FmuLoadError(path, f"{label} FMU (fmiVersion=\"{version}\"): only FMI 2.0 co-simulation FMUs "
-                                 f"are supported")
+        raise FmuLoadError(path, f'{label} FMU (fmiVersion="{version}"): only FMI 2.0 co-simulation FMUs are supported')
     if root.find("CoSimulation") is None:
         kind = "a model-exchange-only FMU" if root.find("ModelExchange") is not None else "an FMU"
         raise FmuLoadError(path, f"{kind} without <CoSimulation>: only FMI 2.0 co-simulation FMUs are supported")
@@ -215,8 +215,9 @@ def _read_fmu(path: Path, strict: bool) -> FmuInfo:
             md = read_model_description(str(path), validate=False)
         except Exception as exc2:  # noqa: BLE001 - fmpy raises bare Exceptions
             raise FmuLoadError(path, f"modelDescription.xml cannot be read: {one_line(exc2)}") from None
-        logging.getLogger("traverse.orchestrator").warning("%s: accepted despite %d validation problem(s): %s",
-                                                           path, len(problems), "; ".join(problems))
+        logging.getLogger("traverse.orchestrator").warning(
+            "%s: accepted despite %d validation problem(s): %s", path, len(problems), "; ".join(problems)
+        )
     except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for malformed descriptions
         raise FmuLoadError(path, f"modelDescription.xml cannot be read: {one_line(exc)}") from None
     return _info(path, md, names, problems)
@@ -244,30 +245,56 @@ def _info(path: Path, md, names: list[str], problems: tuple[str, ...]) -> FmuInf
         if unit is None and sv.type == "Real" and sv.declaredType is not None:
             unit = sv.declaredType.unit
         variables[sv.name] = Variable(
-            name=sv.name, value_reference=int(sv.valueReference), type=sv.type, causality=sv.causality,
-            variability=variability, initial=sv.initial, unit=unit, start=_parse_start(sv.start, sv.type),
-            description=sv.description or "", dependencies=deps, initial_dependencies=init_deps)
+            name=sv.name,
+            value_reference=int(sv.valueReference),
+            type=sv.type,
+            causality=sv.causality,
+            variability=variability,
+            initial=sv.initial,
+            unit=unit,
+            start=_parse_start(sv.start, sv.type),
+            description=sv.description or "",
+            dependencies=deps,
+            initial_dependencies=init_deps,
+        )
     units = {}
     for u in md.unitDefinitions:
         b = u.baseUnit
         if b is None:
             units[u.name] = UnitDefinition(u.name, None)
         else:
-            units[u.name] = UnitDefinition(u.name, tuple(int(getattr(b, k)) for k in BASE_UNITS),
-                                           float(b.factor), float(b.offset))
+            units[u.name] = UnitDefinition(
+                u.name, tuple(int(getattr(b, k)) for k in BASE_UNITS), float(b.factor), float(b.offset)
+            )
     ident = cs.modelIdentifier
-    platforms = tuple(sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") == 2
-                              and n.split("/")[2].rsplit(".", 1)[0] == ident}))
+    platforms = tuple(
+        sorted(
+            {
+                n.split("/")[1]
+                for n in names
+                if n.startswith("binaries/") and n.count("/") == 2 and n.split("/")[2].rsplit(".", 1)[0] == ident
+            }
+        )
+    )
     return FmuInfo(
-        path=path, fmi_version=md.fmiVersion, model_name=md.modelName or ident, model_identifier=ident,
-        guid=md.guid or "", description=md.description or "", generation_tool=md.generationTool or "",
-        variables=MappingProxyType(variables), units=MappingProxyType(units),
+        path=path,
+        fmi_version=md.fmiVersion,
+        model_name=md.modelName or ident,
+        model_identifier=ident,
+        guid=md.guid or "",
+        description=md.description or "",
+        generation_tool=md.generationTool or "",
+        variables=MappingProxyType(variables),
+        units=MappingProxyType(units),
         can_handle_variable_step=bool(cs.canHandleVariableCommunicationStepSize),
-        can_get_and_set_state=bool(cs.canGetAndSetFMUstate), can_serialize_state=bool(cs.canSerializeFMUstate),
-        only_one_per_process=bool(cs.canBeInstantiatedOnlyOncePerProcess), platforms=platforms,
-        problems=problems, model_description=md)
+        can_get_and_set_state=bool(cs.canGetAndSetFMUstate),
+        can_serialize_state=bool(cs.canSerializeFMUstate),
+        only_one_per_process=bool(cs.canBeInstantiatedOnlyOncePerProcess),
+        platforms=platforms,
+        problems=problems,
+        model_description=md,
+    )
 
 
 def current_platform() -> str:
     return fmpy.platform
-

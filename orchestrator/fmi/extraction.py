@@ -5,6 +5,7 @@ folder on ``sys.path``; :class:`Extractions` removes the folders and those entri
 :func:`drop_fmu_resource_paths` those that other code's instantiations left (this module is the one place
 that edits ``sys.path``).
 """
+
 from __future__ import annotations
 
 import os
@@ -52,7 +53,6 @@ class Extractions:
             sys.path[:] = [p for p in sys.path if p != prefix and not p.startswith(prefix + os.sep)]
             shutil.rmtree(target, ignore_errors=True)
         self._dirs.clear()
-
 
 
 def drop_fmu_resource_paths() -> int:

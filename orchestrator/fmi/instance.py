@@ -6,6 +6,7 @@ and the instance's last log message. The hot path of a master goes through preco
 (:class:`ValueBatch`, :class:`StepCall`, :class:`StateStore`): value-reference and value arrays allocated
 once, FMPy's ctypes function pointers called directly, the status checked only when it is not OK.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -56,7 +57,8 @@ def _dispatch_log(env, instance_name, status, category, message) -> None:
         name = instance_name.decode("utf-8", "replace") if instance_name else "?"
         text = message.decode("utf-8", "replace") if message else ""
         logging.getLogger(f"traverse.instance.{name}").log(
-            _LOG_LEVELS[status] if 0 <= status < len(_LOG_LEVELS) else logging.ERROR, "%s", text)
+            _LOG_LEVELS[status] if 0 <= status < len(_LOG_LEVELS) else logging.ERROR, "%s", text
+        )
 
 
 _LOGGER_CALLBACK = fmi2CallbackLoggerTYPE(_dispatch_log)
@@ -73,8 +75,14 @@ class ValueBatch:
 
     __slots__ = ("instance", "call", "type", "fn", "component", "vrs", "n", "values", "names")
 
-    def __init__(self, instance: Instance, direction: str, call_type: str, value_references: Sequence[int],
-                 names: Sequence[str] = ()):
+    def __init__(
+        self,
+        instance: Instance,
+        direction: str,
+        call_type: str,
+        value_references: Sequence[int],
+        names: Sequence[str] = (),
+    ):
         self.instance = instance
         self.type = call_type
         self.call = f"fmi2{direction.capitalize()}{call_type}"
@@ -118,8 +126,9 @@ class StateStore:
         instance._require(instance.info.can_get_and_set_state, "canGetAndSetFMUstate")
         self.instance = instance
         self.component = instance.component
-        self._get, self._set, self._free = (instance.function(f) for f in
-                                            ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate"))
+        self._get, self._set, self._free = (
+            instance.function(f) for f in ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate")
+        )
 
     def save(self, t: float) -> Any:
         handle = fmi2FMUstate()
@@ -186,8 +195,12 @@ class Instance:
         if status > 1:
             raise self.call_failed(call, status, self.time if t is None else t)
         if status == 1:
-            self.logger.warning("%s returned warning at t = %r s%s", call, self.time if t is None else t,
-                                f": {self.last_message}" if self.last_message else "")
+            self.logger.warning(
+                "%s returned warning at t = %r s%s",
+                call,
+                self.time if t is None else t,
+                f": {self.last_message}" if self.last_message else "",
+            )
 
     def _call(self, call: str, *args, t: float | None = None) -> None:
         self.check(call, self.function(call)(self.component, *args), t)
@@ -195,8 +208,12 @@ class Instance:
     def _log(self, status, category, message) -> None:
         text = message.decode("utf-8", "replace") if message else ""
         self.last_message = text
-        self.logger.log(_LOG_LEVELS[status] if 0 <= status < len(_LOG_LEVELS) else logging.ERROR, "[%s] %s",
-                        category.decode("utf-8", "replace") if category else status_name(status), text)
+        self.logger.log(
+            _LOG_LEVELS[status] if 0 <= status < len(_LOG_LEVELS) else logging.ERROR,
+            "[%s] %s",
+            category.decode("utf-8", "replace") if category else status_name(status),
+            text,
+        )
 
     # --- lifecycle -----------------------------------------------------------------------------------
     def instantiate(self, *, visible: bool = False, logging_on: bool = True) -> None:
@@ -210,8 +227,12 @@ class Instance:
             have = ", ".join(info.platforms) or "none"
             raise FmuLoadError(info.path, f"no binary for platform {current_platform()} (has: {have})")
         try:
-            self._fmu = FMU2Slave(guid=info.guid, unzipDirectory=str(self.unzip_dir),
-                                  modelIdentifier=info.model_identifier, instanceName=self.name)
+            self._fmu = FMU2Slave(
+                guid=info.guid,
+                unzipDirectory=str(self.unzip_dir),
+                modelIdentifier=info.model_identifier,
+                instanceName=self.name,
+            )
         except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for library problems
             raise FmuLoadError(info.path, f"cannot load its shared library: {one_line(exc)}") from None
         cb = fmi2CallbackFunctions()
@@ -230,8 +251,14 @@ class Instance:
         self._callbacks = cb
         resources = (self.unzip_dir / "resources").as_uri()
         component = self.function("fmi2Instantiate")(
-            self.name.encode("utf-8"), fmi2CoSimulation, info.guid.encode("utf-8"), resources.encode("utf-8"),
-            ctypes.byref(cb), 1 if visible else 0, 1 if logging_on else 0)
+            self.name.encode("utf-8"),
+            fmi2CoSimulation,
+            info.guid.encode("utf-8"),
+            resources.encode("utf-8"),
+            ctypes.byref(cb),
+            1 if visible else 0,
+            1 if logging_on else 0,
+        )
         if not component:
             self._fmu.freeLibrary()
             self._fmu = None
@@ -239,11 +266,18 @@ class Instance:
         self.component = component
         self._fmu.component = component
 
-    def setup_experiment(self, start_time: float, stop_time: float | None = None,
-                         tolerance: float | None = None) -> None:
+    def setup_experiment(
+        self, start_time: float, stop_time: float | None = None, tolerance: float | None = None
+    ) -> None:
         self.time = start_time
-        self._call("fmi2SetupExperiment", 0 if tolerance is None else 1, 0.0 if tolerance is None else tolerance,
-                   start_time, 0 if stop_time is None else 1, 0.0 if stop_time is None else stop_time)
+        self._call(
+            "fmi2SetupExperiment",
+            0 if tolerance is None else 1,
+            0.0 if tolerance is None else tolerance,
+            start_time,
+            0 if stop_time is None else 1,
+            0.0 if stop_time is None else stop_time,
+        )
 
     def enter_initialization_mode(self) -> None:
         self._call("fmi2EnterInitializationMode")
@@ -277,8 +311,9 @@ class Instance:
             _BY_ENVIRONMENT.pop(self._environment, None)
 
     # --- values --------------------------------------------------------------------------------------
-    def batch(self, direction: str, call_type: str, value_references: Sequence[int],
-              names: Sequence[str] = ()) -> ValueBatch:
+    def batch(
+        self, direction: str, call_type: str, value_references: Sequence[int], names: Sequence[str] = ()
+    ) -> ValueBatch:
         """A preallocated typed get ("get") or set ("set") of ``value_references``."""
         if direction not in ("get", "set") or call_type not in CALL_TYPES:
             raise OrchestratorError(f"batch: direction must be get/set and type one of {CALL_TYPES}")

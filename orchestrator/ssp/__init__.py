@@ -41,10 +41,23 @@ the OSP step annotations, and ignores geometry and foreign annotations. Anything
 system connectors, signal dictionaries, parameter mappings, referenced SSDs, non-file URIs, mapping
 transformations, SSP 2.0) is an :class:`SspError` listing every such element with file and line.
 """
+
 from .export import SspExport, export_scenario, export_ssp
 from .importer import SspSystem, import_ssp
 from .names import NS, PARAMETER_SET, SSD_NAME, SspError, instance_name, ssp_name
 from .schema import validate_ssp
 
-__all__ = ["NS", "PARAMETER_SET", "SSD_NAME", "SspError", "SspExport", "SspSystem", "export_scenario",
-           "export_ssp", "import_ssp", "instance_name", "ssp_name", "validate_ssp"]
+__all__ = [
+    "NS",
+    "PARAMETER_SET",
+    "SSD_NAME",
+    "SspError",
+    "SspExport",
+    "SspSystem",
+    "export_scenario",
+    "export_ssp",
+    "import_ssp",
+    "instance_name",
+    "ssp_name",
+    "validate_ssp",
+]

@@ -1,4 +1,5 @@
 """Export: a system structure (or a scenario) as an SSP 1.0 archive other tools run."""
+
 from __future__ import annotations
 
 import math
@@ -79,8 +80,7 @@ def _effective_values(component: Component, info) -> list[tuple[Any, Any]]:
 def _ssv_document(values, where: str) -> bytes:
     from lxml import etree
 
-    root = etree.Element(f"{{{NS['ssv']}}}ParameterSet", nsmap={"ssv": NS["ssv"]}, version="1.0",
-                         name=PARAMETER_SET)
+    root = etree.Element(f"{{{NS['ssv']}}}ParameterSet", nsmap={"ssv": NS["ssv"]}, version="1.0", name=PARAMETER_SET)
     params = etree.SubElement(root, f"{{{NS['ssv']}}}Parameters")
     for var, value in values:
         kind, text = _xml_value(var, value, where)
@@ -106,8 +106,10 @@ def _unit_table(structure: SystemStructure, warnings: list[str]) -> dict[str, An
                 continue
             known = table.get(var.unit)
             if known is not None and (known.exponents, known.factor, known.offset) != (d.exponents, d.factor, d.offset):
-                warnings.append(f"unit {var.unit!r} is defined differently by two FMUs ({info.path.name} is one): "
-                                f"the SSD gives its connectors no unit")
+                warnings.append(
+                    f"unit {var.unit!r} is defined differently by two FMUs ({info.path.name} is one): "
+                    f"the SSD gives its connectors no unit"
+                )
                 dropped.add(var.unit)
                 table.pop(var.unit, None)
                 continue
@@ -115,10 +117,19 @@ def _unit_table(structure: SystemStructure, warnings: list[str]) -> dict[str, An
     return table
 
 
-def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.0, stop: float | None = None,
-               step: float | None = None, name: str = "system", description: str = "",
-               output_interval: float | None = None, algorithm: str | None = None,
-               source: str = "") -> SspExport:
+def export_ssp(
+    structure: SystemStructure,
+    out: str | Path,
+    *,
+    start: float = 0.0,
+    stop: float | None = None,
+    step: float | None = None,
+    name: str = "system",
+    description: str = "",
+    output_interval: float | None = None,
+    algorithm: str | None = None,
+    source: str = "",
+) -> SspExport:
     """Write ``structure`` as the SSP 1.0 archive ``out``; returns an :class:`SspExport`.
 
     ``start``/``stop`` go into the DefaultExperiment, ``step`` (the base step) into its OSP annotation;
@@ -128,8 +139,10 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
     from lxml import etree
 
     if not isinstance(structure, SystemStructure):
-        raise SspError([f"export_ssp: expected a SystemStructure (see build_structure), "
-                        f"got {type(structure).__name__}"], what="export")
+        raise SspError(
+            [f"export_ssp: expected a SystemStructure (see build_structure), got {type(structure).__name__}"],
+            what="export",
+        )
     out = Path(out)
     problems = Problems()
     warnings: list[str] = []
@@ -149,17 +162,23 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
         # an archive whose experiment cannot be stepped to its end is refused here, not by the importer
         span, h = round((stop - start) * _NS_PER_S), round(step * _NS_PER_S)
         if h <= 0 or span <= 0 or span % h:
-            problems.append(f"stop time {stop!r} s is not start {start!r} s plus a positive whole number of base "
-                            f"steps of {step!r} s (--stop, or the scenario's simulation.stop and simulation.step)")
+            problems.append(
+                f"stop time {stop!r} s is not start {start!r} s plus a positive whole number of base "
+                f"steps of {step!r} s (--stop, or the scenario's simulation.stop and simulation.step)"
+            )
     if problems:
         raise SspError(problems, what="export")
 
     def q(prefix: str, tag: str) -> str:
         return f"{{{NS[prefix]}}}{tag}"
 
-    root = etree.Element(q("ssd", "SystemStructureDescription"),
-                         nsmap={k: NS[k] for k in ("ssd", "ssc", "ssv", "osp")},
-                         version="1.0", name=name, generationTool="traverse (orchestrator.ssp)")
+    root = etree.Element(
+        q("ssd", "SystemStructureDescription"),
+        nsmap={k: NS[k] for k in ("ssd", "ssc", "ssv", "osp")},
+        version="1.0",
+        name=name,
+        generationTool="traverse (orchestrator.ssp)",
+    )
     system = etree.SubElement(root, q("ssd", "System"), name=name)
     if description:
         system.set("description", description)
@@ -182,8 +201,14 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
             fmu_member[key] = member
             members[member] = info.path
         el = elements[c.name]
-        comp = etree.SubElement(xml_elements, q("ssd", "Component"), name=el, type=FMU_TYPE,
-                                source=fmu_member[key], implementation="CoSimulation")
+        comp = etree.SubElement(
+            xml_elements,
+            q("ssd", "Component"),
+            name=el,
+            type=FMU_TYPE,
+            source=fmu_member[key],
+            implementation="CoSimulation",
+        )
         conns = etree.SubElement(comp, q("ssd", "Connectors"))
         for var in (*info.inputs, *info.outputs):
             cn = etree.SubElement(conns, q("ssd", "Connector"), name=var.name, kind=var.causality)
@@ -206,18 +231,27 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
             if step_ns is None:
                 problems.append(f"instance {c.name!r}: step multiple {c.step_multiple} needs the base step (step=)")
             else:
-                ann = etree.SubElement(etree.SubElement(comp, q("ssd", "Annotations")), q("ssc", "Annotation"),
-                                       type=OSP_ANNOTATION_TYPE)
+                ann = etree.SubElement(
+                    etree.SubElement(comp, q("ssd", "Annotations")), q("ssc", "Annotation"), type=OSP_ANNOTATION_TYPE
+                )
                 etree.SubElement(ann, q("osp", "StepSizeHint"), value=_num(c.step_multiple * step_ns / _NS_PER_S))
-                warnings.append(f"instance {c.name!r} steps every {c.step_multiple} base steps: written as "
-                                f"osp:StepSizeHint, which libcosim reads and ecos ignores "
-                                f"(ecos steps it every base step)")
+                warnings.append(
+                    f"instance {c.name!r} steps every {c.step_multiple} base steps: written as "
+                    f"osp:StepSizeHint, which libcosim reads and ecos ignores "
+                    f"(ecos steps it every base step)"
+                )
     if structure.connections:
         xml_conns = etree.SubElement(system, q("ssd", "Connections"))
         for target, cn in structure.connections.items():
             (sc, sv), (tc, tv) = cn.source, target
-            x = etree.SubElement(xml_conns, q("ssd", "Connection"), startElement=elements[sc], startConnector=sv,
-                                 endElement=elements[tc], endConnector=tv)
+            x = etree.SubElement(
+                xml_conns,
+                q("ssd", "Connection"),
+                startElement=elements[sc],
+                startConnector=sv,
+                endElement=elements[tc],
+                endConnector=tv,
+            )
             gain, offset = structure.conversions[target]
             if (gain, offset) != (1.0, 0.0):
                 # the tools do not convert units themselves; both attributes, as ecos reads a missing one as 0
@@ -237,18 +271,24 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
     if stop is not None:
         exp.set("stopTime", _num(stop))
     if step is not None:
-        ann = etree.SubElement(etree.SubElement(exp, q("ssd", "Annotations")), q("ssc", "Annotation"),
-                               type=OSP_ANNOTATION_TYPE)
+        ann = etree.SubElement(
+            etree.SubElement(exp, q("ssd", "Annotations")), q("ssc", "Annotation"), type=OSP_ANNOTATION_TYPE
+        )
         alg = etree.SubElement(ann, q("osp", "Algorithm"))
         fsa = etree.SubElement(alg, q("osp", "FixedStepAlgorithm"), baseStepSize=_num(step))
         if all("pythonfmu" in structure.fmus[c.name].generation_tool.lower() for c in structure.components):
             # pythonfmu FMUs all run in the one Python interpreter of the host: libcosim's worker threads would
             # only contend for its lock (one thread measured 25 % faster on the paper's scenario)
             fsa.set("numWorkerThreads", "1")
-    ann = etree.SubElement(etree.SubElement(root, q("ssd", "Annotations")), q("ssc", "Annotation"),
-                           type=ANNOTATION_TYPE)
-    info_el = etree.SubElement(ann, f"{{{TRAVERSE_NS}}}Export", nsmap={"traverse": TRAVERSE_NS},
-                               nameMapping="instance names with '.' are element names with '__'")
+    ann = etree.SubElement(
+        etree.SubElement(root, q("ssd", "Annotations")), q("ssc", "Annotation"), type=ANNOTATION_TYPE
+    )
+    info_el = etree.SubElement(
+        ann,
+        f"{{{TRAVERSE_NS}}}Export",
+        nsmap={"traverse": TRAVERSE_NS},
+        nameMapping="instance names with '.' are element names with '__'",
+    )
     if source:
         info_el.set("scenario", source)
     if output_interval is not None:
@@ -256,11 +296,18 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
     if algorithm:
         info_el.set("algorithm", algorithm)
     for ev in structure.events:
-        etree.SubElement(info_el, f"{{{TRAVERSE_NS}}}DroppedEvent", time=_num(ev.time), target=".".join(ev.target),
-                         value=str(ev.value))
+        etree.SubElement(
+            info_el,
+            f"{{{TRAVERSE_NS}}}DroppedEvent",
+            time=_num(ev.time),
+            target=".".join(ev.target),
+            value=str(ev.value),
+        )
     if structure.events:
-        warnings.append(f"{len(structure.events)} timed event(s) cannot travel in SSP: they are listed in the "
-                        f"org.traverse annotation and another tool runs without them")
+        warnings.append(
+            f"{len(structure.events)} timed event(s) cannot travel in SSP: they are listed in the "
+            f"org.traverse annotation and another tool runs without them"
+        )
     if problems:
         raise SspError(problems, what="export")
     members = {SSD_NAME: etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True), **members}
@@ -277,16 +324,31 @@ def export_ssp(structure: SystemStructure, out: str | Path, *, start: float = 0.
     return SspExport(path=out, elements=dict(elements), warnings=tuple(warnings))
 
 
-def export_scenario(scenario_path: str | Path, out: str | Path, *, overrides: Mapping[str, Any] | None = None,
-                    stop: float | None = None, step: float | None = None, fmu_dir=None,
-                    build_stale: bool = True) -> SspExport:
+def export_scenario(
+    scenario_path: str | Path,
+    out: str | Path,
+    *,
+    overrides: Mapping[str, Any] | None = None,
+    stop: float | None = None,
+    step: float | None = None,
+    fmu_dir=None,
+    build_stale: bool = True,
+) -> SspExport:
     """A scenario file (expanded as ``traverse run`` expands it) as an SSP archive."""
     from ..api import prepare_system
 
-    scenario, structure = prepare_system(scenario_path, step=step, overrides=overrides, fmu_dir=fmu_dir,
-                                         build_stale=build_stale)
-    return export_ssp(structure, out, start=scenario.start, stop=stop if stop is not None else scenario.stop,
-                      step=scenario.step, name=Path(scenario.path).stem,
-                      description=f"exported from {Path(scenario.path).name} by traverse",
-                      output_interval=scenario.output_interval, algorithm=scenario.algorithm,
-                      source=Path(scenario.path).name)
+    scenario, structure = prepare_system(
+        scenario_path, step=step, overrides=overrides, fmu_dir=fmu_dir, build_stale=build_stale
+    )
+    return export_ssp(
+        structure,
+        out,
+        start=scenario.start,
+        stop=stop if stop is not None else scenario.stop,
+        step=scenario.step,
+        name=Path(scenario.path).stem,
+        description=f"exported from {Path(scenario.path).name} by traverse",
+        output_interval=scenario.output_interval,
+        algorithm=scenario.algorithm,
+        source=Path(scenario.path).name,
+    )

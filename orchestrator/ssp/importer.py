@@ -1,4 +1,5 @@
 """Import: an SSP (ours or another tool's) into a validated structure and its experiment."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -88,8 +89,7 @@ def _resolve_uri(uri: str, base: Path, where: str, problems: list[str]) -> Path 
     if parsed.scheme in ("", "file") and not (parsed.scheme == "" and parsed.netloc):
         p = Path(unquote(parsed.path))
         return p if p.is_absolute() else (base / p)
-    problems.append(f"{where}: source {uri!r}: only relative paths and file: URIs are supported "
-                    f"(not {parsed.scheme}:)")
+    problems.append(f"{where}: source {uri!r}: only relative paths and file: URIs are supported (not {parsed.scheme}:)")
     return None
 
 
@@ -120,12 +120,15 @@ def _parameter_sets(binding, ssd_dir: Path, label: str, where: str, problems: li
     for attr, supported in (("type", (_SSV_TYPE,)), ("sourceBase", ("SSD",))):
         value = binding.get(attr)
         if value is not None and value not in supported:
-            problems.append(f"{where}: ParameterBinding {attr}={value!r} is not supported "
-                            f"(supported: {', '.join(supported)})")
+            problems.append(
+                f"{where}: ParameterBinding {attr}={value!r} is not supported (supported: {', '.join(supported)})"
+            )
             return []
     if binding.find("ssd:ParameterMapping", NS) is not None:
-        problems.append(f"{where}: ParameterBinding with a ParameterMapping is not supported (apply the mapping "
-                        f"to the parameter names first)")
+        problems.append(
+            f"{where}: ParameterBinding with a ParameterMapping is not supported (apply the mapping "
+            f"to the parameter names first)"
+        )
         return []
     source = binding.get("source")
     sets = []
@@ -170,8 +173,10 @@ def _convert(var, kind: str, text: str | None, unit: str | None, where: str, pro
         problems.append(f"{where}: no value attribute")
         return None
     if unit and var.unit and unit != var.unit:
-        problems.append(f"{where}: value in {unit!r}, but {var.name} is in {var.unit!r}: unit conversion of "
-                        f"parameter values is not supported")
+        problems.append(
+            f"{where}: value in {unit!r}, but {var.name} is in {var.unit!r}: unit conversion of "
+            f"parameter values is not supported"
+        )
         return None
     want = var.call_type
     try:
@@ -202,8 +207,9 @@ def _convert(var, kind: str, text: str | None, unit: str | None, where: str, pro
     return None
 
 
-def import_ssp(path: str | Path, *, step: float | None = None, stop: float | None = None,
-               strict: bool = False) -> tuple[SspSystem, SystemStructure]:
+def import_ssp(
+    path: str | Path, *, step: float | None = None, stop: float | None = None, strict: bool = False
+) -> tuple[SspSystem, SystemStructure]:
     """Read an SSP (``.ssp`` archive, unpacked directory, or ``.ssd`` file) into (SspSystem, SystemStructure).
 
     ``step`` and ``stop`` override (or supply) the base step and stop time. ``strict`` is passed to
@@ -226,8 +232,9 @@ def import_ssp(path: str | Path, *, step: float | None = None, stop: float | Non
         ssd_path = path
     else:
         if not zipfile.is_zipfile(path):
-            raise SspError([f"{path}: not an SSP (a zip archive with {SSD_NAME}), an SSP directory or an .ssd file"],
-                           what="import")
+            raise SspError(
+                [f"{path}: not an SSP (a zip archive with {SSD_NAME}), an SSP directory or an .ssd file"], what="import"
+            )
         workdir = tempfile.TemporaryDirectory(prefix="traverse_ssp_")
         try:
             _safe_extract(path, Path(workdir.name))
@@ -255,8 +262,9 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
     except etree.XMLSyntaxError as exc:
         raise SspError([f"{label}: not well-formed XML ({' '.join(str(exc).split())})"], what="import") from None
     if root.tag != f"{{{NS['ssd']}}}SystemStructureDescription":
-        raise SspError([f"{label}: the root element is {root.tag!r}, not ssd:SystemStructureDescription"],
-                       what="import")
+        raise SspError(
+            [f"{label}: the root element is {root.tag!r}, not ssd:SystemStructureDescription"], what="import"
+        )
     version = root.get("version")
     if version != "1.0":
         raise SspError([f"{label}: SSP version {version!r}: only SSP 1.0 is supported"], what="import")
@@ -278,8 +286,10 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
     system = root.find("ssd:System", NS)
     sys_where = f"{label}{_line(system)}: System {system.get('name')!r}"
     if system.find("ssd:Connectors", NS) is not None:
-        problems.append(f"{sys_where}: system-level connectors are not supported (libcosim and ecos reject them "
-                        f"too): connect the components' connectors directly")
+        problems.append(
+            f"{sys_where}: system-level connectors are not supported (libcosim and ecos reject them "
+            f"too): connect the components' connectors directly"
+        )
     if system.find("ssd:SignalDictionaries", NS) is not None:
         problems.append(f"{sys_where}: SignalDictionaries are not supported")
 
@@ -295,8 +305,9 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
             stop_time = _float_attr(exp, "stopTime", where, problems)
         for fsa in exp.iterfind(f"ssd:Annotations/ssc:Annotation[@type='{OSP_ANNOTATION_TYPE}']/osp:Algorithm/*", NS):
             if _local(fsa.tag)[1] != "FixedStepAlgorithm":
-                problems.append(f"{label}{_line(fsa)}: OSP algorithm {_local(fsa.tag)[1]!r} is not supported "
-                                f"(FixedStepAlgorithm)")
+                problems.append(
+                    f"{label}{_line(fsa)}: OSP algorithm {_local(fsa.tag)[1]!r} is not supported (FixedStepAlgorithm)"
+                )
             elif base_step is None:
                 base_step = _float_attr(fsa, "baseStepSize", f"{label}{_line(fsa)}: FixedStepAlgorithm", problems)
     dropped: list[str] = []
@@ -304,14 +315,20 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
         oi = _float_attr(ex, "outputInterval", f"{label}{_line(ex)}", problems)
         output_interval = oi if oi is not None else output_interval
         algorithm = ex.get("algorithm", algorithm)
-        dropped += [f"t = {d.get('time')} s: {d.get('target')} = {d.get('value')}"
-                    for d in ex.iterfind(f"{{{TRAVERSE_NS}}}DroppedEvent")]
+        dropped += [
+            f"t = {d.get('time')} s: {d.get('target')} = {d.get('value')}"
+            for d in ex.iterfind(f"{{{TRAVERSE_NS}}}DroppedEvent")
+        ]
     if dropped:
-        warnings.append(f"the scenario this SSP was exported from had {len(dropped)} timed event(s) that SSP cannot "
-                        f"carry; they are not applied: " + "; ".join(dropped))
+        warnings.append(
+            f"the scenario this SSP was exported from had {len(dropped)} timed event(s) that SSP cannot "
+            f"carry; they are not applied: " + "; ".join(dropped)
+        )
     if base_step is None:
-        problems.append(f"{label}: no base step: the SSD has no osp:FixedStepAlgorithm baseStepSize annotation in "
-                        f"its DefaultExperiment; give the step (traverse run --step)")
+        problems.append(
+            f"{label}: no base step: the SSD has no osp:FixedStepAlgorithm baseStepSize annotation in "
+            f"its DefaultExperiment; give the step (traverse run --step)"
+        )
     elif base_step <= 0:
         problems.append(f"{label}: base step {base_step!r} must be positive")
     if stop_time is None:
@@ -327,14 +344,13 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
     elements_el = system.find("ssd:Elements", NS)
     components: list[dict] = []
     by_element: dict[str, dict] = {}
-    for el in (elements_el if elements_el is not None else ()):
+    for el in elements_el if elements_el is not None else ():
         if not isinstance(el.tag, str):
             continue
         kind = _local(el.tag)[1]
         where = f"{label}{_line(el)}: {kind} {el.get('name')!r}"
         if kind == "System":
-            problems.append(f"{where}: nested systems are not supported (flatten the system: one level of "
-                            f"components)")
+            problems.append(f"{where}: nested systems are not supported (flatten the system: one level of components)")
             continue
         if kind != "Component":
             problems.append(f"{where}: {kind} elements are not supported (only FMU components)")
@@ -359,19 +375,28 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
             problems.append(f"{where}: {exc}")
             continue
         ename = el.get("name")
-        comp = {"element": ename, "name": instance_name(ename), "fmu": fmu, "info": info, "where": where,
-                "values": {}, "hint": None}
+        comp = {
+            "element": ename,
+            "name": instance_name(ename),
+            "fmu": fmu,
+            "info": info,
+            "where": where,
+            "values": {},
+            "hint": None,
+        }
         for cn in el.iterfind("ssd:Connectors/ssd:Connector", NS):
             var = info.variables.get(cn.get("name"))
             cwhere = f"{label}{_line(cn)}: connector {ename}.{cn.get('name')}"
             if var is None:
                 problems.append(f"{cwhere}: {fmu.name} has no variable {cn.get('name')!r}")
             elif cn.get("kind") != var.causality and cn.get("kind") != "unspecified":
-                problems.append(f"{cwhere}: kind {cn.get('kind')!r}, but the FMU variable's causality is "
-                                f"{var.causality!r}")
+                problems.append(
+                    f"{cwhere}: kind {cn.get('kind')!r}, but the FMU variable's causality is {var.causality!r}"
+                )
         for b in el.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
-            for name, kind_, text, unit, pwhere in _parameter_sets(b, ssd_dir, label, f"{label}{_line(b)}: {ename}",
-                                                                   problems, show):
+            for name, kind_, text, unit, pwhere in _parameter_sets(
+                b, ssd_dir, label, f"{label}{_line(b)}: {ename}", problems, show
+            ):
                 comp["values"][name] = (kind_, text, unit, pwhere)
         for hint in el.iterfind(f"ssd:Annotations/ssc:Annotation[@type='{OSP_ANNOTATION_TYPE}']/osp:StepSizeHint", NS):
             comp["hint"] = _float_attr(hint, "value", f"{label}{_line(hint)}: StepSizeHint", problems)
@@ -382,24 +407,26 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
         components.append(comp)
     # system-level bindings: hierarchical names "<element>.<variable>", taking precedence
     for b in system.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
-        for name, kind_, text, unit, pwhere in _parameter_sets(b, ssd_dir, label, f"{label}{_line(b)}: System",
-                                                               problems, show):
+        for name, kind_, text, unit, pwhere in _parameter_sets(
+            b, ssd_dir, label, f"{label}{_line(b)}: System", problems, show
+        ):
             owner = max((e for e in by_element if name.startswith(e + ".")), key=len, default=None)
             if owner is None:
                 warnings.append(f"{pwhere}: names no element of the system; ignored (SSP ignores unmatched names)")
                 continue
-            by_element[owner]["values"][name[len(owner) + 1:]] = (kind_, text, unit, pwhere)
+            by_element[owner]["values"][name[len(owner) + 1 :]] = (kind_, text, unit, pwhere)
 
     # -- connections
     connections: list[Connection] = []
     linear: dict[tuple, tuple[float, float, str]] = {}
     conns_el = system.find("ssd:Connections", NS)
-    for cx in (conns_el.iterfind("ssd:Connection", NS) if conns_el is not None else ()):
+    for cx in conns_el.iterfind("ssd:Connection", NS) if conns_el is not None else ():
         se, sc, ee, ec = (cx.get(k) for k in ("startElement", "startConnector", "endElement", "endConnector"))
         where = f"{label}{_line(cx)}: Connection {se or '(system)'}.{sc} -> {ee or '(system)'}.{ec}"
         if se is None or ee is None:
-            problems.append(f"{where}: connections to system-level connectors are not supported (libcosim and ecos "
-                            f"reject them too)")
+            problems.append(
+                f"{where}: connections to system-level connectors are not supported (libcosim and ecos reject them too)"
+            )
             continue
         missing = [e for e in (se, ee) if e not in by_element]
         if missing:
@@ -409,14 +436,20 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
             if not isinstance(t.tag, str):
                 continue
             prefix, local = _local(t.tag)
-            if local in ("BooleanMappingTransformation", "IntegerMappingTransformation",
-                         "EnumerationMappingTransformation"):
+            if local in (
+                "BooleanMappingTransformation",
+                "IntegerMappingTransformation",
+                "EnumerationMappingTransformation",
+            ):
                 problems.append(f"{where}: {local} is not supported")
             elif local == "LinearTransformation":
                 factor = _float_attr(t, "factor", where, problems)
                 offset = _float_attr(t, "offset", where, problems)
-                linear[(by_element[ee]["name"], ec)] = (1.0 if factor is None else factor,
-                                                        0.0 if offset is None else offset, where)
+                linear[(by_element[ee]["name"], ec)] = (
+                    1.0 if factor is None else factor,
+                    0.0 if offset is None else offset,
+                    where,
+                )
         if cx.get("suppressUnitConversion", "false") in ("true", "1"):
             su = by_element[se]["info"].variables.get(sc)
             tu = by_element[ee]["info"].variables.get(ec)
@@ -432,8 +465,9 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
         for name, (kind_, text, unit, pwhere) in comp["values"].items():
             var = info.variables.get(name)
             if var is None:
-                warnings.append(f"{pwhere}: {info.path.name} has no variable {name!r}; ignored (SSP ignores "
-                                f"unmatched names)")
+                warnings.append(
+                    f"{pwhere}: {info.path.name} has no variable {name!r}; ignored (SSP ignores unmatched names)"
+                )
                 continue
             value = _convert(var, kind_, text, unit, pwhere, problems)
             if value is None:
@@ -448,34 +482,57 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
         if comp["hint"] is not None and base_step:
             ratio = comp["hint"] / base_step
             if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
-                problems.append(f"{comp['where']}: osp:StepSizeHint {comp['hint']!r} s is not a whole multiple of "
-                                f"the base step {base_step!r} s")
+                problems.append(
+                    f"{comp['where']}: osp:StepSizeHint {comp['hint']!r} s is not a whole multiple of "
+                    f"the base step {base_step!r} s"
+                )
             else:
                 multiple = int(round(ratio))
-        built.append(Component(name=comp["name"], fmu=comp["fmu"], parameters=params, start_values=starts,
-                               step_multiple=multiple, location=comp["where"]))
+        built.append(
+            Component(
+                name=comp["name"],
+                fmu=comp["fmu"],
+                parameters=params,
+                start_values=starts,
+                step_multiple=multiple,
+                location=comp["where"],
+            )
+        )
     # start values of connected inputs: the connection sets them, as SSP tools do
     connected = {cn.target for cn in connections}
-    built = [dataclasses.replace(c, start_values={k: v for k, v in c.start_values.items()
-                                                  if (c.name, k) not in connected})
-             for c in built]
+    built = [
+        dataclasses.replace(c, start_values={k: v for k, v in c.start_values.items() if (c.name, k) not in connected})
+        for c in built
+    ]
     if problems:
         raise SspError(problems, what="import")
     structure = build_structure(built, connections, strict=strict)
     for target, (factor, offset, where) in linear.items():
         gain, off = structure.conversions[target]
-        if not (math.isclose(factor, gain, rel_tol=1e-12, abs_tol=1e-15)
-                and math.isclose(offset, off, rel_tol=1e-12, abs_tol=1e-12)):
-            problems.append(f"{where}: LinearTransformation factor={factor!r} offset={offset!r} is not supported: "
-                            f"connections here convert units only, and the FMUs' units give factor={gain!r} "
-                            f"offset={off!r}")
+        if not (
+            math.isclose(factor, gain, rel_tol=1e-12, abs_tol=1e-15)
+            and math.isclose(offset, off, rel_tol=1e-12, abs_tol=1e-12)
+        ):
+            problems.append(
+                f"{where}: LinearTransformation factor={factor!r} offset={offset!r} is not supported: "
+                f"connections here convert units only, and the FMUs' units give factor={gain!r} "
+                f"offset={off!r}"
+            )
     if problems:
         raise SspError(problems, what="import")
     for w in warnings:
         _LOG.warning("%s", w)
     if output_interval is None:
         output_interval = max(base_step, 0.02)
-    return SspSystem(path=path, name=root.get("name", path.stem), start=start, stop=stop_time, step=base_step,
-                     output_interval=output_interval, algorithm=algorithm,
-                     elements={c["name"]: c["element"] for c in components}, warnings=tuple(warnings),
-                     dropped_events=tuple(dropped)), structure
+    return SspSystem(
+        path=path,
+        name=root.get("name", path.stem),
+        start=start,
+        stop=stop_time,
+        step=base_step,
+        output_interval=output_interval,
+        algorithm=algorithm,
+        elements={c["name"]: c["element"] for c in components},
+        warnings=tuple(warnings),
+        dropped_events=tuple(dropped),
+    ), structure

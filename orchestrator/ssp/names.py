@@ -1,4 +1,5 @@
 """Element names and the constants of our SSP documents (namespaces, annotation types, file names)."""
+
 from __future__ import annotations
 
 import logging
@@ -33,8 +34,7 @@ class SspError(OrchestratorError, ValueError):
 
     def __init__(self, problems: list[str], what: str = "SSP"):
         problems = list(problems)
-        super().__init__(f"{len(problems)} problem(s) with the {what}:\n  " + "\n  ".join(problems),
-                         problems=problems)
+        super().__init__(f"{len(problems)} problem(s) with the {what}:\n  " + "\n  ".join(problems), problems=problems)
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -44,10 +44,15 @@ class SspError(OrchestratorError, ValueError):
 def ssp_name(name: str) -> str:
     """Our instance name -> its SSP element name (``leader.engine`` -> ``leader__engine``)."""
     if not isinstance(name, str) or not _NAME_RE.fullmatch(name):
-        raise SspError([f"instance name {name!r} has no SSP element name: libcosim accepts only C identifiers, "
-                        f"and the mapping '.' -> '__' needs dot-separated parts of ASCII letters, digits and "
-                        f"single underscores, neither starting nor ending with '_', the first starting with a "
-                        f"letter (rename the vehicle or component)"], what="export")
+        raise SspError(
+            [
+                f"instance name {name!r} has no SSP element name: libcosim accepts only C identifiers, "
+                f"and the mapping '.' -> '__' needs dot-separated parts of ASCII letters, digits and "
+                f"single underscores, neither starting nor ending with '_', the first starting with a "
+                f"letter (rename the vehicle or component)"
+            ],
+            what="export",
+        )
     return name.replace(".", "__")
 
 

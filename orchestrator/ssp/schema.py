@@ -1,4 +1,5 @@
 """The SSP 1.0 schemas FMPy ships: validation of an archive's documents."""
+
 from __future__ import annotations
 
 import zipfile
@@ -31,13 +32,20 @@ def validate_ssp(path: str | Path) -> list[str]:
     (against the SSP 1.0 XSDs shipped with FMPy). An empty list means valid."""
     from lxml import etree
 
-    schemas = {".ssd": "SystemStructureDescription.xsd", ".ssv": "SystemStructureParameterValues.xsd",
-               ".ssm": "SystemStructureParameterMapping.xsd", ".ssb": "SystemStructureSignalDictionary.xsd"}
+    schemas = {
+        ".ssd": "SystemStructureDescription.xsd",
+        ".ssv": "SystemStructureParameterValues.xsd",
+        ".ssm": "SystemStructureParameterMapping.xsd",
+        ".ssb": "SystemStructureSignalDictionary.xsd",
+    }
     path = Path(path)
     problems = Problems()
     if path.is_dir():
-        items = [(str(p.relative_to(path)), p.read_bytes()) for p in sorted(path.rglob("*"))
-                 if p.suffix in schemas and p.is_file()]
+        items = [
+            (str(p.relative_to(path)), p.read_bytes())
+            for p in sorted(path.rglob("*"))
+            if p.suffix in schemas and p.is_file()
+        ]
     else:
         with zipfile.ZipFile(path) as zf:
             items = [(n, zf.read(n)) for n in zf.namelist() if PurePosixPath(n).suffix in schemas]

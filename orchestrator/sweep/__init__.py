@@ -15,6 +15,7 @@ is replaced by its nanny and the scheduler reruns its case (up to ``distributed.
 times). Rows are appended to ``results.csv`` as cases finish; a case's id hashes its overrides and its
 scenario file, so a rerun of the same sweep runs only the cases that have no row yet.
 """
+
 from ..fmi.extraction import drop_fmu_resource_paths
 from ..workers import default_workers, local_cluster
 from .case import (
@@ -54,10 +55,42 @@ from .spec import (
 )
 
 __all__ = [
-    "Axis", "Case", "CaseTimeout", "DEFAULT_METRICS", "DONE_STATUSES", "META_NAME", "METHODS", "METRIC_KINDS",
-    "Metric", "PROJECT_DIR", "RESERVED_COLUMNS", "RESULTS_NAME", "ResultsFile", "SCENARIO_KEY", "STATUS_ERROR",
-    "STATUS_FAILED", "STATUS_INVALID", "STATUS_LOST", "STATUS_OK", "Sweep", "SweepError", "SweepProgress",
-    "TIMESERIES_DIR", "case_id", "case_spec", "default_workers", "drop_fmu_resource_paths", "file_hash", "fmu_hash",
-    "load_sweep", "local_cluster", "output_names", "prepare_sweep", "read_meta", "read_results", "run_case",
-    "run_sweep", "structure_fmu_hashes",
+    "Axis",
+    "Case",
+    "CaseTimeout",
+    "DEFAULT_METRICS",
+    "DONE_STATUSES",
+    "META_NAME",
+    "METHODS",
+    "METRIC_KINDS",
+    "Metric",
+    "PROJECT_DIR",
+    "RESERVED_COLUMNS",
+    "RESULTS_NAME",
+    "ResultsFile",
+    "SCENARIO_KEY",
+    "STATUS_ERROR",
+    "STATUS_FAILED",
+    "STATUS_INVALID",
+    "STATUS_LOST",
+    "STATUS_OK",
+    "Sweep",
+    "SweepError",
+    "SweepProgress",
+    "TIMESERIES_DIR",
+    "case_id",
+    "case_spec",
+    "default_workers",
+    "drop_fmu_resource_paths",
+    "file_hash",
+    "fmu_hash",
+    "load_sweep",
+    "local_cluster",
+    "output_names",
+    "prepare_sweep",
+    "read_meta",
+    "read_results",
+    "run_case",
+    "run_sweep",
+    "structure_fmu_hashes",
 ]

@@ -1,4 +1,5 @@
 """One case, run in a worker process: its experiment, its metrics, its row (never raises)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -84,8 +85,10 @@ def _check_imports() -> None:
 
     where = Path(components.__file__).resolve().parents[1]
     if where != PROJECT_DIR:
-        raise RuntimeError(f"this worker imports 'components' from {where}, not from the project at {PROJECT_DIR} "
-                           f"(an FMU's resources folder on sys.path?)")
+        raise RuntimeError(
+            f"this worker imports 'components' from {where}, not from the project at {PROJECT_DIR} "
+            f"(an FMU's resources folder on sys.path?)"
+        )
 
 
 class _Deadline(Observer):
@@ -99,8 +102,9 @@ class _Deadline(Observer):
 
     def on_step(self, n: int, t: float) -> None:
         if n & 255 == 0 and time.perf_counter() - self.t0 > self.timeout:
-            raise CaseTimeout(f"case stopped at t = {t:g} s: longer than the sweep's timeout of "
-                              f"{self.timeout:g} s wall")
+            raise CaseTimeout(
+                f"case stopped at t = {t:g} s: longer than the sweep's timeout of {self.timeout:g} s wall"
+            )
 
     def on_end(self, n, t) -> None:
         pass
@@ -115,10 +119,16 @@ def _one_line(exc: BaseException) -> str:
 
 def case_spec(sweep: Sweep, case: Case, fmu_dir: str | Path | None = None) -> dict:
     """What a worker needs to run a case: plain data, so any cluster can unpickle it."""
-    return {"case_id": case.case_id, "index": case.index, "scenario": _scenario_ref(case.scenario),
-            "overrides": dict(case.overrides), "metrics": [dataclasses.asdict(m) for m in sweep.metrics],
-            "timeseries": sweep.timeseries, "timeout": sweep.timeout,
-            "fmu_dir": None if fmu_dir is None else str(fmu_dir)}
+    return {
+        "case_id": case.case_id,
+        "index": case.index,
+        "scenario": _scenario_ref(case.scenario),
+        "overrides": dict(case.overrides),
+        "metrics": [dataclasses.asdict(m) for m in sweep.metrics],
+        "timeseries": sweep.timeseries,
+        "timeout": sweep.timeout,
+        "fmu_dir": None if fmu_dir is None else str(fmu_dir),
+    }
 
 
 def run_case(spec: Mapping[str, Any]) -> dict:
@@ -134,9 +144,15 @@ def run_case(spec: Mapping[str, Any]) -> dict:
 
     t0 = time.perf_counter()
     metrics = [Metric(**m) for m in spec["metrics"]]
-    row: dict[str, Any] = {"case_id": spec["case_id"], "status": STATUS_OK, "error": "",
-                           "worker": f"{socket.gethostname()}:{os.getpid()}", "sim_wall_time": math.nan,
-                           "fmu_hashes": {}, "scenario_hash": ""}
+    row: dict[str, Any] = {
+        "case_id": spec["case_id"],
+        "status": STATUS_OK,
+        "error": "",
+        "worker": f"{socket.gethostname()}:{os.getpid()}",
+        "sim_wall_time": math.nan,
+        "fmu_hashes": {},
+        "scenario_hash": "",
+    }
     row.update({m.name: math.nan for m in metrics})
     series = None
     # every pythonfmu instantiation prepends its extraction folder to sys.path and never removes it; the
@@ -146,8 +162,9 @@ def run_case(spec: Mapping[str, Any]) -> dict:
         scenario_path = _resolve_ref(spec["scenario"])
         row["scenario_hash"] = file_hash(scenario_path, "scenario file on the worker")
         # never build here: workers building the same FMUs at once would overwrite each other's files
-        experiment = load_experiment(scenario_path, build_stale=False, overrides=spec["overrides"],
-                                     fmu_dir=spec.get("fmu_dir"))
+        experiment = load_experiment(
+            scenario_path, build_stale=False, overrides=spec["overrides"], fmu_dir=spec.get("fmu_dir")
+        )
         structure = experiment.structure
         row["fmu_hashes"] = structure_fmu_hashes(structure)
         outputs = output_names(structure)

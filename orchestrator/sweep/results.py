@@ -1,4 +1,5 @@
 """The results table: rows appended and flushed as cases finish, read back as a DataFrame."""
+
 from __future__ import annotations
 
 import csv
@@ -53,9 +54,11 @@ class ResultsFile:
         reader = csv.reader(io.StringIO(raw.decode("utf-8"), newline=""))
         header = next(reader, None)
         if header != self.columns:
-            raise SweepError(f"{self.path}: written by a sweep with other columns ({', '.join(header or [])}); "
-                             f"this sweep writes {', '.join(self.columns)}. Use another --out directory or "
-                             f"remove the file")
+            raise SweepError(
+                f"{self.path}: written by a sweep with other columns ({', '.join(header or [])}); "
+                f"this sweep writes {', '.join(self.columns)}. Use another --out directory or "
+                f"remove the file"
+            )
         return [dict(zip(header, r)) for r in reader if len(r) == len(header)]
 
     def append(self, row: Mapping[str, Any]) -> None:

@@ -1,4 +1,5 @@
 """Running a sweep on a Dask cluster (local or existing): progress, resumption, retries."""
+
 from __future__ import annotations
 
 import csv
@@ -70,12 +71,16 @@ def prepare_sweep(sweep: Sweep, fmu_dir: str | Path | None = None) -> dict[Path,
     for scen in sorted({c.scenario for c in sweep.cases()}):
         _, structure = prepare_system(scen, overrides=sweep.overrides, fmu_dir=fmu_dir)
         outputs = output_names(structure)
-        missing = [f"metric {m.name!r}: no output of {scen.name} matches {m.variable!r}"
-                   for m in sweep.metrics if not m.columns(outputs)]
+        missing = [
+            f"metric {m.name!r}: no output of {scen.name} matches {m.variable!r}"
+            for m in sweep.metrics
+            if not m.columns(outputs)
+        ]
         if missing:
             example = ", ".join(outputs[:3])
-            raise SweepError(f"{sweep.path}: " + "; ".join(missing) + f" (outputs are named like {example})",
-                             problems=missing)
+            raise SweepError(
+                f"{sweep.path}: " + "; ".join(missing) + f" (outputs are named like {example})", problems=missing
+            )
         info[scen] = {"fmu_hashes": structure_fmu_hashes(structure), "outputs": outputs}
     return info
 
@@ -87,9 +92,17 @@ def _mismatch(row: Mapping[str, Any], case: Case, expected: Mapping[str, str]) -
     return f"the worker's FMUs differ from the client's: {', '.join(diff)}" if diff else ""
 
 
-def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, workers: int | None = None,
-              scheduler: str | None = None, client=None, progress: Callable[[SweepProgress], None] | None = None,
-              retry_failed: bool = False, fmu_dir: str | Path | None = None):
+def run_sweep(
+    sweep: Sweep | str | Path,
+    *,
+    out: str | Path | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client=None,
+    progress: Callable[[SweepProgress], None] | None = None,
+    retry_failed: bool = False,
+    fmu_dir: str | Path | None = None,
+):
     """Run every case of a sweep that has no result yet; returns the results table (pandas DataFrame).
 
     ``out``: directory of ``results.csv`` (appended to as cases finish, and read to skip cases already
@@ -120,11 +133,21 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
         out_dir.mkdir(parents=True, exist_ok=True)
         from ..run_metadata import environment, file_sha256
 
-        meta = {"run": {**environment(), "kind": "sweep", "source": str(sweep.path),
-                        "source_sha256": file_sha256(sweep.path)},
-                "name": sweep.name, "sweep_file": str(sweep.path), "scenario": str(sweep.scenario),
-                "method": sweep.method, "axes": [a.name for a in sweep.axes], "explicit": list(sweep.explicit_columns),
-                "metrics": [dataclasses.asdict(m) for m in sweep.metrics]}
+        meta = {
+            "run": {
+                **environment(),
+                "kind": "sweep",
+                "source": str(sweep.path),
+                "source_sha256": file_sha256(sweep.path),
+            },
+            "name": sweep.name,
+            "sweep_file": str(sweep.path),
+            "scenario": str(sweep.scenario),
+            "method": sweep.method,
+            "axes": [a.name for a in sweep.axes],
+            "explicit": list(sweep.explicit_columns),
+            "metrics": [dataclasses.asdict(m) for m in sweep.metrics],
+        }
         (out_dir / META_NAME).write_text(json.dumps(meta, indent=1, default=str) + "\n")
 
     def is_done(case: Case) -> bool:
@@ -142,8 +165,12 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
     skipped = [c.case_id for c in cases if c not in todo]
     stale = [c.case_id for c in todo if rows.get(c.case_id, {}).get("status") in done_statuses]
     if stale and results is not None:
-        _LOG.warning("%s: %d finished case(s) were run with other FMUs than the current ones (their sources "
-                     "changed since): they run again", results.path, len(stale))
+        _LOG.warning(
+            "%s: %d finished case(s) were run with other FMUs than the current ones (their sources "
+            "changed since): they run again",
+            results.path,
+            len(stale),
+        )
     fresh: dict[str, dict] = {}
     failed = 0
     t0 = time.perf_counter()
@@ -153,8 +180,15 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
     def record(case: Case, row: dict, series) -> None:
         nonlocal failed
         row = dict(row)
-        row.update({"case": case.index, **case.params, "scenario_file": str(case.scenario),
-                    "overrides": dict(case.overrides), "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        row.update(
+            {
+                "case": case.index,
+                **case.params,
+                "scenario_file": str(case.scenario),
+                "overrides": dict(case.overrides),
+                "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            }
+        )
         if row["status"] == STATUS_OK:
             reason = _mismatch(row, case, expected[case.scenario]["fmu_hashes"])
             if reason:
@@ -175,9 +209,12 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
     by_id = {c.case_id: c for c in todo}
     try:
         with WorkerPool(workers, scheduler=scheduler, client=client) as pool:
-            for spec, res, exc in pool.as_completed(run_case, [case_spec(sweep, c, fmu_dir) for c in todo],
-                                                    key=lambda spec: f"traverse-case-{spec['case_id']}",
-                                                    retries=sweep.retries):
+            for spec, res, exc in pool.as_completed(
+                run_case,
+                [case_spec(sweep, c, fmu_dir) for c in todo],
+                key=lambda spec: f"traverse-case-{spec['case_id']}",
+                retries=sweep.retries,
+            ):
                 case = by_id[spec["case_id"]]
                 if exc is None:
                     row, series = res["row"], res["timeseries"]
@@ -190,8 +227,14 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None, worke
 
     table = [fresh.get(c.case_id) or rows[c.case_id] for c in cases if c.case_id in fresh or c.case_id in rows]
     df = _typed_frame(table, columns)
-    df.attrs.update({"ran": [c.case_id for c in todo if c.case_id in fresh], "skipped": skipped, "stale": stale,
-                     "path": None if results is None else str(results.path)})
+    df.attrs.update(
+        {
+            "ran": [c.case_id for c in todo if c.case_id in fresh],
+            "skipped": skipped,
+            "stale": stale,
+            "path": None if results is None else str(results.path),
+        }
+    )
     return df
 
 

@@ -1,4 +1,5 @@
 """The sweep file: axes, sampled cases, metrics, read and checked in one pass."""
+
 from __future__ import annotations
 
 import fnmatch
@@ -32,8 +33,20 @@ SCENARIO_KEY = "scenario"  # the axis/case key that selects another scenario fil
 RESULTS_NAME = "results.csv"
 META_NAME = "sweep.json"
 TIMESERIES_DIR = "timeseries"
-RESERVED_COLUMNS = ("case_id", "case", "status", "error", "wall_time", "sim_wall_time", "worker", "scenario_file",
-                    "scenario_hash", "fmu_hashes", "overrides", "finished")
+RESERVED_COLUMNS = (
+    "case_id",
+    "case",
+    "status",
+    "error",
+    "wall_time",
+    "sim_wall_time",
+    "worker",
+    "scenario_file",
+    "scenario_hash",
+    "fmu_hashes",
+    "overrides",
+    "finished",
+)
 _SWEEP_KEYS = ("name", "scenario", "method", "samples", "seed", "retries", "timeout", "timeseries", "overrides")
 _AXIS_KEYS = ("name", "key", "values", "range", "num", "log", "integer")
 _METRIC_KEYS = ("name", "kind", "variable", "after", "before", "threshold", "scale")
@@ -203,9 +216,22 @@ class Sweep:
     @property
     def columns(self) -> tuple[str, ...]:
         """The results table's columns, in order."""
-        return (("case_id", "case") + self.param_columns + ("status", "error") + tuple(m.name for m in self.metrics)
-                + ("wall_time", "sim_wall_time", "worker", "scenario_file", "scenario_hash", "fmu_hashes",
-                   "overrides", "finished"))
+        return (
+            ("case_id", "case")
+            + self.param_columns
+            + ("status", "error")
+            + tuple(m.name for m in self.metrics)
+            + (
+                "wall_time",
+                "sim_wall_time",
+                "worker",
+                "scenario_file",
+                "scenario_hash",
+                "fmu_hashes",
+                "overrides",
+                "finished",
+            )
+        )
 
     def _points(self) -> list[dict[str, Any]]:
         """Axis key -> value for every generated case, in order."""
@@ -213,8 +239,9 @@ class Sweep:
         if not axes:
             return []
         if self.method == "grid":
-            return [dict(zip((a.key for a in axes), combo))
-                    for combo in itertools.product(*(a.grid_values() for a in axes))]
+            return [
+                dict(zip((a.key for a in axes), combo)) for combo in itertools.product(*(a.grid_values() for a in axes))
+            ]
         if self.method == "list":
             return [dict(zip((a.key for a in axes), combo)) for combo in zip(*(a.values for a in axes))]
         if self.method == "random":
@@ -247,8 +274,16 @@ class Sweep:
                 continue
             seen[cid] = len(out)
             params = {key_column.get(k, k): v for k, v in point.items()}
-            out.append(Case(index=len(out), case_id=cid, scenario=scen, scenario_hash=hashes[scen],
-                            params=params, overrides=overrides))
+            out.append(
+                Case(
+                    index=len(out),
+                    case_id=cid,
+                    scenario=scen,
+                    scenario_hash=hashes[scen],
+                    params=params,
+                    overrides=overrides,
+                )
+            )
         return out
 
 
@@ -258,8 +293,9 @@ def _canonical(value) -> str:
 
 def case_id(overrides: Mapping[str, Any], scenario_hash: str) -> str:
     """Stable id of a case: its overrides and the bytes of its scenario file (16 hex digits)."""
-    return hashlib.sha256(_canonical({"overrides": dict(overrides),
-                                      "scenario": scenario_hash}).encode()).hexdigest()[:16]
+    return hashlib.sha256(_canonical({"overrides": dict(overrides), "scenario": scenario_hash}).encode()).hexdigest()[
+        :16
+    ]
 
 
 def file_hash(path: Path, what: str = "file") -> str:
@@ -303,8 +339,9 @@ def load_sweep(path: str | Path) -> Sweep:
     scen = sw.get("scenario")
     scenario = path.parent
     if not isinstance(scen, str):
-        problems.append(f"{at('sweep.scenario')}: expected the path of the base scenario file, "
-                        f"relative to the sweep file")
+        problems.append(
+            f"{at('sweep.scenario')}: expected the path of the base scenario file, relative to the sweep file"
+        )
     else:
         scenario = (path.parent / scen).resolve()
         if not scenario.is_file():
@@ -318,11 +355,14 @@ def load_sweep(path: str | Path) -> Sweep:
     samples, seed = sw.get("samples"), sw.get("seed")
     if method in ("random", "lhs"):
         if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-            problems.append(f"{at('sweep.samples')}: method {method!r} needs a positive integer number of samples, "
-                            f"got {samples!r}")
+            problems.append(
+                f"{at('sweep.samples')}: method {method!r} needs a positive integer number of samples, got {samples!r}"
+            )
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            problems.append(f"{at('sweep.seed')}: method {method!r} needs a non-negative integer seed "
-                            f"(the cases must be the same on every rerun), got {seed!r}")
+            problems.append(
+                f"{at('sweep.seed')}: method {method!r} needs a non-negative integer seed "
+                f"(the cases must be the same on every rerun), got {seed!r}"
+            )
     elif samples is not None or seed is not None:
         problems.append(f"{at('sweep.samples')}: samples and seed apply to methods 'random' and 'lhs' only")
     retries = sw.get("retries", 1)
@@ -345,8 +385,10 @@ def load_sweep(path: str | Path) -> Sweep:
     for where, a in _tables(doc.get("axes", []), "axes", _AXIS_KEYS, problems, at):
         key = a.get("key")
         if not isinstance(key, str) or not key or any(not p for p in _split_dotted(key)):
-            problems.append(f"{at(where + '.key')}: expected a dotted key of the scenario document "
-                            f"(e.g. \"vehicles.follower.parameters.control.D_LA\") or \"scenario\", got {key!r}")
+            problems.append(
+                f"{at(where + '.key')}: expected a dotted key of the scenario document "
+                f'(e.g. "vehicles.follower.parameters.control.D_LA") or "scenario", got {key!r}'
+            )
             continue
         aname = a.get("name", _split_dotted(key)[-1])
         if not isinstance(aname, str) or not aname:
@@ -366,26 +408,32 @@ def load_sweep(path: str | Path) -> Sweep:
             values = tuple(values)
         else:
             if not (isinstance(rng, list) and len(rng) == 2 and all(_is_number(v) for v in rng) and rng[0] < rng[1]):
-                problems.append(f"{at(where)}: expected 'values = [...]' or 'range = [low, high]' with low < high, "
-                                f"got range = {rng!r}")
+                problems.append(
+                    f"{at(where)}: expected 'values = [...]' or 'range = [low, high]' with low < high, "
+                    f"got range = {rng!r}"
+                )
                 continue
             low, high = float(rng[0]), float(rng[1])
             if log and low <= 0:
                 problems.append(f"{at(where + '.range')}: a logarithmic range needs low > 0")
             if method == "grid" and (isinstance(num, bool) or not isinstance(num, int) or num < 1):
-                problems.append(f"{at(where + '.num')}: a grid over a range needs a positive integer 'num', "
-                                f"got {num!r}")
+                problems.append(
+                    f"{at(where + '.num')}: a grid over a range needs a positive integer 'num', got {num!r}"
+                )
             elif method != "grid" and num is not None:
                 problems.append(f"{at(where + '.num')}: 'num' applies to method 'grid' only")
             if method == "list":
                 problems.append(f"{at(where)}: method 'list' needs 'values'")
         if key == SCENARIO_KEY and values is None:
             problems.append(f"{at(where)}: the scenario axis lists scenario files in 'values'")
-        axes.append(Axis(name=aname, key=key, values=values, low=low, high=high, num=num, log=bool(log),
-                         integer=bool(integer)))
+        axes.append(
+            Axis(name=aname, key=key, values=values, low=low, high=high, num=num, log=bool(log), integer=bool(integer))
+        )
     if method == "list" and len({len(a.values or ()) for a in axes}) > 1:
-        problems.append(f"{at('axes')}: method 'list' pairs the axes' values: they need the same length, got "
-                        + ", ".join(f"{a.name}: {len(a.values or ())}" for a in axes))
+        problems.append(
+            f"{at('axes')}: method 'list' pairs the axes' values: they need the same length, got "
+            + ", ".join(f"{a.name}: {len(a.values or ())}" for a in axes)
+        )
     for a, b in itertools.combinations(axes, 2):
         if a.name == b.name or a.key == b.key:
             problems.append(f"{at('axes')}: axes {a.name!r} and {b.name!r} share a name or key")
@@ -415,8 +463,9 @@ def load_sweep(path: str | Path) -> Sweep:
         problems.append(f"{at('axes')}: no cases: declare [[axes]] or [[cases]]")
 
     metrics: list[Metric] = []
-    for where, m in _tables(doc.get("metrics", list(DEFAULT_METRICS)), "metrics", _METRIC_KEYS, problems, at,
-                            empty_ok=False):
+    for where, m in _tables(
+        doc.get("metrics", list(DEFAULT_METRICS)), "metrics", _METRIC_KEYS, problems, at, empty_ok=False
+    ):
         mname, kind, var = m.get("name"), m.get("kind"), m.get("variable")
         bad = False
         if not isinstance(mname, str) or not mname:
@@ -426,8 +475,9 @@ def load_sweep(path: str | Path) -> Sweep:
             problems.append(f"{at(where + '.kind')}: expected one of {list(METRIC_KINDS)}, got {kind!r}")
             bad = True
         if not isinstance(var, str) or not var:
-            problems.append(f"{at(where + '.variable')}: expected an output name \"<instance>.<variable>\" "
-                            f"(fnmatch patterns allowed)")
+            problems.append(
+                f'{at(where + ".variable")}: expected an output name "<instance>.<variable>" (fnmatch patterns allowed)'
+            )
             bad = True
         nums = {}
         for key, default in (("after", -math.inf), ("before", math.inf), ("scale", 1.0)):
@@ -443,14 +493,34 @@ def load_sweep(path: str | Path) -> Sweep:
         elif kind != "below" and thr is not None:
             problems.append(f"{at(where + '.threshold')}: applies to kind 'below' only")
         if not bad:
-            metrics.append(Metric(name=mname, kind=kind, variable=var, after=nums["after"], before=nums["before"],
-                                  threshold=None if thr is None else float(thr), scale=nums["scale"]))
+            metrics.append(
+                Metric(
+                    name=mname,
+                    kind=kind,
+                    variable=var,
+                    after=nums["after"],
+                    before=nums["before"],
+                    threshold=None if thr is None else float(thr),
+                    scale=nums["scale"],
+                )
+            )
     names = [a.name for a in axes] + extra_cols + [m.name for m in metrics]
     for n in sorted({n for n in names if names.count(n) > 1 or n in RESERVED_COLUMNS}):
         problems.append(f"{path}: column name {n!r} is used twice or reserved ({', '.join(RESERVED_COLUMNS)})")
     problems.raise_if_any(SweepError, path)
-    return Sweep(path=path, name=name, scenario=scenario, method=method, axes=tuple(axes),
-                 explicit=tuple(explicit), explicit_columns=tuple(extra_cols), metrics=tuple(metrics),
-                 overrides=dict(fixed), samples=samples, seed=seed, retries=retries,
-                 timeout=None if timeout is None else float(timeout),
-                 timeseries=ts if isinstance(ts, bool) else tuple(ts))
+    return Sweep(
+        path=path,
+        name=name,
+        scenario=scenario,
+        method=method,
+        axes=tuple(axes),
+        explicit=tuple(explicit),
+        explicit_columns=tuple(extra_cols),
+        metrics=tuple(metrics),
+        overrides=dict(fixed),
+        samples=samples,
+        seed=seed,
+        retries=retries,
+        timeout=None if timeout is None else float(timeout),
+        timeseries=ts if isinstance(ts, bool) else tuple(ts),
+    )
