@@ -16,6 +16,9 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from components.problems import Problems
+
+from .errors import OrchestratorError, ScenarioError
 from .observers import Observer
 from .simulation import RunResult, Simulation
 from .structure import SystemStructure
@@ -35,6 +38,46 @@ class Experiment:
     sample_time: float | None = None  # the controllers' sample period Ts, None without controllers
     source: Path | None = None  # the scenario or SSP it was read from
     description: Any = field(default=None, compare=False, repr=False)  # the Scenario or SspSystem read
+
+    def __post_init__(self) -> None:
+        """Every problem of the timing and the master at once, before anything runs (ScenarioError)."""
+        from .algorithms import ALGORITHMS
+        from .algorithms.base import to_ns
+
+        problems = Problems()
+        ns: dict[str, int] = {}
+        for what, value in (
+            ("start time", self.start),
+            ("stop time", self.stop),
+            ("step", self.step),
+            ("output interval", self.output_interval),
+        ):
+            try:
+                ns[what] = to_ns(value, what)
+            except OrchestratorError as exc:
+                problems.add(str(exc))
+        if ns.get("step", 1) <= 0:
+            problems.add(f"step {self.step!r} s: expected a positive number of seconds")
+        elif "step" in ns:
+            h = ns["step"]
+            if "start time" in ns and "stop time" in ns:
+                span = ns["stop time"] - ns["start time"]
+                if span <= 0 or span % h:
+                    problems.add(
+                        f"stop time {self.stop!r} s is not start {self.start!r} s plus a positive whole number of "
+                        f"base steps of {self.step!r} s"
+                    )
+            oi = ns.get("output interval")
+            if oi is not None and (oi <= 0 or oi % h):
+                k = max(1, oi // h)
+                nearest = sorted({k * self.step, (k + 1) * self.step})
+                problems.add(
+                    f"output interval {self.output_interval!r} s is not a whole multiple of the step {self.step!r} "
+                    f"s: use {' or '.join(f'{v:g}' for v in nearest)} s"
+                )
+        if self.algorithm not in ALGORITHMS:
+            problems.unknown("simulation.algorithm", self.algorithm, ALGORITHMS, what="master")
+        problems.raise_if_any(ScenarioError, self.source or "experiment")
 
     @property
     def recording_interval(self) -> int:

@@ -147,7 +147,7 @@ class CsvRecorder(_Recorder):
         self._last = n
         self.rows += 1
 
-    def _status(self, completed: bool, n: int, t: float, reason: str | None) -> None:
+    def _status(self, completed: bool, n: int, t: float, reason: str | None, interrupted: str | None = None) -> None:
         from .run_metadata import write_json
 
         status = {
@@ -156,6 +156,7 @@ class CsvRecorder(_Recorder):
             "step": n,
             "rows": self.rows,
             "reason": reason,
+            "interrupted": interrupted,  # the signal that stopped the run (SIGINT, SIGTERM), if one did
             "csv": self.path.name,
             "run": self._run,
         }
@@ -169,10 +170,16 @@ class CsvRecorder(_Recorder):
     def on_failure(self, n: int, t: float, error: BaseException) -> None:
         self.completed = False
         reason = _reason(error)
+        signal_name = getattr(error, "signal_name", None)  # orchestrator.interrupt.RunInterrupted
+        marker = (
+            f"# run interrupted by {signal_name} at t = {t!r} s (step {n})"
+            if signal_name
+            else f"# run stopped at t = {t!r} s (step {n}): {reason}"
+        )
         if self._file is not None and not self._file.closed:
-            self._file.write(f"# run stopped at t = {t!r} s (step {n}): {reason}\n")
+            self._file.write(marker + "\n")
             self._file.close()
-        self._status(False, n, t, reason)
+        self._status(False, n, t, reason, signal_name)
 
 
 class MemoryRecorder(_Recorder):

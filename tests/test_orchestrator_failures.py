@@ -82,7 +82,15 @@ def test_completed_run_sidecar_and_progress(fmus, tmp_path):
     run = status.pop("run")
     # written atomically through a private temporary file, but as readable as the CSV beside it
     assert (tmp_path / "ok.csv.status.json").stat().st_mode == csv.stat().st_mode
-    assert status == {"completed": True, "stopped_at": 1.0, "step": 10, "rows": 3, "reason": None, "csv": "ok.csv"}
+    assert status == {
+        "completed": True,
+        "stopped_at": 1.0,
+        "step": 10,
+        "rows": 3,
+        "reason": None,
+        "interrupted": None,
+        "csv": "ok.csv",
+    }
     # the run's metadata: what ran with what (orchestrator/run_metadata.py)
     structure = faulty_chain(fmus, fail_time=10.0)
     assert run["format"] == "traverse-run/1" and run["algorithm"] == "jacobi"

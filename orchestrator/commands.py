@@ -1,0 +1,355 @@
+"""What each ``traverse`` subcommand does (``cmd_<name>(args) -> exit code``); the parser and the error
+boundary are in :mod:`orchestrator.cli`."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from components.errors import TraverseError
+from orchestrator.api import prepare_system, run_reference_scenario
+
+from .exit_codes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
+from .interrupt import STOP_REQUEST, StopOnSignal
+from .outputs import OutputDirectory
+
+
+class _Progress:
+    """One self-overwriting line on a terminal (a line per update otherwise): time, real-time factor, ETA."""
+
+    def __init__(self, stream=sys.stderr):
+        self.stream = stream
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+        self.tty = stream.isatty()
+
+    def __call__(self, t: float, stop: float, done: bool = False) -> None:
+        now = time.perf_counter()
+        if now - self.last < 0.5 and not done and t < stop:
+            return
+        self.last = now
+        wall = now - self.t0
+        rtf = t / wall if wall > 0 else float("inf")
+        eta = (stop - t) / rtf if rtf > 0 else float("inf")
+        width = 30
+        filled = int(width * min(1.0, t / stop)) if stop > 0 else width
+        bar = "#" * filled + "-" * (width - filled)
+        msg = f"[{bar}] t = {t:7.2f} / {stop:g} s  {rtf:6.2f}x real time  ETA {eta:5.0f} s"
+        self.stream.write(("\r" + msg) if self.tty else (msg + "\n"))
+        if (done or t >= stop) and self.tty:
+            self.stream.write("\n")
+        self.stream.flush()
+
+    def observe(self, p) -> None:
+        """Adapter for orchestrator.observers.ProgressObserver."""
+        self(p.time - p.start_time, p.stop_time - p.start_time, p.done)
+
+
+def cmd_run(args) -> int:
+    from orchestrator.api import load_experiment
+
+    out = Path(args.out)
+    with OutputDirectory(out, "results.csv.status.json") as outdir:
+        experiment = load_experiment(args.scenario, step=args.step, stop=args.stop, algorithm=args.algorithm)
+        STOP_REQUEST.check()  # a signal during set-up: nothing written yet
+        outdir.begin()
+        _run_into(experiment, out, args, outdir)
+    return EXIT_OK
+
+
+def _run_into(experiment, out: Path, args, outdir) -> None:
+    from orchestrator.experiment import run_experiment
+    from orchestrator.observers import CsvRecorder, Observer, ProgressObserver
+    from orchestrator.plots import plot_results
+
+    structure, algorithm, step, stop = experiment.structure, experiment.algorithm, experiment.step, experiment.stop
+    csv_path = outdir.wrote(out / "results.csv")
+    observers: list[Observer] = [CsvRecorder(csv_path, interval=experiment.recording_interval)]
+    if not args.quiet:
+        observers.append(ProgressObserver(_Progress().observe))
+    observers.append(StopOnSignal())  # last: the row of the point it stops at is written first
+    result = run_experiment(experiment, observers)
+    prof = result.profile
+    print(
+        f"wrote {csv_path}: {experiment.description.path.name}, {algorithm}, step {step:g} s, "
+        f"{stop - experiment.start:g} s "
+        f"simulated in {result.wall_time:.1f} s wall ({result.real_time_factor:.1f}x real time)"
+    )
+    busiest = sorted(prof.do_step.items(), key=lambda kv: -kv[1])
+    print(
+        "  time: "
+        + ", ".join(f"{name} {t:.2f} s" for name, t in busiest[:6])
+        + f"; exchange {prof.exchange:.2f} s; master {prof.master:.2f} s"
+    )
+    if not args.no_plots and any(n.endswith(".body") for n in structure.names):  # an SSP may hold no tractor
+        for path in plot_results(csv_path, out):
+            print(f"wrote {outdir.wrote(path)}")
+
+
+def cmd_export_ssp(args) -> int:
+    from orchestrator.ssp import export_scenario
+
+    result = export_scenario(args.scenario, args.out, stop=args.stop, step=args.step)
+    print(f"wrote {result.path}: {len(result.elements)} components (SSP 1.0; element names: '.' -> '__')")
+    for w in result.warnings:
+        print(f"  warning: {w}")
+    return EXIT_OK
+
+
+def cmd_expand(args) -> int:
+    from orchestrator.slots import conversion_report
+    from orchestrator.structure import describe
+
+    scenario, structure = prepare_system(args.scenario, build_stale=not args.no_build)
+    print(describe(structure))
+    conversions = conversion_report(scenario, structure)
+    print(f"unit conversions ({len(conversions)}):")
+    for line in conversions:
+        print(f"  {line}")
+    return EXIT_OK
+
+
+def cmd_check_slot(args) -> int:
+    from orchestrator.fmi import read_fmu
+    from orchestrator.slots import check_slot, contract, conversions, roles
+
+    c = contract(args.slot, args.role)
+    problems = check_slot(args.fmu, args.slot, args.role)
+    if problems:
+        print(f"{args.fmu}: does not fit slot {c.label}: {len(problems)} problem(s)")
+        for p in problems:
+            print(f"  {p}")
+        return EXIT_BAD_INPUT
+    print(f"{args.fmu}: fits slot {c.label}")
+    for line in conversions(read_fmu(args.fmu, strict=False), args.slot, args.role):
+        print(f"  converted on its connections: {line}")
+    if args.role is None and roles(args.slot):
+        print(f"  (checked the part every role needs; --role {' | '.join(roles(args.slot))} checks a role)")
+    return EXIT_OK
+
+
+def cmd_compare_followers(args) -> int:
+    from orchestrator.compare import DEFAULT_SCENARIO, compare_followers, table_rows
+
+    numbers, paths = compare_followers(
+        args.scenario or DEFAULT_SCENARIO,
+        args.out,
+        stop=args.stop,
+        step=args.step,
+        progress=None if args.quiet else _Progress().observe,
+    )
+    for path in paths:
+        print(f"wrote {path}")
+    rows = table_rows(numbers)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    for r in rows:
+        print("  " + "  ".join(c.rjust(w) if i > 1 else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))))
+    return EXIT_OK
+
+
+def cmd_validate(args) -> int:
+    scenario, structure = prepare_system(args.scenario, build_stale=not args.no_build)
+    n_conn = len(structure.connections)
+    print(
+        f"{scenario.path}: valid ({len(structure.components)} components, {n_conn} connections, "
+        f"{len(structure.events)} events, {len(structure.unconnected_inputs())} unconnected inputs)"
+    )
+    return EXIT_OK
+
+
+def cmd_inspect(args) -> int:
+    from orchestrator.fmi import read_fmu
+
+    info = read_fmu(args.fmu, strict=False)
+    print(f"{info.path}: {info.model_name} (FMI {info.fmi_version} co-simulation, {info.generation_tool})")
+    if info.description:
+        print(f"  {info.description}")
+    rows = [("name", "causality", "variability", "type", "unit", "start", "description")]
+    for v in info.variables.values():
+        if args.causality and v.causality != args.causality:
+            continue
+        rows.append(
+            (
+                v.name,
+                v.causality,
+                v.variability,
+                v.type,
+                v.unit or "",
+                "" if v.start is None else str(v.start),
+                v.description or "",
+            )
+        )
+    widths = [min(40, max(len(r[i]) for r in rows)) for i in range(6)]
+    for r in rows:
+        print("  " + "  ".join(c.ljust(w) for c, w in zip(r[:6], widths)) + "  " + r[6])
+    for p in info.problems:
+        print(f"  problem: {p}")
+    return EXIT_OK
+
+
+def cmd_plot(args) -> int:
+    from orchestrator.plots import plot_results
+
+    for path in plot_results(args.results, args.out or Path(args.results).parent):
+        print(f"wrote {path}")
+    return EXIT_OK
+
+
+def cmd_study_step(args) -> int:
+    from orchestrator.study import DEFAULT_ALGORITHMS, DEFAULT_STEPS, parse_budget, run_step_study
+
+    budget = parse_budget(args.budget)
+    if not args.verbose:  # a diverging run is an expected outcome of the study: its FMU's error log is noise
+        for name in ("traverse.instance", "traverse.fmu"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+    result = run_step_study(
+        args.scenario,
+        steps=args.steps or DEFAULT_STEPS,
+        algorithms=args.algorithms or DEFAULT_ALGORITHMS,
+        budget=budget,
+        stop=args.stop,
+        out=args.out,
+        jobs=args.jobs,
+        fmu_dir=args.fmu_dir,
+        progress=None if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True)),
+    )
+    for path in result.files:
+        print(f"wrote {path}")
+    rec = result.recommendation
+    if rec is None:
+        print("no step of any algorithm meets the budget (" + ", ".join(lim.label for lim in budget) + ")")
+        return EXIT_OK
+    print(
+        f"recommended: {rec['algorithm']} at h = {rec['step']:g} s ({rec['cpu_time']:.1f} s CPU, "
+        f"{rec['wall_time']:.1f} s wall, {rec['real_time_factor']:.2f}x real time; "
+        f"worst error {rec['budget_ratio']:.2f} of its budget)"
+    )
+    return EXIT_OK
+
+
+def cmd_reference(args) -> int:
+    from orchestrator.run_metadata import reference_record, status_path, write_json
+
+    result = run_reference_scenario(
+        args.scenario, stop=args.stop, rtol=args.rtol, progress=None if args.quiet else _Progress()
+    )
+    stop = result.time[-1]
+    out = Path(args.out)
+    csv_path = result.write_csv(out / "reference.csv")
+    write_json(
+        status_path(csv_path),
+        {
+            "completed": True,
+            "stopped_at": stop,
+            "rows": len(result.time),
+            "csv": csv_path.name,
+            "run": reference_record(args.scenario, result, stop=stop, rtol=args.rtol),
+        },
+    )
+    (out / "waypoints.json").write_text(json.dumps(result.waypoints))
+    print(
+        f"wrote {csv_path} ({len(result.time)} rows, {len(result.columns)} signals) "
+        f"in {result.wall_time:.1f} s wall, {stop / result.wall_time:.1f}x real time; "
+        f"{result.stats['clutch_events']} clutch events, {result.stats['shifts']} shifts"
+    )
+    if not args.no_plots:
+        from orchestrator.plots import plot_results
+
+        for path in plot_results(csv_path, out, waypoints=result.waypoints):
+            print(f"wrote {path}")
+    return EXIT_OK
+
+
+def cmd_build(args) -> int:
+    from components.fmu.build import ALL_FMUS, build_all, stale_fmus
+
+    if args.check:
+        stale = stale_fmus(args.out, ALL_FMUS)
+        for _, reason in stale:
+            print(reason)
+        if not stale:
+            print(f"all FMUs in {args.out} are current")
+        return EXIT_FAILED if stale else EXIT_OK
+    for path in build_all(args.out, only_stale=args.stale_only):
+        print(f"built {path}")
+    return EXIT_OK
+
+
+def cmd_sweep(args) -> int:
+    from orchestrator.sweep import STATUS_ERROR, STATUS_LOST, STATUS_OK, load_sweep, run_sweep
+
+    if args.workers is not None and args.scheduler is not None:
+        raise TraverseError("--workers sizes a local cluster; an existing cluster (--scheduler) is used as it is")
+    sweep = load_sweep(args.sweep)
+    out = Path(args.out) if args.out else Path("results") / sweep.path.stem
+    stream = sys.stderr
+    tty = stream.isatty()
+
+    if not args.verbose:  # the cluster's own INFO chatter would bury the progress bar
+        import distributed  # noqa: F401 - its import configures its loggers; quieten them after that
+
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+
+    def progress(p) -> None:
+        if args.quiet or p.total == 0:
+            return
+        total = max(p.total, 1)
+        width = 30
+        filled = int(width * p.done / total)
+        rate = p.throughput * 60.0
+        eta = f"ETA {p.eta:5.0f} s" if p.done else "ETA     ? s"
+        msg = (
+            f"[{'#' * filled}{'-' * (width - filled)}] {p.done}/{p.total} cases ({p.failed} not ok, "
+            f"{p.skipped} done before)  {rate:6.1f} cases/min  {eta}"
+        )
+        stream.write(("\r" + msg) if tty else (msg + "\n"))
+        if tty and p.done == p.total:
+            stream.write("\n")
+        stream.flush()
+
+    t0 = time.perf_counter()
+    try:
+        table = run_sweep(
+            sweep,
+            out=out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=progress,
+            retry_failed=args.retry_failed,
+            fmu_dir=args.fmu_dir,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"\ntraverse sweep: interrupted; the cases finished so far are in {out / 'results.csv'}, "
+            f"rerun the same command to run the rest",
+            file=sys.stderr,
+        )
+        return 130
+    wall = time.perf_counter() - t0
+    counts = table["status"].value_counts().to_dict()
+    ran = len(table.attrs["ran"])
+    print(
+        f"wrote {table.attrs['path']}: {len(table)} cases ("
+        + ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+        + f"); ran {ran} in {wall:.1f} s"
+        + (f" ({ran / wall * 60:.1f} cases/min)" if ran else "")
+        + f", {len(table.attrs['skipped'])} done before"
+        + (f", {len(table.attrs['stale'])} rerun because their FMUs changed" if table.attrs["stale"] else "")
+    )
+    bad = table[table["status"] != STATUS_OK]
+    for _, row in bad.head(20).iterrows():
+        print(f"  case {row['case']} ({row['case_id']}) {row['status']}: {row['error']}")
+    if len(bad) > 20:
+        print(f"  ... and {len(bad) - 20} more cases not ok (column 'error' of the table)")
+    return EXIT_FAILED if table["status"].isin((STATUS_LOST, STATUS_ERROR)).any() else EXIT_OK
+
+
+def cmd_plot_sweep(args) -> int:
+    from orchestrator.plot_sweep import plot_sweep
+
+    for path in plot_sweep(args.results, metric=args.metric, x=args.x, y=args.y, out=args.out):
+        print(f"wrote {path}")
+    return EXIT_OK

@@ -1,0 +1,159 @@
+"""A run a user can trust when it does not end normally: signals mid-run and during set-up, two runs into
+one directory, a killed run's lock, the files of an earlier run, and the CLI's one error boundary."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from orchestrator import commands
+from orchestrator.cli import main
+from orchestrator.exit_codes import EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_SIGINT
+from orchestrator.outputs import LOCK_NAME
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "scenarios" / "leader_follower.toml"
+
+
+def start_run(out: Path, *extra: str) -> subprocess.Popen:
+    """`traverse run` of the paper scenario (60 s: long enough to be interrupted) in its own process."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.entry", "run", str(PAPER), "--out", str(out), "-q", "--no-plots", *extra],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def wait_for(predicate, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError("timed out waiting")
+        time.sleep(0.05)
+
+
+def rows(csv: Path) -> int:
+    return len(csv.read_text().splitlines()) - 1 if csv.exists() else 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_mid_run_stops_it_at_a_communication_point_marked_and_kept(tmp_path, sig):
+    csv = tmp_path / "results.csv"
+    proc = start_run(tmp_path)
+    wait_for(lambda: rows(csv) > 20)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    name = signal.Signals(sig).name
+    assert proc.returncode == 128 + sig, err
+    assert "Traceback" not in err and f"run interrupted by {name}" in err
+    lines = csv.read_text().splitlines()
+    assert lines[-1].startswith(f"# run interrupted by {name} at t = ")
+    last_row_time = float(lines[-2].split(",")[0])
+    status = json.loads((tmp_path / "results.csv.status.json").read_text())
+    assert status["completed"] is False and status["interrupted"] == name
+    # the marker's time is the last recorded point (the recorder writes the row of the point it stops at)
+    assert status["stopped_at"] == pytest.approx(last_row_time, abs=0.02) and 0.0 < last_row_time < 60.0
+    assert f"t = {status['stopped_at']!r} s" in lines[-1]
+    assert status["rows"] == len(lines) - 2 and not (tmp_path / LOCK_NAME).exists()
+
+
+def test_a_signal_during_set_up_ends_the_command_without_a_traceback_or_a_file(tmp_path, monkeypatch, capsys):
+    from orchestrator import api
+
+    real = api.load_experiment
+
+    def load_then_ctrl_c(*args, **kwargs):  # the signal arrives while the scenario is being set up
+        experiment = real(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGINT)
+        return experiment
+
+    monkeypatch.setattr(api, "load_experiment", load_then_ctrl_c)
+    code = main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q", "--no-plots"])
+    err = capsys.readouterr().err
+    assert code == EXIT_SIGINT and "run interrupted by SIGINT" in err and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no CSV, no status, no lock left
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are restored
+
+
+@pytest.mark.slow
+def test_a_signal_while_the_command_line_starts_is_no_traceback(tmp_path):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.entry", "run", str(PAPER), "--out", str(tmp_path), "-q"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(0.15)  # inside the imports (they take a few tenths of a second) or just after them
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == EXIT_SIGINT and "Traceback" not in err and "interrupted by SIGINT" in err
+
+
+@pytest.mark.slow
+def test_a_second_run_into_the_same_directory_fails_at_once_and_a_killed_runs_lock_is_stale(tmp_path, capsys):
+    first = start_run(tmp_path)
+    wait_for(lambda: (tmp_path / LOCK_NAME).exists())
+    t0 = time.monotonic()
+    code = main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q", "--no-plots"])
+    err = capsys.readouterr().err
+    assert code == EXIT_BAD_INPUT and f"process {first.pid}" in err and time.monotonic() - t0 < 5.0
+    first.kill()  # SIGKILL: no handler runs, the lock stays behind
+    first.wait(timeout=30)
+    assert (tmp_path / LOCK_NAME).exists()
+    code = main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q", "--no-plots"])
+    assert code == EXIT_OK and json.loads((tmp_path / "results.csv.status.json").read_text())["completed"]
+    assert not (tmp_path / LOCK_NAME).exists()
+
+
+def test_a_run_removes_the_files_the_previous_run_listed_and_nothing_else(tmp_path):
+    assert main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q"]) == EXIT_OK
+    status = json.loads((tmp_path / "results.csv.status.json").read_text())
+    assert status["files"] == ["paths.png", "results.csv", "results.csv.status.json", "signals.png"]
+    (tmp_path / "notes.txt").write_text("mine")
+    assert main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q", "--no-plots"]) == EXIT_OK
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt", "results.csv", "results.csv.status.json"]
+    # bad input leaves the last results alone: they are removed only when a new run is about to write
+    assert main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "-1", "-q"]) == EXIT_BAD_INPUT
+    assert (tmp_path / "results.csv").exists()
+
+
+def test_an_output_path_that_is_a_file_is_bad_input(tmp_path, capsys):
+    target = tmp_path / "taken"
+    target.write_text("x")
+    assert main(["run", str(PAPER), "--out", str(target), "--stop", "0.2", "-q"]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert f"{target}: exists and is not a directory" in err and "Traceback" not in err
+
+
+def test_an_internal_error_is_one_line_and_exit_3_and_debug_shows_the_traceback(monkeypatch, capsys):
+    def broken(args):
+        return 1 / 0
+
+    monkeypatch.setattr(commands, "cmd_build", broken)
+    import orchestrator.cli as cli
+
+    monkeypatch.setattr(cli, "cmd_build", broken)
+    assert main(["build"]) == EXIT_INTERNAL
+    err = capsys.readouterr().err
+    assert "internal error (ZeroDivisionError: division by zero)" in err and "--debug" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert main(["--debug", "build"]) == EXIT_INTERNAL
+    assert "Traceback (most recent call last)" in capsys.readouterr().err
+
+
+def test_bad_option_values_are_exit_2_without_a_traceback(capsys):
+    assert main(["run", str(PAPER), "--stop", "soon"]) == EXIT_BAD_INPUT
+    assert main(["no-such-command"]) == EXIT_BAD_INPUT
+    assert main(["--help"]) == EXIT_OK
+    assert "Traceback" not in capsys.readouterr().err
