@@ -78,11 +78,12 @@ def test_a_signal_during_set_up_ends_the_command_without_a_traceback_or_a_file(t
         return experiment
 
     monkeypatch.setattr(api, "load_experiment", load_then_ctrl_c)
+    before = signal.getsignal(signal.SIGINT)
     code = main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q", "--no-plots"])
     err = capsys.readouterr().err
     assert code == EXIT_SIGINT and "run interrupted by SIGINT" in err and "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # no CSV, no status, no lock left
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are restored
+    assert signal.getsignal(signal.SIGINT) is before  # the handlers are restored
 
 
 @pytest.mark.slow
