@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name, func, text in (
         ("expand", cmd_expand, "print the fully expanded system of a scenario"),
-        ("validate", cmd_validate, "check a scenario and its FMUs without running"),
+        ("validate", cmd_validate, "check a scenario or SSP system and its FMUs as run does, without stepping"),
     ):
         e = sub.add_parser(name, help=text)
         e.add_argument("scenario", help="scenario file (TOML)")

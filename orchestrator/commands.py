@@ -151,11 +151,16 @@ def cmd_compare_followers(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    scenario, structure = prepare_system(args.scenario, build_stale=not args.no_build)
-    n_conn = len(structure.connections)
+    from orchestrator.api import load_experiment
+    from orchestrator.experiment import check_experiment
+
+    experiment = load_experiment(args.scenario, build_stale=not args.no_build)
+    check_experiment(experiment)  # the FMUs instantiated and initialized, the master set up: as run does
+    s = experiment.structure
     print(
-        f"{scenario.path}: valid ({len(structure.components)} components, {n_conn} connections, "
-        f"{len(structure.events)} events, {len(structure.unconnected_inputs())} unconnected inputs)"
+        f"{experiment.source}: valid ({len(s.components)} components, {len(s.connections)} connections, "
+        f"{len(s.events)} events, {len(s.unconnected_inputs())} unconnected inputs; {experiment.algorithm} "
+        f"from {experiment.start:g} to {experiment.stop:g} s, step {experiment.step:g} s: set up and initialized)"
     )
     return EXIT_OK
 

@@ -105,6 +105,14 @@ def run_experiment(experiment: Experiment, observers: Sequence[Observer] = (), *
         return sim.run(experiment.stop, experiment.start)
 
 
+def check_experiment(experiment: Experiment) -> None:
+    """Everything ``run_experiment`` does before the first step (see :meth:`Simulation.check`), then stop."""
+    with Simulation(
+        experiment.structure, experiment.step, experiment.algorithm, algorithm_options=experiment.algorithm_options
+    ) as sim:
+        sim.check(experiment.stop, experiment.start)
+
+
 class ExperimentRun(tuple):
     """What ``orchestrator.api.run_scenario`` returns: it unpacks as ``(result, recorder)`` (a RunResult and
     the MemoryRecorder), and for a notebook also gives the recorded series as a pandas DataFrame indexed by

@@ -138,8 +138,7 @@ class Simulation:
                 _LOG.exception("freeing instance %r failed", name)
         self._instances.clear()
 
-    def run(self, stop_time: float, start_time: float = 0.0) -> RunResult:
-        """Run from ``start_time`` to ``stop_time`` (start plus a whole number of base steps)."""
+    def _grid(self, stop_time: float, start_time: float) -> tuple[int, int, int]:
         start_ns, stop_ns = to_ns(start_time, "start time"), to_ns(stop_time, "stop time")
         span = stop_ns - start_ns
         if span <= 0 or span % self.step_size_ns:
@@ -147,7 +146,24 @@ class Simulation:
                 f"stop time {stop_time!r} s is not start {start_time!r} s plus a positive whole number of base "
                 f"steps of {self.step_size!r} s"
             )
-        n_stop = span // self.step_size_ns
+        return start_ns, stop_ns, span // self.step_size_ns
+
+    def check(self, stop_time: float, start_time: float = 0.0) -> None:
+        """Everything :meth:`run` does before its first step, then stop: instantiate the FMUs, set the master
+        up (value references, algebraic loops, step plans), initialize, terminate and free. What
+        ``traverse validate`` runs, so that it accepts exactly what ``traverse run`` starts."""
+        start_ns, stop_ns, _ = self._grid(stop_time, start_time)
+        alg = ALGORITHMS[self.algorithm_name](**self.algorithm_options)
+        try:
+            alg.setup(self.structure, self._instantiate(), self.step_size_ns, start_ns, stop_ns)
+            alg.initialize()
+            alg.terminate()
+        finally:
+            self._free()
+
+    def run(self, stop_time: float, start_time: float = 0.0) -> RunResult:
+        """Run from ``start_time`` to ``stop_time`` (start plus a whole number of base steps)."""
+        start_ns, stop_ns, n_stop = self._grid(stop_time, start_time)
         alg = ALGORITHMS[self.algorithm_name](**self.algorithm_options)
         self.algorithm = alg
         notified: list[Observer] = []

@@ -1,0 +1,76 @@
+"""`traverse validate` accepts exactly what `traverse run` starts: the same loader, the same checks of the
+timing and the master, the FMUs instantiated and initialized; TOML scenarios and SSP systems alike."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.exit_codes import EXIT_BAD_INPUT, EXIT_OK
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "scenarios" / "leader_follower.toml"
+
+
+def variant(tmp_path: Path, old: str, new: str) -> Path:
+    text = PAPER.read_text()
+    assert old in text
+    path = tmp_path / "variant.toml"
+    path.write_text(text.replace(old, new))
+    return path
+
+
+def test_the_paper_scenario_is_valid_and_was_set_up(capsys):
+    assert main(["validate", str(PAPER)]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert "valid (10 components" in out and "gauss-seidel-iterative from 0 to 60 s, step 0.02 s" in out
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        # an output interval off the step grid: run used to round it silently
+        (
+            "output_interval = 0.02",
+            "output_interval = 0.03",
+            "output interval 0.03 s is not a whole multiple of the step 0.02 s: use 0.02 or 0.04 s",
+        ),
+        (
+            "stop = 60.0",
+            "stop = 60.01",
+            "stop time 60.01 s is not start 0.0 s plus a positive whole number of base steps of 0.02 s",
+        ),
+        (
+            'algorithm = "gauss-seidel-iterative"',
+            'algorithm = "gauss-seidle"',
+            "got 'gauss-seidle' (did you mean 'gauss-seidel'?)",
+        ),
+    ],
+)
+def test_what_run_rejects_validate_rejects_with_the_same_message(tmp_path, capsys, old, new, message):
+    path = variant(tmp_path, old, new)
+    assert main(["validate", str(path)]) == EXIT_BAD_INPUT
+    from_validate = capsys.readouterr().err
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "-q", "--no-plots"]) == EXIT_BAD_INPUT
+    from_run = capsys.readouterr().err
+    assert message in from_validate and message in from_run
+    assert from_validate.replace("traverse validate:", "traverse run:", 1) == from_run
+    assert not (tmp_path / "out" / "results.csv").exists()
+
+
+def test_every_timing_problem_at_once(tmp_path, capsys):
+    path = variant(tmp_path, "output_interval = 0.02", "output_interval = 0.03")
+    path.write_text(path.read_text().replace("stop = 60.0", "stop = 60.01"))
+    assert main(["validate", str(path)]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "2 problem(s)" in err and "output interval 0.03 s" in err and "stop time 60.01 s" in err
+
+
+def test_an_ssp_system_that_run_accepts_validate_accepts(tmp_path, capsys):
+    ssp = tmp_path / "paper.ssp"
+    assert main(["export-ssp", str(PAPER), str(ssp), "--stop", "1.0"]) == EXIT_OK
+    capsys.readouterr()
+    assert main(["validate", str(ssp)]) == EXIT_OK
+    assert f"{ssp}: valid (10 components" in capsys.readouterr().out
