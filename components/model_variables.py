@@ -114,21 +114,26 @@ def unflatten(flat: dict[str, Any], base: dict) -> dict:
 
 
 def _param_var(name: str, value: Any, description: str) -> Var:
+    from .parameter_ranges import parameter_ranges
+
     base = name.split("[")[0]
+    rng = parameter_ranges().get(base)
+    bounds = {} if rng is None else {"min": rng.fmi_min, "max": rng.fmi_max}
     if isinstance(value, bool):
         return Var(name, "Boolean", "parameter", None, description, value, variability="fixed")
     if isinstance(value, int) and PARAMETER_UNITS.get(base) == "1":
-        return Var(name, "Integer", "parameter", None, description, value, variability="fixed")
+        return Var(name, "Integer", "parameter", None, description, value, variability="fixed", **bounds)
     if isinstance(value, (int, float)):
         unit = PARAMETER_UNITS.get(base)
         if unit is None:
             raise ParameterError(f"parameter {name!r} has no unit in components/units.py PARAMETER_UNITS")
-        return Var(name, "Real", "parameter", unit, description, float(value), variability="tunable")
+        return Var(name, "Real", "parameter", unit, description, float(value), variability="tunable", **bounds)
     return Var(name, "String", "parameter", None, description, str(value), variability="fixed")
 
 
 def parameter_descriptions(path=None) -> dict[str, str]:
     """``"section.key" -> comment`` from the parameter file's trailing comments (its sources and meaning)."""
+    from .parameter_ranges import strip_range
     from .parameters import DEFAULT_PARAMETER_FILE
 
     text = open(path or DEFAULT_PARAMETER_FILE, encoding="utf-8").read().splitlines()
@@ -149,7 +154,7 @@ def parameter_descriptions(path=None) -> dict[str, str]:
         in_block = False
         if "=" in s and section:
             key = s.split("=", 1)[0].strip()
-            comment = s.split("#", 1)[1].strip() if "#" in s else ""
+            comment = strip_range(s.split("#", 1)[1]).strip() if "#" in s else ""
             if len(comment.split()) < 2 and block:  # no comment, or only a unit: the block above explains it
                 comment = "; ".join(c for c in (comment, " ".join(block)) if c)
             out[f"{section}.{key}"] = comment

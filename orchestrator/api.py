@@ -24,6 +24,7 @@ if TYPE_CHECKING:  # imported where used: reading a scenario needs no FMI machin
 def vehicle_specs(scenario):
     """Scenario vehicles -> the monolithic reference's VehicleSpecs (parameter file + overrides)."""
     from components.monolithic import VehicleSpec
+    from components.parameter_ranges import range_problems
     from components.parameters import apply_overrides, load_parameters
 
     specs, problems = [], []
@@ -38,6 +39,11 @@ def vehicle_specs(scenario):
             apply_overrides(params, v.parameters, source=f"{scenario.path}: vehicles.{v.name}.parameters")
         except TraverseError as exc:
             problems += exc.problems
+        # every value in its declared range (components/parameter_ranges.py) before a trim or an FMU sees it;
+        # the leader's schedule in [vehicles.<v>.driver] has the ranges of its [scenario] defaults
+        where = f"{scenario.path}: vehicles.{v.name}"
+        problems += range_problems(params, where, scenario.parameter_file)
+        problems += range_problems({"scenario": dict(v.driver)}, f"{where}.driver", scenario.parameter_file)
         specs.append(
             VehicleSpec(
                 name=v.name,

@@ -157,6 +157,8 @@ def _type_problem(var: Variable, value: Any) -> str | None:
         return f"{kind} variable: expected {_PYTHON_TYPES.get(kind, kind)}, got {value!r}"
     if kind == "Real" and not math.isfinite(value):
         return f"Real variable: expected a finite number, got {value!r}"
+    if kind in ("Real", "Integer"):
+        return var.out_of_range(value)
     return None
 
 

@@ -74,3 +74,42 @@ def test_an_ssp_system_that_run_accepts_validate_accepts(tmp_path, capsys):
     capsys.readouterr()
     assert main(["validate", str(ssp)]) == EXIT_OK
     assert f"{ssp}: valid (10 components" in capsys.readouterr().out
+
+
+def test_impossible_parameter_values_are_bad_input_before_any_trim(tmp_path, capsys):
+    """Every value of the parameter file has a declared range (components/parameter_ranges.py): leaving it
+    is exit 2 naming vehicle, key, value and range, every problem at once, before the trim runs."""
+    path = variant(
+        tmp_path,
+        "[parameters]\n",
+        '[parameters]\n"terrain.phi_deg" = -5.0\n"engine.J_e" = 0.0\n"scenario.schedule_throttle" = [0.9, 1.2]\n',
+    )
+    assert main(["validate", str(path)]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    for vehicle in ("leader", "follower"):
+        assert f"vehicles.{vehicle}: terrain.phi_deg = -5.0 is outside its valid range (0, 90)" in err
+        assert f"vehicles.{vehicle}: engine.J_e = 0.0 is outside its valid range (0, inf)" in err
+        assert f"vehicles.{vehicle}: scenario.schedule_throttle[1] = 1.2 is outside its valid range [0, 1]" in err
+
+
+def test_the_leaders_schedule_is_checked_like_the_parameter_file(tmp_path, capsys):
+    path = variant(tmp_path, "schedule_throttle = [", "schedule_throttle = [1.5, ")
+    assert main(["validate", str(path)]) == EXIT_BAD_INPUT
+    assert "vehicles.leader.driver: scenario.schedule_throttle[0] = 1.5 is outside its valid range [0, 1]" in (
+        capsys.readouterr().err
+    )
+
+
+def test_the_fmus_declare_the_ranges_and_the_structure_checks_values_against_them(project_fmu_dir):
+    from components.parameter_ranges import parameter_ranges
+    from orchestrator.fmi import read_fmu
+    from orchestrator.structure import Component, build_structure
+
+    body = read_fmu(project_fmu_dir / "body.fmu")
+    assert (body.variables["terrain.phi_deg"].min, body.variables["terrain.phi_deg"].max) == (0.0, 90.0)
+    assert body.variables["body.m_T"].min == 0.0 and body.variables["body.m_T"].max is None
+    assert parameter_ranges()["body.m_T"].text == "(0, inf)"
+    bad = Component(name="b", fmu=project_fmu_dir / "body.fmu", parameters={"terrain.phi_deg": 95.0})
+    with pytest.raises(Exception, match="terrain.phi_deg.*95.0 is above its declared max 90.0"):
+        build_structure([bad], [], [])

@@ -9,6 +9,7 @@ reason naming the file.
 from __future__ import annotations
 
 import logging
+import math
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -71,6 +72,18 @@ class Variable:
     dependencies: tuple[str, ...] | None = None
     # outputs: the same during initialization (ModelStructure/InitialUnknowns, else as above)
     initial_dependencies: tuple[str, ...] | None = None
+    # the declared range of a Real or Integer (FMI min/max, inclusive; from its declared type when the
+    # variable does not say); None: unbounded that way
+    min: float | None = None
+    max: float | None = None
+
+    def out_of_range(self, value: float) -> str | None:
+        """Why ``value`` is outside the declared range (None when inside, or undeclared)."""
+        if self.min is not None and value < self.min:
+            return f"{value!r} is below its declared min {self.min!r}"
+        if self.max is not None and value > self.max:
+            return f"{value!r} is above its declared max {self.max!r}"
+        return None
 
     @property
     def call_type(self) -> str:
@@ -223,6 +236,20 @@ def _read_fmu(path: Path, strict: bool) -> FmuInfo:
     return _info(path, md, names, problems)
 
 
+def _bound(sv, which: str) -> float | None:
+    """A Real's or Integer's ``min``/``max`` (the variable's own, else its declared type's), or None."""
+    if sv.type not in ("Real", "Integer"):
+        return None
+    text = getattr(sv, which, None)
+    if text is None and sv.declaredType is not None:
+        text = getattr(sv.declaredType, which, None)
+    try:
+        value = float(text) if text is not None else None
+    except ValueError:
+        return None  # an unreadable bound bounds nothing (fmpy validate reports the file)
+    return value if value is not None and math.isfinite(value) else None
+
+
 def _info(path: Path, md, names: list[str], problems: tuple[str, ...]) -> FmuInfo:
     cs = md.coSimulation
     outputs = {u.variable.name: u for u in md.outputs}
@@ -256,6 +283,8 @@ def _info(path: Path, md, names: list[str], problems: tuple[str, ...]) -> FmuInf
             description=sv.description or "",
             dependencies=deps,
             initial_dependencies=init_deps,
+            min=_bound(sv, "min"),
+            max=_bound(sv, "max"),
         )
     units = {}
     for u in md.unitDefinitions:
