@@ -118,16 +118,16 @@ def _param_var(name: str, value: Any, description: str) -> Var:
 
     base = name.split("[")[0]
     rng = parameter_ranges().get(base)
-    bounds = {} if rng is None else {"min": rng.fmi_min, "max": rng.fmi_max}
+    low, high = (None, None) if rng is None else (rng.fmi_min, rng.fmi_max)
     if isinstance(value, bool):
         return Var(name, "Boolean", "parameter", None, description, value, variability="fixed")
     if isinstance(value, int) and PARAMETER_UNITS.get(base) == "1":
-        return Var(name, "Integer", "parameter", None, description, value, variability="fixed", **bounds)
+        return Var(name, "Integer", "parameter", None, description, value, variability="fixed", min=low, max=high)
     if isinstance(value, (int, float)):
         unit = PARAMETER_UNITS.get(base)
         if unit is None:
             raise ParameterError(f"parameter {name!r} has no unit in components/units.py PARAMETER_UNITS")
-        return Var(name, "Real", "parameter", unit, description, float(value), variability="tunable", **bounds)
+        return Var(name, "Real", "parameter", unit, description, float(value), variability="tunable", min=low, max=high)
     return Var(name, "String", "parameter", None, description, str(value), variability="fixed")
 
 

@@ -135,19 +135,28 @@ def test_an_override_no_fmu_uses_is_named_with_a_suggestion(tmp_path, capsys):
 
 
 def test_a_failing_run_keeps_the_completed_steps_and_says_where_it_stopped(tmp_path, capsys):
-    # A tunable parameter set to an invalid value at 0.2 s makes the body FMU refuse it mid-run.
-    text = PAPER.read_text() + '\n[[events]]\ntime = 0.2\nset = "leader.body.integrator.max_step"\nvalue = -1.0\n'
+    # A tunable parameter set to a value the body FMU refuses at 0.2 s (an unknown integrator: a String,
+    # so no declared range can catch it before the run) makes it fail mid-run.
+    text = PAPER.read_text() + '\n[[events]]\ntime = 0.2\nset = "leader.body.integrator.method"\nvalue = "euler"\n'
     path = _scenario(tmp_path, text)
     out = tmp_path / "out"
     assert main(["run", str(path), "--out", str(out), "--stop", "0.5", "-q", "--no-plots"]) == 1
     err = capsys.readouterr().err
-    assert "leader.body" in err and "max_step" in err
+    assert "leader.body" in err and "integrator.method" in err
     rows = list(csv.reader(open(out / "results.csv")))
     data = [r for r in rows[1:] if not r[0].startswith("#")]
     assert float(data[-1][0]) == pytest.approx(0.18) or float(data[-1][0]) == pytest.approx(0.2)
     assert rows[-1][0].startswith("# run stopped at t = 0.2")
     status = json.loads((out / "results.csv.status.json").read_text())
     assert status["completed"] is False and math.isclose(status["stopped_at"], 0.2)
+
+
+def test_an_event_value_outside_the_declared_range_is_bad_input_before_the_run(tmp_path, capsys):
+    text = PAPER.read_text() + '\n[[events]]\ntime = 0.2\nset = "leader.body.integrator.max_step"\nvalue = -1.0\n'
+    out = tmp_path / "out"
+    assert main(["run", str(_scenario(tmp_path, text)), "--out", str(out), "--stop", "0.5", "-q"]) == 2
+    assert "-1.0 is below its declared min 1e-09" in capsys.readouterr().err
+    assert not (out / "results.csv").exists()
 
 
 def test_inspect_lists_variables_with_units(capsys):
