@@ -202,7 +202,7 @@ class TableEngineModel(ComponentModel):
     clutch_locked: bool
     transmission_input_speed: float
     OUTPUTS = (
-        _real_out("speed", "rpm", "Engine shaft speed Omega", _LOCK),
+        _real_out("speed", "rpm", "Engine shaft speed Omega", _LOCK, min=0.0, max=600.0 / RPM),
         _real_out("speed_rpm", "rpm", "Engine shaft speed Omega (the same value under the paper engine's name)", _LOCK),
         _real_out("torque", "N.m", "Engine torque tau_e = Pi T_full(Omega) taper (eq. 37)", ("throttle",) + _LOCK),
         _real_out("power", "W", "Engine power tau_e omega_e", ("throttle",) + _LOCK),
@@ -329,7 +329,7 @@ class TanhClutchTransmissionModel(ComponentModel):
             _TORQUE_IN,
         ),
         _real_out("output_torque", "N.m", "Transmission output torque tau_t,out = g tau_c + d", _TORQUE_IN),
-        Var("gear", "Integer", "output", None, "Engaged gear 1..16", variability="discrete"),
+        Var("gear", "Integer", "output", None, "Engaged gear 1..16", variability="discrete", min=1, max=16),
         Var(
             "locked", "Boolean", "output", None, "Always false: this clutch has no stick state", variability="discrete"
         ),

@@ -91,8 +91,9 @@ class EngineModel(ComponentModel):
     transmission_input_speed: float
     _LOCK = ("clutch_locked", "transmission_input_speed")
     OUTPUTS = (
-        _real_out("speed", "rad/s", "Engine shaft speed omega_e", _LOCK),
-        _real_out("speed_rpm", "rpm", "Engine shaft speed Omega", _LOCK),
+        # a shaft does not turn backwards, and 600 rad/s (5730 rpm) is 2.5 times the governor cut-off
+        _real_out("speed", "rad/s", "Engine shaft speed omega_e", _LOCK, min=0.0, max=600.0),
+        _real_out("speed_rpm", "rpm", "Engine shaft speed Omega", _LOCK, min=0.0, max=600.0 / RPM),
         _real_out("torque", "N.m", "Engine torque tau_e after the governor taper (eqs. 36-37)", ("throttle",) + _LOCK),
         _real_out("power", "W", "Engine power tau_e omega_e", ("throttle",) + _LOCK),
     )
@@ -176,7 +177,7 @@ class ClutchTransmissionModel(ComponentModel):
             _TORQUE_IN,
         ),
         _real_out("output_torque", "N.m", "Transmission output torque tau_t,out = g tau_t,in + d", _TORQUE_IN),
-        Var("gear", "Integer", "output", None, "Engaged gear 1..16", variability="discrete"),
+        Var("gear", "Integer", "output", None, "Engaged gear 1..16", variability="discrete", min=1, max=16),
         Var("locked", "Boolean", "output", None, "True while the clutch sticks", variability="discrete"),
         _real_out(
             "input_speed", "rad/s", "Transmission input speed omega_t,in = g 1/2 g_FD (omega_L + omega_R)", _SPEEDS
@@ -311,7 +312,8 @@ class SteeringModel(ComponentModel):
             "Right driver torque tau_R = 1/2 g_FD tau_t,out + f g_ST tau_M",
             ("transmission_torque",),
         ),
-        _real_out("pressure", "Pa", "Hose pressure P_h"),
+        # 100 MPa: twice what any hydraulic hose is rated for; beyond it the integration has diverged
+        _real_out("pressure", "Pa", "Hose pressure P_h", min=-1e8, max=1e8),
     )
     EXTRA_PARAMETERS = (
         Var("initial.pressure", "Real", "parameter", "Pa", "Hose pressure at the start time", 0.0, variability="fixed"),
@@ -366,6 +368,21 @@ _BODY_OUTPUTS = (
     ("traction_force_right", "N", "Right track traction F_R (eq. 22)"),
 )
 
+# Declared ranges (FMI min/max) a physical run never reaches, so that a master or tool sees a diverged one:
+# a slip ratio lies in [-2, 2] by its definition (terramechanics.slip); a tractor faster than 30 m/s
+# (108 km/h; an MT865 tops out near 11 m/s), drivers faster than 100 rad/s or a yaw rate above 10 rad/s
+# are an integration gone wrong, not a vehicle.
+_BODY_BOUNDS = {
+    "vx": (-30.0, 30.0),
+    "vy": (-30.0, 30.0),
+    "speed": (0.0, 30.0),
+    "yaw_rate": (-10.0, 10.0),
+    "sprocket_speed_left": (-100.0, 100.0),
+    "sprocket_speed_right": (-100.0, 100.0),
+    "slip_left": (-2.0, 2.0),
+    "slip_right": (-2.0, 2.0),
+}
+
 
 class BodyModel(ComponentModel):
     """Tractor-drawbar-sled body on snow, 12 states (eq. 20, Appendix A); see components/body.py."""
@@ -397,7 +414,10 @@ class BodyModel(ComponentModel):
     # the inputs' values, set by name (set_input); declared here for the type checker
     sprocket_torque_left: float
     sprocket_torque_right: float
-    OUTPUTS = tuple(_real_out(n, u, d) for n, u, d in _BODY_OUTPUTS)
+    OUTPUTS = tuple(
+        _real_out(n, u, d, **dict(zip(("min", "max"), _BODY_BOUNDS.get(n, ()), strict=False)))
+        for n, u, d in _BODY_OUTPUTS
+    )
     EXTRA_PARAMETERS = tuple(
         Var(f"initial.{n}", "Real", "parameter", u, f"Initial state: {n.replace('_', ' ')}", 0.0, variability="fixed")
         for n, u in zip(BODY_STATE_NAMES, BODY_STATE_UNITS)

@@ -88,11 +88,12 @@ def load_experiment(
     algorithm=None,
     algorithm_options=None,
     overrides=None,
+    output_interval=None,
 ) -> Experiment:
     """A TOML scenario or an SSP system (``.ssp``, ``.ssd`` or an unpacked directory) -> the Experiment
     to run: the one loader of the command line, the API, sweeps and the step study. ``step``, ``stop``,
-    ``algorithm`` (and its ``algorithm_options``) override the file's; ``overrides`` (TOML scenarios only)
-    change the scenario document before it is validated."""
+    ``algorithm`` (and its ``algorithm_options``) and ``output_interval`` override the file's;
+    ``overrides`` (TOML scenarios only) change the scenario document before it is validated."""
     from orchestrator.experiment import Experiment
 
     options = MappingProxyType(dict(algorithm_options or {}))
@@ -106,7 +107,7 @@ def load_experiment(
             start=system.start,
             stop=system.stop,
             step=system.step,
-            output_interval=system.output_interval,
+            output_interval=system.output_interval if output_interval is None else output_interval,
             algorithm=algorithm or system.algorithm,
             algorithm_options=options,
             source=Path(path),
@@ -120,7 +121,7 @@ def load_experiment(
         start=scenario.start,
         stop=scenario.stop if stop is None else stop,
         step=scenario.step,
-        output_interval=scenario.output_interval,
+        output_interval=scenario.output_interval if output_interval is None else output_interval,
         algorithm=algorithm or scenario.algorithm,
         algorithm_options=options,
         sample_time=sample_time,

@@ -53,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="results", help="output directory (default: results)")
     r.add_argument("--stop", type=float, help="stop time [s] (default: the scenario's)")
     r.add_argument("--step", type=float, help="base communication step [s] (default: the scenario's)")
+    r.add_argument(
+        "--output-interval",
+        type=float,
+        help="time between CSV rows [s], a multiple of the step (default: the scenario's)",
+    )
     r.add_argument("--algorithm", choices=tuple(ALGORITHMS), help="master algorithm (default: the scenario's)")
     r.add_argument("--no-plots", action="store_true", help="write the CSV only")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

@@ -53,7 +53,13 @@ def cmd_run(args) -> int:
 
     out = Path(args.out)
     with OutputDirectory(out, "results.csv.status.json") as outdir:
-        experiment = load_experiment(args.scenario, step=args.step, stop=args.stop, algorithm=args.algorithm)
+        experiment = load_experiment(
+            args.scenario,
+            step=args.step,
+            stop=args.stop,
+            algorithm=args.algorithm,
+            output_interval=args.output_interval,
+        )
         STOP_REQUEST.check()  # a signal during set-up: nothing written yet
         outdir.begin()
         _run_into(experiment, out, args, outdir)

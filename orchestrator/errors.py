@@ -92,6 +92,18 @@ class NonFiniteValueError(OrchestratorError, SimulationError, ArithmeticError):
         super().__init__(f"non-finite value {value!r} from {variable}{to} at t = {time!r} s{at}")
 
 
+class RangeError(OrchestratorError, SimulationError):
+    """An accepted value at a communication point left the range its variable declares (FMI min/max of the
+    output, or of the input it is connected to): the run stops there instead of recording garbage."""
+
+    def __init__(self, variable: str, value: float, bound: str, time: float, step: int, hint: str = ""):
+        self.variable, self.value, self.bound, self.time, self.step = variable, value, bound, time, step
+        super().__init__(
+            f"{variable} = {value!r} left its declared range ({bound}) at t = {time!r} s (step {step})"
+            + (f"; {hint}" if hint else "")
+        )
+
+
 class AlgebraicLoopError(OrchestratorError, ValueError):
     """Outputs depending directly on inputs form a cycle through the connections.
 

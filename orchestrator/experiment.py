@@ -73,7 +73,8 @@ class Experiment:
                 nearest = sorted({k * self.step, (k + 1) * self.step})
                 problems.add(
                     f"output interval {self.output_interval!r} s is not a whole multiple of the step {self.step!r} "
-                    f"s: use {' or '.join(f'{v:g}' for v in nearest)} s"
+                    f"s: use {' or '.join(f'{v:g}' for v in nearest)} s (simulation.output_interval; traverse run "
+                    f"--output-interval)"
                 )
         if self.algorithm not in ALGORITHMS:
             problems.unknown("simulation.algorithm", self.algorithm, ALGORITHMS, what="master")

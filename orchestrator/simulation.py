@@ -188,12 +188,17 @@ class Simulation:
                 notified.append(ob)
             wall0 = perf_counter()
             alg.initialize()
+            # every accepted value in its declared range, checked before it is recorded: the results end
+            # at the last point where all were
+            in_range = alg.range_check() or (lambda n: None)
+            in_range(0)
             observers = self.observers
             for ob in observers:
                 ob.on_step(0, alg.time)
             do_step = alg.do_step
             for n in range(n_stop):
                 do_step(n)
+                in_range(n + 1)
                 t = alg.time
                 for ob in observers:
                     ob.on_step(n + 1, t)

@@ -158,3 +158,28 @@ def test_bad_option_values_are_exit_2_without_a_traceback(capsys):
     assert main(["no-such-command"]) == EXIT_BAD_INPUT
     assert main(["--help"]) == EXIT_OK
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_a_diverging_run_stops_at_the_last_point_in_range_and_says_what_to_try(tmp_path, capsys):
+    """The issue's example: plain Gauss-Seidel at 0.25 s is past its stability limit; at the turn the
+    steering pressure explodes. The run stops at the first point where a value leaves its declared range:
+    exit 1, the CSV ends with the last point in range, the marker and the status name variable, value,
+    bound and time, and say what to try."""
+    argv = ["run", str(PAPER), "--stop", "30", "--step", "0.25", "--output-interval", "0.25"]
+    argv += ["--algorithm", "gauss-seidel", "--out", str(tmp_path), "-q", "--no-plots"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    lines = (tmp_path / "results.csv").read_text().splitlines()
+    status = json.loads((tmp_path / "results.csv.status.json").read_text())
+    t_stop = status["stopped_at"]
+    assert 20.0 < t_stop < 30.0 and status["completed"] is False
+    assert lines[-1].startswith(f"# run stopped at t = {t_stop!r} s") and "left its declared range" in lines[-1]
+    assert float(lines[-2].split(",")[0]) == pytest.approx(t_stop - 0.25)  # the last point in range
+    assert "declared [-1e+08, 1e+08]" in status["reason"] and "traverse study-step" in status["reason"]
+    assert "simulation failed" in err and "Traceback" not in err
+    header = lines[0].split(",")
+    for line in lines[1:-1]:  # every recorded pressure inside the range
+        row = dict(zip(header, line.split(",")))
+        assert (
+            abs(float(row["leader.steering.pressure"])) <= 1e8 and abs(float(row["follower.steering.pressure"])) <= 1e8
+        )

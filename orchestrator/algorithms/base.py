@@ -5,7 +5,7 @@ from __future__ import annotations
 import abc
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from time import perf_counter_ns
 from typing import Any
@@ -424,6 +424,30 @@ class Algorithm(abc.ABC):
     def reader(self, names: Sequence[str]):
         """A function returning the published values of ``names`` (Python values) in that order."""
         return self.buffers.reader(names)
+
+    def range_check(self) -> Callable[[int], None] | None:
+        """A function checking, at communication point n, every accepted value against the range its output,
+        or the input it is connected to, declares (raises RangeError); None when nothing declares one.
+        Called after ``do_step`` returns, so an iterated master's trial values are never checked."""
+        from ..errors import RangeError
+
+        checks = self.buffers.range_checks()
+        if not checks:
+            return None
+        hint = (
+            "a zero-order-hold master past its stability limit diverges like this: try a smaller step, or the "
+            "iterated master and step `traverse study-step` recommends"
+            if not self.name.endswith("-iterative")
+            else "try a smaller step (`traverse study-step` measures which one stays within the error budget)"
+        )
+
+        def check(n: int) -> None:
+            for buf, j, gain, offset, lo, hi, variable, bound in checks:
+                v = buf[j] * gain + offset
+                if not lo <= v <= hi:  # also false for NaN
+                    raise RangeError(variable, buf[j], bound, self.time_of(n), n, hint)
+
+        return check
 
     def exchange_schedule(self, due: Sequence[bool] | None = None) -> list[Call]:
         """The calls of the exchange at a communication point where ``due`` components are due (default:

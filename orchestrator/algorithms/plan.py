@@ -222,6 +222,10 @@ def schedule(
     return calls
 
 
+def _interval(var) -> str:
+    return f"[{'-inf' if var.min is None else f'{var.min:g}'}, {'inf' if var.max is None else f'{var.max:g}'}]"
+
+
 class Buffers:
     """The published outputs of every component and the compiler of exchanges over them.
 
@@ -258,6 +262,28 @@ class Buffers:
         self.ft = {(c, o.name): s.fmus[c].feedthrough(o.name) for c in self.names for o in s.fmus[c].outputs}
         self.ft_init = {(c, o.name): s.fmus[c].feedthrough(o.name, True) for c in self.names for o in s.fmus[c].outputs}
         self._set_cache: dict[tuple, ValueBatch] = {}
+
+    def range_checks(self) -> list[tuple[Any, int, float, float, float, float, str, str]]:
+        """(buffer, slot, gain, offset, low, high, variable, bound) of every published output with a declared
+        range, and of every connected input with one (its source's value converted along the connection)."""
+        s, out = self.structure, []
+        inf = float("inf")
+        for (comp, name), (kind, j) in self.out_pos.items():
+            var = s.fmus[comp].variables[name]
+            if kind in ("Real", "Integer") and (var.min is not None or var.max is not None):
+                lo, hi = (-inf if var.min is None else var.min), (inf if var.max is None else var.max)
+                buf = self.out_batch[self.index[comp]][kind].values
+                out.append((buf, j, 1.0, 0.0, lo, hi, f"{comp}.{name}", f"declared {_interval(var)}"))
+        for cn in s.connections.values():
+            tgt = s.variable(*cn.target)
+            if tgt.call_type not in ("Real", "Integer") or (tgt.min is None and tgt.max is None):
+                continue
+            buf, j = self.source(cn.source)
+            gain, offset = s.conversions.get(cn.target, (1.0, 0.0))
+            lo, hi = (-inf if tgt.min is None else tgt.min), (inf if tgt.max is None else tgt.max)
+            bound = f"input {'.'.join(cn.target)} declares {_interval(tgt)}"
+            out.append((buf, j, gain, offset, lo, hi, ".".join(cn.source), bound))
+        return out
 
     def source(self, node: Node) -> tuple[Any, int]:
         """(buffer array, slot) holding an output's published value."""
