@@ -18,13 +18,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-RANGE = re.compile(r"\{\s*([\[(])\s*([^,{}]+?)\s*,\s*([^,{}]+?)\s*([\])])\s*\}")
+from .file_cache import FileCache
 
-_CACHE: dict[tuple[str, int, int], dict[str, Range]] = {}
+RANGE = re.compile(r"\{\s*([\[(])\s*([^,{}]+?)\s*,\s*([^,{}]+?)\s*([\])])\s*\}")
 
 
 @dataclass(frozen=True)
 class Range:
+    """An interval of valid values; open or closed at each end."""
+
     low: float
     high: float
     low_open: bool
@@ -51,6 +53,9 @@ class Range:
         return None if self.high == math.inf else self.high
 
 
+RANGES: FileCache[dict[str, Range]] = FileCache("declared ranges of parameter files")
+
+
 def parse_range(comment: str) -> Range | None:
     """The range a comment ends with, or None."""
     m = RANGE.search(comment)
@@ -68,22 +73,21 @@ def parameter_ranges(path: str | Path | None = None) -> dict[str, Range]:
     """``"section.key" -> Range`` of every bounded value of the parameter file (default the project's)."""
     from .parameters import DEFAULT_PARAMETER_FILE
 
-    p = Path(path) if path is not None else DEFAULT_PARAMETER_FILE
-    st = p.stat()
-    key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
-    if key not in _CACHE:
-        out: dict[str, Range] = {}
-        section = None
-        for line in p.read_text(encoding="utf-8").splitlines():
-            s = line.strip()
-            if s.startswith("[") and not s.startswith("[["):
-                section = s.strip("[]").strip()
-            elif section and "=" in s and "#" in s and not s.startswith("#"):
-                rng = parse_range(s.split("#", 1)[1])
-                if rng is not None:
-                    out[f"{section}.{s.split('=', 1)[0].strip()}"] = rng
-        _CACHE[key] = out
-    return _CACHE[key]
+    return RANGES.get(Path(path) if path is not None else DEFAULT_PARAMETER_FILE, _read_ranges)
+
+
+def _read_ranges(p: Path) -> dict[str, Range]:
+    out: dict[str, Range] = {}
+    section = None
+    for line in p.read_text(encoding="utf-8").splitlines():
+        s = line.strip()
+        if s.startswith("[") and not s.startswith("[["):
+            section = s.strip("[]").strip()
+        elif section and "=" in s and "#" in s and not s.startswith("#"):
+            rng = parse_range(s.split("#", 1)[1])
+            if rng is not None:
+                out[f"{section}.{s.split('=', 1)[0].strip()}"] = rng
+    return out
 
 
 def range_problems(params: Mapping[str, Any], where: str = "parameters", path: str | Path | None = None) -> list[str]:

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ParameterError
+from .file_cache import FileCache
 from .problems import read_toml
 
 DEFAULT_PARAMETER_FILE = Path(__file__).with_name("parameters.toml")
@@ -25,7 +26,7 @@ DEFAULT_PARAMETER_FILE = Path(__file__).with_name("parameters.toml")
 _PRESET_SECTION = "terrain_presets"
 
 
-_PARSED: dict[tuple, dict[str, Any]] = {}  # (path, mtime, size) -> parsed file: every model instance reads it
+PARSED_FILES: FileCache[dict[str, Any]] = FileCache("parsed parameter files")  # every model instance reads one
 
 
 def load_parameter_file(path: str | Path | None = None) -> dict[str, Any]:
@@ -35,16 +36,9 @@ def load_parameter_file(path: str | Path | None = None) -> dict[str, Any]:
     (``load_parameters`` does)."""
     path = Path(path) if path is not None else DEFAULT_PARAMETER_FILE
     try:
-        st = path.stat()
+        return PARSED_FILES.get(path, lambda p: read_toml(p, ParameterError, "parameter file"))
     except OSError:
-        st = None  # read_toml says what is wrong
-    key = (str(path.resolve()), st.st_mtime_ns, st.st_size) if st is not None else None
-    if key is None or key not in _PARSED:
-        doc = read_toml(path, ParameterError, "parameter file")
-        if key is None:
-            return doc
-        _PARSED[key] = doc
-    return _PARSED[key]
+        return read_toml(path, ParameterError, "parameter file")  # it says what is wrong with the path
 
 
 def select_terrain(params: dict[str, Any], preset: str, *, source: str = "terrain") -> None:

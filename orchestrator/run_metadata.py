@@ -22,6 +22,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from components.file_cache import FileCache
+
 FORMAT = "traverse-run/1"
 _UMASK = os.umask(0)
 os.umask(_UMASK)  # read once: the process's umask, to give the status file the CSV's permissions
@@ -34,26 +36,26 @@ def _version(package: str) -> str | None:
         return None
 
 
-_HASHES: dict[tuple[str, int, int], str] = {}  # (resolved path, mtime, size) -> SHA-256
+SHA256: FileCache[str] = FileCache("SHA-256 of files")
 
 
 def file_sha256(path: str | Path) -> str | None:
     """The SHA-256 of a file (remembered while it is unchanged), None for a directory or a missing file."""
     p = Path(path)
-    try:
-        st = p.stat()
-    except OSError:
-        return None
     if not p.is_file():
         return None
-    key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
-    if key not in _HASHES:
-        h = hashlib.sha256()
-        with open(p, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
-        _HASHES[key] = h.hexdigest()
-    return _HASHES[key]
+    try:
+        return SHA256.get(p, _sha256)
+    except OSError:
+        return None
+
+
+def _sha256(p: Path) -> str:
+    h = hashlib.sha256()
+    with open(p, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def environment() -> dict[str, Any]:

@@ -59,9 +59,21 @@ from typing import Any
 import numpy as np
 
 from components.errors import SimulationError
-from components.problems import Problems
 
 from .errors import ScenarioError
+from .study_budget import (  # noqa: F401 - the study's public names, re-exported
+    _COLUMNS,
+    BASELINE,
+    DEFAULT_BUDGET,
+    SIGNAL_KEYS,
+    SIGNALS,
+    Limit,
+    parse_budget,
+    recorded_columns,
+    sample_mask,
+    signal_errors,
+    vehicle_roles,
+)
 
 log = logging.getLogger("traverse.study")
 
@@ -75,166 +87,6 @@ DEFAULT_ALGORITHMS = (
     "gauss-seidel-iterative",
 )
 DEFAULT_STOP = 30.0  # s: the leader's turn at 20 s is inside, where the hose-driver coupling is stiffest
-
-# (key, label, unit)
-SIGNALS = (
-    ("leader_position", "leader position", "m"),
-    ("follower_position", "follower position", "m"),
-    ("heading", "heading", "rad"),
-    ("speed", "speed", "m/s"),
-    ("engine_speed", "engine speed", "rpm"),
-    ("drawbar", "drawbar angle", "rad"),
-    ("pressure", "hose pressure", "Pa"),
-)
-SIGNAL_KEYS = tuple(k for k, _, _ in SIGNALS)
-_COLUMNS = {  # signal -> result column suffixes of one vehicle
-    "heading": "body.heading",
-    "speed": "body.speed",
-    "engine_speed": "engine.speed_rpm",
-    "drawbar": "body.drawbar_angle",
-    "pressure": "steering.pressure",
-}
-# Which base algorithm an option is measured against (zero-order hold at the same step).
-BASELINE = {
-    "jacobi-extrapolated": "jacobi",
-    "jacobi-iterative": "jacobi",
-    "gauss-seidel-extrapolated": "gauss-seidel",
-    "gauss-seidel-iterative": "gauss-seidel",
-}
-
-
-@dataclass(frozen=True)
-class Limit:
-    signal: str
-    metric: str  # "max" | "rms"
-    value: float
-
-    @property
-    def label(self) -> str:
-        return f"{self.signal}.{self.metric} <= {self.value:g}"
-
-
-DEFAULT_BUDGET = (
-    Limit("leader_position", "max", 0.1),
-    Limit("follower_position", "max", 0.1),
-    Limit("heading", "max", 1e-3),
-    Limit("speed", "max", 0.02),
-    Limit("engine_speed", "rms", 20.0),
-    Limit("drawbar", "max", 5e-3),
-    Limit("pressure", "rms", 5e4),
-)
-
-
-def parse_budget(text: str | None, base: Sequence[Limit] = DEFAULT_BUDGET) -> tuple[Limit, ...]:
-    """``"follower_position=0.05,engine_speed.rms=10"``: limits over the default budget.
-
-    A key is a signal (its default metric kept) or ``signal.max`` / ``signal.rms``; ``signal=off`` drops
-    the signal from the budget.
-    """
-    limits = {lim.signal: lim for lim in base}
-    if not text:
-        return tuple(limits.values())
-    problems = Problems()
-    for item in (x.strip() for x in text.split(",")):
-        if not item:
-            continue
-        key, sep, value = item.partition("=")
-        signal, _, metric = key.strip().partition(".")
-        if not sep:
-            problems.append(f"budget item {item!r}: expected <signal>[.max|.rms]=<limit>")
-            continue
-        if signal not in SIGNAL_KEYS:
-            from components.problems import close_match
-
-            problems.append(
-                f"budget item {item!r}: unknown signal {signal!r}; signals are {', '.join(SIGNAL_KEYS)}"
-                + close_match(signal, SIGNAL_KEYS)
-            )
-            continue
-        if value.strip() == "off":
-            limits.pop(signal, None)
-            continue
-        if metric and metric not in ("max", "rms"):
-            problems.append(f"budget item {item!r}: metric must be 'max' or 'rms', got {metric!r}")
-            continue
-        try:
-            limit = float(value)
-        except ValueError:
-            problems.append(f"budget item {item!r}: limit {value!r} is not a number")
-            continue
-        if not limit > 0 or not math.isfinite(limit):
-            problems.append(f"budget item {item!r}: the limit must be a positive number")
-            continue
-        default_metric = limits[signal].metric if signal in limits else "max"
-        limits[signal] = Limit(signal, metric or default_metric, limit)
-    if problems:
-        raise ScenarioError("--budget: " + "; ".join(problems), problems=problems)
-    return tuple(limits.values())
-
-
-# ------------------------------------------------------------------------------------------------------
-# errors against the reference
-
-
-def vehicle_roles(scenario) -> dict[str, str]:
-    """vehicle name -> "leader" (a leader_driver) or "follower"."""
-    return {v.name: ("leader" if v.controller == "leader_driver" else "follower") for v in scenario.vehicles}
-
-
-def sample_mask(time: np.ndarray, sample_time: float) -> np.ndarray:
-    """True where ``time`` is not a controller sample instant k Ts (the points compared)."""
-    k = np.round(time / sample_time)
-    return np.abs(time - k * sample_time) > 1e-9 * max(1.0, float(np.max(np.abs(time))) if len(time) else 1.0)
-
-
-def signal_errors(
-    cosim: Mapping[str, np.ndarray],
-    cosim_time: np.ndarray,
-    reference: Mapping[str, np.ndarray],
-    reference_time: np.ndarray,
-    roles: Mapping[str, str],
-    sample_time: float,
-) -> dict[str, dict[str, float]]:
-    """{signal: {"max": e, "rms": e}} of the co-simulation against the reference (see the module doc).
-
-    Both runs must cover the same output grid; the controller sample instants are left out.
-    """
-    n = min(len(cosim_time), len(reference_time))
-    if n == 0:
-        raise SimulationError("no common output points between the co-simulation and the reference")
-    if np.max(np.abs(cosim_time[:n] - reference_time[:n])) > 1e-9:
-        raise SimulationError(
-            "the co-simulation and the reference do not share their output times "
-            "(output_interval must be a multiple of the step)"
-        )
-    keep = sample_mask(reference_time[:n], sample_time)
-    out: dict[str, dict[str, float]] = {}
-
-    def stats(err_rows: list[np.ndarray]) -> dict[str, float]:
-        if not err_rows:
-            return {"max": math.nan, "rms": math.nan}
-        e = np.concatenate([np.abs(r[:n][keep]) for r in err_rows])
-        return {"max": float(np.max(e)), "rms": float(np.sqrt(np.mean(e * e)))}
-
-    for role in ("leader", "follower"):
-        rows = []
-        for v, r in roles.items():
-            if r == role:
-                dx = cosim[f"{v}.body.x"][:n] - reference[f"{v}.body.x"][:n]
-                dy = cosim[f"{v}.body.y"][:n] - reference[f"{v}.body.y"][:n]
-                rows.append(np.hypot(dx, dy))
-        out[f"{role}_position"] = stats(rows)
-    for key, suffix in _COLUMNS.items():
-        out[key] = stats([cosim[f"{v}.{suffix}"][:n] - reference[f"{v}.{suffix}"][:n] for v in roles])
-    return out
-
-
-def recorded_columns(roles: Mapping[str, str]) -> list[str]:
-    cols = []
-    for v in roles:
-        cols += [f"{v}.body.x", f"{v}.body.y"] + [f"{v}.{s}" for s in _COLUMNS.values()]
-    return cols
-
 
 # ------------------------------------------------------------------------------------------------------
 # runs
@@ -274,16 +126,23 @@ class CaseResult:
         return self.status == "ok" and self.budget_ratio(budget) <= 1.0
 
 
-_PREPARED: dict = {}
+class Experiments:
+    """Scenarios loaded once per (file, overrides, FMU directory): a study's cases differ only in master,
+    step and stop, so each process (the study's own, or a worker's) loads and trims a scenario once."""
+
+    def __init__(self) -> None:
+        self._loaded: dict[tuple[str, str, str], Any] = {}
+
+    def get(self, scenario_path: str, overrides, fmu_dir):
+        key = (scenario_path, json.dumps(overrides, sort_keys=True, default=str), str(fmu_dir))
+        if key not in self._loaded:
+            from orchestrator.api import load_experiment
+
+            self._loaded[key] = load_experiment(scenario_path, overrides=overrides, fmu_dir=fmu_dir, build_stale=False)
+        return self._loaded[key]
 
 
-def _prepared(scenario_path: str, overrides, fmu_dir):
-    key = (scenario_path, json.dumps(overrides, sort_keys=True, default=str), str(fmu_dir))
-    if key not in _PREPARED:
-        from orchestrator.api import load_experiment
-
-        _PREPARED[key] = load_experiment(scenario_path, overrides=overrides, fmu_dir=fmu_dir, build_stale=False)
-    return _PREPARED[key]
+_WORKER_EXPERIMENTS = Experiments()  # a worker process's: the cases it runs share it
 
 
 def run_case(
@@ -296,14 +155,18 @@ def run_case(
     fmu_dir=None,
     reference=None,
     algorithm_options=None,
+    experiments: Experiments | None = None,
 ) -> tuple[CaseResult, dict[str, np.ndarray] | None]:
     """Co-simulate one (algorithm, step) to ``stop``; with ``reference`` = (time, columns, roles, Ts) the
-    errors are filled in. Returns the result and the recorded columns (None if unstable)."""
+    errors are filled in. Returns the result and the recorded columns (None if unstable). ``experiments``
+    keeps the loaded scenario for the next case (default: loaded for this case alone)."""
     from orchestrator.experiment import run_experiment
     from orchestrator.observers import MemoryRecorder
 
-    experiment = _prepared(scenario_path, overrides, fmu_dir).replace(
-        step=step, stop=stop, algorithm=algorithm, algorithm_options=dict(algorithm_options or {})
+    experiment = (
+        (experiments or Experiments())
+        .get(scenario_path, overrides, fmu_dir)
+        .replace(step=step, stop=stop, algorithm=algorithm, algorithm_options=dict(algorithm_options or {}))
     )
     scenario, roles = experiment.description, vehicle_roles(experiment.description)
     interval = round(scenario.output_interval / step)
@@ -347,7 +210,7 @@ def run_case(
     return case, data
 
 
-def _worker(args):
+def _worker(args, experiments: Experiments = _WORKER_EXPERIMENTS):
     scenario_path, algorithm, step, stop, overrides, fmu_dir, reference, options = args
     case, _ = run_case(
         scenario_path,
@@ -358,6 +221,7 @@ def _worker(args):
         fmu_dir=fmu_dir,
         reference=reference,
         algorithm_options=options,
+        experiments=experiments,
     )
     return case
 
@@ -525,8 +389,9 @@ def run_step_study(
                 report(case)
                 cases.append(case)
     else:
+        experiments = Experiments()
         for task in tasks:
-            case = _worker(task)
+            case = _worker(task, experiments)
             report(case)
             cases.append(case)
     result = summarize(scenario_path, stop, steps, algorithms, budget, cases, ref.wall_time, ref_cpu)

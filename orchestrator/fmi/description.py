@@ -21,6 +21,8 @@ from xml.etree import ElementTree
 import fmpy
 from fmpy.model_description import ValidationError, read_model_description
 
+from components.file_cache import FileCache
+
 from ..errors import FmuLoadError
 
 BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
@@ -180,14 +182,10 @@ def read_fmu(path: str | Path, *, strict: bool = True) -> FmuInfo:
     if path.is_dir():
         raise FmuLoadError(path, "is a directory, not an FMU file")
     # Expanding a scenario reads each FMU once per instance and check; the description is immutable.
-    st = path.stat()
-    key = (str(path.resolve()), st.st_mtime_ns, st.st_size, strict)
-    if key not in _READ:
-        _READ[key] = _read_fmu(path, strict)
-    return _READ[key]
+    return DESCRIPTIONS.get(path, lambda p: _read_fmu(p, strict), extra=strict)
 
 
-_READ: dict[tuple, FmuInfo] = {}
+DESCRIPTIONS: FileCache[FmuInfo] = FileCache("FMU descriptions")
 
 
 def _read_fmu(path: Path, strict: bool) -> FmuInfo:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import fnmatch
-import hashlib
 import math
 import os
 import socket
@@ -19,6 +18,7 @@ from components.errors import ParameterError, TraverseError
 
 from ..errors import ScenarioError
 from ..observers import Observer
+from ..run_metadata import file_sha256
 from .spec import (
     _LOG,
     STATUS_ERROR,
@@ -37,20 +37,12 @@ from .spec import (
 # one case (runs in a worker process)
 
 
-_HASH_CACHE: dict[tuple[str, int, int], str] = {}
-
-
 def fmu_hash(path: str | Path) -> str:
     """The build hash of a project FMU (components.fmu.build.built_hash), else the sha256 of the file."""
     from components.fmu.build import built_hash
 
-    path = Path(path)
-    st = path.stat()
-    key = (str(path), st.st_mtime_ns, st.st_size)
-    if key not in _HASH_CACHE:
-        h = built_hash(path)
-        _HASH_CACHE[key] = f"build:{h}" if h else "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()
-    return _HASH_CACHE[key]
+    h = built_hash(Path(path))
+    return f"build:{h}" if h else "sha256:" + str(file_sha256(path))
 
 
 def structure_fmu_hashes(structure) -> dict[str, str]:
