@@ -11,14 +11,13 @@ Parameters are a nested mapping ``section -> name -> value`` exactly as in the T
 from __future__ import annotations
 
 import copy
-import difflib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from .errors import ParameterError
 from .file_cache import FileCache
-from .problems import read_toml
+from .problems import close_match, read_toml
 
 DEFAULT_PARAMETER_FILE = Path(__file__).with_name("parameters.toml")
 
@@ -44,11 +43,10 @@ def load_parameter_file(path: str | Path | None = None) -> dict[str, Any]:
 def select_terrain(params: dict[str, Any], preset: str, *, source: str = "terrain") -> None:
     """Replace the active ``[terrain]`` soil values by the preset ``[terrain_presets.<preset>]``."""
     presets = params.get(_PRESET_SECTION, {})
-    if preset not in presets:
-        hint = difflib.get_close_matches(preset, list(presets), n=1)
+    if not isinstance(preset, str) or preset not in presets:
         raise ParameterError(
             f"{source}: unknown terrain preset {preset!r}; expected one of {sorted(presets)}"
-            + (f" (did you mean {hint[0]!r}?)" if hint else "")
+            + close_match(str(preset), presets)
         )
     params["terrain"].update(presets[preset])
 
@@ -68,17 +66,15 @@ def apply_overrides(params: dict[str, Any], overrides: Mapping[str, Any], *, sou
                 problems.append(str(exc))
             continue
         if section not in params or not isinstance(params[section], dict) or not name:
-            hint = difflib.get_close_matches(section, [s for s in params if isinstance(params[s], dict)], n=1)
             problems.append(
                 f"{source}: {key!r}: unknown parameter section {section!r}"
-                + (f" (did you mean {hint[0]!r}?)" if hint else "")
+                + close_match(section, [s for s in params if isinstance(params[s], dict)])
             )
             continue
         if name not in params[section]:
-            hint = difflib.get_close_matches(name, list(params[section]), n=1)
             problems.append(
                 f"{source}: {key!r}: section [{section}] has no parameter {name!r}"
-                + (f" (did you mean {section}.{hint[0]}?)" if hint else "")
+                + close_match(name, list(params[section])).replace("(did you mean '", f"(did you mean '{section}.")
             )
             continue
         old = params[section][name]

@@ -18,16 +18,15 @@ from .errors import TraverseError
 
 def close_match(word: str, options: Iterable[str], cutoff: float = 0.6) -> str:
     """ " (did you mean 'x'?)" for the closest of ``options``, or "" if none is close."""
-    hint = difflib.get_close_matches(word, list(options), n=1, cutoff=cutoff)
+    hint = difflib.get_close_matches(str(word), [str(o) for o in options], n=1, cutoff=cutoff)
     return f" (did you mean {hint[0]!r}?)" if hint else ""
 
 
-def read_toml(path: str | Path, error: type[TraverseError], what: str) -> dict[str, Any]:
-    """The TOML document at ``path``, or ``error`` naming the file and what is wrong with it: missing, a
-    directory, unreadable, not UTF-8, not TOML (``what`` names the kind of file: "scenario file")."""
+def read_text(path: str | Path, error: type[TraverseError], what: str) -> str:
+    """The UTF-8 text of the file at ``path``, or ``error`` naming the file and what is wrong with it:
+    missing, a directory, unreadable, not UTF-8 (``what`` names the kind of file: "scenario file")."""
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
+        return Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise error(f"{path}: {what} not found") from None
     except IsADirectoryError:
@@ -36,6 +35,13 @@ def read_toml(path: str | Path, error: type[TraverseError], what: str) -> dict[s
         raise error(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not UTF-8 text (byte {exc.start}), so not a {what}") from None
+
+
+def read_toml(path: str | Path, error: type[TraverseError], what: str) -> dict[str, Any]:
+    """The TOML document at ``path``, or ``error`` naming the file and what is wrong with it (see
+    :func:`read_text`; and not TOML)."""
+    try:
+        return tomllib.loads(read_text(path, error, what))
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML ({exc})") from None
 

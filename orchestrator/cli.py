@@ -35,6 +35,17 @@ from .interrupt import RunInterrupted, stop_on_signals
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERNAL", "EXIT_OK", "build_parser", "main"]
 
 
+def _positive_int(text: str) -> int:
+    """An argparse type: a whole number of at least 1 (0 workers would wait forever)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     from components.fmu.build import DEFAULT_FMU_DIR
     from orchestrator.algorithms import ALGORITHMS
@@ -110,7 +121,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--out", default="results/study", help="output directory (default: results/study)")
     r.add_argument(
-        "--jobs", type=int, default=1, help="co-simulations run in parallel (default 1: undisturbed wall times)"
+        "--jobs",
+        type=_positive_int,
+        default=1,
+        help="co-simulations run in parallel (default 1: undisturbed wall times)",
     )
     r.add_argument("--fmu-dir", help="FMU directory (default: the project's fmus/, stale FMUs built first)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
@@ -165,7 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sw = sub.add_parser("sweep", help="run a parameter sweep (each case a Dask task in a worker process)")
     sw.add_argument("sweep", help="sweep file (TOML, see scenarios/sweeps/)")
-    sw.add_argument("--workers", type=int, help="worker processes of the local cluster (default: one per core)")
+    sw.add_argument(
+        "--workers", type=_positive_int, help="worker processes of the local cluster (default: one per core)"
+    )
     sw.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://host:8786), used unchanged")
     sw.add_argument(
         "--out", help="output directory (default: results/<sweep file name>); a rerun skips its finished cases"

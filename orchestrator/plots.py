@@ -7,6 +7,7 @@ followers are read from ``waypoints.json`` next to the CSV when present.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from pathlib import Path
@@ -14,21 +15,44 @@ from pathlib import Path
 import numpy as np
 
 from components.errors import TraverseError
+from components.problems import Problems, read_text
 
 
 def read_results(path: str | Path) -> dict[str, np.ndarray]:
     """Read a results CSV into ``{column: array}``; rows after a failure marker (``#``) are ignored."""
     path = Path(path)
+    text = read_text(path, TraverseError, "results file")
     try:
-        with open(path, newline="") as fh:
-            rows = [r for r in csv.reader(fh) if r and not r[0].startswith("#")]
-    except FileNotFoundError:
-        raise TraverseError(f"{path}: results file not found") from None
-    if not rows or rows[0][0] != "time":
+        rows = [(i, r) for i, r in enumerate(csv.reader(io.StringIO(text, newline="")), 1) if r and r[0][:1] != "#"]
+    except csv.Error as exc:
+        raise TraverseError(f"{path}: not a CSV file ({exc})") from None
+    if not rows or rows[0][1][0] != "time":
         raise TraverseError(f"{path}: not a results file (the first column must be 'time')")
-    names = rows[0]
-    data = np.array([[float(v) for v in r] for r in rows[1:]], dtype=float).reshape(-1, len(names))
+    names = rows[0][1]
+    problems = Problems()
+    values = []
+    for line, r in rows[1:]:
+        if len(r) != len(names):
+            problems.add(f"line {line}: {len(r)} values, the header names {len(names)} columns")
+            continue
+        try:
+            values.append([float(v) for v in r])
+        except ValueError:
+            problems.add(f"line {line}: {next(v for v in r if not _is_number(v))!r} is not a number")
+        if len(problems) >= 10:
+            problems.add("(and maybe more: stopped reading)")
+            break
+    problems.raise_if_any(TraverseError, path)
+    data = np.array(values, dtype=float).reshape(-1, len(names))
     return {n: data[:, i] for i, n in enumerate(names)}
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def vehicles_of(columns) -> list[str]:
@@ -52,6 +76,11 @@ def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict |
     names = vehicles_of(col)
     if not names:
         raise TraverseError(f"{csv_path}: no '<vehicle>.body.x' column to plot")
+    missing = [f"{v}.body.{c}" for v in names for c in ("y", "heading") if f"{v}.body.{c}" not in col]
+    if missing:
+        raise TraverseError(f"{csv_path}: a vehicle's path needs x, y and heading; missing {', '.join(missing)}")
+    if len(col["time"]) == 0:
+        raise TraverseError(f"{csv_path}: no rows to plot")
     t = col["time"]
     styles = ["-", ":", "--", "-."]
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]

@@ -32,6 +32,46 @@ _DRIVER_KEYS = {
 }
 
 
+def _table(doc: dict, key: str, where: str, problems: Problems) -> dict:
+    """``doc[key]`` if it is a table (default empty), else {} and a problem."""
+    value = doc.get(key, {})
+    if isinstance(value, dict):
+        return value
+    problems.append(f"{where}: expected a table, got {value!r}")
+    return {}
+
+
+def _numbers(value: Any) -> bool:
+    return isinstance(value, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+
+
+def _check_driver(kwargs: dict[str, Any], where: str, problems: Problems) -> None:
+    """The leader's schedule: its three lists together, of numbers, of one length; the way points [X, Y]
+    pairs with their switch times."""
+    schedule = ("schedule_t", "schedule_throttle", "schedule_gear")
+    given = [k for k in schedule if k in kwargs]
+    names = {v: k for k, v in _DRIVER_KEYS.items()}
+    if given and len(given) < 3:
+        missing = ", ".join(names[k] for k in schedule if k not in kwargs)
+        problems.append(
+            f"{where}: a schedule needs schedule_time, schedule_throttle and schedule_gear (missing {missing})"
+        )
+    for k in given:
+        if not _numbers(kwargs[k]) or not kwargs[k]:
+            problems.append(f"{where}.{names[k]}: expected a non-empty list of numbers, got {kwargs[k]!r}")
+    if len(given) == 3 and all(_numbers(kwargs[k]) for k in schedule):
+        lengths = {names[k]: len(kwargs[k]) for k in schedule}
+        if len(set(lengths.values())) > 1:
+            problems.append(f"{where}: the schedule's lists differ in length ({lengths})")
+    if "waypoints" in kwargs:
+        wps = kwargs["waypoints"]
+        if not (isinstance(wps, list) and wps and all(_numbers(p) and len(p) == 2 for p in wps)):
+            problems.append(f"{where}.waypoints: expected a non-empty list of [X, Y] pairs in m, got {wps!r}")
+    sw = kwargs.get("switch_times")
+    if sw is not None and not (_numbers(sw) or (isinstance(sw, (int, float)) and not isinstance(sw, bool))):
+        problems.append(f"{where}.waypoint_switch_times: expected a number or a list of numbers, got {sw!r}")
+
+
 @dataclass(frozen=True)
 class VehicleEntry:
     name: str
@@ -210,7 +250,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
             _number(pos[1], at(where + ".position[1]"), problems),
         )
         heading = _number(v.get("heading", 0.0), at(where + ".heading"), problems)
-        driver = v.get("driver", {})
+        driver = _table(v, "driver", at(where + ".driver"), problems)
         if driver and ctl != "leader_driver":
             problems.append(f"{at(where + '.driver')}: only a leader_driver has a driver schedule")
         kwargs = {}
@@ -219,7 +259,8 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
                 problems.append(f"{at(where + '.driver.' + key)}: unknown key{close_match(key, _DRIVER_KEYS)}")
             else:
                 kwargs[_DRIVER_KEYS[key]] = value
-        fmus = v.get("fmus", {})
+        _check_driver(kwargs, at(where + ".driver"), problems)
+        fmus = _table(v, "fmus", at(where + ".fmus"), problems)
         for slot, ref in fmus.items():
             if slot not in _SLOTS:
                 problems.append(
@@ -228,7 +269,10 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
             elif not isinstance(ref, str):
                 problems.append(f"{at(where + '.fmus.' + slot)}: expected a project FMU name or a path to a .fmu")
         slot_params = {}
-        for slot, table in v.get("components", {}).items():
+        for slot, table in _table(v, "components", at(where + ".components"), problems).items():
+            if not isinstance(table, dict):
+                problems.append(f"{at(where + '.components.' + slot)}: expected a table")
+                continue
             if slot not in _SLOTS:
                 problems.append(f"{at(where + '.components.' + slot)}: unknown slot{close_match(slot, _SLOTS)}")
                 continue

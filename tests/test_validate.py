@@ -94,7 +94,7 @@ def test_impossible_parameter_values_are_bad_input_before_any_trim(tmp_path, cap
 
 
 def test_the_leaders_schedule_is_checked_like_the_parameter_file(tmp_path, capsys):
-    path = variant(tmp_path, "schedule_throttle = [", "schedule_throttle = [1.5, ")
+    path = variant(tmp_path, "schedule_throttle = [0.9,", "schedule_throttle = [1.5,")
     assert main(["validate", str(path)]) == EXIT_BAD_INPUT
     assert "vehicles.leader.driver: scenario.schedule_throttle[0] = 1.5 is outside its valid range [0, 1]" in (
         capsys.readouterr().err

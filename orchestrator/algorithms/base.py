@@ -27,6 +27,8 @@ def to_ns(seconds: float, what: str) -> int:
     if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not math.isfinite(seconds):
         raise OrchestratorError(f"{what} {seconds!r}: expected a finite number of seconds")
     exact = seconds * NS_PER_S
+    if not abs(exact) < 2.0**63:
+        raise OrchestratorError(f"{what} {seconds!r} s is beyond what integer time counts (about 292 years, in ns)")
     ns = round(exact)
     if abs(ns - exact) > 1e-3 + 1e-12 * abs(exact):
         raise OrchestratorError(f"{what} {seconds!r} s is not a whole number of nanoseconds (time is counted in ns)")

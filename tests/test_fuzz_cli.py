@@ -1,0 +1,190 @@
+"""Property-based fuzzing of the command line (hypothesis): the shipped scenario mutated (keys dropped,
+renamed and retyped; extreme, zero, negative, NaN and infinite numbers; wrong units and presets), and
+damaged results files given to `traverse plot`, run in-process through `main(argv)` with a short stop.
+
+What must hold for every input: the exit code is a documented one (0, 1 or 2: a 3 is a bug), nothing leaks
+a traceback, exit 0 only with every recorded value finite, exit 1 only with a marked CSV and a status
+file that says it did not complete. The examples run here are bounded (TRAVERSE_FUZZ_EXAMPLES raises the
+count for a long run); every failure found becomes an explicit example below.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tomllib
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
+
+from orchestrator.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "scenarios" / "leader_follower.toml"
+EXAMPLES = int(os.environ.get("TRAVERSE_FUZZ_EXAMPLES", "60"))
+FUZZ = settings(
+    max_examples=EXAMPLES,
+    deadline=None,
+    derandomize=True,  # the suite's examples are the same on every run; a long run explores more
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+
+NUMBERS = st.sampled_from([0.0, -1.0, 1e300, -1e300, math.nan, math.inf, -math.inf, 1e-300, 3, True, "7", [1.0]])
+# (dotted key, what a user might write there)
+EDITS = [
+    ("simulation.stop", NUMBERS),
+    ("simulation.step", NUMBERS),
+    ("simulation.output_interval", NUMBERS),
+    ("simulation.algorithm", st.sampled_from(["jacobi", "gauss-seidel", "", "GAUSS", 3])),
+    ("parameters.terrain.phi_deg", NUMBERS),
+    ("parameters.engine.J_e", NUMBERS),
+    ("parameters.body.m_SD", NUMBERS),
+    ("parameters.sled.eta", NUMBERS),
+    ("parameters.terrain.preset", st.sampled_from(["snow_sweden", "snow_mars", "", 1.0])),
+    ("parameters.control.D_LA", NUMBERS),
+    ("vehicles.leader.position", st.sampled_from([[0.0, 0.0], [math.nan, 1.0], [1.0], "here", 5.0])),
+    ("vehicles.leader.heading", NUMBERS),
+    ("vehicles.follower.leader", st.sampled_from(["leader", "follower", "nobody", 1.0])),
+    ("vehicles.follower.controller", st.sampled_from(["follower", "leader_driver", "pilot", 0.0])),
+    ("vehicles.leader.driver.schedule_throttle", st.sampled_from([[0.9], [1.5, 0.9, 0.9, 0.9], [], "x"])),
+]
+
+
+def toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def write_toml(doc: dict, path: Path) -> None:
+    lines: list[str] = []
+
+    def table(prefix: str, d: dict) -> None:
+        scalars = {k: v for k, v in d.items() if not isinstance(v, dict)}
+        if prefix:
+            lines.append(f"[{prefix}]")
+        lines.extend(f"{json.dumps(k)} = {toml_value(v)}" for k, v in scalars.items())
+        for k, v in d.items():
+            if isinstance(v, dict):
+                table(f"{prefix}.{json.dumps(k)}" if prefix else json.dumps(k), v)
+
+    table("", doc)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def mutate(doc: dict, key: str, action: str, value) -> None:
+    *parents, leaf = key.split(".")
+    d = doc
+    for p in parents:
+        d = d.setdefault(p, {})
+        if not isinstance(d, dict):
+            return
+    if action == "drop":
+        d.pop(leaf, None)
+    elif action == "rename":
+        if leaf in d:
+            d[leaf + "x"] = d.pop(leaf)
+    else:
+        d[leaf] = value
+
+
+def check_run(out: Path, code: int, err: str) -> None:
+    assert code in (0, 1, 2), f"exit {code}: {err}"
+    assert "Traceback" not in err, err
+    csv = out / "results.csv"
+    status = out / "results.csv.status.json"
+    if code == 0:
+        rows = [r for r in csv.read_text().splitlines()[1:] if not r.startswith("#")]
+        assert rows and all(math.isfinite(float(v)) for r in rows for v in r.split(",")), "non-finite recorded"
+        assert json.loads(status.read_text())["completed"] is True
+    if code == 1:
+        assert csv.read_text().splitlines()[-1].startswith("# run stopped at t = "), err
+        assert json.loads(status.read_text())["completed"] is False
+
+
+@pytest.mark.slow
+@FUZZ
+@given(
+    edits=st.lists(
+        st.tuples(
+            st.sampled_from(range(len(EDITS))), st.sampled_from(["drop", "rename", "set", "set", "set"]), st.data()
+        ),
+        min_size=1,
+        max_size=3,
+    )
+)
+def test_a_mutated_scenario_gets_a_documented_exit_and_no_traceback(tmp_path_factory, capsys, edits):
+    doc = tomllib.loads(PAPER.read_text())
+    doc["simulation"]["stop"] = 0.4  # short: many examples fit
+    for index, action, data in edits:
+        key, values = EDITS[index]
+        mutate(doc, key, action, data.draw(values))
+    work = tmp_path_factory.mktemp("fuzz")
+    scenario = work / "scenario.toml"
+    write_toml(doc, scenario)
+    out = work / "out"
+    code = main(["run", str(scenario), "--out", str(out), "-q", "--no-plots", "--stop", "0.4"])
+    check_run(out, code, capsys.readouterr().err)
+    v = main(["validate", str(scenario)])
+    assert v in (0, 2) and "Traceback" not in capsys.readouterr().err
+    if code == 0:
+        assert v == 0  # what runs validates
+
+
+# every failure the fuzzing found, as an explicit example: (key, action, value) edits of the paper scenario
+REGRESSIONS = [
+    [("vehicles.leader.driver.schedule_throttle", "drop", None)],  # was KeyError in the expansion (exit 3)
+    [("parameters.terrain.preset", "set", 1.0)],  # was TypeError in the close-match hint
+    [("simulation.step", "set", 1e300)],  # was OverflowError converting to integer nanoseconds
+    [("simulation.stop", "set", 1e300)],
+]
+
+
+@pytest.mark.parametrize("edits", REGRESSIONS)
+def test_inputs_the_fuzzing_broke_once(tmp_path, capsys, edits):
+    doc = tomllib.loads(PAPER.read_text())
+    for key, action, value in edits:
+        mutate(doc, key, action, value)
+    scenario = tmp_path / "scenario.toml"
+    write_toml(doc, scenario)
+    code = main(["run", str(scenario), "--out", str(tmp_path / "out"), "-q", "--no-plots", "--stop", "0.4"])
+    check_run(tmp_path / "out", code, capsys.readouterr().err)
+
+
+BAD_CSVS = [
+    b"",
+    b"time\n",
+    b"x,y\n1,2\n",
+    b"time,a.body.x\n0,1\n0.1\n",
+    b"time,a.body.x\n0,one\n",
+    b"\xff\xfe\x00garbage",
+    b"time,leader.body.x,leader.body.y\n0,nan,1\n",
+]
+
+
+@pytest.mark.slow
+@FUZZ
+@given(content=st.one_of(st.sampled_from(BAD_CSVS), st.binary(max_size=200)))
+@example(content=b"time,a\n" + b"0," * 3 + b"\n")
+def test_a_damaged_results_file_given_to_plot_is_exit_2_without_a_traceback(tmp_path_factory, capsys, content):
+    work = tmp_path_factory.mktemp("plot")
+    path = work / "results.csv"
+    path.write_bytes(content)
+    code = main(["plot", str(path), "--out", str(work)])
+    err = capsys.readouterr().err
+    assert code in (0, 2) and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("workers", ["0", "-1", "x", "1.5"])
+def test_odd_worker_counts_are_bad_input_not_a_hang(workers, capsys):
+    code = main(["sweep", str(ROOT / "scenarios" / "sweeps" / "payload_stability.toml"), "--workers", workers])
+    assert code == 2 and "Traceback" not in capsys.readouterr().err
