@@ -190,7 +190,16 @@ class Simulation:
             alg.initialize()
             # every accepted value in its declared range, checked before it is recorded: the results end
             # at the last point where all were
-            in_range = alg.range_check() or (lambda n: None)
+            range_check = alg.range_check()
+            logging = tuple(instances.values())
+
+            def in_range(n: int) -> None:
+                for inst in logging:
+                    if inst.error_logged is not None:
+                        inst.check_logged(alg.time_of(n))
+                if range_check is not None:
+                    range_check(n)
+
             in_range(0)
             observers = self.observers
             for ob in observers:

@@ -132,6 +132,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     if (!(h > 0)) { fail(m, "the communication step must be positive", h); return fmi2Error; }
     m->steps += 1;
     m->time = t + h;
+    if (m->k < 0 && m->steps == 3) {  /* an FMU that logs an error but reports OK */
+        m->cb->logger(m->cb->componentEnvironment, m->name, fmi2Error, "logStatusError",
+                      "%s: k = %g is negative, the output is garbage", m->name, m->k);
+    }
     return fmi2OK;
 }
 fmi2Status fmi2CancelStep(fmi2Component c) { return fmi2Error; }
@@ -275,3 +279,19 @@ def test_c_fmu_error_message_formatted_from_the_variadic_logger(c_fmu):
     finally:
         inst.free()
         ex.close()
+
+
+def test_a_step_that_logged_an_error_is_a_failure_whatever_status_carried_it(c_fmu, tmp_path):
+    """The convention (orchestrator/fmi/instance.py, Instance.error_logged): the C FMU logs an error in its
+    third doStep and still returns fmi2OK; the run stops at that communication point as a failed step."""
+    from orchestrator.observers import CsvRecorder
+
+    structure = build_structure([Component("C", c_fmu, parameters={"k": -1.0})], [])
+    csv = tmp_path / "out.csv"
+    with Simulation(structure, 0.25, "jacobi", [CsvRecorder(csv, ["C.steps"])]) as sim:
+        with pytest.raises(FmuCallError) as err:
+            sim.run(2.0)
+    assert (err.value.instance, err.value.time) == ("C", 0.75)
+    assert "logged an error although its calls returned OK: C: k = -1 is negative" in str(err.value)
+    lines = csv.read_text().splitlines()
+    assert lines[1:4] == ["0.0,0", "0.25,1", "0.5,2"] and lines[-1].startswith("# run stopped at t = 0.75 s")

@@ -141,6 +141,7 @@ class StateStore:
         status = self._set(self.component, handle)  # the inputs too: every input is back at its saved value
         if status:
             self.instance.check("fmi2SetFMUstate", status, t)
+        self.instance.error_logged = None  # the trial that logged it is undone
 
     def free(self, handle: Any) -> None:
         self._free(self.component, ctypes.byref(handle))
@@ -170,6 +171,9 @@ class Instance:
         self.logger = logging.getLogger(f"traverse.instance.{name}")
         self.last_message = ""
         self.last_status = 0
+        # the last error-level message the FMU logged since the last communication point (or restored
+        # state): a step that logged an error is a failure, whatever status carried it
+        self.error_logged: str | None = None
         self.time = math.nan  # the master's last time for this instance, for error messages
         self.component = None
         self._fmu: FMU2Slave | None = None
@@ -183,6 +187,15 @@ class Instance:
         if self._fmu is None:
             raise OrchestratorError(f"instance '{self.name}': {call} before fmi2Instantiate (or after it was freed)")
         return self._fmu._functions[call]
+
+    def check_logged(self, t: float) -> None:
+        """At a communication point: raise FmuCallError if the FMU logged an error since the last one,
+        even if every call returned OK or warning (the convention: an error logged is a failure)."""
+        if self.error_logged is not None:
+            text, self.error_logged = self.error_logged, None
+            raise FmuCallError(
+                self.name, "fmi2DoStep", 3, t, f"logged an error although its calls returned OK: {text}", self.info.path
+            )
 
     def call_failed(self, call: str, status: int | None, t: float) -> FmuCallError:
         self.last_status = status if status is not None else 3
@@ -208,6 +221,8 @@ class Instance:
     def _log(self, status, category, message) -> None:
         text = message.decode("utf-8", "replace") if message else ""
         self.last_message = text
+        if status >= 3:  # fmi2Error, fmi2Fatal
+            self.error_logged = text
         self.logger.log(
             _LOG_LEVELS[status] if 0 <= status < len(_LOG_LEVELS) else logging.ERROR,
             "[%s] %s",
