@@ -149,7 +149,17 @@ def _prepare_scenario(scenario_path, *, fmu_dir, build_stale, step, overrides):
     specs = vehicle_specs(scenario) if scenario.vehicles else []
     initial = {}
     if specs:
-        for spec, (gear, state) in zip(specs, initial_trims(specs)):
+        try:
+            trims = initial_trims(specs)
+        except (ArithmeticError, ValueError) as exc:  # the values are in range, but no tractor moves so
+            if isinstance(exc, TraverseError):
+                raise
+            raise ScenarioError(
+                f"{scenario.path}: no straight-line steady state (trim) of the convoy with these parameters "
+                f"({type(exc).__name__}: {exc}); each value is within its range, together they describe no "
+                f"tractor that can start: check masses, terrain and the first gear and throttle"
+            ) from None
+        for spec, (gear, state) in zip(specs, trims):
             initial[spec.name] = trim_parameters(dict(zip(STATE_NAMES, state.tolist())), gear)
     Ts = sample_time(specs) or 0.1  # without vehicles nothing samples; expand needs a number
     comps, conns, events = expand_scenario(

@@ -61,6 +61,8 @@ def cmd_run(args) -> int:
             output_interval=args.output_interval,
         )
         STOP_REQUEST.check()  # a signal during set-up: nothing written yet
+        for warning in experiment.warnings:
+            print(f"traverse run: warning: {warning}", file=sys.stderr)
         outdir.begin()
         _run_into(experiment, out, args, outdir)
     return EXIT_OK
@@ -162,6 +164,8 @@ def cmd_validate(args) -> int:
 
     experiment = load_experiment(args.scenario, build_stale=not args.no_build)
     check_experiment(experiment)  # the FMUs instantiated and initialized, the master set up: as run does
+    for warning in experiment.warnings:
+        print(f"traverse validate: warning: {warning}", file=sys.stderr)
     s = experiment.structure
     print(
         f"{experiment.source}: valid ({len(s.components)} components, {len(s.connections)} connections, "

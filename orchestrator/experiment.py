@@ -81,6 +81,19 @@ class Experiment:
         problems.raise_if_any(ScenarioError, self.source or "experiment")
 
     @property
+    def warnings(self) -> list[str]:
+        """What the run would silently ignore, said before it starts: events outside its time span."""
+        out = []
+        for ev in self.structure.events:
+            if not self.start <= ev.time <= self.stop:
+                where = f"{ev.location}: " if ev.location else ""
+                out.append(
+                    f"{where}the event setting {'.'.join(ev.target)} = {ev.value!r} at t = {ev.time:g} s is outside "
+                    f"the run ({self.start:g} to {self.stop:g} s) and never happens"
+                )
+        return out
+
+    @property
     def recording_interval(self) -> int:
         """The output interval in base steps (at least one)."""
         return max(1, round(self.output_interval / self.step))

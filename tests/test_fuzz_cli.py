@@ -132,7 +132,7 @@ def test_a_mutated_scenario_gets_a_documented_exit_and_no_traceback(tmp_path_fac
     scenario = work / "scenario.toml"
     write_toml(doc, scenario)
     out = work / "out"
-    code = main(["run", str(scenario), "--out", str(out), "-q", "--no-plots", "--stop", "0.4"])
+    code = main(["run", str(scenario), "--out", str(out), "-q", "--no-plots"])
     check_run(out, code, capsys.readouterr().err)
     v = main(["validate", str(scenario)])
     assert v in (0, 2) and "Traceback" not in capsys.readouterr().err
@@ -146,6 +146,7 @@ REGRESSIONS = [
     [("parameters.terrain.preset", "set", 1.0)],  # was TypeError in the close-match hint
     [("simulation.step", "set", 1e300)],  # was OverflowError converting to integer nanoseconds
     [("simulation.stop", "set", 1e300)],
+    [("parameters.body.m_SD", "set", 1e300)],  # was ValueError (math domain) inside the trim
 ]
 
 

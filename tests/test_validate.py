@@ -113,3 +113,13 @@ def test_the_fmus_declare_the_ranges_and_the_structure_checks_values_against_the
     bad = Component(name="b", fmu=project_fmu_dir / "body.fmu", parameters={"terrain.phi_deg": 95.0})
     with pytest.raises(Exception, match="terrain.phi_deg.*95.0 is above its declared max 90.0"):
         build_structure([bad], [], [])
+
+
+def test_an_event_after_the_stop_time_is_a_warning_naming_it(tmp_path, capsys):
+    text = PAPER.read_text() + '\n[[events]]\ntime = 90.0\nset = "leader.body.integrator.max_step"\nvalue = 1e-3\n'
+    path = tmp_path / "late.toml"
+    path.write_text(text)
+    assert main(["validate", str(path)]) == EXIT_OK
+    err = capsys.readouterr().err
+    assert "warning:" in err and "events[0]" in err
+    assert "leader.body.integrator.max_step = 0.001 at t = 90 s is outside the run (0 to 60 s)" in err
