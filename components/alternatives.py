@@ -182,7 +182,14 @@ class TableEngineModel(ComponentModel):
     N_STATES = 1
     _LOCK = ("clutch_locked", "transmission_input_speed")
     INPUTS = (
-        _real_in("throttle", "1", "Throttle command Pi, clamped to [0, 1]", 0.0, min=0.0, max=1.0),
+        _real_in(
+            "throttle",
+            "1",
+            "Throttle command Pi in [0, 1] (an FMU step with a value outside is refused)",
+            0.0,
+            min=0.0,
+            max=1.0,
+        ),
         _real_in("clutch_torque", "N.m", "Torque the clutch takes from the engine shaft (slip state)"),
         _real_in("pump_torque", "N.m", "Steering pump load reflected to the engine shaft, g_P tau_P"),
         Var(
@@ -310,7 +317,14 @@ class TanhClutchTransmissionModel(ComponentModel):
         Var(
             "gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9, min=1, max=16
         ),
-        _real_in("clutch_command", "1", "Clutch engagement Gamma, clamped to [0, 1]", 1.0, min=0.0, max=1.0),
+        _real_in(
+            "clutch_command",
+            "1",
+            "Clutch engagement Gamma in [0, 1] (an FMU step with a value outside is refused)",
+            1.0,
+            min=0.0,
+            max=1.0,
+        ),
         _real_in("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
         _real_in("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
     )

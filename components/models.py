@@ -68,7 +68,14 @@ class EngineModel(ComponentModel):
     description = "MT865 diesel engine: polynomial torque demand with governor taper (Cook et al. 2017, eqs. 34-37, 40)"
     N_STATES = 1
     INPUTS = (
-        _real_in("throttle", "1", "Throttle command Pi, clamped to [0, 1]", 0.0, min=0.0, max=1.0),
+        _real_in(
+            "throttle",
+            "1",
+            "Throttle command Pi in [0, 1] (an FMU step with a value outside is refused)",
+            0.0,
+            min=0.0,
+            max=1.0,
+        ),
         _real_in("clutch_torque", "N.m", "Torque the clutch takes from the engine shaft (slip state)"),
         _real_in("pump_torque", "N.m", "Steering pump load reflected to the engine shaft, g_P tau_P"),
         Var(
@@ -153,7 +160,14 @@ class ClutchTransmissionModel(ComponentModel):
         Var(
             "gear_command", "Integer", "input", None, "Commanded gear 1..16 (shifts at the next step)", 9, min=1, max=16
         ),
-        _real_in("clutch_command", "1", "Clutch engagement Gamma, clamped to [0, 1]", 1.0, min=0.0, max=1.0),
+        _real_in(
+            "clutch_command",
+            "1",
+            "Clutch engagement Gamma in [0, 1] (an FMU step with a value outside is refused)",
+            1.0,
+            min=0.0,
+            max=1.0,
+        ),
         _real_in("sprocket_speed_left", "rad/s", "Left driver speed omega_L"),
         _real_in("sprocket_speed_right", "rad/s", "Right driver speed omega_R"),
         _real_in("traction_force_left", "N", "Left track traction F_L (load torque of eq. 45)"),

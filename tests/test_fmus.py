@@ -278,7 +278,7 @@ def schedule(key: str, n: int = 300, variant: int = 0) -> list[tuple[float, floa
         s = math.sin(2 * math.pi * 2.0 * t + variant)
         if key == "engine":
             u = {
-                "throttle": 0.55 + 0.35 * a * math.sin(2 * math.pi * 3.0 * t),
+                "throttle": 0.55 + 0.3 * a * math.sin(2 * math.pi * 3.0 * t),
                 "clutch_torque": 1200 + 300 * s,
                 "pump_torque": 50 + 20 * r,
                 "clutch_locked": (k // 60) % 2 == 1,
@@ -1142,7 +1142,8 @@ def test_gear_command_out_of_range_fails_the_step(fmus, gear):
     assert s.outputs()["gear"] == 9  # the command acts at the next step
     assert _failed_step(s, 1e-3) in (FMI_DISCARD, FMI_ERROR)
     (msg,) = _error_messages(s)
-    assert "'gear_command'" in msg and f"= {gear}" in msg and "1..16" in msg and f"gear_command={gear}" in msg
+    bound = "below its declared min 1" if gear < 1 else "above its declared max 16"
+    assert f"input 'gear_command' = {gear} is {bound}" in msg and "t = 0.001 s" in msg
     s.free()
 
 
@@ -1155,21 +1156,24 @@ def test_nan_steering_angle_fails_the_step(fmus):
     s.free()
 
 
-def test_throttle_above_one_is_clamped_to_one(fmus):
-    """Documented clamp: throttle 2 gives the torque of throttle 1 (eqs. 36-37), now and through the step."""
-    assert "clamped to [0, 1]" in fmus["engine"].variables["throttle"].description
+def test_a_throttle_outside_its_declared_range_fails_the_step_naming_it(fmus):
+    """The FMU declares throttle in [0, 1] (FMI min/max) and refuses a step with a value outside it: fmi2Discard
+    and an error naming the input, the value, the bound and the time, instead of integrating garbage (the
+    model class clamps; an FMU tells). Within the range the step runs as the model class."""
+    throttle = fmus["engine"].variables["throttle"]
+    assert (float(throttle.min), float(throttle.max)) == (0.0, 1.0)
     a, b = (Slave(fmus["engine"], {"initial.speed": 200.0}) for _ in range(2))
-    for s, throttle in ((a, 2.0), (b, 1.0)):
+    for s, throttle in ((a, 1.2), (b, 1.0)):
         s.set("clutch_locked", False)
         s.set("clutch_torque", 1500.0)
         s.set("throttle", throttle)
-    assert a.get("torque") == b.get("torque") == pytest.approx(hand_engine_torque(200.0, 1.0), rel=1e-12)
-    assert a.get("torque") > hand_engine_torque(200.0, 0.9)
-    for k in range(50):
-        a.step(k * 1e-3, 1e-3)
+    for k in range(5):
         b.step(k * 1e-3, 1e-3)
-    assert a.outputs() == b.outputs() and a.get("speed") != 200.0
-    assert not _error_messages(a)
+    assert b.get("speed") != 200.0 and not _error_messages(b)
+    assert _failed_step(a, 0.0) == FMI_DISCARD
+    assert any(
+        "input 'throttle' = 1.2 is above its declared max 1.0" in m and "t = 0.0 s" in m for m in _error_messages(a)
+    )
     a.free()
     b.free()
 

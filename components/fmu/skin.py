@@ -124,6 +124,15 @@ class ModelSlave(Fmi2Slave):
             self.logger.error(msg)
             self.log(msg, Fmi2Status.error)
             return False
+        bad = self._input_out_of_range()
+        if bad:
+            msg = (
+                f"{self.modelName} '{self.instance_name}': fmi2DoStep at t = {current_time!r} s refused: {bad} "
+                f"(the step is not taken: a value outside the declared range would give garbage)"
+            )
+            self.logger.error(msg)
+            self.log(msg, Fmi2Status.error)
+            return False
         try:
             if not self._running:
                 self._ensure_initialized()
@@ -133,6 +142,21 @@ class ModelSlave(Fmi2Slave):
             self._report("fmi2DoStep", current_time, exc, step_size)
             return False
         return True
+
+    def _input_out_of_range(self) -> str:
+        """'input 'throttle' = 2.0 is above its declared max 1.0' for the first input outside its declared
+        FMI min/max, else ''."""
+        if not hasattr(self, "_bounded"):
+            self._bounded = [
+                (v.name, v.min, v.max) for v in self.model.INPUTS if v.min is not None or v.max is not None
+            ]
+        for name, lo, hi in self._bounded:
+            value = getattr(self.model, name)
+            if lo is not None and value < lo:
+                return f"input {name!r} = {value!r} is below its declared min {lo!r}"
+            if hi is not None and value > hi:
+                return f"input {name!r} = {value!r} is above its declared max {hi!r}"
+        return ""
 
     # The pythonfmu base class calls one Python lambda per value reference; a master exchanges dozens of
     # values per step, so gets and sets go through one table lookup per value instead (same checks).
