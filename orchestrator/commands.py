@@ -12,8 +12,8 @@ from pathlib import Path
 from components.errors import TraverseError
 from orchestrator.api import prepare_system, run_reference_scenario
 
-from .exit_codes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
-from .interrupt import STOP_REQUEST, StopOnSignal
+from .exit_codes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, EXIT_SIGINT
+from .interrupt import STOP_REQUEST, RunInterrupted, StopOnSignal
 from .outputs import OutputDirectory
 
 
@@ -248,33 +248,41 @@ def cmd_study_step(args) -> int:
 def cmd_reference(args) -> int:
     from orchestrator.run_metadata import reference_record, status_path, write_json
 
-    result = run_reference_scenario(
-        args.scenario, stop=args.stop, rtol=args.rtol, progress=None if args.quiet else _Progress()
-    )
-    stop = result.time[-1]
     out = Path(args.out)
-    csv_path = result.write_csv(out / "reference.csv")
-    write_json(
-        status_path(csv_path),
-        {
-            "completed": True,
-            "stopped_at": stop,
-            "rows": len(result.time),
-            "csv": csv_path.name,
-            "run": reference_record(args.scenario, result, stop=stop, rtol=args.rtol),
-        },
-    )
-    (out / "waypoints.json").write_text(json.dumps(result.waypoints))
-    print(
-        f"wrote {csv_path} ({len(result.time)} rows, {len(result.columns)} signals) "
-        f"in {result.wall_time:.1f} s wall, {stop / result.wall_time:.1f}x real time; "
-        f"{result.stats['clutch_events']} clutch events, {result.stats['shifts']} shifts"
-    )
-    if not args.no_plots:
-        from orchestrator.plots import plot_results
+    with OutputDirectory(out, "reference.csv.status.json") as outdir:
+        bar = None if args.quiet else _Progress()
 
-        for path in plot_results(csv_path, out, waypoints=result.waypoints):
-            print(f"wrote {path}")
+        def progress(t: float, stop: float) -> None:  # once per controller sample: a signal stops the solve here
+            STOP_REQUEST.check(t)
+            if bar is not None:
+                bar(t, stop)
+
+        result = run_reference_scenario(args.scenario, stop=args.stop, rtol=args.rtol, progress=progress)
+        stop = result.time[-1]
+        outdir.begin()
+        csv_path = outdir.wrote(result.write_csv(out / "reference.csv"))
+        wp = outdir.wrote(out / "waypoints.json")
+        wp.write_text(json.dumps(result.waypoints))
+        write_json(
+            status_path(csv_path),
+            {
+                "completed": True,
+                "stopped_at": stop,
+                "rows": len(result.time),
+                "csv": csv_path.name,
+                "run": reference_record(args.scenario, result, stop=stop, rtol=args.rtol),
+            },
+        )
+        print(
+            f"wrote {csv_path} ({len(result.time)} rows, {len(result.columns)} signals) "
+            f"in {result.wall_time:.1f} s wall, {stop / result.wall_time:.1f}x real time; "
+            f"{result.stats['clutch_events']} clutch events, {result.stats['shifts']} shifts"
+        )
+        if not args.no_plots:
+            from orchestrator.plots import plot_results
+
+            for path in plot_results(csv_path, out, waypoints=result.waypoints):
+                print(f"wrote {outdir.wrote(path)}")
     return EXIT_OK
 
 
@@ -335,14 +343,16 @@ def cmd_sweep(args) -> int:
             progress=progress,
             retry_failed=args.retry_failed,
             fmu_dir=args.fmu_dir,
+            interrupt=STOP_REQUEST.check,
         )
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, RunInterrupted) as exc:
+        name = exc.signal_name if isinstance(exc, RunInterrupted) else "SIGINT"
         print(
-            f"\ntraverse sweep: interrupted; the cases finished so far are in {out / 'results.csv'}, "
-            f"rerun the same command to run the rest",
+            f"\ntraverse sweep: interrupted by {name}; the cases finished so far are in {out / 'results.csv'} "
+            f"(the cases running were cancelled and left no row): rerun the same command to run the rest",
             file=sys.stderr,
         )
-        return 130
+        return exc.exit_code if isinstance(exc, RunInterrupted) else EXIT_SIGINT
     wall = time.perf_counter() - t0
     counts = table["status"].value_counts().to_dict()
     ran = len(table.attrs["ran"])

@@ -45,8 +45,18 @@ class WorkerPool:
     closes at the end of the block. The cluster is only started when the first task is submitted.
     """
 
-    def __init__(self, workers: int | None = None, *, scheduler: str | None = None, client=None):
+    def __init__(
+        self,
+        workers: int | None = None,
+        *,
+        scheduler: str | None = None,
+        client=None,
+        interrupt: Callable[[], None] | None = None,
+    ):
         self.workers, self.scheduler = workers, scheduler
+        # called while waiting for results (a few times a second): raising there (a signal's
+        # RunInterrupted) stops the waiting and cancels the tasks not finished
+        self.interrupt = interrupt
         self._client = client
         self._own_client: Any = None  # what the pool started, and so closes
         self._own_cluster: Any = None
@@ -95,7 +105,7 @@ class WorkerPool:
     def _finished(self, fn, tasks: Sequence[T], key, retries: int) -> Iterator[tuple[int, Any, BaseException | None]]:
         if not tasks:
             return
-        from dask.distributed import as_completed
+        from dask.distributed import wait
 
         client = self.client
         token = os.urandom(4).hex()  # the same task of another run on a shared cluster must not share its key
@@ -105,14 +115,23 @@ class WorkerPool:
             fut = client.submit(fn, task, key=name, pure=False, retries=retries)
             futures[fut.key] = (fut, i)
         try:
-            for fut in as_completed([f for f, _ in futures.values()]):
-                i = futures[fut.key][1]
+            pending = [f for f, _ in futures.values()]
+            while pending:
                 try:
-                    value, error = fut.result(), None
-                except Exception as exc:  # noqa: BLE001 - KilledWorker, a lost scheduler: this task's, not the pool's
-                    value, error = None, exc
-                fut.release()
-                yield i, value, error
+                    done, not_done = wait(pending, timeout=0.25, return_when="FIRST_COMPLETED")
+                except TimeoutError:
+                    done, not_done = set(), pending
+                if self.interrupt is not None:
+                    self.interrupt()
+                pending = list(not_done)
+                for fut in sorted(done, key=lambda f: futures[f.key][1]):
+                    i = futures[fut.key][1]
+                    try:
+                        value, error = fut.result(), None
+                    except Exception as exc:  # noqa: BLE001 - KilledWorker, a lost scheduler: this task's, not the pool's
+                        value, error = None, exc
+                    fut.release()
+                    yield i, value, error
         finally:
             for fut, _ in futures.values():
                 if not fut.done():

@@ -183,3 +183,67 @@ def test_a_diverging_run_stops_at_the_last_point_in_range_and_says_what_to_try(t
         assert (
             abs(float(row["leader.steering.pressure"])) <= 1e8 and abs(float(row["follower.steering.pressure"])) <= 1e8
         )
+
+
+@pytest.mark.slow
+def test_the_reference_stops_on_a_signal_too_and_writes_nothing_half_done(tmp_path):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.entry", "reference", str(PAPER), "--out", str(tmp_path), "-q"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    wait_for(lambda: (tmp_path / LOCK_NAME).exists())
+    time.sleep(1.5)  # inside the solve (15 s for the 60 s scenario)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == EXIT_SIGINT and "run interrupted by SIGINT at t = " in err and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # the reference CSV is written whole or not at all
+
+
+def test_the_reference_lists_its_files_for_the_next_run(tmp_path):
+    assert main(["reference", str(PAPER), "--out", str(tmp_path), "--stop", "0.3", "-q", "--no-plots"]) == EXIT_OK
+    status = json.loads((tmp_path / "reference.csv.status.json").read_text())
+    assert status["files"] == ["reference.csv", "reference.csv.status.json", "waypoints.json"]
+
+
+@pytest.mark.slow
+@pytest.mark.dask
+def test_an_interrupted_sweep_keeps_the_finished_rows_and_leaves_none_for_the_cases_in_flight(tmp_path):
+    sweep = tmp_path / "long.toml"
+    sweep.write_text(
+        f"""
+[sweep]
+scenario = "{PAPER}"
+[sweep.overrides]
+"simulation.stop" = 20.0
+[[axes]]
+name = "D_lat"
+key = "vehicles.follower.parameters.control.D_lat"
+values = [-1.0, -1.5, -2.0, -2.5, -3.0, -3.5, -4.0, -4.5]
+[[metrics]]
+name = "lat"
+kind = "max_abs"
+variable = "follower.controller.lateral_error"
+"""
+    )
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.entry", "sweep", str(sweep), "--out", str(out), "--workers", "2", "-q"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    wait_for(lambda: rows(out / "results.csv") >= 1, timeout=120)
+    proc.send_signal(signal.SIGINT)
+    t0 = time.monotonic()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == EXIT_SIGINT, err
+    assert "interrupted by SIGINT" in err and "Traceback" not in err and time.monotonic() - t0 < 60
+    import csv
+
+    with open(out / "results.csv", newline="") as fh:
+        statuses = [row["status"] for row in csv.DictReader(fh)]
+    assert 1 <= len(statuses) < 8 and set(statuses) == {"ok"}  # the cases in flight left no row

@@ -102,6 +102,7 @@ def run_sweep(
     progress: Callable[[SweepProgress], None] | None = None,
     retry_failed: bool = False,
     fmu_dir: str | Path | None = None,
+    interrupt: Callable[[], None] | None = None,
 ):
     """Run every case of a sweep that has no result yet; returns the results table (pandas DataFrame).
 
@@ -112,7 +113,9 @@ def run_sweep(
     LocalCluster of ``workers`` processes (default: one per core), closed at the end.
     ``fmu_dir``: where the project FMUs are built (by the client, before any case) and read (by the
     workers: the same path must hold them there); default the project's fmus/.
-    ``retry_failed`` runs failed and invalid cases again too. The returned table has one row per case of
+    ``retry_failed`` runs failed and invalid cases again too. ``interrupt`` is called while waiting for
+    cases; what it raises (a signal's RunInterrupted) ends the sweep: the rows of finished cases are kept,
+    the cases in flight are cancelled and leave no row (a rerun runs them). The returned table has one row per case of
     the sweep, in case order; ``table.attrs`` holds ``ran``, ``skipped`` and ``stale`` (case ids; stale:
     finished before with FMUs whose build hash differs from the current ones, so run again) and ``path``.
     """
@@ -208,7 +211,7 @@ def run_sweep(
 
     by_id = {c.case_id: c for c in todo}
     try:
-        with WorkerPool(workers, scheduler=scheduler, client=client) as pool:
+        with WorkerPool(workers, scheduler=scheduler, client=client, interrupt=interrupt) as pool:
             for spec, res, exc in pool.as_completed(
                 run_case,
                 [case_spec(sweep, c, fmu_dir) for c in todo],
