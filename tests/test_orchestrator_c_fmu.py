@@ -30,6 +30,7 @@ SOURCE = r"""
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <math.h>
 #include "fmi2Functions.h"
 
 typedef struct {
@@ -73,7 +74,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
         switch (vr[i]) {
             case 5: v[i] = m->k; break;
             case 10: v[i] = m->u; break;
-            case 11: v[i] = m->k * m->u; break;
+            case 11: v[i] = (m->k == -5 && m->steps >= 3) ? NAN : m->k * m->u; break;
             default: fail(m, "no Real with this value reference", vr[i]); return fmi2Error;
         }
     }
@@ -132,9 +133,14 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     if (!(h > 0)) { fail(m, "the communication step must be positive", h); return fmi2Error; }
     m->steps += 1;
     m->time = t + h;
-    if (m->k < 0 && m->steps == 3) {  /* an FMU that logs an error but reports OK */
+    /* faults on demand, at the third step: k = -1 logs an error but reports OK; -2, -3, -4 return
+       fmi2Error, fmi2Fatal, fmi2Discard (with a message); -5 makes the output NaN from then on */
+    if (m->steps == 3 && m->k < 0 && m->k > -5) {
         m->cb->logger(m->cb->componentEnvironment, m->name, fmi2Error, "logStatusError",
                       "%s: k = %g is negative, the output is garbage", m->name, m->k);
+        if (m->k == -2) return fmi2Error;
+        if (m->k == -3) return fmi2Fatal;
+        if (m->k == -4) return fmi2Discard;
     }
     return fmi2OK;
 }
@@ -295,3 +301,50 @@ def test_a_step_that_logged_an_error_is_a_failure_whatever_status_carried_it(c_f
     assert "logged an error although its calls returned OK: C: k = -1 is negative" in str(err.value)
     lines = csv.read_text().splitlines()
     assert lines[1:4] == ["0.0,0", "0.25,1", "0.5,2"] and lines[-1].startswith("# run stopped at t = 0.75 s")
+
+
+@pytest.mark.parametrize(
+    ("k", "status", "says"),
+    [(-2.0, "error", "k = -2 is negative"), (-3.0, "fatal", "k = -3 is negative"), (-4.0, "discard", "k = -4")],
+)
+def test_an_fmu_failing_mid_run_leaves_a_marked_csv_and_a_status(c_fmu, rpm_fmu, tmp_path, k, status, says):
+    """Fault injection: the C FMU returns fmi2Error, fmi2Fatal or fmi2Discard in its third step."""
+    import json
+
+    from orchestrator.observers import CsvRecorder
+
+    structure = build_structure(
+        [Component("C", c_fmu, parameters={"k": k}), Component("src", rpm_fmu, parameters={"value": 30.0})],
+        [Connection("src.speed", "C.u")],
+    )
+    csv = tmp_path / "out.csv"
+    with Simulation(structure, 0.25, "jacobi", [CsvRecorder(csv, ["C.steps"])]) as sim:
+        with pytest.raises(FmuCallError) as err:
+            sim.run(2.0)
+    assert (err.value.instance, err.value.call, err.value.status_name) == ("C", "fmi2DoStep", status)
+    assert says in str(err.value)
+    lines = csv.read_text().splitlines()
+    assert lines[1:4] == ["0.0,0", "0.25,1", "0.5,2"] and lines[-1].startswith("# run stopped at t = 0.5 s")
+    state = json.loads((tmp_path / "out.csv.status.json").read_text())
+    assert state["completed"] is False and state["stopped_at"] == 0.5 and says in state["reason"]
+
+
+def test_an_fmu_output_turning_nan_stops_the_run_where_it_appears(c_fmu, rpm_fmu, tmp_path):
+    from orchestrator.errors import NonFiniteValueError
+    from orchestrator.observers import CsvRecorder
+
+    structure = build_structure(
+        [
+            Component("src", rpm_fmu, parameters={"value": 30.0}),
+            Component("C", c_fmu, parameters={"k": -5.0}),
+            Component("D", c_fmu, parameters={"k": 1.0}),
+        ],
+        [Connection("src.speed", "C.u"), Connection("C.y", "D.u")],
+    )
+    csv = tmp_path / "out.csv"
+    with Simulation(structure, 0.25, "jacobi", [CsvRecorder(csv, ["C.y"])]) as sim:
+        with pytest.raises(NonFiniteValueError) as err:
+            sim.run(2.0)
+    assert (err.value.variable, err.value.target, err.value.time) == ("C.y", "D.u", 0.75)
+    lines = csv.read_text().splitlines()
+    assert lines[-1].startswith("# run stopped at t = 0.75 s") and all("nan" not in line for line in lines[1:-1])
