@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from .control_law import ControlOutput, TustinPI, _param, _param_float, _throttle_limits, wrap_angle
-from .controller_models import FollowerModel, _SampledController, follower_commands
+from .controller_models import FollowerModel
 from .errors import InputRangeError
 from .model_variables import Var
 
@@ -151,7 +151,7 @@ _RIGID_INITIAL_DEPENDS = {
 }
 
 
-class RigidFollowerModel(_SampledController):
+class RigidFollowerModel(FollowerModel):
     """Rigid-formation follower (slot controller, role follower), with the paper follower's interface."""
 
     name = "controller"
@@ -161,18 +161,7 @@ class RigidFollowerModel(_SampledController):
         "point D_long behind and D_lat beside the leader in the leader frame; PI heading and speed "
         "control with the leader's throttle and gear fed forward; steering angle in rad"
     )
-    INPUTS = FollowerModel.INPUTS  # the paper follower's interface, so either fits the same wiring
-    # the inputs' values, set by name (set_input); declared here for the type checker
-    x: float
-    y: float
-    heading: float
-    speed: float
-    leader_x: float
-    leader_y: float
-    leader_heading: float
-    leader_speed: float
-    leader_throttle: float
-    leader_gear: int
+    # INPUTS and _commands: the paper follower's (inherited), so either fits the same wiring
     OUTPUTS = (
         Var(
             "throttle",
@@ -242,9 +231,6 @@ class RigidFollowerModel(_SampledController):
     def _build_physics(self, params):
         self.ctl = RigidFormationFollower(params)
         self.Ts = self.ctl.Ts
-
-    def _commands(self):
-        return follower_commands(self)  # the same inputs into its controller's update()
 
     def _sample_outputs(self):
         out = self._commands()
