@@ -189,3 +189,143 @@ def test_a_damaged_results_file_given_to_plot_is_exit_2_without_a_traceback(tmp_
 def test_odd_worker_counts_are_bad_input_not_a_hang(workers, capsys):
     code = main(["sweep", str(ROOT / "scenarios" / "sweeps" / "payload_stability.toml"), "--workers", workers])
     assert code == 2 and "Traceback" not in capsys.readouterr().err
+
+
+# --- archives: an SSP system and an FMU, damaged ---------------------------------------------------------
+# Only the XML members are damaged byte by byte: a flipped byte inside an FMU's shared library can crash
+# the process that loads it, which no in-process master survives (a supervised run is the answer there).
+
+
+@pytest.fixture(scope="module")
+def paper_ssp(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ssp") / "paper.ssp"
+    assert main(["export-ssp", str(PAPER), str(path), "--stop", "0.4"]) == 0
+    return path
+
+
+def damaged_zip(src: Path, dst: Path, how: str, member: str, position: float, byte: int) -> None:
+    import zipfile
+
+    if how == "truncate":
+        data = src.read_bytes()
+        dst.write_bytes(data[: int(position * len(data))])
+        return
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        names = zin.namelist()
+        target = names[int(position * len(names)) % len(names)] if member == "any" else member
+        for name in names:
+            data = zin.read(name)
+            if name == target and how == "drop":
+                continue
+            if name == target and how == "flip" and data and name.endswith((".ssd", ".ssv", ".xml")):
+                i = int(position * (len(data) - 1))
+                data = data[:i] + bytes([data[i] ^ byte]) + data[i + 1 :]
+            zout.writestr(name, data)
+
+
+@pytest.mark.slow
+@FUZZ
+@given(
+    how=st.sampled_from(["truncate", "drop", "flip", "flip"]),
+    member=st.sampled_from(["any", "SystemStructure.ssd", "resources/leader__body.ssv"]),
+    position=st.floats(0.0, 0.999),
+    byte=st.integers(1, 255),
+)
+def test_a_damaged_ssp_archive_is_exit_2_or_runs(paper_ssp, tmp_path_factory, capsys, how, member, position, byte):
+    work = tmp_path_factory.mktemp("bad_ssp")
+    bad = work / "bad.ssp"
+    damaged_zip(paper_ssp, bad, how, member, position, byte)
+    code = main(["validate", str(bad)])
+    err = capsys.readouterr().err
+    assert code in (0, 2) and "Traceback" not in err, err
+    if code == 0:  # what validates runs
+        out = work / "out"
+        check_run(out, main(["run", str(bad), "--out", str(out), "-q", "--no-plots"]), capsys.readouterr().err)
+
+
+@pytest.mark.slow
+@FUZZ
+@given(
+    how=st.sampled_from(["truncate", "drop", "flip", "flip"]),
+    position=st.floats(0.0, 0.999),
+    byte=st.integers(1, 255),
+)
+def test_a_damaged_fmu_given_to_inspect_and_check_slot_is_exit_2(
+    project_fmu_dir, tmp_path_factory, capsys, how, position, byte
+):
+    work = tmp_path_factory.mktemp("bad_fmu")
+    bad = work / "engine.fmu"
+    damaged_zip(project_fmu_dir / "engine.fmu", bad, how, "modelDescription.xml", position, byte)
+    for argv in (["inspect", str(bad)], ["check-slot", str(bad), "engine"]):
+        code = main(argv)
+        err = capsys.readouterr().err
+        assert code in (0, 2) and "Traceback" not in err, (argv, err)
+
+
+SWEEP_EDITS = [
+    ("sweep.method", st.sampled_from(["grid", "lhs", "random", "list", "sobol", 3])),
+    ("sweep.samples", NUMBERS),
+    ("sweep.seed", NUMBERS),
+    ("sweep.scenario", st.sampled_from(["../leader_follower.toml", "missing.toml", 1.0, ""])),
+    ("sweep.timeout", NUMBERS),
+    ("sweep.retries", NUMBERS),
+    ("sweep.overrides", st.sampled_from([{}, {"simulation.stop": -1.0}, {"nonsense": 1}, 5])),
+]
+
+
+@pytest.mark.slow
+@FUZZ
+@given(
+    edits=st.lists(
+        st.tuples(st.sampled_from(range(len(SWEEP_EDITS))), st.sampled_from(["drop", "rename", "set"]), st.data()),
+        min_size=1,
+        max_size=3,
+    ),
+    axis_edit=st.sampled_from([None, "values", "low", "num", "key", "name"]),
+    axis_value=st.sampled_from([[], [1.0], "x", -1, math.nan, None, [math.inf, 1.0]]),
+)
+def test_a_mutated_sweep_file_is_read_or_refused_with_its_problems(tmp_path_factory, edits, axis_edit, axis_value):
+    from components.errors import TraverseError
+    from orchestrator.sweep import load_sweep
+
+    source = ROOT / "scenarios" / "sweeps" / "payload_stability.toml"
+    doc = tomllib.loads(source.read_text())
+    doc["sweep"]["scenario"] = str((source.parent / doc["sweep"]["scenario"]).resolve())
+    for index, action, data in edits:
+        key, values = SWEEP_EDITS[index]
+        mutate(doc, key, action, data.draw(values))
+    if axis_edit is not None and doc.get("axes"):
+        if axis_value is None:
+            doc["axes"][0].pop(axis_edit, None)
+        else:
+            doc["axes"][0][axis_edit] = axis_value
+    work = tmp_path_factory.mktemp("sweep")
+    path = work / "sweep.toml"
+    write_toml({k: v for k, v in doc.items() if k != "axes" and k != "metrics"}, path)
+    with open(path, "a") as fh:  # arrays of tables
+        for name in ("axes", "metrics"):
+            for table in doc.get(name, []):
+                fh.write(f"\n[[{name}]]\n")
+                fh.writelines(f"{json.dumps(k)} = {toml_value(v)}\n" for k, v in table.items() if v is not None)
+    try:
+        sweep = load_sweep(path)
+    except TraverseError as exc:
+        assert str(exc).startswith(str(path)) or str(path) in str(exc), str(exc)
+        return
+    cases = sweep.cases()  # a sweep that loads gives its cases
+    assert all(c.case_id for c in cases)
+
+
+def test_a_sweep_axis_or_case_with_an_infinite_value_is_a_problem_not_a_crash(tmp_path):
+    """Found by the fuzzing: an infinite axis value reached the case-id hash (JSON has no inf): exit 3."""
+    from orchestrator.sweep import SweepError, load_sweep
+
+    path = tmp_path / "inf.toml"
+    path.write_text(
+        f'[sweep]\nscenario = "{PAPER}"\n[[axes]]\nname = "eta"\nkey = \'parameters."sled.eta"\'\n'
+        "values = [inf, 0.1]\n[[cases]]\n'parameters.\"sled.eta\"' = nan\n"
+    )
+    with pytest.raises(SweepError) as err:
+        load_sweep(path)
+    assert "axes[0].values: inf (at 0) is not a finite number" in str(err.value)
+    assert "nan is not a finite number" in str(err.value)

@@ -305,6 +305,13 @@ def file_hash(path: Path, what: str = "file") -> str:
         raise SweepError(f"{what}: {path} not found") from None
 
 
+def _not_finite(v) -> bool:
+    """A NaN or an infinity, also inside a list (a case id hashes its values as JSON, which has neither)."""
+    if isinstance(v, list):
+        return any(_not_finite(x) for x in v)
+    return isinstance(v, float) and not math.isfinite(v)
+
+
 def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -405,6 +412,11 @@ def load_sweep(path: str | Path) -> Sweep:
             if not isinstance(values, list) or not values:
                 problems.append(f"{at(where + '.values')}: expected a non-empty list")
                 continue
+            non_finite = [j for j, v in enumerate(values) if _not_finite(v)]
+            if non_finite:
+                j = non_finite[0]
+                problems.append(f"{at(where + '.values')}: {values[j]!r} (at {j}) is not a finite number")
+                continue
             values = tuple(values)
         else:
             if not (isinstance(rng, list) and len(rng) == 2 and all(_is_number(v) for v in rng) and rng[0] < rng[1]):
@@ -454,6 +466,9 @@ def load_sweep(path: str | Path) -> Sweep:
             dk = by_name.get(str(k), str(k))
             if isinstance(v, dict):
                 problems.append(f"{at(f'cases[{i}].{k}')}: expected a value; write nested keys dotted and quoted")
+                continue
+            if _not_finite(v):
+                problems.append(f"{at(f'cases[{i}].{k}')}: {v!r} is not a finite number")
                 continue
             point[dk] = v
             if dk not in by_name.values() and dk not in extra_cols:
