@@ -13,7 +13,7 @@ from components.errors import TraverseError
 from orchestrator.api import prepare_system, run_reference_scenario
 
 from .exit_codes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, EXIT_SIGINT
-from .interrupt import STOP_REQUEST, RunInterrupted, StopOnSignal
+from .interrupt import STOP_REQUEST, RunInterrupted
 from .outputs import OutputDirectory
 
 
@@ -78,7 +78,6 @@ def _run_into(experiment, out: Path, args, outdir) -> None:
     observers: list[Observer] = [CsvRecorder(csv_path, interval=experiment.recording_interval)]
     if not args.quiet:
         observers.append(ProgressObserver(_Progress().observe))
-    observers.append(StopOnSignal())  # last: the row of the point it stops at is written first
     result = run_experiment(experiment, observers)
     prof = result.profile
     print(

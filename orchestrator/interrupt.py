@@ -51,6 +51,12 @@ class StopRequest:
 
 
 STOP_REQUEST = _REQUEST = StopRequest()  # the process's one request: signals are process-wide
+_ARMED = [False]  # inside stop_on_signals: every run in this process must watch the request
+
+
+def armed() -> bool:
+    """Whether signals only set the request now (so a run must stop on it itself: see run_experiment)."""
+    return _ARMED[0]
 
 
 @contextmanager
@@ -68,9 +74,12 @@ def stop_on_signals() -> Iterator[StopRequest]:
         _REQUEST.signum = signum
 
     previous = {s: signal.signal(s, handler) for s in _HANDLED}
+    _ARMED[0] = True
     try:
         yield _REQUEST
     finally:
+        _ARMED[0] = False
+        _REQUEST.signum = None  # a later run in this process (an API call) starts afresh
         for s, h in previous.items():
             signal.signal(s, h)
 

@@ -61,6 +61,7 @@ import numpy as np
 from components.errors import SimulationError
 
 from .errors import ScenarioError
+from .interrupt import RunInterrupted
 from .study_budget import (  # noqa: F401 - the study's public names, re-exported
     _COLUMNS,
     BASELINE,
@@ -181,6 +182,8 @@ def run_case(
         cpu0 = time.process_time()
         result = run_experiment(experiment, [rec])
         case.cpu_time = time.process_time() - cpu0
+    except RunInterrupted:
+        raise  # a signal ends the study; it says nothing about this case's stability
     except SimulationError as exc:
         case.status = "unstable"
         case.failed_at = float(getattr(exc, "time", math.nan))
@@ -347,7 +350,12 @@ def run_step_study(
             say(f"built {path}")
     say(f"reference: {scenario.path.name} to {stop:g} s")
     cpu0 = time.process_time()
-    ref = run_reference_scenario(scenario_path, stop=stop, overrides=overrides)
+    from .interrupt import STOP_REQUEST
+
+    # once per controller sample: under the command line, a signal stops the reference there
+    ref = run_reference_scenario(
+        scenario_path, stop=stop, overrides=overrides, progress=lambda t, _stop: STOP_REQUEST.check(t)
+    )
     ref_cpu = time.process_time() - cpu0
     roles = vehicle_roles(scenario)
     from orchestrator.api import sample_time, vehicle_specs
@@ -382,9 +390,10 @@ def run_step_study(
             say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: unstable at t = {case.failed_at:.3f} s")
 
     if jobs > 1:
+        from .interrupt import STOP_REQUEST
         from .workers import WorkerPool
 
-        with WorkerPool(jobs) as pool:
+        with WorkerPool(jobs, interrupt=STOP_REQUEST.check) as pool:
             for case in pool.map(_worker, tasks):
                 report(case)
                 cases.append(case)

@@ -247,3 +247,33 @@ variable = "follower.controller.lateral_error"
     with open(out / "results.csv", newline="") as fh:
         statuses = [row["status"] for row in csv.DictReader(fh)]
     assert 1 <= len(statuses) < 8 and set(statuses) == {"ok"}  # the cases in flight left no row
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("phase", ["reference", "cases"])
+def test_a_signal_ends_the_step_study_without_calling_a_case_unstable(tmp_path, phase):
+    out = tmp_path / "study"
+    argv = ["study-step", str(PAPER), "--steps", "0.02", "0.01", "--algorithms", "gauss-seidel-iterative"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.entry", *argv, "--stop", "20", "--out", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines: list[str] = []
+
+    def seen(text: str) -> bool:
+        lines.append(proc.stderr.readline())
+        return text in lines[-1]
+
+    wait_for(lambda: seen("reference: leader_follower.toml" if phase == "reference" else "reference: "), 60)
+    if phase == "cases":
+        wait_for(lambda: seen("s wall"), 120)  # the reference done: now inside the first case
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    err = "".join(lines) + err
+    assert proc.returncode == EXIT_SIGINT, err
+    assert "interrupted by SIGINT" in err and "unstable" not in err and "Traceback" not in err
+    assert not (out / "study.json").exists()
