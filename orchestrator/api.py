@@ -6,7 +6,6 @@ straight-line trim that starts every tractor and the monolithic reference come f
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import sys
 from pathlib import Path
@@ -22,42 +21,28 @@ if TYPE_CHECKING:  # imported where used: reading a scenario needs no FMI machin
 
 
 def vehicle_specs(scenario):
-    """Scenario vehicles -> the monolithic reference's VehicleSpecs (parameter file + overrides)."""
+    """Scenario vehicles -> the monolithic reference's VehicleSpecs (parameter file + overrides, checked:
+    orchestrator.scenario.vehicle_parameters)."""
     from components.monolithic import VehicleSpec
-    from components.parameter_ranges import range_problems
-    from components.parameters import apply_overrides, load_parameters
+    from orchestrator.scenario import vehicle_parameters
 
-    specs, problems = [], []
-    base = load_parameters(scenario.parameter_file)
-    try:
-        apply_overrides(base, scenario.parameters, source=f"{scenario.path}: parameters")
-    except TraverseError as exc:
-        problems += exc.problems
-    for v in scenario.vehicles:
-        params = copy.deepcopy(base)
-        try:
-            apply_overrides(params, v.parameters, source=f"{scenario.path}: vehicles.{v.name}.parameters")
-        except TraverseError as exc:
-            problems += exc.problems
-        # every value in its declared range (components/parameter_ranges.py) before a trim or an FMU sees it;
-        # the leader's schedule in [vehicles.<v>.driver] has the ranges of its [scenario] defaults
-        where = f"{scenario.path}: vehicles.{v.name}"
-        problems += range_problems(params, where, scenario.parameter_file)
-        problems += range_problems({"scenario": dict(v.driver)}, f"{where}.driver", scenario.parameter_file)
-        specs.append(
-            VehicleSpec(
-                name=v.name,
-                params=params,
-                controller=v.controller,
-                position=v.position,
-                heading=v.heading,
-                leader=v.leader,
-                driver=dict(v.driver),
-            )
-        )
+    params, problems = vehicle_parameters(
+        scenario.path, scenario.parameter_file, scenario.parameters, scenario.vehicles
+    )
     if problems:
         raise ScenarioError("\n".join(problems), problems=problems)
-    return specs
+    return [
+        VehicleSpec(
+            name=v.name,
+            params=params[v.name],
+            controller=v.controller,
+            position=v.position,
+            heading=v.heading,
+            leader=v.leader,
+            driver=dict(v.driver),
+        )
+        for v in scenario.vehicles
+    ]
 
 
 def sample_time(specs) -> float | None:

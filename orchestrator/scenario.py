@@ -13,6 +13,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from components.errors import TraverseError
 from components.problems import Problems, close_match, read_toml
 
 from .errors import ScenarioError
@@ -70,6 +71,35 @@ def _check_driver(kwargs: dict[str, Any], where: str, problems: Problems) -> Non
     sw = kwargs.get("switch_times")
     if sw is not None and not (_numbers(sw) or (isinstance(sw, (int, float)) and not isinstance(sw, bool))):
         problems.append(f"{where}.waypoint_switch_times: expected a number or a list of numbers, got {sw!r}")
+
+
+def vehicle_parameters(path, parameter_file, overrides, vehicles) -> tuple[dict[str, dict], list[str]]:
+    """Each vehicle's parameter set (the parameter file, the scenario's [parameters], the vehicle's own) and
+    every problem with them: unknown keys, wrong types, values outside their declared ranges
+    (components/parameter_ranges.py), the leader's schedule against the ranges of its [scenario] defaults."""
+    import copy
+
+    from components.parameter_ranges import range_problems
+    from components.parameters import apply_overrides, load_parameters
+
+    problems: list[str] = []
+    base = load_parameters(parameter_file)
+    try:
+        apply_overrides(base, overrides, source=f"{path}: parameters")
+    except TraverseError as exc:
+        problems += exc.problems
+    out = {}
+    for v in vehicles:
+        params = copy.deepcopy(base)
+        try:
+            apply_overrides(params, v.parameters, source=f"{path}: vehicles.{v.name}.parameters")
+        except TraverseError as exc:
+            problems += exc.problems
+        where = f"{path}: vehicles.{v.name}"
+        problems += range_problems(params, where, parameter_file)
+        problems += range_problems({"scenario": dict(v.driver)}, f"{where}.driver", parameter_file)
+        out[v.name] = params
+    return out, problems
 
 
 @dataclass(frozen=True)
@@ -287,7 +317,7 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
                 position=pos,
                 heading=heading,
                 leader=leader,
-                parameters=MappingProxyType(dict(v.get("parameters", {}))),
+                parameters=MappingProxyType(dict(_table(v, "parameters", at(where + ".parameters"), problems))),
                 driver=MappingProxyType(kwargs),
                 fmus=MappingProxyType(dict(fmus)),
                 slot_parameters=MappingProxyType(slot_params),
@@ -334,6 +364,12 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
             continue
         t = _number(e["time"], at(where + ".time"), problems)
         events.append(EventEntry(t, str(e["set"]), e["value"], at(where)))
+    if vehicles and isinstance(overrides, dict):  # the parameter problems in the same report
+        try:
+            _, more = vehicle_parameters(path, parameter_file, overrides, vehicles)
+        except TraverseError as exc:  # the parameter file itself
+            more = list(exc.problems)
+        problems.extend(p for p in more if p not in problems)
     problems.raise_if_any(ScenarioError, path)
     return Scenario(
         path=path,

@@ -123,3 +123,17 @@ def test_an_event_after_the_stop_time_is_a_warning_naming_it(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "warning:" in err and "events[0]" in err
     assert "leader.body.integrator.max_step = 0.001 at t = 90 s is outside the run (0 to 60 s)" in err
+
+
+def test_problems_of_the_file_and_of_its_parameter_values_come_in_one_report(tmp_path, capsys):
+    """A schedule of the wrong length (the scenario reader's) no longer hides an impossible parameter value
+    (the parameter ranges'), nor an unknown parameter: one run of validate lists all three."""
+    path = variant(tmp_path, "schedule_throttle = [0.9,", "schedule_throttle = [0.9, 0.9,")
+    path.write_text(
+        path.read_text().replace("[parameters]\n", '[parameters]\n"engine.J_e" = -1.0\n"engine.Je" = 1.0\n')
+    )
+    assert main(["validate", str(path)]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "the schedule's lists differ in length" in err
+    assert "vehicles.leader: engine.J_e = -1.0 is outside its valid range (0, inf)" in err
+    assert "section [engine] has no parameter 'Je'" in err and "Traceback" not in err
