@@ -6,6 +6,7 @@ straight-line trim that starts every tractor and the monolithic reference come f
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import sys
 from pathlib import Path
@@ -21,20 +22,14 @@ if TYPE_CHECKING:  # imported where used: reading a scenario needs no FMI machin
 
 
 def vehicle_specs(scenario):
-    """Scenario vehicles -> the monolithic reference's VehicleSpecs (parameter file + overrides, checked:
-    orchestrator.scenario.vehicle_parameters)."""
+    """Scenario vehicles -> the monolithic reference's VehicleSpecs, each with its own copy of the parameter
+    set load_scenario assembled and checked (orchestrator.scenario.vehicle_parameters)."""
     from components.monolithic import VehicleSpec
-    from orchestrator.scenario import vehicle_parameters
 
-    params, problems = vehicle_parameters(
-        scenario.path, scenario.parameter_file, scenario.parameters, scenario.vehicles
-    )
-    if problems:
-        raise ScenarioError("\n".join(problems), problems=problems)
     return [
         VehicleSpec(
             name=v.name,
-            params=params[v.name],
+            params=copy.deepcopy(scenario.vehicle_params[v.name]),
             controller=v.controller,
             position=v.position,
             heading=v.heading,

@@ -105,10 +105,10 @@ class Experiment:
 def run_experiment(experiment: Experiment, observers: Sequence[Observer] = (), *, logging_on: bool = True) -> RunResult:
     """Run ``experiment`` with ``observers`` (who record at ``experiment.recording_interval``, as they
     were built); raises the run's typed error when it fails, after telling the observers where."""
-    from .interrupt import StopOnSignal, armed
+    from .interrupt import STOP_REQUEST, StopOnSignal
     from .run_metadata import experiment_record
 
-    if armed():  # under the command line's signal handlers: stop at the next point after a signal
+    if STOP_REQUEST.armed:  # under the command line's signal handlers: stop at the next point after a signal
         observers = [*observers, StopOnSignal()]
     with Simulation(
         experiment.structure,

@@ -43,6 +43,7 @@ class StopRequest:
 
     def __init__(self) -> None:
         self.signum: int | None = None
+        self.armed = False  # inside stop_on_signals: every run in this process must watch the request
 
     def check(self, time: float | None = None, step: int | None = None) -> None:
         """Raise :class:`RunInterrupted` if a signal came."""
@@ -51,12 +52,6 @@ class StopRequest:
 
 
 STOP_REQUEST = _REQUEST = StopRequest()  # the process's one request: signals are process-wide
-_ARMED = [False]  # inside stop_on_signals: every run in this process must watch the request
-
-
-def armed() -> bool:
-    """Whether signals only set the request now (so a run must stop on it itself: see run_experiment)."""
-    return _ARMED[0]
 
 
 @contextmanager
@@ -74,11 +69,11 @@ def stop_on_signals() -> Iterator[StopRequest]:
         _REQUEST.signum = signum
 
     previous = {s: signal.signal(s, handler) for s in _HANDLED}
-    _ARMED[0] = True
+    _REQUEST.armed = True
     try:
         yield _REQUEST
     finally:
-        _ARMED[0] = False
+        _REQUEST.armed = False
         _REQUEST.signum = None  # a later run in this process (an API call) starts afresh
         for s, h in previous.items():
             signal.signal(s, h)

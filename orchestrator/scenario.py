@@ -155,6 +155,8 @@ class Scenario:
     components: tuple[ComponentEntry, ...] = ()
     connections: tuple[ConnectionEntry, ...] = ()
     events: tuple[EventEntry, ...] = ()
+    # each vehicle's parameter set, assembled and checked once here (vehicle_parameters)
+    vehicle_params: Mapping[str, dict] = field(default_factory=dict, compare=False, repr=False)
 
     def vehicle(self, name: str) -> VehicleEntry:
         return next(v for v in self.vehicles if v.name == name)
@@ -364,9 +366,10 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
             continue
         t = _number(e["time"], at(where + ".time"), problems)
         events.append(EventEntry(t, str(e["set"]), e["value"], at(where)))
+    params: dict[str, dict] = {}
     if vehicles and isinstance(overrides, dict):  # the parameter problems in the same report
         try:
-            _, more = vehicle_parameters(path, parameter_file, overrides, vehicles)
+            params, more = vehicle_parameters(path, parameter_file, overrides, vehicles)
         except TraverseError as exc:  # the parameter file itself
             more = list(exc.problems)
         problems.extend(p for p in more if p not in problems)
@@ -384,4 +387,5 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         components=tuple(components),
         connections=tuple(connections),
         events=tuple(events),
+        vehicle_params=MappingProxyType(params),
     )

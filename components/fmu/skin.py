@@ -49,6 +49,8 @@ class ModelSlave(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.model = self.model_class()
+        # (name, min, max) of the inputs with a declared range: do_step refuses a value outside it
+        self._bounded = [(v.name, v.min, v.max) for v in self.model.INPUTS if v.min is not None or v.max is not None]
         self.modelName = type(self).__name__
         self.description = self.model.description
         self.guid = uuid.uuid5(GUID_NAMESPACE, f"{self.modelName}:{self.source_hash}")
@@ -146,10 +148,6 @@ class ModelSlave(Fmi2Slave):
     def _input_out_of_range(self) -> str:
         """'input 'throttle' = 2.0 is above its declared max 1.0' for the first input outside its declared
         FMI min/max, else ''."""
-        if not hasattr(self, "_bounded"):
-            self._bounded = [
-                (v.name, v.min, v.max) for v in self.model.INPUTS if v.min is not None or v.max is not None
-            ]
         for name, lo, hi in self._bounded:
             value = getattr(self.model, name)
             if lo is not None and value < lo:
