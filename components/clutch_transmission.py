@@ -34,7 +34,8 @@ loop and rings at ~2 Hz (paper-notes item 24); asking for it is a ParameterError
 Inputs: engine_speed [rad/s], engine_torque [N.m], pump_torque [N.m] (at the engine shaft), gear_command
 [1..16], clutch_command Gamma [1] in [0, 1], sprocket_speed_left/right [rad/s], traction_force_left/right [N].
 Outputs: clutch_torque (= tau_t,in) [N.m], output_torque tau_t,out [N.m], gear [1..16], locked [bool],
-input_speed omega_t,in [rad/s], lock_torque tau_c47 [N.m].
+input_speed omega_t,in [rad/s], lock_torque tau_c47 [N.m], switch_indicator [1] (positive while no stick/slip
+transition is due: see ``switch_indicator``).
 States: d [N.m] (continuous); gear, locked, armed (discrete).
 """
 
@@ -182,6 +183,24 @@ class ClutchTransmission:
         if not self.armed:
             return abs(slip) - self.arm_slip, 1
         return max(abs(slip) - self.lock_slip, abs(tau_c47) - capacity), -1
+
+    def switch_indicator(self, slip: float, tau_c47: float, gamma: float) -> float:
+        """How far the current state is from its next transition, scaled by that transition's threshold [1].
+
+        Positive while none is due; negative (for the re-lock test: zero or negative) where the transition
+        of :meth:`update_mode` is taken. It is :meth:`event_guard` with its sign turned so that every
+        transition is a fall through zero, scaled to be dimensionless (the states' guards are torques and
+        speeds): a master that sees it fall through zero inside a communication step knows the step holds a
+        switch it should resolve (slot contract, ``switch_indicator``). ``tanh``: never a transition.
+        """
+        if self.model != "stick_slip":
+            return 1.0
+        capacity = gamma * self.tau_fs_max
+        if self.locked:
+            return (capacity - abs(tau_c47)) / self.tau_fs_max
+        if not self.armed:
+            return (self.arm_slip - abs(slip)) / self.arm_slip
+        return max((abs(slip) - self.lock_slip) / self.lock_slip, (abs(tau_c47) - capacity) / self.tau_fs_max)
 
     # --- state for FMU get/set ------------------------------------------------------------------------
     def get_state(self) -> dict:

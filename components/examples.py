@@ -19,7 +19,8 @@ How to write one:
   fills ``dx`` from ``x`` and the inputs (held over a step), ``_compute_outputs()`` returns every output.
 
 The models: :class:`Gain` (y = k u), :class:`Integrator` (x' = k u, y = x), :class:`FirstOrderLag`,
-:class:`Ramp` (a time signal), :class:`Switch` (a Boolean input), :class:`MassSpringDamper` and
+:class:`Ramp` (a time signal), :class:`Switch` (a Boolean input), :class:`Relay` (a hybrid model with a switch
+indicator), :class:`MassSpringDamper` and
 :class:`SpringDamper` (two masses coupled by a spring-damper through force/position exchange: the classic
 co-simulation test), :class:`RpmSource` and :class:`Shaft` (an output in rpm feeding an input in rad/s:
 unit conversion on a connection) and :class:`Faulty` (fails in a chosen way at a chosen time).
@@ -188,6 +189,55 @@ class Switch(_Example):
         self.count = int(state["count"])
 
 
+class Relay(_Example):
+    """A hysteresis relay driving an integrator: the smallest hybrid model, with a switch indicator.
+
+    ``drive`` = +rate while rising, -rate while falling; rising ends where the monitored signal x reaches
+    ``high``, falling where it reaches ``low``. Like the clutch, it takes its decision at the start of each
+    step from the input it holds, and says how far it is from the next one: ``switch_indicator`` = high - x
+    while rising, x - low while falling (positive while no switch is due).
+    """
+
+    name = "relay"
+    model_name = "TraverseExampleRelay"
+    description = "Hysteresis relay with a switch indicator"
+    INPUTS = (Var("x", "Real", "input", "1", "Monitored signal", 0.0),)
+    # the inputs' values, set by name (set_input); declared here for the type checker
+    x: float
+    OUTPUTS = (
+        Var("drive", "Real", "output", "1", "+rate while rising, -rate while falling (the integrator scales it)"),
+        Var("rising", "Boolean", "output", None, "True while rising", variability="discrete"),
+        Var("switch_indicator", "Real", "output", "1", "high - x rising, x - low falling", depends=("x",)),
+    )
+    EXTRA_PARAMETERS = (
+        _param("high", "1", "Rising ends at this x", 1.0),
+        _param("low", "1", "Falling ends at this x", 0.0),
+        _param("rate", "1", "Drive magnitude", 1.0),
+    )
+
+    def _configure(self, values):
+        self.high, self.low, self.rate = float(values["high"]), float(values["low"]), float(values["rate"])
+
+    def _initial_state(self):
+        self.rising = True
+
+    def _advance(self, t, h):
+        if self.rising and self.x >= self.high:
+            self.rising = False
+        elif not self.rising and self.x <= self.low:
+            self.rising = True
+
+    def _compute_outputs(self):
+        indicator = self.high - self.x if self.rising else self.x - self.low
+        return {"drive": self.rate if self.rising else -self.rate, "rising": self.rising, "switch_indicator": indicator}
+
+    def _discrete_state(self):
+        return {"rising": self.rising}
+
+    def _set_discrete_state(self, state):
+        self.rising = bool(state["rising"])
+
+
 class MassSpringDamper(_Example):
     """A mass on a spring and damper to ground, pushed by an external force: m x'' = F - c x - d x'."""
 
@@ -341,6 +391,7 @@ EXAMPLE_MODELS: dict[str, type[ComponentModel]] = {
     "example_lag": FirstOrderLag,
     "example_ramp": Ramp,
     "example_switch": Switch,
+    "example_relay": Relay,
     "example_mass": MassSpringDamper,
     "example_coupling": SpringDamper,
     "example_rpm_source": RpmSource,

@@ -202,6 +202,13 @@ class ClutchTransmissionModel(ComponentModel):
             "Torque a locked clutch must carry, eq. 47 (stick -> slip above Gamma tau_f,max,s)",
             ("engine_speed", "engine_torque", "pump_torque", "traction_force_left", "traction_force_right"),
         ),
+        _real_out(
+            "switch_indicator",
+            "1",
+            "Distance to the next stick/slip transition, scaled by its threshold: positive while none is due, "
+            "negative once it is (taken at the next step); a master resolves its fall through zero",
+            _TORQUE_IN + ("traction_force_left", "traction_force_right"),
+        ),
     )
     EXTRA_PARAMETERS = (
         Var("initial.gear", "Integer", "parameter", None, "Engaged gear at the start time", 9, variability="fixed"),
@@ -252,19 +259,17 @@ class ClutchTransmissionModel(ComponentModel):
     def _compute_outputs(self):
         ct = self.ct
         gamma, w_in, tau_in = self._quantities()
+        tau47 = ct.lock_torque(
+            self.engine_torque, self.pump_torque, self.engine_speed, self.traction_force_left, self.traction_force_right
+        )
         return {
             "clutch_torque": tau_in,
             "output_torque": ct.output_torque(tau_in, self.d),
             "gear": ct.gear,
             "locked": ct.locked,
             "input_speed": w_in,
-            "lock_torque": ct.lock_torque(
-                self.engine_torque,
-                self.pump_torque,
-                self.engine_speed,
-                self.traction_force_left,
-                self.traction_force_right,
-            ),
+            "lock_torque": tau47,
+            "switch_indicator": ct.switch_indicator(self.engine_speed - w_in, tau47, gamma),
         }
 
     def _advance(self, t, h):

@@ -69,6 +69,9 @@ class ReferenceResult:
     waypoints: dict[str, list[tuple[float, float]]]
     wall_time: float
     stats: dict[str, int]
+    # every change of a discrete output: {"time", "variable" (<vehicle>.clutch_transmission.locked | .gear),
+    # "from", "to"}; clutch transitions at the time root finding located them
+    switches: list[dict] = field(default_factory=list)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
@@ -192,6 +195,7 @@ class MonolithicConvoy:
         self.jac_sparsity = block_diag([np.ones((N_STATES, N_STATES))] * len(self.vehicles)).tocsc()
         self.commands: list[ControlOutput | None] = [None] * len(self.vehicles)
         self.stats = {"rhs_calls": 0, "clutch_events": 0, "shifts": 0, "segments": 0}
+        self.switches: list[dict] = []
         self._dx = [0.0] * self.n
 
     # --- ODE right-hand side ------------------------------------------------------------------------
@@ -213,7 +217,7 @@ class MonolithicConvoy:
         for i in self.order:
             tr, ctl, v = self.tractors[i], self.controllers[i], self.vehicles[i]
             o = i * N_STATES
-            tr.update_clutch(x, o)  # explicit check at the sample instant (events may sit on a boundary)
+            self._clutch_check(t, i, x, o)  # explicit check at the sample instant (events may sit on a boundary)
             X, Y, th, vx, vy = x[o], x[o + 1], x[o + 2], x[o + 5], x[o + 6]
             speed = math.hypot(vx, vy)
             if isinstance(ctl, LeaderDriver):
@@ -238,11 +242,24 @@ class MonolithicConvoy:
                 )
             self.commands[i] = out
             tr.set_commands(out.throttle, out.steering_angle_deg, out.clutch_command)
+            gear = tr.ct.gear
             if tr.apply_gear(x, o, out.gear_command):
                 self.stats["shifts"] += 1
+                self._switched(t, i, "gear", gear, tr.ct.gear)
             # Check again after the new commands and the shift: a shift (or a new Gamma) can put the state past
             # a guard at t_k, where no root can be found inside the period that starts there.
-            tr.update_clutch(x, o)
+            self._clutch_check(t, i, x, o)
+
+    def _switched(self, t: float, i: int, variable: str, before, after) -> None:
+        name = f"{self.vehicles[i].name}.clutch_transmission.{variable}"
+        self.switches.append({"time": t, "variable": name, "from": before, "to": after})
+
+    def _clutch_check(self, t: float, i: int, x: list[float], o: int) -> None:
+        tr = self.tractors[i]
+        locked = tr.ct.locked
+        tr.update_clutch(x, o)
+        if tr.ct.locked != locked:
+            self._switched(t, i, "locked", int(locked), int(tr.ct.locked))
 
     def _record(self, x: list[float], sink: dict[str, list]) -> None:
         for i, (tr, v) in enumerate(zip(self.tractors, self.vehicles)):
@@ -309,6 +326,7 @@ class MonolithicConvoy:
             },
             wall_time=_time.perf_counter() - wall0,
             stats=dict(self.stats),
+            switches=list(self.switches),
         )
 
     def _t(self, i: int) -> float:
@@ -354,7 +372,10 @@ class MonolithicConvoy:
                 y = ye[0].copy()
                 i = ev.vehicle
                 tr, o = self.tractors[i], ev.vehicle * N_STATES
+                locked = tr.ct.locked
                 tr.ct.force_transition()
+                if tr.ct.locked != locked:
+                    self._switched(t0, i, "locked", int(locked), int(tr.ct.locked))
                 # The engine continues from the shaft speed (as in Tractor.update_clutch).
                 y[o + I_OMEGA_E] = tr.ct.input_speed(y[o + 10], y[o + 11])
                 self.stats["clutch_events"] += 1

@@ -35,7 +35,15 @@ STATE_NAMES = BODY_STATES + ("engine_speed", "pressure", "shift_deviation")
 # monolithic run are <vehicle>.<component>.<name>.
 SIGNALS = {
     "engine": ("speed", "speed_rpm", "torque", "power"),
-    "clutch_transmission": ("clutch_torque", "output_torque", "gear", "locked", "input_speed", "lock_torque"),
+    "clutch_transmission": (
+        "clutch_torque",
+        "output_torque",
+        "gear",
+        "locked",
+        "input_speed",
+        "lock_torque",
+        "switch_indicator",
+    ),
     "steering": ("pump_torque", "sprocket_torque_left", "sprocket_torque_right", "pressure"),
     "body": (
         "x",
@@ -141,6 +149,7 @@ class Tractor:
         w_in, w_e, tau_e, tau_pump, tau_in, tau_out, tau_L, tau_R = self._powertrain(x, o)
         b = self.body
         vx, vy = x[o + 5], x[o + 6]
+        tau47 = self.ct.lock_torque(tau_e, tau_pump, w_e, b.F_L, b.F_R)
         return {
             "engine": {"speed": w_e, "speed_rpm": w_e / RPM, "torque": tau_e, "power": tau_e * w_e},
             "clutch_transmission": {
@@ -149,7 +158,8 @@ class Tractor:
                 "gear": self.ct.gear,
                 "locked": int(self.ct.locked),
                 "input_speed": w_in,
-                "lock_torque": self.ct.lock_torque(tau_e, tau_pump, w_e, b.F_L, b.F_R),
+                "lock_torque": tau47,
+                "switch_indicator": self.ct.switch_indicator(w_e - w_in, tau47, self.gamma),
             },
             "steering": {
                 "pump_torque": tau_pump,

@@ -305,6 +305,7 @@ def cmd_reference(args) -> int:
                 "rows": len(result.time),
                 "csv": csv_path.name,
                 "run": reference_record(args.scenario, result, stop=stop, rtol=args.rtol),
+                "diagnostics": {"switches": result.switches},
             },
         )
         print(

@@ -18,7 +18,7 @@ from components.problems import Problems, close_match
 from .errors import ScenarioError
 from .fmi import read_fmu
 from .scenario import Scenario
-from .slots import check_info, template_parameter, wired
+from .slots import check_info, switch_indicators, template_parameter, wired
 from .structure import Component, Connection, Event
 from .vehicles import (
     CONTROLLER_FMUS,
@@ -148,6 +148,7 @@ def expand_scenario(
                     parameters=per_slot[slot],
                     step_multiple=mult,
                     location=f"{where} (slot {slot})",
+                    switch_indicators=switch_indicators(infos[slot], slot, role[slot]),
                 )
             )
         for a, av, b, bv in INTERNAL_WIRING:

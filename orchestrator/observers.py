@@ -36,6 +36,8 @@ class RunInfo:
     reader: Callable[[Sequence[str]], Callable[[], list]]  # names -> function returning their values
     output_type: Callable[[str], str]  # name -> "Real" | "Integer" | "Boolean" | "String" | "Binary"
     context: Mapping[str, Any] | None = None  # what the caller adds to the run's record (its experiment)
+    # what the master found out while it ran (the switches it resolved, ...): Algorithm.diagnostics
+    diagnostics: Callable[[], Mapping[str, Any]] | None = None
 
 
 class Observer:
@@ -130,12 +132,14 @@ class CsvRecorder(_Recorder):
         self.rows = 0
         self._run: dict = {}
         self._ended_by: tuple[str, ...] = ()
+        self._diagnostics: Callable[[], Mapping[str, Any]] | None = None
 
     def on_setup(self, run: RunInfo) -> None:
         from .run_metadata import run_metadata
 
         super().on_setup(run)
         self._run = run_metadata(run)
+        self._diagnostics = run.diagnostics
         self._bools = [i for i, c in enumerate(self.columns) if run.output_type(c) == "Boolean"]
         self._binaries = [i for i, c in enumerate(self.columns) if run.output_type(c) == "Binary"]
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -186,6 +190,9 @@ class CsvRecorder(_Recorder):
             "csv": self.path.name,
             "run": self._run,
         }
+        diagnostics = dict(self._diagnostics()) if self._diagnostics is not None else {}
+        if diagnostics:  # what the master found out (iterated masters: the switches they resolved)
+            status["diagnostics"] = diagnostics
         write_json(self.status_path, status)
 
     def on_ended_by(self, n: int, t: float, instances: tuple[str, ...]) -> None:

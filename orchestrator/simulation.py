@@ -185,6 +185,7 @@ class Simulation:
                 reader=alg.reader,
                 output_type=alg.output_type,
                 context=self.context,
+                diagnostics=alg.diagnostics,
             )
             for ob in self.observers:
                 ob.on_setup(info)

@@ -30,7 +30,7 @@ from .vehicles import SLOTS
 CONTRACT_FILE = Path(__file__).with_name("slot_contracts.toml")
 CAUSALITIES = {"inputs": "input", "outputs": "output", "parameters": "parameter"}
 TYPES = ("Real", "Integer", "Boolean", "String")
-_ENTRY_KEYS = ("type", "unit", "optional", "description")
+_ENTRY_KEYS = ("type", "unit", "optional", "switch_indicator", "description")
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,7 @@ class SlotVariable:
     unit: str | None  # Real only
     optional: bool
     description: str
+    switch_indicator: bool = False  # a Real output whose fall through zero marks a discrete switch
 
     def signature(self) -> str:
         unit = f" [{self.unit}]" if self.unit else ""
@@ -103,7 +104,12 @@ def _entries(table: Any, where: str, problems: Problems) -> list[SlotVariable]:
             if not isinstance(optional, bool):
                 problems.append(f"{at}.optional: expected true or false, got {optional!r}")
                 continue
-            out.append(SlotVariable(name, causality, kind, unit, optional, str(entry.get("description", ""))))
+            indicator = entry.get("switch_indicator", False)
+            if not isinstance(indicator, bool) or (indicator and (kind != "Real" or causality != "output")):
+                problems.append(f"{at}.switch_indicator: expected true or false, and true only on a Real output")
+                continue
+            description = str(entry.get("description", ""))
+            out.append(SlotVariable(name, causality, kind, unit, optional, description, indicator))
     return out
 
 
@@ -295,6 +301,13 @@ def wired(info: FmuInfo, slot: str, role: str | None, name: str, causality: str)
         return True
     sv = contract(slot, role).variable(name, causality)
     return sv is None or not sv.optional
+
+
+def switch_indicators(info: FmuInfo | None, slot: str, role: str | None) -> tuple[str, ...]:
+    """The contract's switch-indicator outputs of ``slot`` that the FMU declares."""
+    if info is None:
+        return ()
+    return tuple(v.name for v in contract(slot, role).of("output") if v.switch_indicator and v.name in info.variables)
 
 
 def conversion_report(scenario, structure) -> list[str]:

@@ -48,7 +48,8 @@ class Component:
     ``implementation`` is "CoSimulation" or "ModelExchange" (None: co-simulation where the FMU offers
     it); a Model Exchange FMU is integrated by the master with CVODE at relative ``tolerance`` (None: the
     FMU's default experiment's, else 1e-6) and internal steps of at most ``max_step`` seconds (None: the
-    component's communication step).
+    component's communication step). ``switch_indicators`` name outputs whose fall through zero inside a
+    step marks a discrete switch of the FMU there (the iterated masters resolve it: algorithms/refine.py).
     """
 
     name: str
@@ -60,9 +61,11 @@ class Component:
     implementation: str | None = None
     tolerance: float | None = None
     max_step: float | None = None
+    switch_indicators: tuple[str, ...] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "fmu", Path(self.fmu))
+        object.__setattr__(self, "switch_indicators", tuple(self.switch_indicators))
         object.__setattr__(self, "parameters", MappingProxyType(dict(self.parameters)))
         object.__setattr__(self, "start_values", MappingProxyType(dict(self.start_values)))
 

@@ -702,6 +702,20 @@ POINTS = {
                 "traction_force_right": 21000.0,
             },
         ),
+        (  # locked with eq. 47's pump term: the switch indicator (locked: capacity - |tau_c47|) reads it
+            {"clutch.tau_c47_includes_pump": True},
+            {
+                "engine_speed": _W_IN,
+                "engine_torque": 1500.0,
+                "pump_torque": 100.0,
+                "gear_command": 9,
+                "clutch_command": 0.8,
+                "sprocket_speed_left": 1.0,
+                "sprocket_speed_right": 1.0,
+                "traction_force_left": 20000.0,
+                "traction_force_right": 21000.0,
+            },
+        ),
         (
             {"initial.locked": False, "clutch.tau_c47_includes_pump": True, "clutch.zeta_t": 5.0},
             {

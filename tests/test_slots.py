@@ -347,6 +347,7 @@ def test_a_broken_contract_file_names_every_bad_key(tmp_path):
     assert "slots.engine.inputs.throttle.type: expected one of Real, Integer, Boolean, String, got 'Float'" in text
     assert "slots.engine.inputs.speed.unit: a Real needs a unit of components/units.py, got 'furlong'" in text
     assert (
-        "slots.engine.inputs.gear.colour: unknown key 'colour' (expected one of type, unit, optional, description)"
+        "slots.engine.inputs.gear.colour: unknown key 'colour' "
+        "(expected one of type, unit, optional, switch_indicator, description)"
     ) in text
     assert "slots.engine.inputs.gear.unit: only a Real has a unit (Integer)" in text

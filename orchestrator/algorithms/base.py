@@ -44,6 +44,7 @@ class IterationCounts:
     held_steps: int = 0  # group steps taken once with every input held at t_n (decisions kept flipping)
     event_steps: int = 0  # group steps begun with a micro-step for a discrete input change
     split_steps: int = 0  # iterated group steps (or halves of them) that did not converge and were halved
+    refined_steps: int = 0  # iterated group intervals taken again in internal steps for a switch inside
 
 
 @dataclass
@@ -427,6 +428,10 @@ class Algorithm(abc.ABC):
         """A function returning the published values of ``names`` (Python values) in that order."""
         return self.buffers.reader(names)
 
+    def diagnostics(self) -> dict[str, Any]:
+        """What the master found out about the run so far, for its record (JSON values)."""
+        return {}
+
     @property
     def divergence_hint(self) -> str:
         """What to try when a value left its declared range (said by the master or by the FMU's failed step)."""
@@ -484,6 +489,7 @@ class Algorithm(abc.ABC):
             held_steps=c.held_steps,
             event_steps=c.event_steps,
             split_steps=c.split_steps,
+            refined_steps=c.refined_steps,
         )
 
 

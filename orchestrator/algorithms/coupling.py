@@ -124,6 +124,8 @@ class CouplingGroup:
     modes_in: tuple[tuple[Any, int], ...]  # sources of the members' Integer/Boolean inputs (gear, clutch)
     commands_in: tuple[tuple[Any, int], ...]  # sources of discrete Real inputs (throttle, steering)
     discrete_out: tuple[tuple[Any, int], ...]  # the members' Integer/Boolean outputs
+    discrete_names: tuple[str, ...]  # their "<instance>.<variable>"
+    indicators: tuple[tuple[Any, int], ...]  # the members' switch indicators (Real outputs)
     exchange: tuple  # the group's exchange at t_n+1 (compiled)
     refresh: tuple  # what a Gauss-Seidel sweep refreshes before the group steps
     secant: IqnIls
@@ -133,6 +135,8 @@ class CouplingGroup:
     last_modes: list | None = None
     last_commands: list | None = None
     last_out: list | None = None
+    refinements: int = 0  # nested refinements in the current communication step
+    flips: int = 0  # discrete decisions that differed between evaluations of the last interval iterated
     unit_sets: tuple[tuple[int, ...], ...] = field(init=False)  # the distinct same_unit sets
 
     def __post_init__(self) -> None:
@@ -141,6 +145,12 @@ class CouplingGroup:
 
     def values(self) -> list[float]:
         return [src[k] for src, k in self.sources]
+
+    def discrete_values(self) -> list:
+        return [src[k] for src, k in self.discrete_out]
+
+    def indicator_values(self) -> list[float]:
+        return [float(src[k]) for src, k in self.indicators]
 
     def restore_sources(self, y: Any) -> None:
         for (src, k), v in zip(self.sources, y.tolist(), strict=True):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from time import perf_counter_ns
+from typing import Any
 
 import numpy as np
 
@@ -13,8 +14,8 @@ from .base import NS_PER_S, Algorithm
 from .coupling import MAX_SPLITS, CouplingGroup, IqnIls, IterationError, SingleUnit
 from .graph import Node, coupling_groups, extrapolated_connections, sampled_components, unit_order
 from .plan import Exchange, SetCall, SetOp, Step
+from .refine import SwitchResolution
 
-_EVENT_STEP = 1e-6  # s: the micro-step that takes an iterated group's discrete decisions at t_n
 _MAX_FLIPS = 3  # discrete decisions flipping between evaluations of one step before the step is held
 _DIVERGING = 10.0  # a residual this many times the step's best so far: the secant model is dropped
 # Default tolerance of an iterated step: what the iteration leaves is an input error of up to rtol per step,
@@ -26,7 +27,7 @@ _RTOL_MAX = 1e-3
 __all__ = ["GaussSeidelIterative", "IterationError", "JacobiIterative"]
 
 
-class JacobiIterative(Algorithm):
+class JacobiIterative(SwitchResolution, Algorithm):
     """Implicit coupling of tightly coupled groups: each step of a group is repeated until the values
     exchanged across it agree.
 
@@ -88,6 +89,7 @@ class JacobiIterative(Algorithm):
         acceleration: str = "iqn-ils",
         reuse: int = 4,
         relaxation: float = 0.5,
+        switch_step: float = 1e-3,
     ):
         super().__init__()
         problems = []
@@ -105,12 +107,16 @@ class JacobiIterative(Algorithm):
             problems.append(f"reuse {reuse!r}: expected a non-negative integer (time steps)")
         if not (isinstance(relaxation, (int, float)) and 0 < relaxation <= 1):
             problems.append(f"relaxation {relaxation!r}: expected a number in (0, 1]")
+        if isinstance(switch_step, bool) or not (isinstance(switch_step, (int, float)) and switch_step >= 0):
+            problems.append(f"switch_step {switch_step!r}: expected a non-negative number of seconds (0: off)")
         if problems:
             raise OrchestratorError(f"{type(self).__name__}: " + "; ".join(problems))
         self.rtol = None if rtol is None else float(rtol)
         self.max_iterations, self.theta = max_iterations, float(theta)
         self.predictor, self.acceleration, self.reuse = predictor, acceleration, reuse
         self.relaxation = float(relaxation)
+        self.switch_step = float(switch_step)
+        self.switches = []
 
     def _plan_step(self, due):  # the final exchange and events use the base; the step is _advance below
         return [Step(n) for n, d in zip(self.names, due, strict=True) if d]
@@ -124,6 +130,13 @@ class JacobiIterative(Algorithm):
     def order(self) -> tuple[str, ...]:
         """The order the components step in (after setup): units of :func:`unit_order`."""
         return tuple(n for unit in self._unit_names for n in unit)
+
+    def diagnostics(self) -> dict[str, Any]:
+        return {
+            "switch_step": self.switch_step,
+            "refined_steps": self.counters.refined_steps,
+            "switches": [sw.as_dict() for sw in self.switches],
+        }
 
     def _check_structure(self, structure: SystemStructure) -> None:
         multi = [c.name for c in structure.components if c.step_multiple != 1]
@@ -234,6 +247,7 @@ class JacobiIterative(Algorithm):
                 if s.connections[(n, u)].source[0] not in fixed and (n, u) not in overwritten
             )
             outputs = tuple(node for n in unit for node in b.all_outputs(n))
+            discrete = [x for x in outputs if s.variable(*x).kind in ("Integer", "Boolean")]
             g = CouplingGroup(
                 names=unit,
                 stores=tuple(self.instances[i].state_store() for i in indices),
@@ -245,12 +259,10 @@ class JacobiIterative(Algorithm):
                 held=tuple(held),
                 modes_in=tuple(b.source(x) for x in modes_src),
                 commands_in=tuple(b.source(x) for x in commands_src),
-                discrete_out=tuple(
-                    (batch.values, j)
-                    for i in indices
-                    for kind, batch in b.out_batch[i].items()
-                    if kind in ("Integer", "Boolean")
-                    for j in range(batch.n)
+                discrete_out=tuple(b.source(x) for x in discrete),
+                discrete_names=tuple(f"{c}.{v}" for c, v in discrete),
+                indicators=tuple(
+                    b.source((m, o)) for m in unit for o in s.component(m).switch_indicators if (m, o) in b.out_pos
                 ),
                 exchange=self._compile_exchange(
                     Exchange(inputs, outputs + tuple(x for x in ext_outputs if x[0] not in fixed))
@@ -330,17 +342,13 @@ class JacobiIterative(Algorithm):
             t0 = perf_counter_ns()
             self._exchange(g.exchange, t, n)
             self.counters.exchange_ns += perf_counter_ns() - t0
+        g.refinements = 0
         if new_modes and g.micro:
             # A new gear command or clutch state at t_n. The members take their discrete decisions (a shift
             # and its torque deviation, stick or slip) at the start of a step from the inputs they hold,
-            # which must be those of t_n: a micro-step with every input at its value of t_n takes them,
-            # the iteration then covers the rest of the step.
-            eps = min(_EVENT_STEP, 1e-3 * h)
-            self._set_held(g, g.values(), t)
-            for op in g.steps:
-                self._step(op, t, eps, 0)
-            start, h = t + eps, h - eps
-            self.counters.event_steps += 1
+            # which must be those of t_n, and those that follow from them at the same instant: event
+            # iteration in micro-steps (refine.py); the iteration then covers the rest of the step.
+            start, h = self._settle(g, n, t, h)
         y_n = np.array(g.values())
         nominal = g.nominal
         for j, v in enumerate(y_n.tolist()):
@@ -366,7 +374,8 @@ class JacobiIterative(Algorithm):
         g.last2, g.last = (None if event else g.last), y_n
         g.last_modes, g.last_commands, g.last_out = d_modes, d_commands, d_out
         held = new_modes and not g.micro  # no micro-step possible: the step holds the values of t_n
-        self._advance_group(g, n, t, start, h, t1, y_n, y_n if held else u, scale, held, 0)
+        refine = self.switch_step > 0 and g.micro and not held
+        self._advance_group(g, n, t, start, h, t1, y_n, y_n if held else u, scale, held, 0, refine)
 
     def _advance_group(
         self,
@@ -381,13 +390,20 @@ class JacobiIterative(Algorithm):
         scale,
         held: bool,
         depth: int,
+        refine: bool = False,
     ) -> None:
         """Take the group from ``start`` over ``h``: iterated, or, if the iteration fails, as two halves
-        (each iterated from scratch; down to 1/16 of the step)."""
+        (each iterated from scratch; down to 1/16 of the step). With ``refine``, an interval that holds a
+        switch is taken again in internal steps (refine.py)."""
         states = self._save(g, t)
+        ind0, out0 = g.indicator_values(), g.discrete_values()
         try:
             failure = self._solve(g, states, n, start, h, t1, y_n, u, scale, held)
             if failure is None:
+                if refine and h > 1.5 * self.switch_step and self._switch_inside(g, ind0, out0):
+                    self._refine(g, n, states, start, h, t1, ind0, scale)
+                else:
+                    self._log_switches(g, start, h, out0, g.discrete_values())
                 return
             if depth >= MAX_SPLITS:
                 k, err, worst, err0 = failure
@@ -398,9 +414,9 @@ class JacobiIterative(Algorithm):
             self.counters.split_steps += 1
             g.secant.forget_steps()
             g.restore_sources(y_n)
-            self._advance_group(g, n, t, start, 0.5 * h, t1, y_n, y_n, scale, held, depth + 1)
+            self._advance_group(g, n, t, start, 0.5 * h, t1, y_n, y_n, scale, held, depth + 1, refine)
             y_mid = np.array(g.values())
-            self._advance_group(g, n, t, start + 0.5 * h, 0.5 * h, t1, y_mid, y_mid, scale, False, depth + 1)
+            self._advance_group(g, n, t, start + 0.5 * h, 0.5 * h, t1, y_mid, y_mid, scale, False, depth + 1, refine)
         finally:
             self._free(g, states)
 
@@ -451,6 +467,7 @@ class JacobiIterative(Algorithm):
         flips = 0
         err0 = math.nan
         k = 0
+        g.flips = 0
         while True:
             self._evaluate(g, states if k > 0 else None, y_n, u, n, start, h, t1)
             if held_step:
@@ -465,6 +482,7 @@ class JacobiIterative(Algorithm):
                 secant.forget()
                 best = None
                 flips += 1
+                g.flips = flips
                 if flips > _MAX_FLIPS:  # it keeps flipping: no fixed point; hold every input at t_n
                     held_step = True
                     u = y_n

@@ -1,0 +1,160 @@
+"""Switches resolved inside a fixed communication step: what the iterated masters do around a discrete change.
+
+A hybrid FMU (the clutch: stick or slip) takes its discrete decisions at the start of its steps, from the
+inputs it holds. Over a 20 ms step that places a switch up to a step away from where its condition became
+true, and a decision that depends on values which jump at the same instant (a shift makes the locked
+engine's speed and torque jump, and the clutch's eq. 47 torque with them) is taken from values before the
+jump. Two mechanisms, each costing only where a switch is:
+
+* **Event iteration** (:meth:`SwitchResolution._settle`). After a discrete input of a group changed at t_n
+  the members take micro-steps of 1 us with every input at its current value, the group's values exchanged
+  after each, until its discrete outputs stop changing (at most ``_MAX_EVENT_ITERATIONS``): the instant is
+  resolved in superdense time, as FMI's event iteration and the monolithic solve do.
+* **Step refinement** (:meth:`SwitchResolution._refine`). After an iterated step, if a member's switch
+  indicator (an output declared by its slot contract, ``switch_indicator = true``: positive while no switch
+  is due, falling through zero where one is) fell through zero, or a member's discrete outputs changed
+  inside the step without a due indicator at its start, or its decisions differed between the step's
+  evaluations, the group is restored to the step's start and the
+  step is taken again in internal steps of ``switch_step``: one interval up to just before the crossing
+  that linear interpolation of the indicator predicts, then internal steps until the switch has happened,
+  then the rest of the step in one interval (refined again if it holds another switch). The switch then
+  falls within one internal step of where it happens; the communication step, the controllers' clock and
+  the recorded grid stay as they were.
+
+Every switch a group's discrete outputs show is logged with the time it took effect (the start of the
+interval in which it was taken): :attr:`SwitchResolution.switches`, which a run records in its status file.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from time import perf_counter_ns
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .coupling import CouplingGroup
+
+_EVENT_STEP = 1e-6  # s: the micro-step that takes an iterated group's discrete decisions at one instant
+_MAX_EVENT_ITERATIONS = 4  # micro-steps at one instant until the group's discrete outputs settle
+_MAX_REFINEMENTS = 3  # nested refinements of one communication step (a break-away, then the slip arming)
+
+
+@dataclass(frozen=True)
+class Switch:
+    """A discrete output of a group member that changed: ``time`` is where the change took effect [s], and
+    ``within`` the length of the interval whose start took it [s]: the switch lies inside (time, time +
+    within], the resolution of its time."""
+
+    time: float
+    variable: str  # "<instance>.<variable>"
+    before: Any
+    after: Any
+    within: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "time": self.time,
+            "variable": self.variable,
+            "from": self.before,
+            "to": self.after,
+            "within": self.within,
+        }
+
+
+class SwitchResolution:
+    """Mixin of the iterated masters: event iteration and step refinement (see the module docstring).
+
+    The host provides ``_advance_group``, ``_restore``, ``_exchange``, ``_set_held``, ``_step`` and
+    ``counters``; ``switch_step`` is the internal step of a refinement [s] (0: no refinement).
+    """
+
+    switch_step: float
+    switches: list[Switch]
+
+    if TYPE_CHECKING:  # the host's (iterative.JacobiIterative and its base); not defined here, so the MRO
+        # finds the host's own
+        counters: Any
+
+        def _advance_group(self, *args: Any) -> None: ...
+        def _restore(self, g: CouplingGroup, states: list, t: float) -> None: ...
+        def _exchange(self, ops: tuple, t: float, n: int) -> None: ...
+        def _set_held(self, g: CouplingGroup, hold: list, t: float) -> None: ...
+        def _step(self, op: Any, t: float, h: float, no_set_prior: int = 1) -> None: ...
+
+    def _settle(self, g: CouplingGroup, n: int, start: float, h: float) -> tuple[float, float]:
+        """Event iteration at ``start``; returns the interval left, (start, h), after the micro-steps."""
+        eps = min(_EVENT_STEP, 1e-3 * h)
+        for _ in range(_MAX_EVENT_ITERATIONS):
+            before = g.discrete_values()
+            self._set_held(g, g.values(), start)
+            for op in g.steps:
+                self._step(op, start, eps, 0)
+            self.counters.event_steps += 1
+            t0 = perf_counter_ns()
+            self._exchange(g.exchange, start + eps, n)
+            self.counters.exchange_ns += perf_counter_ns() - t0
+            after = g.discrete_values()
+            # A decision changes outputs at once (a shift makes the locked engine's speed jump to the new
+            # ratio, and its torque with it), and the decisions that depend on those (the clutch's eq. 47
+            # torque against its capacity right after the shift) must see them before the states move.
+            self._log_switches(g, start, eps, before, after)
+            start, h = start + eps, h - eps
+            if after == before:
+                break
+        return start, h
+
+    def _log_switches(self, g: CouplingGroup, t: float, h: float, before: list, after: list) -> None:
+        for name, a, b in zip(g.discrete_names, before, after, strict=True):
+            if a != b:
+                self.switches.append(Switch(t, name, a, b, h))
+
+    def _switch_inside(self, g: CouplingGroup, ind0: list[float], out0: list) -> bool:
+        """After an accepted interval: does it hold a switch it did not resolve?"""
+        ind1 = g.indicator_values()
+        if any(a > 0.0 >= b for a, b in zip(ind0, ind1, strict=True)):
+            return True
+        # a decision that differed between the evaluations (a switch under one guess of the end values
+        # and not under the next: its condition is met inside the interval), or a switch the FMU took in
+        # the interval that no indicator had due at its start
+        return g.flips > 0 or (g.discrete_values() != out0 and not any(a <= 0.0 for a in ind0))
+
+    def _refine(
+        self, g: CouplingGroup, n: int, states: list, start: float, h: float, t1: float, ind0: list[float], scale
+    ) -> None:
+        """Take the interval (start, start + h) again in internal steps of about ``switch_step``."""
+        ind1 = g.indicator_values()
+        self._restore(g, states, start)
+        t0 = perf_counter_ns()
+        self._exchange(g.exchange, start, n)  # every value of the group back at the interval's start
+        self.counters.exchange_ns += perf_counter_ns() - t0
+        self.counters.refined_steps += 1
+        m = max(2, math.ceil(h / self.switch_step - 1e-9))
+        hf = h / m
+        crossing = [a / (a - b) for a, b in zip(ind0, ind1, strict=True) if a > 0.0 >= b]
+        # up to one internal step before the first predicted crossing in one interval: a slowly varying
+        # indicator is near linear over one step, and the internal steps then start right before it
+        k = max(0, int(min(crossing) * m) - 1) if crossing else 0
+        out0 = g.discrete_values()
+        seen = [out0]  # the discrete outputs at the start of the last interval
+
+        def interval(a: float, length: float, refine: bool) -> None:
+            # an interval short enough to hold its start values (no predictor), with event iteration
+            # first when the last interval ended in a switch
+            if g.micro and g.discrete_values() != seen[0]:
+                a, length = self._settle(g, n, a, length)
+            seen[0] = g.discrete_values()
+            y = np.array(g.values())
+            self._advance_group(g, n, a, a, length, t1, y, y, scale, False, 0, refine)
+
+        if k:
+            interval(start, k * hf, False)
+        while k < m:
+            interval(start + k * hf, hf, False)
+            k += 1
+            if g.discrete_values() != out0:
+                break
+        if k < m:
+            g.refinements += 1
+            interval(start + k * hf, (m - k) * hf, g.refinements < _MAX_REFINEMENTS)
