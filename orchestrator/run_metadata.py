@@ -2,7 +2,8 @@
 
 ``run_metadata(info)`` describes a run from what its observers learn at set-up (:class:`RunInfo`): the
 master, start, stop and step, every component's FMU (path, SHA-256, GUID, model, FMI version, generating
-tool) with the parameter and start values the run set, the experiment's source file (and its SHA-256),
+tool) with the parameter and start values the run set, the experiment's source file and the files it
+is built on (``base``), each with its SHA-256,
 the master's options, output interval and sample time (:func:`experiment_record`), and the versions of
 Python, FMPy, pythonfmu and Traverse (:func:`environment`). The CSV recorder's status file
 (``<csv>.status.json``) carries it under ``"run"``, beside how the run ended; the monolithic reference's
@@ -71,13 +72,26 @@ def environment() -> dict[str, Any]:
     }
 
 
-def experiment_record(experiment: Any) -> dict[str, Any]:
-    """What only the experiment knows: its source file, the master's options, the output interval and the
-    controllers' sample time."""
-    source = experiment.source
+def source_record(source: str | Path | None, bases: Any = None) -> dict[str, Any]:
+    """The file a run was read from and its SHA-256, and the files it is built on (a scenario's ``base``
+    chain, its own base first), each with its SHA-256: together they are what was run. ``bases`` None: the
+    chain is read from the scenario file (``orchestrator.scenario_base``)."""
+    if bases is None:
+        from .scenario_base import base_chain
+
+        bases = base_chain(source) if source and Path(source).suffix == ".toml" else ()
     return {
         "source": str(source) if source else None,
         "source_sha256": file_sha256(source) if source else None,
+        "source_bases": [{"path": str(b), "sha256": file_sha256(b)} for b in bases],
+    }
+
+
+def experiment_record(experiment: Any) -> dict[str, Any]:
+    """What only the experiment knows: its source file (and the files it is built on), the master's
+    options, the output interval and the controllers' sample time."""
+    return {
+        **source_record(experiment.source, getattr(experiment.description, "bases", ())),
         "algorithm_options": dict(experiment.algorithm_options),
         "output_interval": experiment.output_interval,
         "sample_time": experiment.sample_time,
@@ -144,8 +158,7 @@ def reference_record(scenario_path: str | Path, result: Any, *, stop: float, rto
     return {
         **environment(),
         "kind": "monolithic reference",
-        "source": str(scenario_path),
-        "source_sha256": file_sha256(scenario_path),
+        **source_record(scenario_path),
         "start": 0.0,
         "stop": stop,
         "rtol": rtol,

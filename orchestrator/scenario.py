@@ -14,9 +14,10 @@ from types import MappingProxyType
 from typing import Any
 
 from components.errors import TraverseError
-from components.problems import Problems, close_match, read_toml
+from components.problems import Problems, close_match
 
 from .errors import ScenarioError
+from .scenario_base import read_document
 
 CONTROLLERS = ("leader_driver", "follower")
 _TOP_KEYS = ("simulation", "parameters", "vehicles", "parameter_file", "components", "connections", "events")
@@ -158,6 +159,7 @@ class Scenario:
     components: tuple[ComponentEntry, ...] = ()
     connections: tuple[ConnectionEntry, ...] = ()
     events: tuple[EventEntry, ...] = ()
+    bases: tuple[Path, ...] = ()  # the files it is built on (``base``), its own base first
     # each vehicle's parameter set, assembled and checked once here (vehicle_parameters)
     vehicle_params: Mapping[str, dict] = field(default_factory=dict, compare=False, repr=False)
 
@@ -217,19 +219,20 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
 
 def read_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> tuple[Scenario, Problems]:
     """The scenario as far as it could be read, and its problems (raises only for a file that cannot be
-    read as TOML): with problems, values that could not be read are NaN or left out, so that the later
+    read as TOML; a file built on another, ``base``, is read merged over it: orchestrator.scenario_base,
+    whose problems are among these): with problems, values that could not be read are NaN or left out, so that the later
     stages can still report theirs in the same pass (orchestrator.api.load_experiment)."""
     path = Path(path)
-    doc = read_toml(path, ScenarioError, "scenario file")
+    problems = Problems()
+    doc, bases = read_document(path, problems)
     if overrides:
         apply_document_overrides(doc, overrides, str(path))
-    problems = Problems()
     at = lambda key: f"{path}: {key}"  # noqa: E731
 
     for key in doc:
         if key not in _TOP_KEYS:
             problems.append(f"{at(key)}: unknown table{close_match(key, _TOP_KEYS)}")
-    sim = doc.get("simulation", {})
+    sim = _table(doc, "simulation", at("simulation"), problems)
     if "simulation" not in doc:
         problems.append(f"{at('simulation')}: missing table [simulation] (needs at least 'stop')")
     for key in sim:
@@ -404,6 +407,7 @@ def read_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         components=tuple(components),
         connections=tuple(connections),
         events=tuple(events),
+        bases=bases,
         vehicle_params=MappingProxyType(params),
     )
     return scenario, problems
