@@ -376,8 +376,10 @@ class MonolithicConvoy:
                 tr.ct.force_transition()
                 if tr.ct.locked != locked:
                     self._switched(t0, i, "locked", int(locked), int(tr.ct.locked))
-                # The engine continues from the shaft speed (as in Tractor.update_clutch).
-                y[o + I_OMEGA_E] = tr.ct.input_speed(y[o + 10], y[o + 11])
+                    # The engine continues from the shaft speed (as in Tractor.update_clutch): a locked engine
+                    # was slaved to it, a locking one is pulled onto it. Arming (slip past arm_slip) changes
+                    # no physics: the engine's speed is a state of the slipping clutch and stays.
+                    y[o + I_OMEGA_E] = tr.ct.input_speed(y[o + 10], y[o + 11])
                 self.stats["clutch_events"] += 1
                 log.debug(
                     "t=%.6f s: %s clutch %s",

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from time import perf_counter
 from typing import Any
 
@@ -41,6 +41,7 @@ class RunResult:
     wall_time: float  # seconds, initialization and stepping
     profile: Profile
     ended_by: tuple[str, ...] = ()  # the instances that asked to end the run there (FMI termination)
+    diagnostics: Mapping[str, Any] = field(default_factory=dict)  # the master's (Algorithm.diagnostics)
 
     @property
     def real_time_factor(self) -> float:
@@ -259,4 +260,5 @@ class Simulation:
             wall_time=wall,
             profile=alg.profile(wall),
             ended_by=tuple(ended),
+            diagnostics=alg.diagnostics(),
         )

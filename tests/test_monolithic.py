@@ -340,3 +340,25 @@ def test_swedish_snow_unlocks_the_clutch_at_the_last_upshift():
         # relative to the transmission input (slip grows from 0).
         slip = res[f"{v}.engine.speed"] - res[f"{v}.clutch_transmission.input_speed"]
         assert slip[k] == 0.0 and slip[-1] > 1.0
+
+
+@pytest.mark.slow
+def test_a_slipping_clutch_keeps_its_engine_speed_when_the_relock_test_arms():
+    """Regression: the reference reset the engine speed to the shaft speed at every clutch event, arming
+    included (slip past arm_slip, which changes no physics), so right after a break-away the slip fell
+    back to zero and the clutch torque dipped by 200 N m. Unloaded by the break-away, the engine runs away
+    from its shaft: omega_e' = (tau_e - tau_c) / J_e > 0 with tau_c = tau_fd tanh(slip / lambda) < tau_e, so
+    the slip and the clutch torque grow monotonically until the torque saturates at the dynamic capacity."""
+    from orchestrator.api import run_reference_scenario
+
+    ref = run_reference_scenario(
+        Path(__file__).resolve().parents[1] / "scenarios/regimes/firm_heavy_sled.toml", stop=20.4
+    )
+    broke = [s["time"] for s in ref.switches if s["variable"] == "follower.clutch_transmission.locked"]
+    assert len(broke) == 1 and 20.0 < broke[0] < 20.01
+    after = ref.time > broke[0]
+    slip = (ref["follower.engine.speed"] - ref["follower.clutch_transmission.input_speed"])[after]
+    torque = ref["follower.clutch_transmission.clutch_torque"][after]
+    assert slip.max() > 2.0  # the re-lock test armed in the window
+    assert np.all(np.diff(slip) > 0) and np.all(np.diff(torque) >= -1e-9)
+    assert torque[-1] == pytest.approx(1800.0, rel=1e-3)

@@ -375,7 +375,10 @@ class JacobiIterative(SwitchResolution, Algorithm):
         g.last_modes, g.last_commands, g.last_out = d_modes, d_commands, d_out
         held = new_modes and not g.micro  # no micro-step possible: the step holds the values of t_n
         refine = self.switch_step > 0 and g.micro and not held
-        self._advance_group(g, n, t, start, h, t1, y_n, y_n if held else u, scale, held, 0, refine)
+        if refine and new_modes and h > 1.5 * self.switch_step:
+            self._internal_steps(g, n, start, h, t1, scale, 0.0, grow=True)  # refine.py: after a discrete change
+        else:
+            self._advance_group(g, n, t, start, h, t1, y_n, y_n if held else u, scale, held, 0, refine)
 
     def _advance_group(
         self,

@@ -19,7 +19,11 @@ jump. Two mechanisms, each costing only where a switch is:
   that linear interpolation of the indicator predicts, then internal steps until the switch has happened,
   then the rest of the step in one interval (refined again if it holds another switch). The switch then
   falls within one internal step of where it happens; the communication step, the controllers' clock and
-  the recorded grid stay as they were.
+  the recorded grid stay as they were. The step right after a discrete change at its start is taken in
+  internal steps from the outset, doubling from the second on (1, 1, 2, 4, 8 ms ...): the transient a
+  shift sets off is fastest at its start, and a switch it causes a few milliseconds later (a clutch
+  breaking away 2 ms after the upshift, as the follower's on firm snow under the heaviest sled) leaves no
+  trace at the step's end for an indicator to show.
 
 Every switch a group's discrete outputs show is logged with the time it took effect (the start of the
 interval in which it was taken): :attr:`SwitchResolution.switches`, which a run records in its status file.
@@ -129,13 +133,23 @@ class SwitchResolution:
         t0 = perf_counter_ns()
         self._exchange(g.exchange, start, n)  # every value of the group back at the interval's start
         self.counters.exchange_ns += perf_counter_ns() - t0
+        crossing = [a / (a - b) for a, b in zip(ind0, ind1, strict=True) if a > 0.0 >= b]
+        self._internal_steps(g, n, start, h, t1, scale, min(crossing) if crossing else 0.0, grow=False)
+
+    def _internal_steps(
+        self, g: CouplingGroup, n: int, start: float, h: float, t1: float, scale, before: float, *, grow: bool
+    ) -> None:
+        """The interval (start, start + h) from the group's values at its start, in internal steps of about
+        ``switch_step``, until a switch has happened, then the rest in one interval (refined again if it
+        holds another switch). ``before``: the fraction of the interval a switch is predicted after (up to
+        one internal step before it is one interval). ``grow``: the internal steps double from the second
+        on (after a discrete change at ``start``, whose fast transient is near its start)."""
         self.counters.refined_steps += 1
         m = max(2, math.ceil(h / self.switch_step - 1e-9))
         hf = h / m
-        crossing = [a / (a - b) for a, b in zip(ind0, ind1, strict=True) if a > 0.0 >= b]
-        # up to one internal step before the first predicted crossing in one interval: a slowly varying
-        # indicator is near linear over one step, and the internal steps then start right before it
-        k = max(0, int(min(crossing) * m) - 1) if crossing else 0
+        # a slowly varying indicator is near linear over one step: the internal steps start right before
+        # the crossing it predicts
+        k = max(0, int(before * m) - 1)
         out0 = g.discrete_values()
         seen = [out0]  # the discrete outputs at the start of the last interval
 
@@ -148,13 +162,20 @@ class SwitchResolution:
             y = np.array(g.values())
             self._advance_group(g, n, a, a, length, t1, y, y, scale, False, 0, refine)
 
+        # an interval longer than an internal step is refined in turn if it holds a switch after all (a
+        # crossing the interpolation did not predict; a switch inside a grown step): nested refinements
+        # work on ever shorter intervals, down to one internal step
         if k:
-            interval(start, k * hf, False)
+            interval(start, k * hf, k > 1)
+        size = 1
         while k < m:
-            interval(start + k * hf, hf, False)
-            k += 1
+            length = min(size, m - k)
+            interval(start + k * hf, length * hf, length > 1)
+            k += length
             if g.discrete_values() != out0:
                 break
+            if grow and k >= 2:
+                size *= 2
         if k < m:
             g.refinements += 1
             interval(start + k * hf, (m - k) * hf, g.refinements < _MAX_REFINEMENTS)

@@ -1,0 +1,62 @@
+"""Every regime scenario (scenarios/regimes/) at the shipped default master and step against its monolithic
+reference: the clutch switches where the reference's do (break-away and re-lock within 5 ms of the times its
+root finding locates), and the co-simulation stays within the step study's default error budget.
+
+The windows end 30 s in, past each regime's switches (the 20 s upshift, the 25 s downshift); the full 60 s
+runs are the README's table ("Regimes").
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.api import run_reference_scenario, run_scenario
+from orchestrator.study_budget import DEFAULT_BUDGET, signal_errors
+
+pytestmark = [pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[1]
+STOP = 30.0
+# the clutch switches each regime holds in the window, per vehicle: (time it happens, locked after), as the
+# scenario files describe them; the reference must show them (else the regime is not what it claims) and
+# the co-simulation must match the reference
+REGIMES = {
+    "firm_snow": {"leader": [], "follower": []},
+    "snow_sweden": {"leader": [(20.0, 0)], "follower": [(20.0, 0)]},
+    "snow_sweden_downshift": {"leader": [(20.0, 0), (25.0, 1)], "follower": [(20.0, 0), (25.0, 1)]},
+    "harrison_heavy_sled": {"leader": [(20.0, 0)], "follower": [(20.0, 0)]},
+    "firm_heavy_sled": {"leader": [], "follower": [(20.0, 0)]},
+}
+
+
+def locked_switches(switches, vehicle: str) -> list[tuple[float, int]]:
+    return [(s["time"], int(s["to"])) for s in switches if s["variable"] == f"{vehicle}.clutch_transmission.locked"]
+
+
+@pytest.mark.parametrize("name", sorted(REGIMES))
+def test_the_default_co_simulation_switches_and_moves_as_the_reference(name):
+    path = ROOT / "scenarios" / "regimes" / f"{name}.toml"
+    ref = run_reference_scenario(path, stop=STOP)
+    result, rec = run_scenario(path, stop=STOP)
+    assert (result.algorithm, result.step_size) == ("gauss-seidel-iterative", 0.02)  # the shipped default
+    for vehicle, expected in REGIMES[name].items():
+        want = locked_switches(ref.switches, vehicle)
+        got = locked_switches(result.diagnostics["switches"], vehicle)
+        assert [lock for _, lock in want] == [lock for _, lock in expected], (vehicle, want)
+        assert all(abs(t - te) < 0.1 for (t, _), (te, _) in zip(want, expected, strict=True)), (vehicle, want)
+        assert [lock for _, lock in got] == [lock for _, lock in want], (vehicle, got, want)
+        for (t, _), (t_ref, _) in zip(got, want, strict=True):
+            assert abs(t - t_ref) <= 5e-3, (vehicle, t, t_ref)
+    roles = {"leader": "leader", "follower": "follower"}
+    n = min(len(rec.time), len(ref.time))
+    np.testing.assert_allclose(rec.time[:n], ref.time[:n], rtol=0, atol=1e-9)
+    errors = signal_errors(rec.data, rec.time, ref.columns, ref.time, roles, 0.1)
+    over = {
+        f"{limit.signal}.{limit.metric}": errors[limit.signal][limit.metric]
+        for limit in DEFAULT_BUDGET
+        if not errors[limit.signal][limit.metric] <= limit.value
+    }
+    assert not over, f"{name}: over the default budget: {over}"
