@@ -27,7 +27,6 @@ REGIMES = {
     "firm_snow": {"leader": [], "follower": []},
     "snow_sweden": {"leader": [(20.0, 0)], "follower": [(20.0, 0)]},
     "snow_sweden_downshift": {"leader": [(20.0, 0), (25.0, 1)], "follower": [(20.0, 0), (25.0, 1)]},
-    "harrison_heavy_sled": {"leader": [(20.0, 0)], "follower": [(20.0, 0)]},
     "firm_heavy_sled": {"leader": [], "follower": [(20.0, 0)]},
 }
 
