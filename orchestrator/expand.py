@@ -179,6 +179,7 @@ def expand_scenario(
                 implementation=c.implementation,
                 tolerance=c.tolerance,
                 max_step=c.max_step,
+                switch_indicators=c.switch_indicators,
             )
         )
     names = [c.name for c in components]

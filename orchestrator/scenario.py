@@ -24,7 +24,16 @@ _TOP_KEYS = ("simulation", "parameters", "vehicles", "parameter_file", "componen
 _SIM_KEYS = {"start": 0.0, "stop": None, "output_interval": 0.02, "step": 1e-3, "algorithm": "jacobi"}
 _VEHICLE_KEYS = ("controller", "leader", "position", "heading", "parameters", "driver", "fmus", "components")
 _SLOTS = ("engine", "clutch_transmission", "steering", "body", "controller")
-_COMPONENT_KEYS = ("fmu", "parameters", "start_values", "step_multiple", "implementation", "tolerance", "max_step")
+_COMPONENT_KEYS = (
+    "fmu",
+    "parameters",
+    "start_values",
+    "step_multiple",
+    "implementation",
+    "tolerance",
+    "max_step",
+    "switch_indicators",
+)
 _DRIVER_KEYS = {
     "schedule_time": "schedule_t",
     "schedule_throttle": "schedule_throttle",
@@ -128,6 +137,7 @@ class ComponentEntry:
     implementation: str | None = None  # "CoSimulation" | "ModelExchange" (None: co-simulation if offered)
     tolerance: float | None = None  # Model Exchange: the solver's relative tolerance and largest step [s]
     max_step: float | None = None
+    switch_indicators: tuple[str, ...] = ()  # outputs falling through zero at a switch (algorithms/refine.py)
 
 
 @dataclass(frozen=True)
@@ -356,6 +366,10 @@ def read_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
             problems.append(f"{at(where + '.step_multiple')}: expected a positive integer, got {mult!r}")
         if name in vehicles_doc or any(name.startswith(f"{v}.") for v in vehicles_doc):
             problems.append(f"{at(where)}: name collides with the instances of a vehicle")
+        indicators = c.get("switch_indicators", [])
+        if not isinstance(indicators, list) or not all(isinstance(x, str) for x in indicators):
+            problems.append(f"{at(where + '.switch_indicators')}: expected a list of output names, got {indicators!r}")
+            indicators = []
         components.append(
             ComponentEntry(
                 name=name,
@@ -366,6 +380,7 @@ def read_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
                 implementation=c.get("implementation"),
                 tolerance=c.get("tolerance"),
                 max_step=c.get("max_step"),
+                switch_indicators=tuple(indicators),
             )
         )
     connections = []

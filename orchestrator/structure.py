@@ -324,6 +324,14 @@ class _Checker:
                 self.add(where, str(exc))
                 continue
             self.infos[c.name] = info
+            for name in c.switch_indicators:
+                var = info.variables.get(name) if isinstance(name, str) else None
+                if var is None or var.causality != "output" or var.kind != "Real":
+                    self.add(
+                        where,
+                        f"switch indicator {name!r}: expected a Real output of {info.path.name}"
+                        + ("" if var is None else f" (it is a {var.kind} {var.causality})"),
+                    )
             platform = current_platform(info.fmi_version)
             if platform not in info.platforms:
                 self.add(

@@ -37,9 +37,9 @@ def test_the_regime_scenarios_are_the_paper_with_their_changes():
     paper = load_scenario(PAPER)
     firm = load_scenario(ROOT / "scenarios" / "regimes" / "firm_snow.toml")
     sweden = load_scenario(ROOT / "scenarios" / "regimes" / "snow_sweden.toml")
-    for s in (firm, sweden):
+    for s, stop in ((firm, 60.0), (sweden, 50.0)):  # Swedish snow ends where the tractors have stalled
         assert [b.resolve() for b in s.bases] == [PAPER.resolve()]
-        assert s.vehicles == paper.vehicles and (s.step, s.algorithm, s.stop) == (paper.step, paper.algorithm, 60.0)
+        assert s.vehicles == paper.vehicles and (s.step, s.algorithm, s.stop) == (paper.step, paper.algorithm, stop)
     assert dict(firm.parameters) == {} and firm.vehicle_params == paper.vehicle_params
     assert dict(sweden.parameters) == {"terrain.preset": "snow_sweden"}
     assert sweden.vehicle_params["leader"]["terrain"] != paper.vehicle_params["leader"]["terrain"]

@@ -8,6 +8,8 @@ communication step is 0.1 s, and the recorded grid must stay that of the communi
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -97,3 +99,48 @@ def test_without_refinement_the_switch_is_a_step_off(example_fmus):
     assert all(abs(t / H - round(t / H)) < 1e-9 for t in got)  # every switch on a communication point
     errors = [abs(a - b) for a, b in zip(got, exact_switch_times(2.0), strict=False)]
     assert max(errors) > 0.01  # the truth lies between grid points (0.5337, 0.9461, ...)
+
+
+def test_a_scenario_component_names_its_switch_indicators_and_a_wrong_one_is_a_problem(example_fmus, tmp_path):
+    from components.errors import TraverseError
+    from orchestrator.api import load_experiment
+
+    def scenario(indicators: str) -> Path:
+        path = tmp_path / f"relay{len(indicators)}.toml"
+        path.write_text(
+            f"""
+[simulation]
+stop = 1.0
+step = 0.1
+algorithm = "gauss-seidel-iterative"
+
+[components.relay]
+fmu = "{example_fmus["example_relay"].as_posix()}"
+switch_indicators = {indicators}
+parameters = {{ high = {HIGH}, low = {LOW} }}
+
+[components.tank]
+fmu = "{example_fmus["example_integrator"].as_posix()}"
+
+[[connections]]
+from = "relay.drive"
+to = "tank.u"
+
+[[connections]]
+from = "tank.y"
+to = "relay.x"
+""",
+            encoding="utf-8",
+        )
+        return path
+
+    exp = load_experiment(scenario('["switch_indicator"]'))
+    assert exp.structure.component("relay").switch_indicators == ("switch_indicator",)
+    with pytest.raises(TraverseError) as info:
+        load_experiment(scenario('["rising", "nope"]'))
+    text = str(info.value)
+    assert "switch indicator 'rising': expected a Real output of example_relay.fmu (it is a Boolean output)" in text
+    assert "switch indicator 'nope': expected a Real output of example_relay.fmu" in text
+    with pytest.raises(TraverseError) as info:
+        load_experiment(scenario('"switch_indicator"'))
+    assert "components.relay.switch_indicators: expected a list of output names" in str(info.value)
