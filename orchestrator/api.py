@@ -211,8 +211,9 @@ def run_scenario(
     return ExperimentRun(run_experiment(experiment, observers), memory, experiment)
 
 
-def run_reference_scenario(scenario_path, *, stop=None, rtol=1e-7, overrides=None, progress=None):
-    """The monolithic reference of a scenario (components.monolithic); returns its ReferenceResult."""
+def run_reference_scenario(scenario_path, *, stop=None, rtol=1e-7, overrides=None, progress=None, output_interval=None):
+    """The monolithic reference of a scenario (components.monolithic); returns its ReferenceResult, at the
+    scenario's output interval or ``output_interval`` (it must divide the controllers' sample time)."""
     from components.monolithic import run_reference
     from orchestrator.scenario import load_scenario
 
@@ -227,7 +228,7 @@ def run_reference_scenario(scenario_path, *, stop=None, rtol=1e-7, overrides=Non
         specs,
         stop if stop is not None else scenario.stop,
         sample_time=ts,
-        output_interval=scenario.output_interval,
+        output_interval=scenario.output_interval if output_interval is None else output_interval,
         rtol=rtol,
         progress=progress,
     )

@@ -117,7 +117,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="co-simulation error and wall time against the monolithic reference "
         "over a range of steps and algorithms; table, plots and the recommended step into --out",
     )
-    r.add_argument("scenario", help="scenario file (TOML)")
+    r.add_argument(
+        "scenarios",
+        nargs="+",
+        metavar="SCENARIO",
+        help="scenario files (TOML); with several, a case meets the budget only if it does on every one",
+    )
     r.add_argument(
         "--steps",
         type=float,

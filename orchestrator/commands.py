@@ -244,18 +244,24 @@ def cmd_plot(args) -> int:
 
 
 def cmd_study_step(args) -> int:
-    from orchestrator.api import load_experiment
-    from orchestrator.study import DEFAULT_ALGORITHMS, DEFAULT_STEPS, parse_budget, run_step_study
+    from orchestrator.study import DEFAULT_ALGORITHMS, DEFAULT_STEPS, check_scenarios, parse_budget, run_step_study
 
     budget = parse_budget(args.budget)
     if not args.verbose:  # a diverging run is an expected outcome of the study: its FMU's error log is noise
         for name in ("traverse.instance", "traverse.fmu"):
             logging.getLogger(name).setLevel(logging.CRITICAL)
     with OutputDirectory(args.out, "study.json") as outdir:
-        load_experiment(args.scenario, stop=args.stop, fmu_dir=args.fmu_dir)  # bad input: the old study stays
+        # every scenario's problems at once, before anything runs; bad input leaves the old study as it was
+        check_scenarios(
+            args.scenarios,
+            steps=args.steps or DEFAULT_STEPS,
+            stop=args.stop,
+            fmu_dir=args.fmu_dir,
+            progress=lambda text: print(text, file=sys.stderr),
+        )
         outdir.begin()
         result = run_step_study(
-            args.scenario,
+            args.scenarios,
             steps=args.steps or DEFAULT_STEPS,
             algorithms=args.algorithms or DEFAULT_ALGORITHMS,
             budget=budget,
@@ -269,12 +275,17 @@ def cmd_study_step(args) -> int:
             print(f"wrote {outdir.wrote(path)}")
     rec = result.recommendation
     if rec is None:
-        print("no step of any algorithm meets the budget (" + ", ".join(lim.label for lim in budget) + ")")
+        everywhere = " on every scenario" if len(args.scenarios) > 1 else ""
+        print(f"no step of any algorithm meets the budget{everywhere} (" + ", ".join(lim.label for lim in budget) + ")")
         return EXIT_OK
+    several = ""
+    if "budget_ratios" in rec:  # over several scenarios: its cost summed, its errors on each
+        ratios = ", ".join(f"{Path(s).name} {r:.2f}" for s, r in rec["budget_ratios"].items())
+        several = f" on every scenario ({ratios})"
     print(
         f"recommended: {rec['algorithm']} at h = {rec['step']:g} s ({rec['cpu_time']:.1f} s CPU, "
         f"{rec['wall_time']:.1f} s wall, {rec['real_time_factor']:.2f}x real time; "
-        f"worst error {rec['budget_ratio']:.2f} of its budget)"
+        f"worst error {rec['budget_ratio']:.2f} of its budget{several})"
     )
     return EXIT_OK
 

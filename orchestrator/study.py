@@ -42,6 +42,24 @@ the side, Figs. 14-15):
 The recommendation is, per algorithm, the largest step whose run is stable and within budget, and overall
 the fastest of those (CPU time of the run: on a shared machine the wall time also measures the
 neighbours), which is what the shipped scenarios use.
+
+Several scenarios (``traverse study-step A.toml B.toml``): each gets its own reference over the same
+window and its own grid of runs; a case (algorithm, step) is stable and within budget only if it is on
+every scenario, its cost is the CPU time summed over them, and the recommendation is chosen by the rule
+above from those combined cases (:mod:`orchestrator.study_summary`). Every scenario is read and set up
+before anything runs, and the problems of all of them are reported together.
+
+A step of which the scenario's output interval is no whole multiple (0.025 or 0.05 s against the paper's
+0.02 s) is run with the output interval following the step: its first multiple from the scenario's
+interval on (:func:`case_output_interval`), and compared with the reference at the times it recorded. The
+reference is solved once per scenario on the grid that holds every case's times (:func:`reference_interval`,
+the greatest common divisor of the intervals and the controllers' sample time). That, rather than
+comparing at the times the 0.02 s and 0.025 s grids share, is the right comparison: those shared times
+are the multiples of 0.1 s, exactly the controller sample instants the comparison leaves out, so nothing
+would be compared; and the reference's values do not depend on its output grid (its solver steps as it
+would and evaluates its dense output at the requested times), so a finer reference grid measures the
+same reference. The errors of such a case are its max and RMS over its own output times, which sample
+the window as densely as the others'.
 """
 
 from __future__ import annotations
@@ -49,16 +67,15 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from components.errors import SimulationError
+from components.errors import SimulationError, TraverseError
+from components.problems import Problems
 
 from .errors import ScenarioError
 from .interrupt import RunInterrupted
@@ -75,6 +92,16 @@ from .study_budget import (  # noqa: F401 - the study's public names, re-exporte
     signal_errors,
     vehicle_roles,
 )
+from .study_summary import (  # noqa: F401 - the study's public names, re-exported
+    NOISE_FLOOR,
+    CaseResult,
+    CombinedCase,
+    StudyResult,
+    combine,
+    observed_orders,
+    summarize,
+    verdict,
+)
 
 log = logging.getLogger("traverse.study")
 
@@ -88,43 +115,47 @@ DEFAULT_ALGORITHMS = (
     "gauss-seidel-iterative",
 )
 DEFAULT_STOP = 30.0  # s: the leader's turn at 20 s is inside, where the hose-driver coupling is stiffest
+FINEST_REFERENCE_GRID = 1e-3  # s: finer would make each case's copy of the reference large (71 columns)
+
+# ------------------------------------------------------------------------------------------------------
+# the output grids
+
+
+def _ns(seconds: float) -> int:
+    return round(seconds * 1e9)
+
+
+def case_output_interval(output_interval: float, step: float) -> float:
+    """The interval a case at ``step`` records and is compared at: the scenario's ``output_interval`` if
+    it is a whole number of steps, else its first multiple of the step from there on."""
+    oi, h = _ns(output_interval), _ns(step)
+    if h > 0 and oi % h == 0:
+        return output_interval
+    return max(1, -(-oi // h)) * h / 1e9
+
+
+def reference_interval(output_interval: float, steps: Sequence[float], sample_time: float) -> float:
+    """The reference's output interval that holds every case's output times: the greatest common divisor
+    of the cases' intervals and the sample time (which the reference's interval must divide)."""
+    grid = math.gcd(_ns(sample_time), *(_ns(case_output_interval(output_interval, h)) for h in steps))
+    return output_interval if grid == _ns(output_interval) else grid / 1e9
+
+
+def reference_rows(reference_time: np.ndarray, time: np.ndarray) -> np.ndarray:
+    """The indices of the reference's output times at ``time`` (all of them must be there)."""
+    ref, t = np.round(reference_time * 1e9).astype(np.int64), np.round(time * 1e9).astype(np.int64)
+    idx = np.minimum(np.searchsorted(ref, t), len(ref) - 1)
+    missing = ref[idx] != t
+    if missing.any():
+        raise ScenarioError(
+            f"the reference has no output at t = {time[missing][0]:g} s, where the run recorded one: solve it at "
+            f"an output interval that divides the run's (orchestrator.study.reference_interval)"
+        )
+    return idx
+
 
 # ------------------------------------------------------------------------------------------------------
 # runs
-
-
-@dataclass
-class CaseResult:
-    """One co-simulation run of the study."""
-
-    algorithm: str
-    step: float
-    status: str  # "ok" | "unstable"
-    failed_at: float | None = None  # s, where an unstable run stopped
-    reason: str = ""
-    wall_time: float = math.nan  # s, initialization and stepping
-    cpu_time: float = math.nan  # s, this process's CPU time over the run (steadier on a shared machine)
-    real_time_factor: float = math.nan
-    errors: dict[str, dict[str, float]] = field(default_factory=dict)
-    evaluations_per_step: float = math.nan  # iterative algorithms: mean group evaluations per group step
-    profile: dict[str, Any] = field(default_factory=dict)
-
-    def error(self, signal: str, metric: str) -> float:
-        return self.errors.get(signal, {}).get(metric, math.nan)
-
-    def budget_ratio(self, budget: Sequence[Limit]) -> float:
-        """The largest error / limit over the budget (<= 1: within budget); inf if unstable."""
-        if self.status != "ok":
-            return math.inf
-        ratios = [
-            self.error(lim.signal, lim.metric) / lim.value
-            for lim in budget
-            if not math.isnan(self.error(lim.signal, lim.metric))
-        ]
-        return max(ratios) if ratios else math.nan
-
-    def meets(self, budget: Sequence[Limit]) -> bool:
-        return self.status == "ok" and self.budget_ratio(budget) <= 1.0
 
 
 class Experiments:
@@ -159,25 +190,24 @@ def run_case(
     experiments: Experiments | None = None,
 ) -> tuple[CaseResult, dict[str, np.ndarray] | None]:
     """Co-simulate one (algorithm, step) to ``stop``; with ``reference`` = (time, columns, roles, Ts) the
-    errors are filled in. Returns the result and the recorded columns (None if unstable). ``experiments``
-    keeps the loaded scenario for the next case (default: loaded for this case alone)."""
+    errors are filled in (the reference's times must include the run's: :func:`reference_interval`).
+    Returns the result and the recorded columns (None if unstable). ``experiments`` keeps the loaded
+    scenario for the next case (default: loaded for this case alone)."""
     from orchestrator.experiment import run_experiment
     from orchestrator.observers import MemoryRecorder
 
-    experiment = (
-        (experiments or Experiments())
-        .get(scenario_path, overrides, fmu_dir)
-        .replace(step=step, stop=stop, algorithm=algorithm, algorithm_options=dict(algorithm_options or {}))
+    loaded = (experiments or Experiments()).get(scenario_path, overrides, fmu_dir)
+    interval = case_output_interval(loaded.output_interval, step)
+    experiment = loaded.replace(
+        step=step,
+        stop=stop,
+        algorithm=algorithm,
+        algorithm_options=dict(algorithm_options or {}),
+        output_interval=interval,
     )
-    scenario, roles = experiment.description, vehicle_roles(experiment.description)
-    interval = round(scenario.output_interval / step)
-    if interval < 1 or abs(interval * step - scenario.output_interval) > 1e-9 * scenario.output_interval:
-        raise ScenarioError(
-            f"step {step!r} s: the output interval {scenario.output_interval!r} s of "
-            f"{scenario.path} is not a whole number of steps"
-        )
-    rec = MemoryRecorder(recorded_columns(roles), interval=interval)
-    case = CaseResult(algorithm=algorithm, step=step, status="ok")
+    roles = vehicle_roles(experiment.description)
+    rec = MemoryRecorder(recorded_columns(roles), interval=experiment.recording_interval)
+    case = CaseResult(algorithm=algorithm, step=step, status="ok", scenario=scenario_path, output_interval=interval)
     try:
         cpu0 = time.process_time()
         result = run_experiment(experiment, [rec])
@@ -209,7 +239,9 @@ def run_case(
     data["time"] = rec.time
     if reference is not None:
         ref_time, ref_cols, ref_roles, Ts = reference
-        case.errors = signal_errors(data, data["time"], ref_cols, ref_time, ref_roles, Ts)
+        rows = reference_rows(ref_time, data["time"])
+        at = {k: v[rows] for k, v in ref_cols.items()}
+        case.errors = signal_errors(data, data["time"], at, ref_time[rows], ref_roles, Ts)
     return case, data
 
 
@@ -233,76 +265,78 @@ def _worker(args, experiments: Experiments = _WORKER_EXPERIMENTS):
 # the study
 
 
-@dataclass
-class StudyResult:
-    scenario: str
-    stop: float
-    steps: tuple[float, ...]
-    algorithms: tuple[str, ...]
-    budget: tuple[Limit, ...]
-    cases: list[CaseResult]
-    reference_wall_time: float
-    reference_cpu_time: float
-    orders: dict[str, dict[str, float]]  # algorithm -> signal -> observed order
-    stability_limit: dict[str, dict[str, Any]]  # algorithm -> largest stable step, smallest unstable step
-    recommended: dict[str, float | None]  # algorithm -> largest step within budget
-    recommendation: dict[str, Any] | None  # {"algorithm", "step", "wall_time", ...} or None
-    machine: str = ""
-    files: list[str] = field(default_factory=list)
-
-    def case(self, algorithm: str, step: float) -> CaseResult | None:
-        return next((c for c in self.cases if c.algorithm == algorithm and abs(c.step - step) < 1e-15), None)
+def _scenario_paths(scenarios: str | Path | Sequence[str | Path]) -> list[str]:
+    return [str(scenarios)] if isinstance(scenarios, (str, Path)) else [str(p) for p in scenarios]
 
 
-# Errors below these are at the accuracy of the reference itself (its absolute tolerances, components/
-# monolithic.py): no convergence order is read from them.
-NOISE_FLOOR = {
-    "leader_position": 1e-5,
-    "follower_position": 1e-5,
-    "heading": 1e-7,
-    "speed": 1e-5,
-    "engine_speed": 1e-3,
-    "drawbar": 1e-7,
-    "pressure": 10.0,
-}
+def check_scenarios(
+    scenarios: str | Path | Sequence[str | Path],
+    *,
+    steps: Sequence[float] = DEFAULT_STEPS,
+    stop: float | None = DEFAULT_STOP,
+    overrides: Mapping[str, Any] | None = None,
+    fmu_dir=None,
+    experiments: Experiments | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[list[Any], float]:
+    """Every scenario of a study read and set up as its runs will be (stale project FMUs built first,
+    trims, the master), and the
+    window checked against each one's steps and sample time; returns the experiments and the window's end
+    (``stop``, or the earliest stop time of the scenarios). Raises ScenarioError with the problems of all
+    the scenarios at once, each naming its file."""
+    from components.fmu.build import DEFAULT_FMU_DIR, build_all
 
-
-def observed_orders(cases: Sequence[CaseResult], metric_of: Mapping[str, str], points: int = 4) -> dict[str, float]:
-    """Least-squares slope of log(error) over log(step) per signal, from the smallest stable steps of one
-    algorithm (at most ``points`` of them); NaN where fewer than two errors stand above
-    :data:`NOISE_FLOOR` (a signal the window does not excite, such as the pressure before the turn)."""
-    stable = sorted((c for c in cases if c.status == "ok"), key=lambda c: c.step)
-    out = {}
-    for signal in SIGNAL_KEYS:
-        metric = metric_of.get(signal, "max")
-        pts = [(c.step, c.error(signal, metric)) for c in stable[:points]]
-        pts = [(h, e) for h, e in pts if e > NOISE_FLOOR[signal] and math.isfinite(e)]
-        if len(pts) < 2:
-            out[signal] = math.nan
+    paths = _scenario_paths(scenarios)
+    experiments = experiments or Experiments()
+    fmu_dir = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
+    if fmu_dir == DEFAULT_FMU_DIR:
+        for built in build_all(fmu_dir, only_stale=True):
+            (progress or log.info)(f"built {built}")
+    problems = Problems()
+    if not paths:
+        problems.add("the study needs at least one scenario")
+    loaded = []
+    for i, path in enumerate(paths):
+        name = str(Path(path))
+        if any(Path(path).resolve() == Path(p).resolve() for p in paths[:i]):
+            problems.add(f"{name}: given twice: each scenario once")
             continue
-        x = np.log([h for h, _ in pts])
-        y = np.log([e for _, e in pts])
-        out[signal] = float(np.polyfit(x, y, 1)[0])
-    return out
-
-
-def _machine() -> str:
-    import platform
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+        try:
+            experiment = experiments.get(path, dict(overrides or {}), fmu_dir)
+        except TraverseError as exc:
+            problems.extend(p if p.startswith(name) else f"{name}: {p}" for p in exc.problems)
+            continue
+        scenario = experiment.description
+        if scenario.start != 0.0:
+            problems.add(f"{name}: simulation.start = {scenario.start}: the reference starts at 0")
+        if not scenario.vehicles:
+            problems.add(f"{name}: the step study compares vehicles with the monolithic reference; it has none")
+        else:
+            loaded.append(experiment)
+    end = min((e.stop for e in loaded), default=math.nan) if stop is None else float(stop)
+    for experiment in loaded:
+        name = str(experiment.source)
+        Ts = experiment.sample_time
+        if not (end > 0 and _ns(end) % _ns(Ts) == 0):
+            problems.add(f"{name}: the window 0-{end:g} s is not a whole number of its controller samples ({Ts:g} s)")
+        bad = [h for h in steps if h > 0 and _ns(end) % _ns(h)]
+        if bad:
+            problems.add(f"{name}: the window 0-{end:g} s is not a whole number of steps of {bad} s")
+        grid = reference_interval(experiment.output_interval, [h for h in steps if h > 0], Ts)
+        if grid < FINEST_REFERENCE_GRID - 1e-12:
+            odd = [h for h in steps if h > 0 and _ns(experiment.output_interval) % _ns(h)]
+            problems.add(
+                f"{name}: steps {odd} s record at multiples of themselves that share with the output interval "
+                f"({experiment.output_interval:g} s) and the sample time ({Ts:g} s) only a {grid:g} s grid, "
+                f"finer than the reference can be compared on ({FINEST_REFERENCE_GRID:g} s): choose steps that "
+                f"divide {experiment.output_interval:g} s or a multiple of {FINEST_REFERENCE_GRID:g} s"
+            )
+    problems.raise_if_any(ScenarioError, paths[0] if len(paths) == 1 else f"the study's {len(paths)} scenario files")
+    return loaded, end
 
 
 def run_step_study(
-    scenario_path: str | Path,
+    scenario_path: str | Path | Sequence[str | Path],
     *,
     steps: Sequence[float] = DEFAULT_STEPS,
     algorithms: Sequence[str] = DEFAULT_ALGORITHMS,
@@ -315,15 +349,16 @@ def run_step_study(
     algorithm_options: Mapping[str, Mapping[str, Any]] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> StudyResult:
-    """Run the study (see the module docstring); with ``out`` write its table, plots and recommendation.
+    """Run the study (see the module docstring) on one scenario file or a sequence of them; with ``out``
+    write its table, plots and recommendation.
 
     ``jobs`` > 1 runs the co-simulations in that many processes (wall times then share the machine).
-    ``algorithm_options`` maps an algorithm name to its class's keyword arguments.
+    ``algorithm_options`` maps an algorithm name to its class's keyword arguments. ``stop`` None: the
+    earliest stop time of the scenarios.
     """
-    from components.fmu.build import DEFAULT_FMU_DIR, build_all
+    from components.fmu.build import DEFAULT_FMU_DIR
     from orchestrator.algorithms import ALGORITHMS
     from orchestrator.api import run_reference_scenario
-    from orchestrator.scenario import load_scenario
 
     problems = [
         f"algorithm {a!r}: unknown; expected one of {sorted(ALGORITHMS)}" for a in algorithms if a not in ALGORITHMS
@@ -334,63 +369,67 @@ def run_step_study(
         problems.append("the study needs at least one algorithm and one step")
     if problems:
         raise ScenarioError("; ".join(problems), problems=problems)
-    scenario_path = str(scenario_path)
-    scenario = load_scenario(scenario_path, overrides=overrides)
-    stop = scenario.stop if stop is None else float(stop)
-    if scenario.start != 0.0:
-        raise ScenarioError(f"{scenario.path}: simulation.start = {scenario.start}: the reference starts at 0")
-    if not scenario.vehicles:
-        raise ScenarioError(
-            f"{scenario.path}: the step study compares vehicles with the monolithic reference; the scenario has none"
-        )
+    paths = _scenario_paths(scenario_path)
     say = progress or (lambda text: None)
     fmu_dir = Path(fmu_dir) if fmu_dir is not None else DEFAULT_FMU_DIR
-    if fmu_dir == DEFAULT_FMU_DIR:
-        for path in build_all(fmu_dir, only_stale=True):
-            say(f"built {path}")
-    say(f"reference: {scenario.path.name} to {stop:g} s")
-    cpu0 = time.process_time()
+    experiments = Experiments()
+    loaded, stop = check_scenarios(
+        paths, steps=steps, stop=stop, overrides=overrides, fmu_dir=fmu_dir, experiments=experiments, progress=say
+    )
     from .interrupt import STOP_REQUEST
 
-    # once per controller sample: under the command line, a signal stops the reference there
-    ref = run_reference_scenario(
-        scenario_path, stop=stop, overrides=overrides, progress=lambda t, _stop: STOP_REQUEST.check(t)
-    )
-    ref_cpu = time.process_time() - cpu0
-    roles = vehicle_roles(scenario)
-    from orchestrator.api import sample_time, vehicle_specs
-
-    Ts = sample_time(vehicle_specs(scenario))
-    reference = (ref.time, {k: np.asarray(v) for k, v in ref.columns.items()}, roles, Ts)
-    say(f"reference: {ref.wall_time:.1f} s wall")
-    tasks = [
-        (
-            scenario_path,
-            a,
-            h,
-            stop,
-            dict(overrides or {}),
-            str(fmu_dir),
-            reference,
-            dict((algorithm_options or {}).get(a, {})),
+    tasks = []
+    references: dict[str, tuple[float, float, float]] = {}  # scenario -> wall, CPU, output interval
+    for path, experiment in zip(paths, loaded):
+        Ts = experiment.sample_time
+        grid = reference_interval(experiment.output_interval, steps, Ts)
+        say(f"reference: {experiment.source.name} to {stop:g} s")
+        cpu0 = time.process_time()
+        # once per controller sample: under the command line, a signal stops the reference there
+        ref = run_reference_scenario(
+            path,
+            stop=stop,
+            overrides=overrides,
+            output_interval=grid,
+            progress=lambda t, _stop: STOP_REQUEST.check(t),
         )
-        for a in algorithms
-        for h in steps
-    ]
-    cases: list[CaseResult] = []
+        references[path] = (ref.wall_time, time.process_time() - cpu0, grid)
+        reference = (
+            ref.time,
+            {k: np.asarray(v) for k, v in ref.columns.items()},
+            vehicle_roles(experiment.description),
+            Ts,
+        )
+        say(f"reference: {ref.wall_time:.1f} s wall")
+        tasks += [
+            (
+                path,
+                a,
+                h,
+                stop,
+                dict(overrides or {}),
+                str(fmu_dir),
+                reference,
+                dict((algorithm_options or {}).get(a, {})),
+            )
+            for a in algorithms
+            for h in steps
+        ]
+    several = len(paths) > 1
 
     def report(case: CaseResult) -> None:
+        where = f"{Path(case.scenario).name}: " if several else ""
         if case.status == "ok":
             say(
-                f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: {case.cpu_time:6.1f} s CPU, "
+                f"{where}{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: {case.cpu_time:6.1f} s CPU, "
                 f"{case.wall_time:6.1f} s wall, {case.real_time_factor:5.2f}x real time, "
                 f"worst error/budget {case.budget_ratio(budget):.3g}"
             )
         else:
-            say(f"{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: unstable at t = {case.failed_at:.3f} s")
+            say(f"{where}{case.algorithm:26s} h = {case.step * 1e3:6.3g} ms: unstable at t = {case.failed_at:.3f} s")
 
+    cases: list[CaseResult] = []
     if jobs > 1:
-        from .interrupt import STOP_REQUEST
         from .workers import WorkerPool
 
         with WorkerPool(jobs, interrupt=STOP_REQUEST.check) as pool:
@@ -398,76 +437,19 @@ def run_step_study(
                 report(case)
                 cases.append(case)
     else:
-        experiments = Experiments()
         for task in tasks:
             case = _worker(task, experiments)
             report(case)
             cases.append(case)
-    result = summarize(scenario_path, stop, steps, algorithms, budget, cases, ref.wall_time, ref_cpu)
+    parts = []
+    for path in paths:
+        wall, cpu, grid = references[path]
+        part = summarize(path, stop, steps, algorithms, budget, [c for c in cases if c.scenario == path], wall, cpu)
+        part.reference_output_interval = grid
+        parts.append(part)
+    result = combine(parts)
     if out is not None:
         from .study_report import write_study  # the report imports this module
 
         result.files = [str(p) for p in write_study(result, out)]
     return result
-
-
-def summarize(
-    scenario: str,
-    stop: float,
-    steps: Sequence[float],
-    algorithms: Sequence[str],
-    budget: Sequence[Limit],
-    cases: Sequence[CaseResult],
-    reference_wall_time: float,
-    reference_cpu_time: float,
-) -> StudyResult:
-    """Orders, stability limits and the recommendation from the study's runs."""
-    metric_of = {lim.signal: lim.metric for lim in budget}
-    orders, limits, recommended = {}, {}, {}
-    for a in algorithms:
-        mine = [c for c in cases if c.algorithm == a]
-        orders[a] = observed_orders(mine, metric_of)
-        stable = [c.step for c in mine if c.status == "ok"]
-        unstable = [c for c in mine if c.status != "ok"]
-        first_bad = min(unstable, key=lambda c: c.step) if unstable else None
-        limits[a] = {
-            "largest_stable": max(stable) if stable else None,
-            "smallest_unstable": first_bad.step if first_bad else None,
-            "failed_at": first_bad.failed_at if first_bad else None,
-        }
-        good = [c for c in mine if c.meets(budget)]
-        recommended[a] = max(c.step for c in good) if good else None
-    picks = [
-        c
-        for a in algorithms
-        for c in cases
-        if c.algorithm == a and (r := recommended[a]) is not None and abs(c.step - r) < 1e-15
-    ]
-    best = min(picks, key=lambda c: c.cpu_time) if picks else None
-    recommendation = (
-        None
-        if best is None
-        else {
-            "algorithm": best.algorithm,
-            "step": best.step,
-            "wall_time": best.wall_time,
-            "cpu_time": best.cpu_time,
-            "real_time_factor": best.real_time_factor,
-            "budget_ratio": best.budget_ratio(budget),
-        }
-    )
-    return StudyResult(
-        scenario=scenario,
-        stop=stop,
-        steps=tuple(steps),
-        algorithms=tuple(algorithms),
-        budget=tuple(budget),
-        cases=list(cases),
-        reference_wall_time=reference_wall_time,
-        reference_cpu_time=reference_cpu_time,
-        orders=orders,
-        stability_limit=limits,
-        recommended=recommended,
-        recommendation=recommendation,
-        machine=_machine(),
-    )

@@ -5,12 +5,13 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
-from .study import BASELINE, SIGNAL_KEYS, SIGNALS, StudyResult
+from .study import BASELINE, SIGNAL_KEYS, SIGNALS, CaseResult, CombinedCase, StudyResult
 
 # ------------------------------------------------------------------------------------------------------
 # output
@@ -23,7 +24,8 @@ def _fmt(x: float, digits: int = 3) -> str:
 
 
 def table_rows(result: StudyResult) -> list[list[str]]:
-    """The study table: one row per (algorithm, step)."""
+    """The study table: one row per (algorithm, step); with several scenarios one per scenario too, the
+    scenario in the first column."""
     head = [
         "algorithm",
         "step_s",
@@ -38,7 +40,13 @@ def table_rows(result: StudyResult) -> list[list[str]]:
     ]
     for key in SIGNAL_KEYS:
         head += [f"{key}_max", f"{key}_rms"]
-    rows = [head]
+    if not result.parts:
+        return [head, *_case_rows(result)]
+    return [["scenario", *head]] + [[part.scenario, *row] for part in result.parts for row in _case_rows(part)]
+
+
+def _case_rows(result: StudyResult) -> list[list[str]]:
+    rows = []
     for a in result.algorithms:
         for h in result.steps:
             c = result.case(a, h)
@@ -63,6 +71,10 @@ def table_rows(result: StudyResult) -> list[list[str]]:
 
 
 def markdown(result: StudyResult) -> str:
+    """study.md: the recommendation, per algorithm its limits, per case its errors; with several
+    scenarios the combined verdict, the cases side by side, then each scenario's own tables."""
+    if result.parts:
+        return _markdown_several(result)
     lines = [
         f"# Step study: {Path(result.scenario).name}, 0-{result.stop:g} s",
         "",
@@ -82,7 +94,12 @@ def markdown(result: StudyResult) -> str:
         ]
     else:
         lines += ["**No step of any algorithm meets the budget.**", ""]
-    lines += [
+    lines += _limits_table(result) + _errors_tables(result)
+    return "\n".join(lines) + "\n"
+
+
+def _limits_table(result: StudyResult) -> list[str]:
+    lines = [
         "| algorithm | largest step within budget | largest stable step | unstable from (fails at) |"
         + " observed order ("
         + ", ".join(SIGNAL_KEYS)
@@ -100,7 +117,11 @@ def markdown(result: StudyResult) -> str:
         stable = f"{lim['largest_stable'] * 1e3:g} ms" if lim["largest_stable"] is not None else "none"
         orders = ", ".join(_fmt(result.orders[a][k], 2) or "-" for k in SIGNAL_KEYS)
         lines.append(f"| {a} | {f'{rec * 1e3:g} ms' if rec else 'none'} | {stable} | {unstable} | {orders} |")
-    lines += [
+    return lines
+
+
+def _errors_tables(result: StudyResult) -> list[str]:
+    lines = [
         "",
         "Errors against the reference (the budget's metric; bold: over budget), CPU and wall time of "
         "the run, real-time factor (wall), mean evaluations per iterated group step; `unstable` rows say "
@@ -163,6 +184,64 @@ def markdown(result: StudyResult) -> str:
                     txt += f"; cpu x{c.cpu_time / b.cpu_time:.2f}"
                 cells.append(txt)
             lines.append(f"| {a} vs {BASELINE[a]} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _markdown_several(result: StudyResult) -> str:
+    names = [Path(p.scenario).name for p in result.parts]
+    lines = [
+        f"# Step study: {', '.join(names)}, 0-{result.stop:g} s",
+        "",
+        "Each scenario against its own monolithic reference (Radau, rtol 1e-7): "
+        + "; ".join(
+            f"`{p.scenario}` {p.reference_wall_time:.1f} s wall, {p.reference_cpu_time:.1f} s CPU" for p in result.parts
+        )
+        + f". Machine: {result.machine}.",
+        "",
+        "Budget: " + ", ".join(lim.label for lim in result.budget) + ".",
+        "",
+        "A case (algorithm, step) meets the budget only if it is stable and within budget on every scenario; "
+        "its cost is its CPU time summed over the scenarios.",
+        "",
+    ]
+    r = result.recommendation
+    if r:
+        each = ", ".join(f"{Path(s).name} {v:.2f}" for s, v in r["budget_ratios"].items())
+        lines += [
+            f"**Recommended: {r['algorithm']} at h = {r['step'] * 1e3:g} ms** ({r['cpu_time']:.1f} s CPU and "
+            f"{r['wall_time']:.1f} s wall over the {len(names)} scenarios, {r['real_time_factor']:.2f}x real time; "
+            f"worst error {r['budget_ratio']:.2f} of its budget: {each}).",
+            "",
+        ]
+    else:
+        lines += ["**No step of any algorithm meets the budget on every scenario.**", ""]
+    lines += ["Over every scenario (observed order: the lowest of the scenarios'):", ""] + _limits_table(result)
+    lines += [
+        "",
+        "The cases side by side: worst error / budget on each scenario (bold: over budget), and together "
+        "(the worst of them; CPU and wall time summed):",
+        "",
+        "| algorithm | h [ms] | " + " | ".join(names) + " | every scenario | cpu [s] | wall [s] |",
+        "|" + "---|" * (len(names) + 5),
+    ]
+    for c in result.combined:
+        cells = []
+        for part in result.parts:
+            run = c.runs.get(part.scenario)
+            if run is None:
+                cells.append("not run")
+            elif run.status != "ok":
+                cells.append(f"unstable at t = {run.failed_at:.3f} s")
+            else:
+                ratio = _fmt(run.budget_ratio(result.budget), 3)
+                cells.append(ratio if run.meets(result.budget) else f"**{ratio}**")
+        verdict = "unstable" if c.status != "ok" else _fmt(c.budget_ratio(result.budget), 3)
+        verdict = f"{verdict} ({'meets' if c.meets(result.budget) else 'misses'} the budget)"
+        cost = [f"{c.cpu_time:.1f}", f"{c.wall_time:.1f}"] if c.status == "ok" else ["", ""]
+        lines.append("| " + " | ".join([c.algorithm, f"{c.step * 1e3:g}", *cells, verdict, *cost]) + " |")
+    for part in result.parts:
+        lines += ["", f"## {part.scenario}", ""]
+        lines += _limits_table(part) + _errors_tables(part)
     return "\n".join(lines) + "\n"
 
 
@@ -179,16 +258,29 @@ def write_study(result: StudyResult, out: str | Path) -> list[Path]:
     md.write_text(markdown(result))
     paths.append(md)
     js = out / "study.json"
-    from .run_metadata import environment, file_sha256
+    from .run_metadata import environment, source_record
 
+    sources = [source_record(path) for path in result.scenarios]
+    run = {**environment(), "kind": "step study"}
+    run.update(sources[0] if not result.parts else {"sources": sources})
     doc = {
-        "run": {
-            **environment(),
-            "kind": "step study",
-            "source": result.scenario,
-            "source_sha256": file_sha256(result.scenario),
-        },
+        "run": run,
         "scenario": result.scenario,
+        "scenarios": [
+            {
+                "path": src["source"],
+                "sha256": src["source_sha256"],
+                "bases": src["source_bases"],
+                "reference_wall_time": part.reference_wall_time,
+                "reference_cpu_time": part.reference_cpu_time,
+                "reference_output_interval": part.reference_output_interval,
+                "orders": part.orders,
+                "stability_limit": part.stability_limit,
+                "recommended": part.recommended,
+                "recommendation": part.recommendation,
+            }
+            for src, part in zip(sources, result.parts or [result])
+        ],
         "stop": result.stop,
         "steps": list(result.steps),
         "algorithms": list(result.algorithms),
@@ -202,6 +294,22 @@ def write_study(result: StudyResult, out: str | Path) -> list[Path]:
         "machine": result.machine,
         "cases": [asdict(c) for c in result.cases],
     }
+    if result.parts:  # the verdict over every scenario, per case
+        doc["combined"] = [
+            {
+                "algorithm": c.algorithm,
+                "step": c.step,
+                "status": c.status,
+                "failed_at": c.failed_at,
+                "meets_budget": c.meets(result.budget),
+                "budget_ratio": c.budget_ratio(result.budget),
+                "budget_ratios": c.ratios(result.budget),
+                "cpu_time": c.cpu_time,
+                "wall_time": c.wall_time,
+                "real_time_factor": c.real_time_factor,
+            }
+            for c in result.combined
+        ]
     js.write_text(json.dumps(doc, indent=1, default=lambda x: None))
     paths.append(js)
     paths += plot_study(result, out)
@@ -209,6 +317,9 @@ def write_study(result: StudyResult, out: str | Path) -> list[Path]:
 
 
 def plot_study(result: StudyResult, out: Path) -> list[Path]:
+    """errors.png (error against step per signal, and the CPU time) and wall_time.png (accuracy against
+    cost); with several scenarios each one drawn in a line style of its own, and the combined cases (worst
+    ratio against summed CPU time) in wall_time.png."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -217,54 +328,77 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
     metric_of = {lim.signal: lim.metric for lim in result.budget}
     limit_of = {lim.signal: lim.value for lim in result.budget}
     markers = "osD^v<>"
+    parts = result.parts or [result]
+    styles = ("-", "--", ":", "-.")
+    colors = {a: f"C{j}" for j, a in enumerate(result.algorithms)}
+
+    def label(text: str, part: StudyResult) -> str:
+        return f"{text} [{Path(part.scenario).stem}]" if result.parts else text
+
     fig, axes = plt.subplots(2, 4, figsize=(17, 8.5))
     axes = axes.ravel()
     hs = np.array(result.steps)
-    for ax, (key, label, unit) in zip(axes, SIGNALS):
+    for ax, (key, name, unit) in zip(axes, SIGNALS):
         metric = metric_of.get(key, "max")
-        for j, a in enumerate(result.algorithms):
-            cases = [result.case(a, h) for h in result.steps]
-            ok = [(c.step, c.error(key, metric)) for c in cases if c is not None and c.status == "ok"]
-            bad = [c.step for c in cases if c is not None and c.status != "ok"]
-            line = None
-            if ok:
-                (line,) = ax.loglog(
-                    [p[0] * 1e3 for p in ok],
-                    [p[1] for p in ok],
-                    marker=markers[j % len(markers)],
-                    label=f"{a} (order {_fmt(result.orders[a][key], 2) or '-'})",
-                )
-            if bad:
-                color = line.get_color() if line is not None else None
-                ax.scatter(
-                    [h * 1e3 for h in bad],
-                    [0.92] * len(bad),
-                    marker="x",
-                    color=color,
-                    transform=ax.get_xaxis_transform(),
-                    zorder=5,
-                )
+        for i, part in enumerate(parts):
+            for j, a in enumerate(result.algorithms):
+                cases = [part.case(a, h) for h in result.steps]
+                ok = [(c.step, c.error(key, metric)) for c in cases if c is not None and c.status == "ok"]
+                bad = [c.step for c in cases if c is not None and c.status != "ok"]
+                if ok:
+                    ax.loglog(
+                        [p[0] * 1e3 for p in ok],
+                        [p[1] for p in ok],
+                        marker=markers[j % len(markers)],
+                        ls=styles[i % len(styles)],
+                        color=colors[a],
+                        label=label(f"{a} (order {_fmt(part.orders[a][key], 2) or '-'})", part),
+                    )
+                if bad:
+                    ax.scatter(
+                        [h * 1e3 for h in bad],
+                        [0.92 - 0.04 * i] * len(bad),
+                        marker="x",
+                        color=colors[a],
+                        transform=ax.get_xaxis_transform(),
+                        zorder=5,
+                    )
         if key in limit_of:
             ax.axhline(limit_of[key], color="k", ls="--", lw=1)
         ax.plot(hs * 1e3, 0.8 * ax.get_ylim()[1] * hs / hs.max(), color="0.7", lw=0.8, ls=":")
-        ax.set_title(f"{label} ({metric}) [{unit}]", fontsize=10)
+        ax.set_title(f"{name} ({metric}) [{unit}]", fontsize=10)
         ax.set_xlabel("step h [ms]")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=6.5)
     ax = axes[-1]
-    for j, a in enumerate(result.algorithms):
-        ran = [(h, result.case(a, h)) for h in result.steps]
-        ok = [(h, c.cpu_time) for h, c in ran if c is not None and c.status == "ok"]
-        if ok:
-            ax.loglog([h * 1e3 for h, _ in ok], [w for _, w in ok], marker=markers[j % len(markers)], label=a)
-    ax.axhline(result.reference_cpu_time, color="k", ls="--", lw=1, label="monolithic reference")
+    for i, part in enumerate(parts):
+        for j, a in enumerate(result.algorithms):
+            ran = [(h, part.case(a, h)) for h in result.steps]
+            ok = [(h, c.cpu_time) for h, c in ran if c is not None and c.status == "ok"]
+            if ok:
+                ax.loglog(
+                    [h * 1e3 for h, _ in ok],
+                    [w for _, w in ok],
+                    marker=markers[j % len(markers)],
+                    ls=styles[i % len(styles)],
+                    color=colors[a],
+                    label=label(a, part),
+                )
+        ax.axhline(
+            part.reference_cpu_time,
+            color="k",
+            ls=styles[i % len(styles)],
+            lw=1,
+            label=label("monolithic reference", part),
+        )
     ax.axhline(result.stop, color="r", ls=":", lw=1, label="real time")
     ax.set_title("CPU time of the run [s]", fontsize=10)
     ax.set_xlabel("step h [ms]")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=6.5)
+    names = ", ".join(Path(p.scenario).name for p in parts)
     fig.suptitle(
-        f"Co-simulation against the monolithic reference: {Path(result.scenario).name}, 0-{result.stop:g} s "
+        f"Co-simulation against the monolithic reference: {names}, 0-{result.stop:g} s "
         f"(x: unstable; dashed: budget; dotted: first order)",
         fontsize=11,
     )
@@ -274,20 +408,18 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 5))
-    for j, a in enumerate(result.algorithms):
-        pts = [c for c in (result.case(a, h) for h in result.steps) if c is not None and c.status == "ok"]
-        if pts:
-            ax.loglog(
-                [c.cpu_time for c in pts],
-                [c.budget_ratio(result.budget) for c in pts],
-                marker=markers[j % len(markers)],
-                label=a,
-            )
-            for c in pts:
-                ax.annotate(f"{c.step * 1e3:g}", (c.cpu_time, c.budget_ratio(result.budget)), fontsize=6)
+    for i, part in enumerate(parts):
+        for j, a in enumerate(result.algorithms):
+            pts = [c for c in (part.case(a, h) for h in result.steps) if c is not None and c.status == "ok"]
+            _cost_line(ax, pts, result, markers[j % len(markers)], styles[i % len(styles)], colors[a], label(a, part))
+    if result.parts:
+        for j, a in enumerate(result.algorithms):
+            together = [c for c in result.combined if c.algorithm == a and c.status == "ok"]
+            _cost_line(ax, together, result, markers[j % len(markers)], "-", colors[a], f"{a} [every scenario]", lw=2.5)
     ax.axhline(1.0, color="k", ls="--", lw=1, label="budget")
-    ax.axvline(result.reference_cpu_time, color="0.5", ls=":", lw=1, label="reference")
-    ax.set_xlabel("CPU time of the run [s]")
+    for part in parts:
+        ax.axvline(part.reference_cpu_time, color="0.5", ls=":", lw=1, label=label("reference", part))
+    ax.set_xlabel("CPU time of the run [s]" + (" (every scenario: summed)" if result.parts else ""))
     ax.set_ylabel("worst error / budget")
     ax.set_title("Accuracy against cost (labels: step in ms)", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
@@ -297,3 +429,22 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
     fig.savefig(wall, dpi=110)
     plt.close(fig)
     return [errors, wall]
+
+
+def _cost_line(
+    ax,
+    cases: Sequence[CaseResult | CombinedCase],
+    result: StudyResult,
+    marker: str,
+    ls: str,
+    color: str,
+    label: str,
+    lw: float = 1.5,
+) -> None:
+    """One algorithm's runs as worst error / budget against CPU time, each point labelled with its step."""
+    if not cases:
+        return
+    ratios = [c.budget_ratio(result.budget) for c in cases]
+    ax.loglog([c.cpu_time for c in cases], ratios, marker=marker, ls=ls, color=color, lw=lw, label=label)
+    for c, r in zip(cases, ratios):
+        ax.annotate(f"{c.step * 1e3:g}", (c.cpu_time, r), fontsize=6)
