@@ -280,10 +280,9 @@ def check_scenarios(
     progress: Callable[[str], None] | None = None,
 ) -> tuple[list[Any], float]:
     """Every scenario of a study read and set up as its runs will be (stale project FMUs built first,
-    trims, the master), and the
-    window checked against each one's steps and sample time; returns the experiments and the window's end
-    (``stop``, or the earliest stop time of the scenarios). Raises ScenarioError with the problems of all
-    the scenarios at once, each naming its file."""
+    trims, the master), and the window checked against each one's steps and sample time; returns the
+    experiments and the window's end (``stop``, or the earliest stop time of the scenarios). Raises
+    ScenarioError with the problems of all the scenarios at once, each naming its file."""
     from components.fmu.build import DEFAULT_FMU_DIR, build_all
 
     paths = _scenario_paths(scenarios)
@@ -295,6 +294,7 @@ def check_scenarios(
     problems = Problems()
     if not paths:
         problems.add("the study needs at least one scenario")
+    problems.extend(f"step {h!r}: expected a positive number of seconds" for h in steps if not h > 0)
     loaded = []
     for i, path in enumerate(paths):
         name = str(Path(path))

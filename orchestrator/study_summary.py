@@ -134,6 +134,8 @@ class StudyResult:
         return [p.scenario for p in self.parts] if self.parts else [self.scenario]
 
     def case(self, algorithm: str, step: float) -> CaseResult | None:
+        """The run of (algorithm, step): of this scenario; with several, of the first that has it (a
+        scenario's own runs: ``parts``)."""
         return next((c for c in self.cases if c.algorithm == algorithm and abs(c.step - step) < 1e-15), None)
 
     def combined_case(self, algorithm: str, step: float) -> CombinedCase | None:

@@ -247,3 +247,16 @@ def test_merge_leaves_its_inputs_alone():
     assert base == {"v": {"l": {"driver": {"t": [0, 3]}, "pos": [1, 2]}}} and over == {
         "v": {"l": {"driver": {"t": [0]}}}
     }
+
+
+def test_a_sweep_case_changes_with_the_bases_of_its_scenario(tmp_path):
+    """A sweep's case id and the hash a worker checks cover the chain: a changed base is a changed case."""
+    from orchestrator.sweep import case_id, file_hash, scenario_hash
+
+    base = write(tmp_path / "base.toml", PAPER.read_text())
+    top = write(tmp_path / "top" / "top.toml", 'base = "../base.toml"\n')
+    assert scenario_hash(PAPER) == file_hash(PAPER)  # no base: the file's own hash, as before
+    before = scenario_hash(top)
+    assert before not in (file_hash(top), file_hash(base))
+    base.write_text(base.read_text().replace("stop = 60.0", "stop = 50.0"))
+    assert scenario_hash(top) != before and case_id({}, scenario_hash(top)) != case_id({}, before)

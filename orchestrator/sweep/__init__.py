@@ -52,6 +52,7 @@ from .spec import (
     case_id,
     file_hash,
     load_sweep,
+    scenario_hash,
 )
 
 __all__ = [
@@ -92,5 +93,6 @@ __all__ = [
     "read_results",
     "run_case",
     "run_sweep",
+    "scenario_hash",
     "structure_fmu_hashes",
 ]

@@ -30,7 +30,7 @@ from .spec import (
     Metric,
     Sweep,
     SweepError,
-    file_hash,
+    scenario_hash,
 )
 
 # ---------------------------------------------------------------------------------------------------------
@@ -152,7 +152,7 @@ def run_case(spec: Mapping[str, Any]) -> dict:
     try:
         _check_imports()
         scenario_path = _resolve_ref(spec["scenario"])
-        row["scenario_hash"] = file_hash(scenario_path, "scenario file on the worker")
+        row["scenario_hash"] = scenario_hash(scenario_path, "scenario file on the worker")
         # never build here: workers building the same FMUs at once would overwrite each other's files
         experiment = load_experiment(
             scenario_path, build_stale=False, overrides=spec["overrides"], fmu_dir=spec.get("fmu_dir")

@@ -265,7 +265,7 @@ class Sweep:
             if SCENARIO_KEY in point:
                 scen = (self.path.parent / str(point[SCENARIO_KEY])).resolve()
             if scen not in hashes:
-                hashes[scen] = file_hash(scen, f"{self.path}: scenario file")
+                hashes[scen] = scenario_hash(scen, f"{self.path}: scenario file")
             overrides = dict(self.overrides)
             overrides.update({k: v for k, v in point.items() if k != SCENARIO_KEY})
             cid = case_id(overrides, hashes[scen])
@@ -296,6 +296,21 @@ def case_id(overrides: Mapping[str, Any], scenario_hash: str) -> str:
     return hashlib.sha256(_canonical({"overrides": dict(overrides), "scenario": scenario_hash}).encode()).hexdigest()[
         :16
     ]
+
+
+def scenario_hash(path: Path, what: str = "scenario file") -> str:
+    """The SHA-256 of a scenario file; of a file built on others (``base``), that of its own and its bases'
+    hashes together, so that a changed base changes the cases (and their ids) as a changed file does."""
+    own = file_hash(path, what)
+    try:
+        from ..scenario_base import base_chain
+
+        bases = base_chain(path)
+    except TraverseError:  # not TOML: the scenario's own reading reports it, with its other problems
+        bases = ()
+    if not bases:
+        return own
+    return hashlib.sha256(" ".join([own, *(file_hash(b, f"{what}: base {b}") for b in bases)]).encode()).hexdigest()
 
 
 def file_hash(path: Path, what: str = "file") -> str:
