@@ -41,18 +41,28 @@ def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def clashes(base: dict[str, Any], over: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any, Any]]:
-    """``(dotted key, base value, value)`` where one of the two is a table and the other is not: a merge
+def clashes(
+    base: dict[str, Any], over: dict[str, Any], prefix: tuple[str, ...] = ()
+) -> Iterator[tuple[tuple[str, ...], Any, Any]]:
+    """``(key path, base value, value)`` where one of the two is a table and the other is not: a merge
     would silently replace a whole table (or a value by a table), which is not what a file built on a base
     means."""
     for key, value in over.items():
         if key not in base:
             continue
-        where = f"{prefix}{key}"
+        where = (*prefix, key)
         if isinstance(value, dict) and isinstance(base[key], dict):
-            yield from clashes(base[key], value, where + ".")
+            yield from clashes(base[key], value, where)
         elif isinstance(value, dict) != isinstance(base[key], dict):
             yield where, base[key], value
+
+
+def _states(doc: dict[str, Any], key: tuple[str, ...]) -> bool:
+    for k in key:
+        if not isinstance(doc, dict) or k not in doc:
+            return False
+        doc = doc[k]
+    return True
 
 
 def _rebase(doc: dict[str, Any], prefix: Path) -> None:
@@ -108,13 +118,14 @@ def read_document(path: Path, problems: Problems) -> tuple[dict[str, Any], tuple
         chain.append(target)
         naming = target
     merged: dict[str, Any] = {}
-    names = [*chain[::-1], path]
-    for i, layer in enumerate(layers[::-1]):
+    names, layers = [*chain[::-1], path], layers[::-1]  # the deepest base first
+    for i, layer in enumerate(layers):
         for key, old, new in clashes(merged, layer):
             what = "a table" if isinstance(new, dict) else repr(new)
+            stated_in = next(names[j] for j in range(i - 1, -1, -1) if _states(layers[j], key))
             problems.add(
-                f"{names[i]}: {key}: {what} cannot be merged over the base's {_describe(old)} "
-                f"({names[i - 1]}): a table merges only over a table"
+                f"{names[i]}: {'.'.join(key)}: {what} cannot be merged over the base's {_describe(old)} "
+                f"({stated_in}): a table merges only over a table"
             )
         merged = merge_tables(merged, layer)
     return merged, tuple(chain)

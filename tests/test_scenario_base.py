@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from orchestrator.cli import main
@@ -138,6 +138,10 @@ def test_every_problem_of_the_chain_named_with_its_file_and_key_at_once(tmp_path
     valued, tail = tmp_path / "valued.toml", "a table merges only over a table"
     assert f"{clash}: simulation: 3 cannot be merged over the base's table ({valued}): {tail}" in found
     assert f"{clash}: parameters: a table cannot be merged over the base's value 5 ({valued}): {tail}" in found
+    # down a chain: the file that stated the value, not the base in between
+    write(tmp_path / "middle.toml", 'base = "valued.toml"\n[simulation]\nstop = 10.0\n')
+    top = write(tmp_path / "top.toml", 'base = "middle.toml"\n[parameters]\n"sled.eta" = 0.1\n')
+    assert f"{top}: parameters: a table cannot be merged over the base's value 5 ({valued}): {tail}" in problems_of(top)
 
 
 def test_bad_bases_are_bad_input_through_the_command_line_every_problem_listed(tmp_path, capsys):
@@ -196,20 +200,22 @@ LEAVES = st.one_of(
 )
 TABLES = st.recursive(
     st.dictionaries(KEYS, LEAVES, max_size=4),
-    lambda inner: st.dictionaries(KEYS, inner | LEAVES, max_size=4),
+    lambda inner: st.dictionaries(KEYS, st.one_of(inner, LEAVES), max_size=4),
     max_leaves=12,
 )
 
 
 def leaves(table: dict, prefix: tuple = ()) -> dict[tuple, object]:
+    """Every value that is not a table, by its key path (an empty table states no value)."""
     out = {}
     for k, v in table.items():
-        out.update(leaves(v, (*prefix, k)) if isinstance(v, dict) and v else {(*prefix, k): v})
+        out.update(leaves(v, (*prefix, k)) if isinstance(v, dict) else {(*prefix, k): v})
     return out
 
 
 @settings(max_examples=200, deadline=None, derandomize=True)
 @given(TABLES, TABLES)
+@example(base={"a": {"a": 0}}, over={"a": {}})  # an empty table over a table keeps the base's keys
 def test_merge_properties(base, over):
     assert merge_tables(base, {}) == base and merge_tables({}, base) == base
     assert merge_tables(base, base) == base
