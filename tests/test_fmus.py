@@ -663,6 +663,18 @@ def declared(fmu: Built, part: str) -> set[tuple[str, str]]:
 
 # Operating points (parameters, inputs) chosen so that every dependency is active in at least one of them.
 _W_IN = G9 * 0.5 * G_FD * 2.0  # transmission input speed in gear 9 with both drivers at 1 rad/s
+_CLUTCH_LOCKED = {  # inputs of a locked clutch-transmission (engine at its shaft's speed)
+    "engine_speed": _W_IN,
+    "engine_torque": 1500.0,
+    "pump_torque": 100.0,
+    "gear_command": 9,
+    "clutch_command": 0.8,
+    "sprocket_speed_left": 1.0,
+    "sprocket_speed_right": 1.0,
+    "traction_force_left": 20000.0,
+    "traction_force_right": 21000.0,
+}
+
 POINTS = {
     "engine": [  # unlocked: speed is the state; locked: speed is the transmission input speed
         (
@@ -690,45 +702,15 @@ POINTS = {
         # J_t zeta_e != J_e zeta_t (with the file's values eq. 47's engine-speed coefficient is exactly 0)
         (
             {},
-            {
-                "engine_speed": _W_IN,
-                "engine_torque": 1500.0,
-                "pump_torque": 100.0,
-                "gear_command": 9,
-                "clutch_command": 0.8,
-                "sprocket_speed_left": 1.0,
-                "sprocket_speed_right": 1.0,
-                "traction_force_left": 20000.0,
-                "traction_force_right": 21000.0,
-            },
+            _CLUTCH_LOCKED,
         ),
         (  # locked with eq. 47's pump term: the switch indicator (locked: capacity - |tau_c47|) reads it
             {"clutch.tau_c47_includes_pump": True},
-            {
-                "engine_speed": _W_IN,
-                "engine_torque": 1500.0,
-                "pump_torque": 100.0,
-                "gear_command": 9,
-                "clutch_command": 0.8,
-                "sprocket_speed_left": 1.0,
-                "sprocket_speed_right": 1.0,
-                "traction_force_left": 20000.0,
-                "traction_force_right": 21000.0,
-            },
+            _CLUTCH_LOCKED,
         ),
         (
             {"initial.locked": False, "clutch.tau_c47_includes_pump": True, "clutch.zeta_t": 5.0},
-            {
-                "engine_speed": _W_IN + 0.5,
-                "engine_torque": 1500.0,
-                "pump_torque": 100.0,
-                "gear_command": 9,
-                "clutch_command": 0.8,
-                "sprocket_speed_left": 1.0,
-                "sprocket_speed_right": 1.0,
-                "traction_force_left": 20000.0,
-                "traction_force_right": 21000.0,
-            },
+            {**_CLUTCH_LOCKED, "engine_speed": _W_IN + 0.5},
         ),
     ],
     "steering": [
