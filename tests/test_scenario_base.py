@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -33,15 +34,29 @@ def on_paper(tmp_path: Path, text: str, name: str = "case.toml") -> Path:
     return write(tmp_path / "cases" / name, f'base = "{PAPER}"\n' + text)
 
 
-def test_the_regime_scenarios_are_the_paper_with_their_changes():
-    paper = load_scenario(PAPER)
-    firm = load_scenario(ROOT / "scenarios" / "regimes" / "firm_snow.toml")
-    sweden = load_scenario(ROOT / "scenarios" / "regimes" / "snow_sweden.toml")
-    for s in (firm, sweden):
-        assert [b.resolve() for b in s.bases] == [PAPER.resolve()]
-        assert s.vehicles == paper.vehicles and (s.step, s.algorithm, s.stop) == (paper.step, paper.algorithm, 60.0)
-    assert dict(firm.parameters) == {} and firm.vehicle_params == paper.vehicle_params
-    assert dict(sweden.parameters) == {"terrain.preset": "snow_sweden"}
+@pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "scenarios" / "regimes").glob("*.toml")))
+def test_the_regime_scenarios_are_the_paper_with_their_changes(name):
+    """Each regime scenario is built on the paper's and is the paper's where no file of its chain states
+    otherwise (read from the files themselves)."""
+    path = ROOT / "scenarios" / "regimes" / name
+    paper, s = load_scenario(PAPER), load_scenario(path)
+    assert s.bases and s.bases[-1].resolve() == PAPER.resolve()
+    chain = [tomllib.loads(p.read_text()) for p in (path, *s.bases[:-1])]  # the top file first
+    for key in ("start", "stop", "step", "algorithm", "output_interval"):
+        stated = [doc["simulation"][key] for doc in chain if key in doc.get("simulation", {})]
+        assert getattr(s, key) == (stated[0] if stated else getattr(paper, key)), key
+    parameters = dict(paper.parameters)
+    for doc in chain[::-1]:
+        parameters.update(doc.get("parameters", {}))
+    assert dict(s.parameters) == parameters
+    for v in paper.vehicles:
+        if not any(v.name in doc.get("vehicles", {}) for doc in chain):
+            assert s.vehicle(v.name) == v
+
+
+def test_swedish_snow_is_the_paper_on_another_terrain():
+    paper, sweden = load_scenario(PAPER), load_scenario(ROOT / "scenarios" / "regimes" / "snow_sweden.toml")
+    assert sweden.parameters["terrain.preset"] == "snow_sweden"
     assert sweden.vehicle_params["leader"]["terrain"] != paper.vehicle_params["leader"]["terrain"]
 
 
