@@ -39,9 +39,10 @@ the side, Figs. 14-15):
 * hose pressure RMS 5e4 Pa: 4 % of the ~1.3 MPa the turn builds; RMS because the pressure rises at
   ~1e8 Pa/s when the steering angle steps, where any delay is a large instantaneous error.
 
-The recommendation is, per algorithm, the largest step whose run is stable and within budget, and overall
-the fastest of those (CPU time of the run: on a shared machine the wall time also measures the
-neighbours), which is what the shipped scenarios use.
+The tables give, per algorithm, the largest step whose run is stable and within budget; the recommendation
+is the fastest run of all that are (least CPU time: on a shared machine the wall time also measures the
+neighbours; an iterated master needs more evaluations per step as the step grows, so the largest step
+need not be the fastest), which is what the shipped scenarios use.
 
 Several scenarios (``traverse study-step A.toml B.toml``): each gets its own reference over the same
 window and its own grid of runs; a case (algorithm, step) is stable and within budget only if it is on

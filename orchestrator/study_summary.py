@@ -192,9 +192,10 @@ def machine() -> str:
 def verdict(
     combined: Sequence[CombinedCase], algorithms: Sequence[str], budget: Sequence[Limit]
 ) -> tuple[dict[str, dict[str, Any]], dict[str, float | None], dict[str, Any] | None]:
-    """Stability limits, the largest step within budget per algorithm and the recommendation: among each
-    algorithm's largest step that is stable and within budget (on every scenario), the one of least CPU
-    time (summed over the scenarios)."""
+    """Stability limits, the largest step within budget per algorithm and the recommendation: of every case
+    stable and within budget (on every scenario), the one of least CPU time (summed over the scenarios).
+    Not simply the largest step: an iterated master needs more evaluations per step as the step grows (on
+    the slipping clutch's regimes 3-5 at 25-50 ms against 1.5 at 20 ms), so a larger step can cost more."""
     limits: dict[str, dict[str, Any]] = {}
     recommended: dict[str, float | None] = {}
     for a in algorithms:
@@ -209,12 +210,7 @@ def verdict(
         }
         good = [c for c in mine if c.meets(budget)]
         recommended[a] = max(c.step for c in good) if good else None
-    picks = [
-        c
-        for a in algorithms
-        for c in combined
-        if c.algorithm == a and (r := recommended[a]) is not None and abs(c.step - r) < 1e-15
-    ]
+    picks = [c for c in combined if c.algorithm in algorithms and c.meets(budget)]
     best = min(picks, key=lambda c: c.cpu_time) if picks else None
     if best is None:
         return limits, recommended, None

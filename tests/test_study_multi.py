@@ -96,6 +96,20 @@ def test_a_case_counts_only_where_it_meets_the_budget_on_every_scenario_and_its_
     assert len(both.cases) == 12 and both.scenarios == ["A", "B"] and both.reference_cpu_time == 4.0
 
 
+def test_the_recommendation_is_the_fastest_case_within_budget_not_the_largest_step():
+    """An iterated master whose evaluations per step grow with the step: 20 ms within budget on both
+    scenarios but dearer than 10 ms (as the slipping clutch's regimes make gauss-seidel-iterative at 25-50 ms
+    against 20 ms). The table keeps the largest step within budget; the recommendation is the cheapest."""
+    cpu = {5e-3: 4.0, 1e-2: 1.0, 2e-2: 3.0}
+    parts = [
+        summarize(s, 30.0, STEPS, ("a",), DEFAULT_BUDGET, [run(s, "a", h, 0.5, cpu[h]) for h in STEPS], 1.0, 1.0)
+        for s in ("A", "B")
+    ]
+    both = combine(parts)
+    assert both.recommended == {"a": 2e-2}
+    assert (both.recommendation["step"], both.recommendation["cpu_time"]) == (1e-2, pytest.approx(2.0))
+
+
 def test_nothing_recommended_when_no_case_meets_the_budget_on_every_scenario():
     """A accepts only a at 5 ms, B only b at 5 ms: together nothing."""
     a = [run("A", "a", 5e-3, 0.5, 1.0), run("A", "b", 5e-3, 1.5, 1.0)]
