@@ -27,6 +27,7 @@ from .commands import (
     cmd_study_step,
     cmd_sweep,
     cmd_validate,
+    cmd_view,
 )
 from .exit_codes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERNAL, EXIT_OK
 from .interrupt import stop_on_signals
@@ -69,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show the traceback of an internal error (exit 3)")
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("run", help="co-simulate a scenario with the FMUs; CSV and plots into --out")
+    r = sub.add_parser("run", help="co-simulate a scenario with the FMUs; CSV, plots and replay into --out")
     r.add_argument("scenario", help="scenario file (TOML), or an SSP system (.ssp archive, .ssd file or SSP directory)")
     r.add_argument("--out", default="results", help="output directory (default: results)")
     r.add_argument("--stop", type=float, help="stop time [s] (default: the scenario's)")
@@ -80,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="time between CSV rows [s], a multiple of the step (default: the scenario's)",
     )
     r.add_argument("--algorithm", choices=tuple(ALGORITHMS), help="master algorithm (default: the scenario's)")
-    r.add_argument("--no-plots", action="store_true", help="write the CSV only")
+    r.add_argument("--no-plots", action="store_true", help="write the CSV only (no plots, no replay)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(
         "--timeout",
@@ -197,6 +198,13 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("results", help="results CSV (traverse run or reference)")
     pl.add_argument("--out", help="output directory (default: the CSV's directory)")
     pl.set_defaults(func=cmd_plot)
+
+    vw = sub.add_parser(
+        "view", help="a self-contained HTML replay of a run: the convoy moving, with its signals (from its results CSV)"
+    )
+    vw.add_argument("results", help="results CSV of traverse run (its status file beside it holds the geometry)")
+    vw.add_argument("--out", help="HTML file to write (default: replay.html beside the CSV)")
+    vw.set_defaults(func=cmd_view)
 
     b = sub.add_parser("build", help="build the project's FMUs (reproducibly) into fmus/")
     b.add_argument("--out", default=str(DEFAULT_FMU_DIR), help=f"FMU directory (default: {DEFAULT_FMU_DIR})")

@@ -91,6 +91,8 @@ def _run_into(experiment, out: Path, args, outdir) -> None:
     from orchestrator.experiment import run_experiment
     from orchestrator.observers import CsvRecorder, Observer, ProgressObserver
     from orchestrator.plots import plot_results
+    from orchestrator.replay import ReplayError, load_replay, write_replay
+    from orchestrator.replay_csv import ResultsCsvError
 
     structure, algorithm, step, stop = experiment.structure, experiment.algorithm, experiment.step, experiment.stop
     csv_path = outdir.wrote(out / "results.csv")
@@ -113,6 +115,29 @@ def _run_into(experiment, out: Path, args, outdir) -> None:
     if not args.no_plots and any(n.endswith(".body") for n in structure.names):  # an SSP may hold no tractor
         for path in plot_results(csv_path, out):
             print(f"wrote {outdir.wrote(path)}")
+        try:
+            replay = load_replay(csv_path)
+        except (ReplayError, ResultsCsvError) as exc:  # another body FMU, say: the run itself went well
+            print(f"traverse run: warning: no replay: {exc}", file=sys.stderr)
+        else:
+            print(f"wrote {outdir.wrote(write_replay(replay, out / 'replay.html'))}")
+
+
+def cmd_view(args) -> int:
+    from orchestrator.replay import load_replay, write_replay
+    from orchestrator.run_metadata import status_path
+
+    csv_path = Path(args.results)
+    out = Path(args.out) if args.out else csv_path.with_name("replay.html")
+    if out.is_dir():
+        out = out / "replay.html"
+    replay = load_replay(csv_path)  # bad input: nothing written, no directory made
+    if replay.incomplete:
+        print(f"traverse view: warning: {csv_path}: incomplete run ({replay.incomplete})", file=sys.stderr)
+    # locked like the plots: refused while a run writes there; listed in the status file beside the CSV
+    with OutputDirectory(out.parent, status_path(csv_path).name) as outdir:
+        print(f"wrote {outdir.wrote(write_replay(replay, out))}")
+    return EXIT_OK
 
 
 def cmd_export_ssp(args) -> int:

@@ -17,6 +17,16 @@ import numpy as np
 from components.errors import TraverseError
 from components.problems import Problems, read_text
 
+# Fig. 15's quantities: (axis label, column of a vehicle "<vehicle>.<this>", factor from the SI value)
+SIGNAL_PANELS = (
+    ("speed [m/s]", "body.speed", 1.0),
+    ("yaw rate [deg/s]", "body.yaw_rate", 180 / math.pi),
+    ("slip left [%]", "body.slip_left", 100.0),
+    ("slip right [%]", "body.slip_right", 100.0),
+    ("engine speed [rpm]", "engine.speed_rpm", 1.0),
+    ("drawbar angle [deg]", "body.drawbar_angle", 180 / math.pi),
+)
+
 
 def read_results(path: str | Path) -> dict[str, np.ndarray]:
     """Read a results CSV into ``{column: array}``; rows after a failure marker (``#``) are ignored."""
@@ -113,16 +123,8 @@ def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict |
     fig.savefig(paths_png, dpi=120)
     plt.close(fig)
 
-    panels = [
-        ("speed [m/s]", "body.speed", 1.0),
-        ("yaw rate [deg/s]", "body.yaw_rate", 180 / math.pi),
-        ("slip left [%]", "body.slip_left", 100.0),
-        ("slip right [%]", "body.slip_right", 100.0),
-        ("engine speed [rpm]", "engine.speed_rpm", 1.0),
-        ("drawbar angle [deg]", "body.drawbar_angle", 180 / math.pi),
-    ]
     fig, axes = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
-    for ax, (label, sig, scale) in zip(axes.flat, panels):
+    for ax, (label, sig, scale) in zip(axes.flat, SIGNAL_PANELS):
         for k, v in enumerate(names):
             name = f"{v}.{sig}"
             if name in col:

@@ -2,7 +2,9 @@
 
 ``run_metadata(info)`` describes a run from what its observers learn at set-up (:class:`RunInfo`): the
 master, start, stop and step, every component's FMU (path, SHA-256, GUID, model, FMI version, generating
-tool) with the parameter and start values the run set, the experiment's source file (and its SHA-256),
+tool) with the parameter and start values the run set and every parameter's value in the run
+(``parameter_values``: the value set, else the FMU's start value; what a replay draws the vehicles
+with, so that it never guesses from the defaults of today's FMUs), the experiment's source file (and its SHA-256),
 the master's options, output interval and sample time (:func:`experiment_record`), and the versions of
 Python, FMPy, pythonfmu and Traverse (:func:`environment`). The CSV recorder's status file
 (``<csv>.status.json``) carries it under ``"run"``, beside how the run ended; the monolithic reference's
@@ -107,6 +109,7 @@ def describe_run(s: Any, algorithm: str, start: float, stop: float, step: float,
             "step_multiple": c.step_multiple,
             "parameters": dict(c.parameters),
             "start_values": dict(c.start_values),
+            "parameter_values": parameter_values(fmu, c.parameters),
         }
     return {
         **environment(),
@@ -118,6 +121,16 @@ def describe_run(s: Any, algorithm: str, start: float, stop: float, step: float,
         "components": components,
         "connections": [f"{'.'.join(cn.source)} -> {'.'.join(cn.target)}" for cn in s.connections.values()],
     }
+
+
+def parameter_values(fmu: Any, set_values: dict[str, Any]) -> dict[str, Any]:
+    """Every parameter of ``fmu`` with the value a run used: the one it set, else the FMU's start value."""
+    values = {}
+    for v in fmu.variables.values():
+        if v.causality in ("parameter", "structuralParameter"):
+            value = set_values.get(v.name, v.start)
+            values[v.name] = value.hex() if isinstance(value, bytes) else value
+    return values
 
 
 def write_json(path: Path, record: dict[str, Any]) -> None:

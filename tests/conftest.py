@@ -43,3 +43,16 @@ def c_fmu(tmp_path_factory):
     if fmu is None:
         pytest.skip("needs a C compiler on linux64")
     return fmu
+
+
+@pytest.fixture(scope="session")
+def paper_run(tmp_path_factory):
+    """``traverse run scenarios/leader_follower.toml`` (the paper's 60 s) once per session: its directory."""
+    from pathlib import Path
+
+    from orchestrator.cli import main
+
+    out = tmp_path_factory.mktemp("paper_run")
+    scenario = Path(__file__).resolve().parents[1] / "scenarios" / "leader_follower.toml"
+    assert main(["run", str(scenario), "--out", str(out), "-q"]) == 0
+    return out

@@ -56,8 +56,9 @@ def test_run_writes_results_plots_and_a_completed_status(short_run):
     ):
         assert name in col
     assert (out / "paths.png").stat().st_size > 10_000 and (out / "signals.png").stat().st_size > 10_000
+    assert (out / "replay.html").stat().st_size > 10_000  # tests/test_replay*.py look at it
     status = json.loads((out / "results.csv.status.json").read_text())
-    assert status["completed"] is True
+    assert status["completed"] is True and "replay.html" in status["files"]
     # the run's record names the scenario and every FMU by content, and what only the experiment knows
     run = status["run"]
     sha = lambda p: hashlib.sha256(Path(p).read_bytes()).hexdigest()  # noqa: E731
