@@ -1,8 +1,8 @@
 """Headless Chromium for the replay page's tests, its benchmark and its README screenshot.
 
 Playwright drives Debian's ``chromium`` (``executable_path``: Playwright's own browser is never
-downloaded). :func:`open_replay` opens a page from ``file://`` and records what a person would not want
-to see: console errors, uncaught exceptions and any request other than the page itself.
+downloaded). :func:`launch` starts it, :func:`open_replay` opens a page from ``file://`` and records what a
+person would not want to see: console errors, uncaught exceptions and any request other than the page itself.
 """
 
 from __future__ import annotations
@@ -42,25 +42,34 @@ class Visit:
 
 
 @contextmanager
-def open_replay(html: Path, executable: str) -> Iterator[Visit]:
-    """``html`` open in headless Chromium at 1280x1000 CSS pixels, one device pixel each, once its
-    script has set ``window.replay`` up."""
+def launch(executable: str) -> Iterator[Any]:
+    """Headless Chromium (one per process: Playwright's sync API does not nest)."""
     from playwright.sync_api import sync_playwright
 
-    url = html.resolve().as_uri()
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=executable, args=["--no-sandbox"])
         try:
-            page = browser.new_page(viewport=VIEWPORT, device_scale_factor=1)
-            visit = Visit(page, url)
-            page.on("console", lambda m: visit.errors.append(m.text) if m.type == "error" else None)
-            page.on("pageerror", lambda e: visit.errors.append(f"uncaught: {e}"))
-            page.on("request", lambda r: visit.requests.append(r.url))
-            page.goto(url)
-            page.wait_for_function("window.replay && window.replay.ready", timeout=20_000)
-            yield visit
+            yield browser
         finally:
             browser.close()
+
+
+@contextmanager
+def open_replay(browser: Any, html: Path) -> Iterator[Visit]:
+    """``html`` open in a new page of ``browser`` (:func:`launch`) at 1280x1000 CSS pixels, one device pixel
+    each, once its script has set ``window.replay`` up."""
+    url = html.resolve().as_uri()
+    page = browser.new_page(viewport=VIEWPORT, device_scale_factor=1)
+    try:
+        visit = Visit(page, url)
+        page.on("console", lambda m: visit.errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: visit.errors.append(f"uncaught: {e}"))
+        page.on("request", lambda r: visit.requests.append(r.url))
+        page.goto(url)
+        page.wait_for_function("window.replay && window.replay.ready", timeout=20_000)
+        yield visit
+    finally:
+        page.close()
 
 
 def screenshot(visit: Visit, t: float, path: Path, follow: str = "all") -> Path:
