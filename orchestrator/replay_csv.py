@@ -65,8 +65,7 @@ def read_columns(path: Path, choose: Callable[[tuple[str, ...]], Sequence[str]])
         try:
             rows.append([float(fields[i]) for i in index])
         except ValueError:
-            bad = next(i for i in index if not _is_number(fields[i]))
-            raise ResultsCsvError(f"{path}: line {number}: {header[bad]} = {fields[bad]!r} is not a number") from None
+            _raise_for_the_field_that_is_not_a_number(path, number, [(header[i], fields[i]) for i in index])
     data = np.array(rows, dtype=float).reshape(-1, len(index))
     time = data[:, 0]
     if not (np.all(np.isfinite(time)) and np.all(np.diff(time) > 0)):
@@ -99,9 +98,9 @@ def _lines(path: Path) -> tuple[list[str], bool]:
     return [line.removesuffix("\r") for line in lines], whole
 
 
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+def _raise_for_the_field_that_is_not_a_number(path: Path, line: int, fields: list[tuple[str, str]]) -> None:
+    for name, text in fields:
+        try:
+            float(text)
+        except ValueError:
+            raise ResultsCsvError(f"{path}: line {line}: {name} = {text!r} is not a number") from None
