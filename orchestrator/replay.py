@@ -85,33 +85,39 @@ def load_replay(csv_path: str | Path) -> Replay:
     status_file = status_path(csv_path)
     table = read_columns(csv_path, lambda header: _wanted(csv_path, header))
     status = _read_status(csv_path, status_file)
+    if not len(table.time):
+        raise ReplayError(f"{csv_path}: no rows: the run stopped before its first communication point")
     run = status["run"]
     names = [n[: -len(".body.x")] for n in table.header if n.endswith(".body.x")]
     components = run["components"]
-    leaders = _leaders(run.get("connections", []))
+    connections = run.get("connections")
+    leaders = _leaders(connections if isinstance(connections, list) else [])
+    start = _number(run, "start", "run", status_file) if "start" in run else float(table.time[0])
     vehicles = []
     notes: list[str] = []
     for k, name in enumerate(names):
         values = _parameter_values(components, f"{name}.body", status_file)
-        geometry = {key.removeprefix("body."): _number(values, key, f"{name}.body", status_file) for key in GEOMETRY}
+        where = f"run.components.{name}.body.parameter_values"
+        geometry = {key.removeprefix("body."): _number(values, key, where, status_file) for key in GEOMETRY}
         geometry["sled_width"] = sled_width(values, geometry)
-        controller = components.get(f"{name}.controller", {}).get("parameter_values", {})
         leader = leaders.get(name)
         waypoints: list[dict[str, Any]] = []
-        if leader is not None and all(key in controller for key in ALGORITHM_1):
-            if len(table.time):
-                waypoints = rebuild_waypoints(table, name, leader, controller, float(run.get("start", 0.0)))
-            notes += _check_selection(table, name, waypoints)
+        if leader is not None and f"{name}.controller" in components:
+            controller = _parameter_values(components, f"{name}.controller", status_file)
+            if all(key in controller for key in ALGORITHM_1):  # the paper's follower (not the rigid one)
+                where = f"run.components.{name}.controller.parameter_values"
+                algorithm_1 = {key: _number(controller, key, where, status_file) for key in ALGORITHM_1}
+                waypoints = rebuild_waypoints(table, name, leader, algorithm_1, start)
+                notes += _check_selection(table, name, waypoints)
         vehicles.append(Vehicle(name, color(k), geometry, leader, waypoints))
-    if not len(table.time):
-        raise ReplayError(f"{csv_path}: no rows: the run stopped before its first communication point")
     incomplete = None
     if not status.get("completed"):
         incomplete = table.marker or status.get("reason") or "the run did not end (still running, or killed)"
     elif table.marker:
         notes.insert(0, table.marker)
     source = Path(str(run.get("source") or csv_path)).name
-    title = f"{source}: {run.get('algorithm', '?')}, step {run.get('step', float('nan')):g} s"
+    step = run.get("step")
+    title = f"{source}: {run.get('algorithm', '?')}" + (f", step {step:g} s" if isinstance(step, int | float) else "")
     return Replay(table, vehicles, title, incomplete, notes)
 
 
@@ -161,7 +167,7 @@ def _parameter_values(components: Mapping[str, Any], name: str, status_file: Pat
 def _number(values: Mapping[str, Any], key: str, name: str, status_file: Path) -> float:
     value = values.get(key)
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ReplayError(f"{status_file}: run.components.{name}.parameter_values has no number '{key}' ({value!r})")
+        raise ReplayError(f"{status_file}: {name} has no number '{key}' ({value!r}) where the replay needs one")
     return float(value)
 
 
@@ -188,7 +194,7 @@ def _leaders(connections: list[Any]) -> dict[str, str]:
 
 
 def rebuild_waypoints(
-    table: ResultsTable, name: str, leader: str, controller: Mapping[str, Any], start: float
+    table: ResultsTable, name: str, leader: str, controller: Mapping[str, float], start: float
 ) -> list[dict[str, Any]]:
     """Follower ``name``'s way points after each pass of Algorithm 1 (every ``waypoint_period`` from the
     run's start, from the recorded poses then): ``{"t", "x": [...], "y": [...], "selected": [x, y] | None}``."""
@@ -197,8 +203,10 @@ def rebuild_waypoints(
     needed = [f"{leader}.body.speed"]
     if needed[0] not in table.columns:
         raise ReplayError(f"{table.path}: missing the column {needed[0]} (the way points of {name} need it)")
-    manager = WaypointManager(float(controller["control.D_lat"]), float(controller["control.D_LA"]))
-    period = float(controller["scenario.waypoint_period"])
+    manager = WaypointManager(controller["control.D_lat"], controller["control.D_LA"])
+    period = controller["scenario.waypoint_period"]
+    if not period > 0:
+        raise ReplayError(f"{table.path}: {name}'s scenario.waypoint_period is {period!r}, expected > 0 s")
     t = table.time
     col = table.columns
     lx, ly, lh, lv = (col[f"{leader}.body.{c}"] for c in ("x", "y", "heading", "speed"))

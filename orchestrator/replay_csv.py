@@ -48,6 +48,7 @@ def read_columns(path: Path, choose: Callable[[tuple[str, ...]], Sequence[str]])
         raise ResultsCsvError(f"{path}: missing the column(s) {', '.join(missing)}")
     index = [0, *(header.index(n) for n in wanted)]
     rows: list[list[float]] = []
+    row_lines: list[int] = []
     marker = None
     last = len(lines)
     for number, line in enumerate(lines[1:], 2):
@@ -64,12 +65,17 @@ def read_columns(path: Path, choose: Callable[[tuple[str, ...]], Sequence[str]])
             )
         try:
             rows.append([float(fields[i]) for i in index])
+            row_lines.append(number)
         except ValueError:
             _raise_for_the_field_that_is_not_a_number(path, number, [(header[i], fields[i]) for i in index])
     data = np.array(rows, dtype=float).reshape(-1, len(index))
+    bad = np.argwhere(~np.isfinite(data))
+    if len(bad):  # a pose that is not a number cannot be drawn (nor fed to Algorithm 1)
+        row, k = bad[0]
+        raise ResultsCsvError(f"{path}: line {row_lines[row]}: {header[index[k]]} = {data[row, k]} is not finite")
     time = data[:, 0]
-    if not (np.all(np.isfinite(time)) and np.all(np.diff(time) > 0)):
-        raise ResultsCsvError(f"{path}: the times are not finite and increasing")
+    if not np.all(np.diff(time) > 0):
+        raise ResultsCsvError(f"{path}: the times do not increase from row to row")
     return ResultsTable(path, header, time, {n: data[:, k] for k, n in enumerate(wanted, 1)}, marker)
 
 

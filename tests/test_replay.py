@@ -112,6 +112,14 @@ def _reference_status(csv: Path) -> None:
     csv.with_name("results.csv.status.json").write_text(json.dumps({"completed": True, "run": {"kind": "x"}}))
 
 
+def _spoil_status(csv: Path, **changes) -> None:
+    status_file = csv.with_name("results.csv.status.json")
+    status = json.loads(status_file.read_text())
+    status["run"]["components"]["follower.controller"]["parameter_values"].update(changes)
+    status["run"]["step"] = "fast"  # not what a run writes: left out of the title
+    status_file.write_text(json.dumps(status))
+
+
 def _old_status(csv: Path) -> None:
     status_file = csv.with_name("results.csv.status.json")
     status = json.loads(status_file.read_text())
@@ -131,8 +139,13 @@ def _old_status(csv: Path) -> None:
         (lambda csv: csv.write_text(""), "empty"),
         (_reference_status, "only the results of traverse run can be replayed"),
         (_old_status, "has no 'parameter_values'"),
+        (lambda csv: csv.write_text(csv.read_text().replace("3.0,", "nan,", 1)), "speed = nan is not finite"),
+        (lambda csv: _spoil_status(csv, **{"control.D_LA": "far"}), "has no number 'control.D_LA' ('far')"),
     ],
-    ids=["missing", "no-metadata", "missing-column", "cut", "not-a-number", "not-results", "empty", "reference", "old"],
+    ids=[
+        *("missing", "no-metadata", "missing-column", "cut", "not-a-number", "not-results", "empty", "reference"),
+        *("old", "nan", "bad-parameter"),
+    ],
 )
 def test_view_of_bad_input_is_one_line_naming_the_file_and_writes_nothing(tmp_path, capsys, spoil, expected):
     csv_path = write_results(tmp_path)
