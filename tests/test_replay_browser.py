@@ -92,8 +92,10 @@ def distance_to_path(point, xs: np.ndarray, ys: np.ndarray) -> float:
     return float(np.hypot(*(a + u[:, None] * ab - p).T).min())
 
 
-def test_the_page_opens_offline_with_no_console_error_and_no_request(paper):
+def test_the_page_opens_offline_with_no_console_error_and_no_request(paper, paper_run):
     visit, _, _ = paper
+    # convoy_8's 60 s must stay under 5 MB: the same rows for four times the vehicles (its page: 3.3 MB)
+    assert (paper_run / "replay.html").stat().st_size < 5e6 / 4
     assert visit.page.evaluate("document.title") == "Traverse replay"
     assert visit.errors == [] and visit.other_requests() == []
     assert visit.url.startswith("file://") and visit.page.is_hidden("#incomplete")
