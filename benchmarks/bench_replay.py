@@ -28,6 +28,18 @@ from browser import chromium, launch, open_replay  # noqa: E402
 
 from orchestrator.replay import load_replay, write_replay  # noqa: E402
 
+# the intervals between 180 animation frames, with ``work`` (JavaScript) done in each
+INTERVALS = """(work) => new Promise((done) => {
+    const stamps = [], step = new Function("stamps", "ctx", work);
+    const tick = (t) => {
+        stamps.push(t);
+        step(stamps, ctx);
+        if (stamps.length < 180) requestAnimationFrame(tick);
+        else done(stamps.slice(1).map((s, i) => s - stamps[i]));
+    };
+    requestAnimationFrame(tick);
+})"""
+
 
 def percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
@@ -69,16 +81,15 @@ def main() -> None:
                     f"{percentile(frames, 0.95):.2f} ms, worst {max(frames):.2f} ms ({len(frames)} frames)"
                 )
             page.evaluate("replay.setFollow('all'); replay.seek(0); replay.setSpeed(1); replay.play()")
-            intervals = page.evaluate(
-                """() => new Promise((done) => {
-                    const stamps = [];
-                    const tick = (t) => { stamps.push(t); if (stamps.length < 180) requestAnimationFrame(tick);
-                        else done(stamps.slice(1).map((s, i) => s - stamps[i])); };
-                    requestAnimationFrame(tick);
-                })"""
-            )
+            intervals = page.evaluate(INTERVALS, "")
             page.evaluate("replay.pause()")
-            print(f"while playing at 1x: median {statistics.median(intervals):.2f} ms between animation frames")
+            # the floor of this browser and machine: the view's canvas only filled, in another colour each frame
+            fill = "ctx.fillStyle = stamps.length % 2 ? '#fff' : '#eee'; ctx.fillRect(0, 0, 2e4, 2e4)"
+            floor = page.evaluate(INTERVALS, fill)
+            print(
+                f"while playing at 1x: median {statistics.median(intervals):.2f} ms between animation frames "
+                f"(the same page only filling its view's canvas each frame: {statistics.median(floor):.2f} ms)"
+            )
             if visit.errors:
                 sys.exit(f"bench_replay: console errors: {visit.errors}")
 
