@@ -14,16 +14,26 @@ from types import MappingProxyType
 from typing import Any
 
 from components.errors import TraverseError
-from components.problems import Problems, close_match, read_toml
+from components.problems import Problems, close_match
 
 from .errors import ScenarioError
+from .scenario_base import read_document
 
 CONTROLLERS = ("leader_driver", "follower")
 _TOP_KEYS = ("simulation", "parameters", "vehicles", "parameter_file", "components", "connections", "events")
 _SIM_KEYS = {"start": 0.0, "stop": None, "output_interval": 0.02, "step": 1e-3, "algorithm": "jacobi"}
 _VEHICLE_KEYS = ("controller", "leader", "position", "heading", "parameters", "driver", "fmus", "components")
 _SLOTS = ("engine", "clutch_transmission", "steering", "body", "controller")
-_COMPONENT_KEYS = ("fmu", "parameters", "start_values", "step_multiple", "implementation", "tolerance", "max_step")
+_COMPONENT_KEYS = (
+    "fmu",
+    "parameters",
+    "start_values",
+    "step_multiple",
+    "implementation",
+    "tolerance",
+    "max_step",
+    "switch_indicators",
+)
 _DRIVER_KEYS = {
     "schedule_time": "schedule_t",
     "schedule_throttle": "schedule_throttle",
@@ -127,6 +137,7 @@ class ComponentEntry:
     implementation: str | None = None  # "CoSimulation" | "ModelExchange" (None: co-simulation if offered)
     tolerance: float | None = None  # Model Exchange: the solver's relative tolerance and largest step [s]
     max_step: float | None = None
+    switch_indicators: tuple[str, ...] = ()  # outputs falling through zero at a switch (algorithms/refine.py)
 
 
 @dataclass(frozen=True)
@@ -158,6 +169,7 @@ class Scenario:
     components: tuple[ComponentEntry, ...] = ()
     connections: tuple[ConnectionEntry, ...] = ()
     events: tuple[EventEntry, ...] = ()
+    bases: tuple[Path, ...] = ()  # the files it is built on (``base``), its own base first
     # each vehicle's parameter set, assembled and checked once here (vehicle_parameters)
     vehicle_params: Mapping[str, dict] = field(default_factory=dict, compare=False, repr=False)
 
@@ -217,19 +229,20 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
 
 def read_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> tuple[Scenario, Problems]:
     """The scenario as far as it could be read, and its problems (raises only for a file that cannot be
-    read as TOML): with problems, values that could not be read are NaN or left out, so that the later
+    read as TOML; a file built on another, ``base``, is read merged over it: orchestrator.scenario_base,
+    whose problems are among these): with problems, values that could not be read are NaN or left out, so that the later
     stages can still report theirs in the same pass (orchestrator.api.load_experiment)."""
     path = Path(path)
-    doc = read_toml(path, ScenarioError, "scenario file")
+    problems = Problems()
+    doc, bases = read_document(path, problems)
     if overrides:
         apply_document_overrides(doc, overrides, str(path))
-    problems = Problems()
     at = lambda key: f"{path}: {key}"  # noqa: E731
 
     for key in doc:
         if key not in _TOP_KEYS:
             problems.append(f"{at(key)}: unknown table{close_match(key, _TOP_KEYS)}")
-    sim = doc.get("simulation", {})
+    sim = _table(doc, "simulation", at("simulation"), problems)
     if "simulation" not in doc:
         problems.append(f"{at('simulation')}: missing table [simulation] (needs at least 'stop')")
     for key in sim:
@@ -353,6 +366,10 @@ def read_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
             problems.append(f"{at(where + '.step_multiple')}: expected a positive integer, got {mult!r}")
         if name in vehicles_doc or any(name.startswith(f"{v}.") for v in vehicles_doc):
             problems.append(f"{at(where)}: name collides with the instances of a vehicle")
+        indicators = c.get("switch_indicators", [])
+        if not isinstance(indicators, list) or not all(isinstance(x, str) for x in indicators):
+            problems.append(f"{at(where + '.switch_indicators')}: expected a list of output names, got {indicators!r}")
+            indicators = []
         components.append(
             ComponentEntry(
                 name=name,
@@ -363,6 +380,7 @@ def read_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
                 implementation=c.get("implementation"),
                 tolerance=c.get("tolerance"),
                 max_step=c.get("max_step"),
+                switch_indicators=tuple(indicators),
             )
         )
     connections = []
@@ -404,6 +422,7 @@ def read_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         components=tuple(components),
         connections=tuple(connections),
         events=tuple(events),
+        bases=bases,
         vehicle_params=MappingProxyType(params),
     )
     return scenario, problems
