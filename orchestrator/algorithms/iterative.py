@@ -63,12 +63,16 @@ class JacobiIterative(SwitchResolution, Algorithm):
     of t_n. So: when an input of the group fed by a discrete signal changed at t_n (a command of the
     controller, the clutch state reaching the engine), the Gauss-Seidel variant first carries the new
     commands through the group's feedthrough chain (an exchange at t_n: a new throttle changes the
-    engine torque the clutch-transmission sees), then every member takes a micro-step of 1 us with every
-    input at its value of t_n, which takes the decisions as zero-order hold would, and the iteration
-    covers the rest of the step (if every member declares canHandleVariableCommunicationStepSize;
-    otherwise that step is taken once with every input held at t_n). A decision that differs between two
-    evaluations of a step (the clutch breaking away under one guess and not the next) restarts the secant
-    model; after three such flips the step is taken once with every input held at t_n.
+    engine torque the clutch-transmission sees), then every member takes micro-steps of 1 us with every
+    input at its current value until the group's discrete outputs settle (event iteration), and the rest
+    of the step is taken in internal steps of ``switch_step`` doubling from the second on (if every member
+    declares canHandleVariableCommunicationStepSize; otherwise that step is taken once with every input
+    held at t_n). A decision that differs between two evaluations of a step (the clutch breaking away
+    under one guess and not the next) restarts the secant model; after three such flips the step is
+    taken once with every input held at t_n. A step that holds a switch (a member's switch indicator fell
+    through zero, a decision flipped, a discrete output changed inside it) is taken again from its saved
+    state in internal steps of ``switch_step`` (default 1 ms; 0: off) until the switch, so that it lands
+    within one of them: :mod:`.refine`.
 
     With the iteration converged, the coupling inside a group no longer lags by a step, so the group's
     stiff modes (which make zero-order hold diverge above some step) stay stable; the price is one state
