@@ -275,6 +275,10 @@ def cmd_study_step(args) -> int:
     if not args.verbose:  # a diverging run is an expected outcome of the study: its FMU's error log is noise
         for name in ("traverse.instance", "traverse.fmu"):
             logging.getLogger(name).setLevel(logging.CRITICAL)
+        if args.jobs > 1:  # the local cluster's INFO chatter would bury the study's progress lines
+            import distributed  # noqa: F401 - its import configures its loggers; quieten them after that
+
+            logging.getLogger("distributed").setLevel(logging.WARNING)
     with OutputDirectory(args.out, "study.json") as outdir:
         # every scenario's problems at once, before anything runs; bad input leaves the old study as it was
         check_scenarios(

@@ -54,3 +54,23 @@ def test_the_step_study_in_two_workers_gives_the_in_process_numbers():
     two = run_step_study("scenarios/leader_follower.toml", jobs=2, **kwargs)
     assert [(c.algorithm, c.step, c.status) for c in two.cases] == [(c.algorithm, c.step, c.status) for c in one.cases]
     assert [c.errors for c in two.cases] == [c.errors for c in one.cases]
+
+
+def test_study_step_with_two_jobs_prints_its_progress_without_the_clusters_chatter(tmp_path):
+    """Regression: `traverse study-step --jobs 2` printed dask.distributed's INFO lines (scheduler, nannies,
+    "event loop was unresponsive") between its own progress lines."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", "from orchestrator.entry import main; raise SystemExit(main())"]
+        + ["study-step", "scenarios/leader_follower.toml", "--steps", "0.01", "0.02"]
+        + ["--algorithms", "gauss-seidel-iterative", "--stop", "0.5", "--jobs", "2", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "recommended: gauss-seidel-iterative" in out.stdout
+    assert "gauss-seidel-iterative" in out.stderr  # the progress lines
+    assert "INFO" not in out.stderr and "distributed" not in out.stderr, out.stderr
