@@ -18,6 +18,7 @@ import pytest
 import test_cross_tool as cross
 from lxml import etree
 
+from components.errors import TraverseError
 from components.examples import build_examples
 from orchestrator.observers import MemoryRecorder
 from orchestrator.simulation import Simulation
@@ -197,6 +198,9 @@ def test_import_of_the_export_is_the_same_system_and_runs_the_same(exported):
             for name, value in theirs.parameters.items():
                 assert value == ours.parameters.get(name, info.variables[name].start), (ours.name, name)
             assert dict(theirs.start_values) == dict(ours.start_values)
+            # the outputs marking a switch travel in the org.traverse annotation (the clutch's indicator)
+            assert theirs.switch_indicators == ours.switch_indicators
+        assert imported.component("leader.clutch_transmission").switch_indicators == ("switch_indicator",)
         assert {t: c.source for t, c in imported.connections.items()} == {
             t: c.source for t, c in structure.connections.items()
         }
@@ -209,6 +213,26 @@ def test_import_of_the_export_is_the_same_system_and_runs_the_same(exported):
         assert a["leader.body.heading"][-1] < -1e-3  # the overridden turn at 1 s travelled
     finally:
         system.close()
+
+
+def test_a_switch_indicator_without_a_name_or_naming_no_real_output_is_a_problem(exported, tmp_path):
+    _, _, result = exported
+    indicator = b'urn:traverse:ssp:1" name="switch_indicator"'
+    for new, says in (
+        (b'urn:traverse:ssp:1"', "SwitchIndicator without a name"),
+        (b'urn:traverse:ssp:1" name="locked"', "switch indicator 'locked': expected a Real output"),
+    ):
+        tampered = tmp_path / f"t{len(says)}.ssp"
+        with zipfile.ZipFile(result.path) as src, zipfile.ZipFile(tampered, "w") as dst:
+            for item in src.infolist():
+                data = src.read(item)
+                if item.filename == "SystemStructure.ssd":
+                    assert indicator in data
+                    data = data.replace(indicator, new, 1)
+                dst.writestr(item, data)
+        with pytest.raises(TraverseError) as info:
+            import_ssp(tampered)[0].close()
+        assert says in str(info.value), str(info.value)
 
 
 # ------------------------------------------------------------------------------------------------------

@@ -229,18 +229,23 @@ def export_ssp(
                 problems += exc.problems
             bindings = etree.SubElement(comp, q("ssd", "ParameterBindings"))
             etree.SubElement(bindings, q("ssd", "ParameterBinding"), source=ssv)
-        if info.interface == "ModelExchange" and (c.tolerance is not None or c.max_step is not None):
-            # the master's solver settings for this component: an annotation other tools ignore
+        solver = info.interface == "ModelExchange" and (c.tolerance is not None or c.max_step is not None)
+        if solver or c.switch_indicators:
+            # what the master needs of this component beyond SSP (a Model Exchange FMU's solver settings, the
+            # outputs marking its discrete switches): an annotation other tools ignore
             ann = etree.SubElement(
                 etree.SubElement(comp, q("ssd", "Annotations")), q("ssc", "Annotation"), type=ANNOTATION_TYPE
             )
-            settings = {"tolerance": c.tolerance, "maxStep": c.max_step}
-            etree.SubElement(
-                ann,
-                f"{{{TRAVERSE_NS}}}Integrator",
-                {k: _num(v) for k, v in settings.items() if v is not None},
-                nsmap={"traverse": TRAVERSE_NS},
-            )
+            if solver:
+                settings = {"tolerance": c.tolerance, "maxStep": c.max_step}
+                etree.SubElement(
+                    ann,
+                    f"{{{TRAVERSE_NS}}}Integrator",
+                    {k: _num(v) for k, v in settings.items() if v is not None},
+                    nsmap={"traverse": TRAVERSE_NS},
+                )
+            for name in c.switch_indicators:
+                etree.SubElement(ann, f"{{{TRAVERSE_NS}}}SwitchIndicator", name=name, nsmap={"traverse": TRAVERSE_NS})
         if c.step_multiple != 1:
             if step_ns is None:
                 problems.append(f"instance {c.name!r}: step multiple {c.step_multiple} needs the base step (step=)")

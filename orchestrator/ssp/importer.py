@@ -413,6 +413,15 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
             for attr, key in (("tolerance", "tolerance"), ("maxStep", "max_step")):
                 if integ.get(attr) is not None:
                     comp[key] = _float_attr(integ, attr, f"{label}{_line(integ)}: Integrator {attr}", problems)
+        # outputs marking the component's discrete switches (algorithms/refine.py)
+        indicators = comp.setdefault("switch_indicators", [])
+        for ind in el.iterfind(
+            f"ssd:Annotations/ssc:Annotation[@type='{ANNOTATION_TYPE}']/{{{TRAVERSE_NS}}}SwitchIndicator", NS
+        ):
+            if not ind.get("name"):
+                problems.append(f"{label}{_line(ind)}: SwitchIndicator without a name (the output it names)")
+            else:
+                indicators.append(ind.get("name"))
         if ename in by_element:
             problems.append(f"{where}: duplicate element name")
             continue
@@ -512,6 +521,7 @@ def _import(path, ssd_path, step, stop, strict, etree, read_fmu, FmuLoadError):
                 implementation=comp["implementation"],
                 tolerance=comp.get("tolerance"),
                 max_step=comp.get("max_step"),
+                switch_indicators=tuple(comp.get("switch_indicators", ())),
             )
         )
     # start values of connected inputs: the connection sets them, as SSP tools do
