@@ -69,7 +69,7 @@ class ReferenceResult:
     waypoints: dict[str, list[tuple[float, float]]]
     wall_time: float
     stats: dict[str, int]
-    # every change of a discrete output: {"time", "variable" (<vehicle>.clutch_transmission.locked | .gear),
+    # every change of a discrete output: {"time", "variable" (<vehicle>.clutch_transmission.locked, a bool | .gear),
     # "from", "to"}; clutch transitions at the time root finding located them
     switches: list[dict] = field(default_factory=list)
 
@@ -259,7 +259,7 @@ class MonolithicConvoy:
         locked = tr.ct.locked
         tr.update_clutch(x, o)
         if tr.ct.locked != locked:
-            self._switched(t, i, "locked", int(locked), int(tr.ct.locked))
+            self._switched(t, i, "locked", locked, tr.ct.locked)
 
     def _record(self, x: list[float], sink: dict[str, list]) -> None:
         for i, (tr, v) in enumerate(zip(self.tractors, self.vehicles)):
@@ -375,7 +375,7 @@ class MonolithicConvoy:
                 locked = tr.ct.locked
                 tr.ct.force_transition()
                 if tr.ct.locked != locked:
-                    self._switched(t0, i, "locked", int(locked), int(tr.ct.locked))
+                    self._switched(t0, i, "locked", locked, tr.ct.locked)
                     # The engine continues from the shaft speed (as in Tractor.update_clutch): a locked engine
                     # was slaved to it, a locking one is pulled onto it. Arming (slip past arm_slip) changes
                     # no physics: the engine's speed is a state of the slipping clutch and stays.

@@ -93,6 +93,7 @@ def _run_into(experiment, out: Path, args, outdir) -> None:
     from orchestrator.plots import plot_results
     from orchestrator.replay import ReplayError, load_replay, write_replay
     from orchestrator.replay_csv import ResultsCsvError
+    from orchestrator.run_metadata import status_path
 
     structure, algorithm, step, stop = experiment.structure, experiment.algorithm, experiment.step, experiment.stop
     csv_path = outdir.wrote(out / "results.csv")
@@ -112,6 +113,12 @@ def _run_into(experiment, out: Path, args, outdir) -> None:
         + ", ".join(f"{name} {t:.2f} s" for name, t in busiest[:6])
         + f"; exchange {prof.exchange:.2f} s; master {prof.master:.2f} s"
     )
+    # the Boolean switches the master resolved (a clutch breaking away, locking again): where a regime changed
+    flips = [s for s in result.diagnostics.get("switches", ()) if isinstance(s["to"], bool)]
+    if flips:
+        shown = ", ".join(f"{s['variable']} {str(s['to']).lower()} at {s['time']:.4f} s" for s in flips[:4])
+        more = f" and {len(flips) - 4} more" if len(flips) > 4 else ""
+        print(f"  switches: {shown}{more} (all in {status_path(csv_path).name}, diagnostics)")
     if not args.no_plots and any(n.endswith(".body") for n in structure.names):  # an SSP may hold no tractor
         for path in plot_results(csv_path, out):
             print(f"wrote {outdir.wrote(path)}")

@@ -101,7 +101,7 @@ def test_without_refinement_the_switch_is_a_step_off(example_fmus):
     assert max(errors) > 0.01  # the truth lies between grid points (0.5337, 0.9461, ...)
 
 
-def test_a_scenario_component_names_its_switch_indicators_and_a_wrong_one_is_a_problem(example_fmus, tmp_path):
+def test_a_scenario_component_names_its_switch_indicators_and_a_wrong_one_is_a_problem(example_fmus, tmp_path, capsys):
     from components.errors import TraverseError
     from orchestrator.api import load_experiment
 
@@ -135,6 +135,13 @@ to = "relay.x"
         return path
 
     exp = load_experiment(scenario('["switch_indicator"]'))
+    # the command line says which Boolean switches it resolved, and where (the status file has them all)
+    from orchestrator.cli import main
+
+    assert main(["run", str(scenario('["switch_indicator"]')), "--out", str(tmp_path / "out"), "--no-plots"]) == 0
+    said = capsys.readouterr().out
+    assert "switches: relay.rising false at 0.5340 s, relay.rising true at 0.9490 s" in said, said
+    assert "(all in results.csv.status.json, diagnostics)" in said
     assert exp.structure.component("relay").switch_indicators == ("switch_indicator",)
     with pytest.raises(TraverseError) as info:
         load_experiment(scenario('["rising", "nope"]'))

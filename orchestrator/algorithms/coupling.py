@@ -125,6 +125,7 @@ class CouplingGroup:
     commands_in: tuple[tuple[Any, int], ...]  # sources of discrete Real inputs (throttle, steering)
     discrete_out: tuple[tuple[Any, int], ...]  # the members' Integer/Boolean outputs
     discrete_names: tuple[str, ...]  # their "<instance>.<variable>"
+    discrete_kinds: tuple[str, ...]  # their kinds, "Integer" | "Boolean" (the buffers hold Booleans as ints)
     indicators: tuple[tuple[Any, int], ...]  # the members' switch indicators (Real outputs)
     exchange: tuple  # the group's exchange at t_n+1 (compiled)
     refresh: tuple  # what a Gauss-Seidel sweep refreshes before the group steps

@@ -265,6 +265,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
                 commands_in=tuple(b.source(x) for x in commands_src),
                 discrete_out=tuple(b.source(x) for x in discrete),
                 discrete_names=tuple(f"{c}.{v}" for c, v in discrete),
+                discrete_kinds=tuple(s.variable(*x).kind for x in discrete),
                 indicators=tuple(
                     b.source((m, o)) for m in unit for o in s.component(m).switch_indicators if (m, o) in b.out_pos
                 ),

@@ -110,9 +110,11 @@ class SwitchResolution:
         return start, h
 
     def _log_switches(self, g: CouplingGroup, t: float, h: float, before: list, after: list) -> None:
-        for name, a, b in zip(g.discrete_names, before, after, strict=True):
+        for name, kind, a, b in zip(g.discrete_names, g.discrete_kinds, before, after, strict=True):
             if a != b:
-                self.switches.append(Switch(t, name, a, b, h))
+                self.switches.append(
+                    Switch(t, name, bool(a), bool(b), h) if kind == "Boolean" else Switch(t, name, a, b, h)
+                )
 
     def _switch_inside(self, g: CouplingGroup, ind0: list[float], out0: list) -> bool:
         """After an accepted interval: does it hold a switch it did not resolve?"""
