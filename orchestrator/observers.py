@@ -228,17 +228,25 @@ def failure_marker(n: int, t: float, reason: str, signal_name: str | None = None
 def mark_abandoned(csv_path: Path, n: int, t: float | None, reason: str, signal_name: str | None = None) -> dict | None:
     """End the results of a run whose process died or was killed (see :mod:`orchestrator.supervise`): the
     marker after the CSV's last row, and its status file (written with ``"running": true`` at set-up)
-    saying where and why it stopped. Returns the status written (None: the run never set up its CSV)."""
+    saying where and why it stopped; a status file of its own if it died before setting them up. Returns the
+    status written (None: the run's own recorder had ended it)."""
     from .run_metadata import status_path, write_json
 
     sidecar = status_path(csv_path)
+    reason = " ".join(reason.split())
+    if not sidecar.exists() and not csv_path.exists():
+        # it died before it set up its results (loading or instantiating an FMU): still a status saying so
+        fresh: dict[str, Any] = {"completed": False, "running": False, "stopped_at": None, "step": None, "rows": 0}
+        fresh.update(reason=reason, interrupted=signal_name, ended_by=[], csv=csv_path.name, run=None)
+        sidecar.parent.mkdir(parents=True, exist_ok=True)
+        write_json(sidecar, fresh)
+        return fresh
     try:
         status = json.loads(sidecar.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
     if not isinstance(status, dict) or not status.get("running"):
         return None  # the run's own recorder ended it: nothing abandoned
-    reason = " ".join(reason.split())
     with open(csv_path, "r+", encoding="utf-8", newline="") as f:
         text = f.read()
         rows = sum(1 for line in text.splitlines()[1:] if line and not line.startswith("#"))

@@ -44,7 +44,15 @@ from pathlib import Path
 from components.errors import SimulationError
 
 from .boundary import guarded
-from .exit_codes import EXIT_FAILED
+from .exit_codes import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_INTERNAL,
+    EXIT_OK,
+    EXIT_SIGINT,
+    EXIT_SIGPIPE,
+    EXIT_SIGTERM,
+)
 from .interrupt import PROGRESS, STOP_REQUEST, RunInterrupted, RunTimedOut
 from .observers import mark_abandoned
 
@@ -142,7 +150,7 @@ def run_supervised(
         progress.close()
         shutil.rmtree(tmp, ignore_errors=True)
     code = os.waitstatus_to_exitcode(status)
-    if code >= 0:
+    if code in _CHILD_EXITS:
         return code  # the child ended on its own: its results and messages are complete
     at, step = (t, n) if n >= 0 else (None, None)
     error: SimulationError
@@ -156,17 +164,25 @@ def run_supervised(
             if n >= 0
             else "before its first communication point"
         )
-        error = SimulationProcessDied(
-            f"the simulation process died of {signal.Signals(-code).name} {where} (a crash inside an FMU's "
-            f"native code?)"
+        how = (
+            f"died of {signal.Signals(-code).name}"
+            if code < 0
+            # not an exit of ours: the dynamic loader refusing a damaged library exits 127, native code may exit
+            else f"exited with code {code}, not one of Traverse's,"
         )
+        error = SimulationProcessDied(f"the simulation process {how} {where} (a crash inside an FMU's native code?)")
     if mark_abandoned(csv_path, n, t, str(error), getattr(error, "signal_name", None)) is None:
-        _LOG.debug("%s: no CSV was set up to mark", csv_path)
+        _LOG.debug("%s: the run's own recorder had ended it", csv_path)
     return guarded(name, lambda: _raise(error), debug=debug)
 
 
+# the exits the simulation's process takes itself (through the command line's error boundary)
+_CHILD_EXITS = frozenset({EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_SIGINT, EXIT_SIGTERM, EXIT_SIGPIPE})
+
+
 class SimulationProcessDied(SimulationError):
-    """The process running the simulation died of a signal (a crash in an FMU's native code): exit 1."""
+    """The process running the simulation died of a signal, or exited with a code that is not one of ours (a
+    crash in an FMU's native code, the dynamic loader refusing a damaged library): exit 1."""
 
 
 def _raise(error: Exception) -> int:

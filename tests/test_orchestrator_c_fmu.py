@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -294,3 +295,21 @@ def test_a_unit_without_base_units_connects_to_a_unit_of_the_same_name_and_expan
     assert list(rec["B.y"]) == [0.0, 0.0, 0.0]  # A.y = 2 * 0 with nothing on A.u; the run goes
     with pytest.raises(StructureError, match=r"incompatible units '1' \[1\] -> '-' \[\?\]"):
         build_structure([Component("A", with_base), Component("B", other)], [Connection("A.y", "B.u")])
+
+
+def test_a_simulation_process_ending_before_its_results_exist_is_exit_1_with_a_status(tmp_path, capsys):
+    """Regression (found by the damaged-library fuzz test): the dynamic loader refusing a corrupt FMU binary
+    ends the process with exit code 127 ("Inconsistency detected by ld.so"), which passed through as the
+    command's exit code, and a process dying before its CSV existed left no status file."""
+    from orchestrator.supervise import run_supervised
+
+    csv_path = tmp_path / "out" / "results.csv"
+    says = "exited with code 127, not one of Traverse's,"
+    code = run_supervised(lambda: os._exit(127), csv_path=csv_path, name="traverse run")
+    assert code == 1
+    err = capsys.readouterr().err
+    assert f"simulation failed: the simulation process {says} before its first communication point" in err, err
+    assert "Traceback" not in err and not csv_path.exists()
+    status = json.loads((tmp_path / "out" / "results.csv.status.json").read_text())
+    assert (status["completed"], status["running"], status["rows"], status["stopped_at"]) == (False, False, 0, None)
+    assert says in status["reason"]
