@@ -10,8 +10,9 @@ from __future__ import annotations
 import difflib
 import tomllib
 from collections.abc import Callable, Collection, Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from .errors import TraverseError
 
@@ -22,19 +23,29 @@ def close_match(word: str, options: Iterable[str], cutoff: float = 0.6) -> str:
     return f" (did you mean {hint[0]!r}?)" if hint else ""
 
 
-def read_text(path: str | Path, error: type[TraverseError], what: str) -> str:
-    """The UTF-8 text of the file at ``path``, or ``error`` naming the file and what is wrong with it:
-    missing, a directory, unreadable, not UTF-8 (``what`` names the kind of file: "scenario file")."""
+@contextmanager
+def opened(path: str | Path, error: type[TraverseError], what: str, *, newline: str | None = None) -> Iterator[TextIO]:
+    """The file at ``path`` open as UTF-8 text, for reading it in pieces; what goes wrong opening or reading it
+    (missing, a directory, unreadable, not UTF-8) is ``error`` naming the file and what is wrong with it
+    (``what`` names the kind of file: "scenario file")."""
     try:
-        return Path(path).read_text(encoding="utf-8")
+        with open(path, encoding="utf-8", newline=newline) as f:
+            yield f
     except FileNotFoundError:
         raise error(f"{path}: {what} not found") from None
     except IsADirectoryError:
         raise error(f"{path}: a directory, not a {what}") from None
-    except OSError as exc:
-        raise error(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not UTF-8 text (byte {exc.start}), so not a {what}") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+
+
+def read_text(path: str | Path, error: type[TraverseError], what: str) -> str:
+    """The UTF-8 text of the file at ``path``, or ``error`` naming the file and what is wrong with it (see
+    :func:`opened`)."""
+    with opened(path, error, what) as f:
+        return f.read()
 
 
 def read_toml(path: str | Path, error: type[TraverseError], what: str) -> dict[str, Any]:

@@ -7,15 +7,16 @@ followers are read from ``waypoints.json`` next to the CSV when present.
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
+from array import array
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from components.errors import TraverseError
-from components.problems import Problems, read_text
+from components.problems import Problems, opened
 
 # Fig. 15's quantities: (axis label, column of a vehicle "<vehicle>.<this>", factor from the SI value)
 SIGNAL_PANELS = (
@@ -28,33 +29,63 @@ SIGNAL_PANELS = (
 )
 
 
-def read_results(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a results CSV into ``{column: array}``; rows after a failure marker (``#``) are ignored."""
+def read_results(path: str | Path, choose: Callable[[list[str]], Iterable[str]] | None = None) -> dict[str, np.ndarray]:
+    """Read a results CSV into ``{column: array}``; rows after a failure marker (``#``) are ignored.
+
+    ``choose(header)`` names the columns to keep (``time`` always): the rows are read one at a time and only
+    those columns converted, so a long run's plots need memory for the columns they draw, not for the file.
+    """
     path = Path(path)
-    text = read_text(path, TraverseError, "results file")
+    with opened(path, TraverseError, "results file", newline="") as f:
+        return _read_rows(path, csv.reader(f), choose, Problems())
+
+
+def _read_rows(path: Path, reader, choose, problems: Problems) -> dict[str, np.ndarray]:
     try:
-        rows = [(i, r) for i, r in enumerate(csv.reader(io.StringIO(text, newline="")), 1) if r and r[0][:1] != "#"]
+        header: list[str] = next((r for r in reader if r and r[0][:1] != "#"), [])
+        if not header or header[0] != "time":
+            raise TraverseError(f"{path}: not a results file (the first column must be 'time')")
+        keep = ["time", *(n for n in (choose(header) if choose else header[1:]) if n != "time")]
+        index = [header.index(n) for n in keep]
+        values: list[array] = [array("d") for _ in keep]
+        for r in reader:
+            if not r or r[0][:1] == "#":
+                continue
+            if len(r) != len(header):
+                problems.add(f"line {reader.line_num}: {len(r)} values, the header names {len(header)} columns")
+            else:
+                try:
+                    row = [float(r[i]) for i in index]
+                except ValueError:
+                    bad = next(r[i] for i in index if not _is_number(r[i]))
+                    problems.add(f"line {reader.line_num}: {bad!r} is not a number")
+                else:
+                    for column, v in zip(values, row, strict=True):
+                        column.append(v)
+            if len(problems) >= 10:
+                problems.add("(and maybe more: stopped reading)")
+                break
     except csv.Error as exc:
         raise TraverseError(f"{path}: not a CSV file ({exc})") from None
-    if not rows or rows[0][1][0] != "time":
-        raise TraverseError(f"{path}: not a results file (the first column must be 'time')")
-    names = rows[0][1]
-    problems = Problems()
-    values = []
-    for line, r in rows[1:]:
-        if len(r) != len(names):
-            problems.add(f"line {line}: {len(r)} values, the header names {len(names)} columns")
-            continue
-        try:
-            values.append([float(v) for v in r])
-        except ValueError:
-            problems.add(f"line {line}: {next(v for v in r if not _is_number(v))!r} is not a number")
-        if len(problems) >= 10:
-            problems.add("(and maybe more: stopped reading)")
-            break
     problems.raise_if_any(TraverseError, path)
-    data = np.array(values, dtype=float).reshape(-1, len(names))
-    return {n: data[:, i] for i, n in enumerate(names)}
+    return {n: np.frombuffer(v, dtype=float).copy() for n, v in zip(keep, values, strict=True)}
+
+
+def thinned(x: np.ndarray, y: np.ndarray, buckets: int) -> tuple[np.ndarray, np.ndarray]:
+    """At most about 4 points per bucket of a line drawn over ``buckets`` pixel columns: each bucket's first,
+    last, lowest and highest point, in their order, so that the drawn line (its extremes, its spikes) is the
+    same at that resolution while a long run's line costs what the picture can show."""
+    n = len(x)
+    if n <= 4 * buckets:
+        return x, y
+    edges = np.linspace(0, n, buckets + 1).astype(int)
+    picks = []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        if b > a:
+            seg = y[a:b]
+            picks += sorted({a, b - 1, a + int(np.argmin(seg)), a + int(np.argmax(seg))})
+    i = np.asarray(picks)
+    return x[i], y[i]
 
 
 def _is_number(text: str) -> bool:
@@ -63,6 +94,26 @@ def _is_number(text: str) -> bool:
     except ValueError:
         return False
     return True
+
+
+_SIGNAL_BUCKETS = 600  # pixel columns of a signal panel at the figure's size and dpi (11 in x 120 / 2, less margins)
+_PATH_POINTS = 4000  # points of a path line: far more than the 1080-pixel-wide figure resolves
+
+
+def _plotted(header: Sequence[str]) -> list[str]:
+    """The columns the two figures draw (every vehicle's path, heading, way points and Fig. 15 signals)."""
+    wanted = {"body.x", "body.y", "body.heading", "controller.waypoint_x", "controller.waypoint_y"}
+    wanted |= {sig for _, sig, _ in SIGNAL_PANELS}
+    vehicles = vehicles_of(header)
+    return [n for n in header if any(n == f"{v}.{w}" for v in vehicles for w in wanted)]
+
+
+def _path_points(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A path of a long run by every k-th point (and its last): a smooth line, its look unchanged."""
+    if len(x) <= _PATH_POINTS:
+        return x, y
+    i = np.unique(np.r_[np.arange(0, len(x), math.ceil(len(x) / _PATH_POINTS)), len(x) - 1])
+    return x[i], y[i]
 
 
 def vehicles_of(columns) -> list[str]:
@@ -77,7 +128,7 @@ def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict |
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    col = read_results(csv_path)
+    col = read_results(csv_path, _plotted)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if waypoints is None:
@@ -99,7 +150,7 @@ def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict |
     for k, v in enumerate(names):
         x, y, th = col[f"{v}.body.x"], col[f"{v}.body.y"], col[f"{v}.body.heading"]
         c = colors[k % len(colors)]
-        ax.plot(x, y, styles[k % len(styles)], color=c, label=v)
+        ax.plot(*_path_points(x, y), styles[k % len(styles)], color=c, label=v)
         for i in (0, len(t) - 1):  # snapshots of the tractor at the start and the end, as in Fig. 14
             ax.plot(x[i], y[i], marker=(3, 0, math.degrees(th[i]) - 90), markersize=12, color=c)
         wps = waypoints.get(v)
@@ -128,7 +179,8 @@ def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict |
         for k, v in enumerate(names):
             name = f"{v}.{sig}"
             if name in col:
-                ax.plot(t, col[name] * scale, styles[k % len(styles)], color=colors[k % len(colors)], label=v)
+                tt, yy = thinned(t, col[name] * scale, _SIGNAL_BUCKETS)
+                ax.plot(tt, yy, styles[k % len(styles)], color=colors[k % len(colors)], label=v)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     for ax in axes[-1]:

@@ -1,0 +1,51 @@
+"""The figures' reader and line thinning (orchestrator/plots.py): what a long run's plots keep of its data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from orchestrator.plots import read_results, thinned
+
+
+def test_chosen_columns_are_the_full_reads_columns(tmp_path):
+    path = tmp_path / "results.csv"
+    rng = np.random.default_rng(3)
+    data = rng.normal(size=(50, 4))
+    lines = ["time,a.body.x,a.body.y,b.other"] + [",".join(repr(float(v)) for v in row) for row in data]
+    path.write_text("\n".join(lines) + "\n# run stopped at t = 1 s (step 50): because\n", encoding="utf-8")
+    full = read_results(path)
+    some = read_results(path, lambda header: [n for n in header if n.startswith("a.")])
+    assert list(some) == ["time", "a.body.x", "a.body.y"] and list(full) == ["time", "a.body.x", "a.body.y", "b.other"]
+    for name, values in some.items():
+        np.testing.assert_array_equal(values, full[name])
+    np.testing.assert_array_equal(full["b.other"], data[:, 3])
+    # a non-number in a column nobody draws does not stop the figures; in a drawn one it is named with its line
+    path.write_text(path.read_text().replace(repr(float(data[7, 3])), "oops", 1), encoding="utf-8")
+    assert len(read_results(path, lambda header: ["a.body.x"])["time"]) == 50
+    with pytest.raises(Exception, match="line 9: 'oops' is not a number"):
+        read_results(path)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=1, max_size=3000),
+    st.integers(min_value=1, max_value=200),
+)
+def test_a_thinned_line_keeps_its_ends_and_every_buckets_extremes(values, buckets):
+    y = np.asarray(values)
+    x = np.arange(len(y)) * 0.02
+    tx, ty = thinned(x, y, buckets)
+    assert len(tx) == len(ty) <= max(len(y), 4 * buckets)
+    assert tx[0] == x[0] and tx[-1] == x[-1] and np.all(np.diff(tx) > 0)  # the ends, in time order
+    assert ty.max() == y.max() and ty.min() == y.min()
+    # every kept point is a point of the line
+    np.testing.assert_array_equal(ty, y[np.searchsorted(x, tx)])
+    if len(y) > 4 * buckets:  # each of the buckets keeps its own highest and lowest point
+        edges = np.linspace(0, len(y), buckets + 1).astype(int)
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            if b > a:
+                inside = ty[(tx >= x[a]) & (tx <= x[b - 1])]
+                assert inside.max() == y[a:b].max() and inside.min() == y[a:b].min()
