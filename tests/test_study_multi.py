@@ -248,9 +248,8 @@ def test_a_study_of_two_scenarios_recommends_the_fastest_case_within_budget_on_b
     assert ok[(PAPER, "gauss-seidel", 0.025)] and not ok[(SWEDEN, "gauss-seidel", 0.025)]
     both = {(a, h) for a in algorithms for h in (0.02, 0.025) if ok[(PAPER, a, h)] and ok[(SWEDEN, a, h)]}
     assert both and all(a == "gauss-seidel-iterative" for a, _ in both)
-    largest = {a: max(h for b, h in both if b == a) for a in {a for a, _ in both}}
     cpu = {(a, h): sum(c["cpu_time"] for c in cases if (c["algorithm"], c["step"]) == (a, h)) for a, h in both}
-    best = min(largest.items(), key=lambda item: cpu[item])
+    best = min(both, key=lambda case: cpu[case])  # the cheapest case within budget on both, summed
     rec = data["recommendation"]
     assert (rec["algorithm"], rec["step"]) == best and rec["cpu_time"] == pytest.approx(cpu[best])
     assert data["scenarios"][0]["recommended"]["gauss-seidel"] is not None  # firm snow alone accepts it
