@@ -42,7 +42,8 @@ the side, Figs. 14-15):
 The tables give, per algorithm, the largest step whose run is stable and within budget; the recommendation
 is the fastest run of all that are (least CPU time: on a shared machine the wall time also measures the
 neighbours; an iterated master needs more evaluations per step as the step grows, so the largest step
-need not be the fastest), which is what the shipped scenarios use.
+need not be the fastest), the most accurate of those within 5 % of its CPU time (the machine's
+run-to-run spread: ``study_summary.CPU_TIE``), which is what the shipped scenarios use.
 
 Several scenarios (``traverse study-step A.toml B.toml``): each gets its own reference over the same
 window and its own grid of runs; a case (algorithm, step) is stable and within budget only if it is on

@@ -189,11 +189,15 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
+CPU_TIE = 0.05  # relative CPU-time difference below which two cases cost the same (see verdict)
+
+
 def verdict(
     combined: Sequence[CombinedCase], algorithms: Sequence[str], budget: Sequence[Limit]
 ) -> tuple[dict[str, dict[str, Any]], dict[str, float | None], dict[str, Any] | None]:
     """Stability limits, the largest step within budget per algorithm and the recommendation: of every case
-    stable and within budget (on every scenario), the one of least CPU time (summed over the scenarios).
+    stable and within budget (on every scenario), the one of least CPU time (summed over the scenarios), the
+    most accurate of those within ``CPU_TIE`` of it.
     Not simply the largest step: an iterated master needs more evaluations per step as the step grows (on
     the slipping clutch's regimes 3-5 at 25-50 ms against 1.5 at 20 ms), so a larger step can cost more."""
     limits: dict[str, dict[str, Any]] = {}
@@ -211,7 +215,13 @@ def verdict(
         good = [c for c in mine if c.meets(budget)]
         recommended[a] = max(c.step for c in good) if good else None
     picks = [c for c in combined if c.algorithm in algorithms and c.meets(budget)]
-    best = min(picks, key=lambda c: c.cpu_time) if picks else None
+    best = None
+    if picks:
+        # CPU times within CPU_TIE of the cheapest are one cost on this machine (its run-to-run spread): of
+        # those, the most accurate (at 20 and 40 ms the regimes cost 11.2 and 11.1 s, the errors 0.15 and 0.28)
+        cheapest = min(c.cpu_time for c in picks)
+        tied = [c for c in picks if c.cpu_time <= cheapest * (1.0 + CPU_TIE)]
+        best = min(tied, key=lambda c: (c.budget_ratio(budget), c.cpu_time))
     if best is None:
         return limits, recommended, None
     recommendation = {

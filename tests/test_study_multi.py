@@ -28,6 +28,7 @@ from orchestrator.study import (
     reference_rows,
     summarize,
 )
+from orchestrator.study_summary import CPU_TIE
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = "scenarios/leader_follower.toml"
@@ -108,6 +109,18 @@ def test_the_recommendation_is_the_fastest_case_within_budget_not_the_largest_st
     both = combine(parts)
     assert both.recommended == {"a": 2e-2}
     assert (both.recommendation["step"], both.recommendation["cpu_time"]) == (1e-2, pytest.approx(2.0))
+
+
+def test_of_cases_costing_the_same_within_the_machines_spread_the_most_accurate_is_recommended():
+    """20 and 40 ms as the regimes measured them on an idle machine: 11.2 and 11.1 s CPU (1 % apart, within
+    run-to-run noise), 0.15 and 0.28 of the budget: the 40 ms step buys nothing measurable."""
+    runs = [run("A", "a", 2e-2, 0.15, 11.2), run("A", "a", 4e-2, 0.28, 11.1), run("A", "a", 1e-2, 0.08, 20.5)]
+    result = summarize("A", 30.0, (1e-2, 2e-2, 4e-2), ("a",), DEFAULT_BUDGET, runs, 1.0, 1.0)
+    assert (result.recommendation["step"], result.recommendation["cpu_time"]) == (2e-2, 11.2)
+    # a real difference in cost decides: 40 ms at 8 s is recommended
+    runs[1] = run("A", "a", 4e-2, 0.28, 8.0)
+    result = summarize("A", 30.0, (1e-2, 2e-2, 4e-2), ("a",), DEFAULT_BUDGET, runs, 1.0, 1.0)
+    assert result.recommendation["step"] == 4e-2
 
 
 def test_nothing_recommended_when_no_case_meets_the_budget_on_every_scenario():
@@ -249,7 +262,14 @@ def test_a_study_of_two_scenarios_recommends_the_fastest_case_within_budget_on_b
     both = {(a, h) for a in algorithms for h in (0.02, 0.025) if ok[(PAPER, a, h)] and ok[(SWEDEN, a, h)]}
     assert both and all(a == "gauss-seidel-iterative" for a, _ in both)
     cpu = {(a, h): sum(c["cpu_time"] for c in cases if (c["algorithm"], c["step"]) == (a, h)) for a, h in both}
-    best = min(both, key=lambda case: cpu[case])  # the cheapest case within budget on both, summed
+
+    def ratio(case):  # the worst error against its limit over both scenarios
+        mine = [c for c in cases if (c["algorithm"], c["step"]) == case]
+        return max(c["errors"][lim.signal][lim.metric] / lim.value for c in mine for lim in budget)
+
+    # the cheapest case within budget on both (CPU summed), the most accurate of those costing the same
+    tied = [case for case in both if cpu[case] <= min(cpu.values()) * (1 + CPU_TIE)]
+    best = min(tied, key=lambda case: (ratio(case), cpu[case]))
     rec = data["recommendation"]
     assert (rec["algorithm"], rec["step"]) == best and rec["cpu_time"] == pytest.approx(cpu[best])
     assert data["scenarios"][0]["recommended"]["gauss-seidel"] is not None  # firm snow alone accepts it
