@@ -336,3 +336,36 @@ def test_shift_output_torque_starts_at_old_ratio_for_any_pair(params, g_old, g_n
     d = ct.shift(g_new, 1000.0, 0.0)
     assert ct.output_torque(1000.0, d) == pytest.approx(RATIOS[g_old - 1] * 1000.0, rel=1e-12)
     assert ct.output_torque(1000.0, 0.0) == pytest.approx(RATIOS[g_new - 1] * 1000.0, rel=1e-12)
+
+
+def test_switch_indicator_by_hand(params):
+    """Distance to the next transition, scaled by its threshold (tau_fs = 2200 N m, arm_slip = 2 rad/s,
+    lock_slip = 1 rad/s): positive while none is due."""
+    ct = ClutchTransmission(params, gear=12, locked=True)
+    assert ct.switch_indicator(0.0, 2100.0, 1.0) == pytest.approx((2200 - 2100) / 2200)
+    assert ct.switch_indicator(0.0, -2208.0, 1.0) == pytest.approx((2200 - 2208) / 2200)  # |tau|: past it
+    assert ct.switch_indicator(0.0, 1000.0, 0.5) == pytest.approx((1100 - 1000) / 2200)  # Gamma scales capacity
+    ct.locked, ct.armed = False, False
+    assert ct.switch_indicator(1.5, 1000.0, 1.0) == pytest.approx((2 - 1.5) / 2)
+    ct.armed = True
+    assert ct.switch_indicator(1.5, 1000.0, 1.0) == pytest.approx(0.5)  # max(0.5 / 1, -1200 / 2200)
+    assert ct.switch_indicator(-0.5, 1000.0, 1.0) == pytest.approx(-0.5)  # max(-0.5 / 1, -1200 / 2200): re-lock
+    assert ct.switch_indicator(0.5, 2300.0, 1.0) == pytest.approx(100 / 2200)  # slow enough, too much torque
+    assert ClutchTransmission({**params, "clutch": {**params["clutch"], "model": "tanh"}}).switch_indicator(
+        5.0, 3000.0, 1.0
+    ) == pytest.approx(1.0)
+
+
+def test_switch_indicator_is_negative_exactly_where_update_mode_switches(params):
+    """The invariant the masters rely on, over random states: a transition of update_mode (break-away,
+    arming, re-lock) happens where the indicator is below zero, and none where it is above."""
+    rng = random.Random(7)
+    for _ in range(2000):
+        locked, armed = rng.choice([(True, False), (False, False), (False, True)])
+        slip, tau47, gamma = rng.uniform(-4, 4), rng.uniform(-3000, 3000), rng.uniform(0.1, 1.0)
+        ct = ClutchTransmission(params, gear=9, locked=locked)
+        ct.locked, ct.armed = locked, armed
+        g = ct.switch_indicator(slip, tau47, gamma)
+        before = (ct.locked, ct.armed)
+        ct.update_mode(100.0 + slip, 100.0, tau47, gamma)
+        assert ((ct.locked, ct.armed) != before) == (g < 0), (locked, armed, slip, tau47, gamma, g)

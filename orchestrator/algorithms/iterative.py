@@ -332,7 +332,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
     def _iterate(self, g: CouplingGroup, n: int, t: float, t1: float) -> None:
         d_modes = [src[j] for src, j in g.modes_in]
         d_commands = [src[j] for src, j in g.commands_in]
-        d_out = [src[j] for src, j in g.discrete_out]
+        d_out = g.discrete_values()
         h = self.time_of(n + 1) - t
         start = t
         new_modes = g.last_modes is not None and (d_modes != g.last_modes or d_out != g.last_out)

@@ -152,15 +152,15 @@ class SwitchResolution:
         # a slowly varying indicator is near linear over one step: the internal steps start right before
         # the crossing it predicts
         k = max(0, int(before * m) - 1)
-        out0 = g.discrete_values()
-        seen = [out0]  # the discrete outputs at the start of the last interval
+        out0 = seen = g.discrete_values()  # seen: the discrete outputs at the start of the last interval
 
         def interval(a: float, length: float, refine: bool) -> None:
             # an interval short enough to hold its start values (no predictor), with event iteration
             # first when the last interval ended in a switch
-            if g.micro and g.discrete_values() != seen[0]:
+            nonlocal seen
+            if g.micro and g.discrete_values() != seen:
                 a, length = self._settle(g, n, a, length)
-            seen[0] = g.discrete_values()
+            seen = g.discrete_values()
             y = np.array(g.values())
             self._advance_group(g, n, a, a, length, t1, y, y, scale, False, 0, refine)
 
