@@ -9,6 +9,7 @@ import math
 import pytest
 
 from orchestrator.study import DEFAULT_BUDGET, SIGNAL_KEYS, CaseResult, summarize
+from orchestrator.study_summary import CPU_TIE
 
 METRIC = {lim.signal: lim.metric for lim in DEFAULT_BUDGET}
 LIMIT = {lim.signal: lim.value for lim in DEFAULT_BUDGET}
@@ -89,15 +90,19 @@ def test_study_step_command_writes_its_table_plots_and_recommendation(tmp_path, 
     assert all(c["status"] == "ok" for c in cases)
     rec = data["recommendation"]
 
-    # the recommendation is the cheapest run within budget among each master's largest such step
+    # the recommendation is the cheapest run within budget, the most accurate of those costing the same
+    # (within CPU_TIE of the cheapest: the machine's spread)
     def ratio(c):
         values = [c["errors"][s][METRIC[s]] / LIMIT[s] for s in SIGNAL_KEYS]
         return max(v for v in values if not math.isnan(v))
 
     within = [c for c in cases if ratio(c) <= 1.0]
-    assert rec["step"] == 0.02 and rec["algorithm"] in {c["algorithm"] for c in within if c["step"] == 0.02}
+    cheapest = min(c["cpu_time"] for c in within)
+    tied = [c for c in within if c["cpu_time"] <= cheapest * (1 + CPU_TIE)]
+    best = min(tied, key=lambda c: (ratio(c), c["cpu_time"]))
+    assert (rec["algorithm"], rec["step"]) == (best["algorithm"], best["step"])
     picked = next(c for c in cases if (c["algorithm"], c["step"]) == (rec["algorithm"], rec["step"]))
-    assert rec["cpu_time"] == min(c["cpu_time"] for c in within if c["step"] == 0.02) == picked["cpu_time"]
+    assert rec["cpu_time"] == best["cpu_time"] == picked["cpu_time"]
     assert rec["budget_ratio"] == pytest.approx(ratio(picked))
     assert "Recommended" in (out / "study.md").read_text()
     capsys.readouterr()
