@@ -69,10 +69,12 @@ def load_experiment(
     algorithm_options=None,
     overrides=None,
     output_interval=None,
+    tolerance=None,
 ) -> Experiment:
     """A TOML scenario or an SSP system (``.ssp``, ``.ssd`` or an unpacked directory) -> the Experiment
     to run: the one loader of the command line, the API, sweeps and the step study. ``step``, ``stop``,
-    ``algorithm`` (and its ``algorithm_options``) and ``output_interval`` override the file's;
+    ``algorithm`` (and its ``algorithm_options``), ``output_interval`` and ``tolerance`` (the largest error
+    estimate asked for, a fraction of the error budget: :mod:`orchestrator.estimated`) override the file's;
     ``overrides`` (TOML scenarios only) change the scenario document before it is validated."""
     from orchestrator.experiment import Experiment
 
@@ -90,6 +92,7 @@ def load_experiment(
             output_interval=system.output_interval if output_interval is None else output_interval,
             algorithm=algorithm or system.algorithm,
             algorithm_options=options,
+            tolerance=tolerance,
             source=Path(path),
             description=system,
         )
@@ -105,6 +108,7 @@ def load_experiment(
         algorithm=algorithm or scenario.algorithm,
         algorithm_options=options,
         sample_time=sample_time,
+        tolerance=scenario.tolerance if tolerance is None else tolerance,
         source=scenario.path,
         description=scenario,
     )
@@ -191,24 +195,49 @@ def run_scenario(
     variables=None,
     progress=None,
     fmu_dir=None,
+    estimate=False,
+    tolerance=None,
+    budget=None,
 ):
     """Co-simulate a scenario and write ``out/results.csv`` if given; returns an ExperimentRun, which unpacks
-    as (RunResult, MemoryRecorder) and has the series as a DataFrame (``.series``) and ``.metadata``."""
+    as (RunResult, MemoryRecorder) and has the series as a DataFrame (``.series``) and ``.metadata``.
+
+    ``estimate=True`` also runs its companion at twice the step (on the other core) and gives the run's
+    error estimate as ``.estimate`` (:mod:`orchestrator.estimate`; None with ``.estimate_note`` saying why
+    when it has none); a ``tolerance`` (a fraction of the ``budget``, by default the step study's) halves
+    the step until the estimate meets it (:mod:`orchestrator.estimated`): ``.experiment`` is the one kept."""
+    from orchestrator.estimated import run_estimated
     from orchestrator.experiment import ExperimentRun, run_experiment
     from orchestrator.observers import CsvRecorder, MemoryRecorder, Observer, ProgressObserver
+    from orchestrator.study_budget import DEFAULT_BUDGET
 
     experiment = load_experiment(
-        scenario_path, step=step, stop=stop, algorithm=algorithm, overrides=overrides, fmu_dir=fmu_dir
+        scenario_path,
+        step=step,
+        stop=stop,
+        algorithm=algorithm,
+        overrides=overrides,
+        fmu_dir=fmu_dir,
+        tolerance=tolerance,
     )
-    interval = experiment.recording_interval
-    memory = MemoryRecorder(variables, interval=interval)
-    observers: list[Observer] = [memory]
-    if out is not None:
-        Path(out).mkdir(parents=True, exist_ok=True)
-        observers.append(CsvRecorder(Path(out) / "results.csv", variables, interval=interval))
-    if progress is not None:
-        observers.append(ProgressObserver(progress))
-    return ExperimentRun(run_experiment(experiment, observers), memory, experiment)
+    memory = MemoryRecorder(variables, interval=experiment.recording_interval)
+
+    def observers(run) -> list[Observer]:
+        memory.interval = run.recording_interval
+        chosen: list[Observer] = [memory]
+        if out is not None:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            chosen.append(CsvRecorder(Path(out) / "results.csv", variables, interval=run.recording_interval))
+        if progress is not None:
+            chosen.append(ProgressObserver(progress))
+        return chosen
+
+    if not (estimate or experiment.tolerance is not None):
+        return ExperimentRun(run_experiment(experiment, observers(experiment)), memory, experiment)
+    done = run_estimated(experiment, observers, budget=budget or DEFAULT_BUDGET, tolerance=experiment.tolerance)
+    run = ExperimentRun(done.result, memory, done.experiment)
+    run.estimate, run.estimate_note = done.estimate, done.note
+    return run
 
 
 def run_reference_scenario(scenario_path, *, stop=None, rtol=1e-7, overrides=None, progress=None, output_interval=None):

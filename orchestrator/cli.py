@@ -1,10 +1,9 @@
 """The ``traverse`` command line: the parser and the one error boundary every subcommand runs inside.
 
-Exit codes: 0 success (also when an FMU ended the run itself); 1 the simulation failed (the output says
-where it stopped); 2 bad input (scenario, parameter file, arguments, output location: every problem is
-listed); 3 an internal error (a bug: rerun with --debug for the traceback); 130 / 143 interrupted by
-SIGINT / SIGTERM (the results so far kept, marked).
-"""
+Exit codes: 0 success (also when an FMU ended the run itself); 1 the simulation failed (the output says where
+it stopped), or its error estimate did not meet the --tolerance asked for; 2 bad input (scenario, parameter
+file, arguments, output location: every problem is listed); 3 an internal error (a bug: rerun with --debug for
+the traceback); 130 / 143 interrupted by SIGINT / SIGTERM (the results so far kept, marked)."""
 
 from __future__ import annotations
 
@@ -57,6 +56,19 @@ def _positive_seconds(text: str) -> float:
     return value
 
 
+def _positive_fraction(text: str) -> float:
+    """An argparse type: a finite number above 0 (a fraction of the error budget)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a number > 0 (a fraction of the error budget), got {text!r}"
+        ) from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number > 0 (a fraction of the error budget), got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     from components.fmu.build import DEFAULT_FMU_DIR
     from orchestrator.algorithms import ALGORITHMS
@@ -94,6 +106,24 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="step the FMUs in this process, not in a supervised one (for debuggers and profilers; a crash "
         "or hang inside an FMU then leaves no marked results)",
+    )
+    r.add_argument(
+        "--tolerance",
+        type=_positive_fraction,
+        help="the largest error estimate the run may have, as a fraction of the error budget (0.5: every "
+        "signal within half its limit): the step is halved until the estimate meets it (at most 4 times; "
+        "exit 1 if it never does; default: the scenario's simulation.tolerance, else the step is kept and a "
+        "warning names every signal over its budget)",
+    )
+    r.add_argument(
+        "--budget",
+        help="the error budget the estimate is held to, as in study-step: "
+        "'follower_position=0.05,engine_speed.rms=10' over the default",
+    )
+    r.add_argument(
+        "--no-estimate",
+        action="store_true",
+        help="no error estimate (it runs the scenario again at twice the step, on the other core)",
     )
     r.set_defaults(func=cmd_run)
 

@@ -51,16 +51,22 @@ class _Progress:
 
 def cmd_run(args) -> int:
     from orchestrator.api import load_experiment
+    from orchestrator.study_budget import parse_budget
 
     out = Path(args.out)
     with OutputDirectory(out, "results.csv.status.json") as outdir:
+        budget = parse_budget(args.budget)
         experiment = load_experiment(
             args.scenario,
             step=args.step,
             stop=args.stop,
             algorithm=args.algorithm,
             output_interval=args.output_interval,
+            tolerance=args.tolerance,
         )
+        if args.no_estimate and experiment.tolerance is not None:
+            where = "--tolerance" if args.tolerance is not None else f"{experiment.source}: simulation.tolerance"
+            raise TraverseError(f"{where} asks for the error estimate that --no-estimate turns off")
         STOP_REQUEST.check()  # a signal during set-up: nothing written yet
         for warning in experiment.warnings:
             print(f"traverse run: warning: {warning}", file=sys.stderr)
@@ -69,10 +75,9 @@ def cmd_run(args) -> int:
 
         def work() -> int:
             try:
-                _run_into(experiment, out, args, outdir)
+                return _run_into(experiment, out, args, outdir, budget)
             finally:
                 outdir.record_files()  # in the simulation's own process: the supervisor's list is empty
-            return EXIT_OK
 
         if args.in_process or not CAN_SUPERVISE:
             return work()
@@ -87,24 +92,39 @@ def cmd_run(args) -> int:
         )
 
 
-def _run_into(experiment, out: Path, args, outdir) -> None:
+def _run_into(experiment, out: Path, args, outdir, budget) -> int:
+    from orchestrator.estimated import run_estimated
     from orchestrator.experiment import run_experiment
     from orchestrator.observers import CsvRecorder, Observer, ProgressObserver
-    from orchestrator.plots import plot_results
-    from orchestrator.replay import ReplayError, load_replay, write_replay
-    from orchestrator.replay_csv import ResultsCsvError
     from orchestrator.run_metadata import status_path
 
-    structure, algorithm, step, stop = experiment.structure, experiment.algorithm, experiment.step, experiment.stop
     csv_path = outdir.wrote(out / "results.csv")
-    observers: list[Observer] = [CsvRecorder(csv_path, interval=experiment.recording_interval)]
-    if not args.quiet:
-        observers.append(ProgressObserver(_Progress().observe))
-    result = run_experiment(experiment, observers)
+
+    def observers(run) -> list[Observer]:
+        chosen: list[Observer] = [CsvRecorder(csv_path, interval=run.recording_interval)]
+        if not args.quiet:
+            chosen.append(ProgressObserver(_Progress().observe))
+        return chosen
+
+    def attempt(estimate, finer) -> None:  # the tolerance's ladder, said as it climbs
+        if finer is not None:
+            print(
+                f"  tolerance {experiment.tolerance:g}: the error estimate at step {estimate.step:g} s is "
+                f"{estimate.largest.ratio:.2f} of the budget ({estimate.largest.signal}); again at {finer.step:g} s",
+                file=sys.stderr,
+            )
+
+    if args.no_estimate:
+        ran, result, estimated = experiment, run_experiment(experiment, observers(experiment)), None
+    else:
+        estimated = run_estimated(
+            experiment, observers, budget=budget, tolerance=experiment.tolerance, on_attempt=attempt
+        )
+        ran, result = estimated.experiment, estimated.result
     prof = result.profile
     print(
-        f"wrote {csv_path}: {experiment.description.path.name}, {algorithm}, step {step:g} s, "
-        f"{stop - experiment.start:g} s "
+        f"wrote {csv_path}: {experiment.description.path.name}, {ran.algorithm}, step {ran.step:g} s, "
+        f"{ran.stop - ran.start:g} s "
         f"simulated in {result.wall_time:.1f} s wall ({result.real_time_factor:.1f}x real time)"
     )
     busiest = sorted(prof.do_step.items(), key=lambda kv: -kv[1])
@@ -119,6 +139,59 @@ def _run_into(experiment, out: Path, args, outdir) -> None:
         shown = ", ".join(f"{s['variable']} {str(s['to']).lower()} at {s['time']:.4f} s" for s in flips[:4])
         more = f" and {len(flips) - 4} more" if len(flips) > 4 else ""
         print(f"  switches: {shown}{more} (all in {status_path(csv_path).name}, diagnostics)")
+    code = EXIT_OK if estimated is None else _report_estimate(estimated, csv_path, outdir)
+    _figures(csv_path, out, outdir, args, ran.structure)
+    return code
+
+
+def _report_estimate(estimated, csv_path: Path, outdir) -> int:
+    """The estimate into the status file and beside the CSV, its summary printed, a warning for every signal
+    over its budget (over the tolerance, if one was asked: then exit 1 when it was not met)."""
+    from orchestrator.run_metadata import add_to_status, estimate_path
+
+    est, tolerance = estimated.estimate, estimated.tolerance
+    if est is None:
+        add_to_status(csv_path, error_estimate={"complete": False, "note": estimated.note})
+        print(f"traverse run: warning: {estimated.note}", file=sys.stderr)
+        return EXIT_FAILED if tolerance is not None else EXIT_OK
+    path = outdir.wrote(est.write_csv(estimate_path(csv_path)))
+    record = est.record(tolerance)
+    record["attempts"] = [{"step": a.step, "largest_ratio": a.largest.ratio} for a in estimated.attempts]
+    record["companion_cpu_time"] = estimated.companion_cpu_time
+    add_to_status(csv_path, error_estimate=record)
+    largest = est.largest
+    print(
+        f"  error estimate: largest {largest.ratio:.2f} of the budget, {largest.describe()}; "
+        f"against the run at {est.companion_step:g} s (per point in {path.name})"
+    )
+    limit = 1.0 if tolerance is None else tolerance
+    for s in sorted(est.over(limit), key=lambda s: -s.ratio):
+        what = "its budget" if tolerance is None else f"the tolerance ({tolerance:g} of its budget)"
+        print(
+            f"traverse run: warning: the estimated error of {s.signal} is over {what}: {s.describe()}",
+            file=sys.stderr,
+        )
+    if not est.complete:
+        print(
+            f"traverse run: warning: the error estimate covers the run only to {est.until:g} s of "
+            f"{est.stop:g} s ({est.companion_error or 'the companion run ended there'})",
+            file=sys.stderr,
+        )
+    if tolerance is not None and not estimated.within_tolerance:
+        print(
+            f"traverse run: the tolerance {tolerance:g} was not met down to step {est.step:g} s "
+            f"(largest estimate {largest.ratio:.2f} of the budget); the results of that step are kept",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _figures(csv_path: Path, out: Path, outdir, args, structure) -> None:
+    from orchestrator.plots import plot_results
+    from orchestrator.replay import ReplayError, load_replay, write_replay
+    from orchestrator.replay_csv import ResultsCsvError
+
     if not args.no_plots and any(n.endswith(".body") for n in structure.names):  # an SSP may hold no tractor
         for path in plot_results(csv_path, out):
             print(f"wrote {outdir.wrote(path)}")

@@ -36,6 +36,8 @@ class Experiment:
     algorithm: str
     algorithm_options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     sample_time: float | None = None  # the controllers' sample period Ts, None without controllers
+    # the largest error estimate asked for, a fraction of the budget (orchestrator.estimated; None: trust the step)
+    tolerance: float | None = None
     source: Path | None = None  # the scenario or SSP it was read from
     description: Any = field(default=None, compare=False, repr=False)  # the Scenario or SspSystem read
 
@@ -76,6 +78,8 @@ class Experiment:
                     f"s: use {' or '.join(f'{v:g}' for v in nearest)} s (simulation.output_interval; traverse run "
                     f"--output-interval)"
                 )
+        if self.tolerance is not None and not (0 < self.tolerance < float("inf")):
+            problems.add(f"tolerance {self.tolerance!r}: expected a positive fraction of the error budget")
         if self.algorithm not in ALGORITHMS:
             problems.unknown("simulation.algorithm", self.algorithm, ALGORITHMS, what="master")
         problems.raise_if_any(ScenarioError, self.source or "experiment")
@@ -137,10 +141,13 @@ class ExperimentRun(tuple):
     its ``metadata``."""
 
     experiment: Experiment
+    estimate: Any  # orchestrator.estimate.ErrorEstimate, with run_scenario(estimate=True)
+    estimate_note: str | None  # why there is no estimate, or why it covers less than the run
 
     def __new__(cls, result: RunResult, recorder: Any, experiment: Experiment) -> ExperimentRun:
         self = super().__new__(cls, (result, recorder))
         self.experiment = experiment
+        self.estimate, self.estimate_note = None, None
         return self
 
     @property

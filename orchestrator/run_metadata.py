@@ -166,6 +166,21 @@ def status_path(csv_path: str | Path) -> Path:
     return p.with_name(p.name + ".status.json")
 
 
+def add_to_status(csv_path: str | Path, **items: Any) -> None:
+    """Add ``items`` to the status file of a results CSV (what is known only after its run ended: the
+    error estimate), atomically like every write of it."""
+    path = status_path(csv_path)
+    status = json.loads(path.read_text(encoding="utf-8"))
+    status.update(items)
+    write_json(path, status)
+
+
+def estimate_path(csv_path: str | Path) -> Path:
+    """Where the error estimate of a results CSV is written per compared point: ``<csv>.estimate.csv``."""
+    p = Path(csv_path)
+    return p.with_name(p.name + ".estimate.csv")
+
+
 def reference_record(scenario_path: str | Path, result: Any, *, stop: float, rtol: float) -> dict[str, Any]:
     """The record of a monolithic reference run (``traverse reference``)."""
     return {

@@ -21,7 +21,14 @@ from .scenario_base import read_document
 
 CONTROLLERS = ("leader_driver", "follower")
 _TOP_KEYS = ("simulation", "parameters", "vehicles", "parameter_file", "components", "connections", "events")
-_SIM_KEYS = {"start": 0.0, "stop": None, "output_interval": 0.02, "step": 1e-3, "algorithm": "jacobi"}
+_SIM_KEYS = {
+    "start": 0.0,
+    "stop": None,
+    "output_interval": 0.02,
+    "step": 1e-3,
+    "algorithm": "jacobi",
+    "tolerance": None,
+}
 _VEHICLE_KEYS = ("controller", "leader", "position", "heading", "parameters", "driver", "fmus", "components")
 _SLOTS = ("engine", "clutch_transmission", "steering", "body", "controller")
 _COMPONENT_KEYS = (
@@ -170,6 +177,8 @@ class Scenario:
     connections: tuple[ConnectionEntry, ...] = ()
     events: tuple[EventEntry, ...] = ()
     bases: tuple[Path, ...] = ()  # the files it is built on (``base``), its own base first
+    # the largest error estimate the run may have, as a fraction of the error budget (None: the step is trusted)
+    tolerance: float | None = None
     # each vehicle's parameter set, assembled and checked once here (vehicle_parameters)
     vehicle_params: Mapping[str, dict] = field(default_factory=dict, compare=False, repr=False)
 
@@ -257,6 +266,10 @@ def read_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         out_iv = _number(sim["output_interval"], at("simulation.output_interval"), problems, positive=True)
     else:  # 20 ms, or the first whole multiple of the step from there (a step of 0.1 s records every step)
         out_iv = step * max(1, math.ceil(0.02 / step - 1e-9)) if math.isfinite(step) and step > 0 else 0.02
+    tolerance = None
+    if "tolerance" in sim:
+        tolerance = _number(sim["tolerance"], at("simulation.tolerance"), problems, positive=True)
+        tolerance = tolerance if tolerance > 0 else None
     algorithm = sim.get("algorithm", "jacobi")
     from orchestrator.algorithms import ALGORITHMS  # here: reading a scenario needs no FMI machinery otherwise
 
@@ -423,6 +436,7 @@ def read_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         connections=tuple(connections),
         events=tuple(events),
         bases=bases,
+        tolerance=tolerance,
         vehicle_params=MappingProxyType(params),
     )
     return scenario, problems

@@ -132,11 +132,12 @@ def signal_errors(
     reference: Mapping[str, np.ndarray],
     reference_time: np.ndarray,
     roles: Mapping[str, str],
-    sample_time: float,
+    sample_time: float | None,
 ) -> dict[str, dict[str, float]]:
     """{signal: {"max": e, "rms": e}} of the co-simulation against the reference (see the module doc).
 
-    Both runs must cover the same output grid; the controller sample instants are left out.
+    Both runs must cover the same output grid; the controller sample instants are left out (None: every
+    point is compared).
     """
     n = min(len(cosim_time), len(reference_time))
     if n == 0:
@@ -146,7 +147,7 @@ def signal_errors(
             "the co-simulation and the reference do not share their output times "
             "(output_interval must be a multiple of the step)"
         )
-    keep = sample_mask(reference_time[:n], sample_time)
+    keep = sample_mask(reference_time[:n], sample_time) if sample_time else np.ones(n, dtype=bool)
     out: dict[str, dict[str, float]] = {}
 
     def stats(err_rows: list[np.ndarray]) -> dict[str, float]:

@@ -13,7 +13,8 @@ reaches only this supervisor) and waits for it:
   point it publishes the step and time reached (:class:`orchestrator.interrupt.StopOnRequest`) into
   shared memory;
 * a signal received here is passed on to the child, which stops at its next communication point; if it
-  does not within ``GRACE`` seconds (a call that does not return), or on a second Ctrl-C, it is killed;
+  does not within ``GRACE`` seconds (a call that does not return), or on a second Ctrl-C, it is killed,
+  with its process group (the error estimate's companion run, :mod:`orchestrator.companion`);
 * a supervisor that is killed leaves a child that notices at its next communication point and stops
   there, its results marked (as interrupted by SIGHUP);
 * ``--timeout``: the child stops itself at the first communication point past the limit; one still
@@ -231,7 +232,10 @@ class _Watch:
 
     def _kill(self, reason: int | str | None) -> None:
         self.killed_for = reason
-        os.kill(self.pid, signal.SIGKILL)
+        try:  # its process group (its own, see _child): an error estimate's companion run goes with it
+            os.killpg(self.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):  # it died before it made the group its own
+            os.kill(self.pid, signal.SIGKILL)
 
 
 def _relay(reader: Connection) -> bool:

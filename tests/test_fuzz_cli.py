@@ -2,11 +2,11 @@
 renamed and retyped; extreme, zero, negative, NaN and infinite numbers; wrong units and presets), and
 damaged results files given to `traverse plot`, run in-process through `main(argv)` with a short stop.
 
-What must hold for every input: the exit code is a documented one (0, 1 or 2: a 3 is a bug), nothing leaks
-a traceback, exit 0 only with every recorded value finite, exit 1 only with a marked CSV and a status
-file that says it did not complete. The examples run here are bounded (TRAVERSE_FUZZ_EXAMPLES raises the
-count for a long run); every failure found becomes an explicit example below.
-"""
+What must hold for every input: the exit code is a documented one (0, 1 or 2: a 3 is a bug), nothing leaks a
+traceback, exit 0 only with every recorded value finite, exit 1 only with a marked CSV and a status file that
+says it did not complete, or a status saying the tolerance asked for was not met. The examples run here are
+bounded (TRAVERSE_FUZZ_EXAMPLES raises the count for a long run); every failure found becomes an explicit
+example below."""
 
 from __future__ import annotations
 
@@ -39,6 +39,7 @@ EDITS = [
     ("simulation.step", NUMBERS),
     ("simulation.output_interval", NUMBERS),
     ("simulation.algorithm", st.sampled_from(["jacobi", "gauss-seidel", "", "GAUSS", 3])),
+    ("simulation.tolerance", NUMBERS),
     ("parameters.terrain.phi_deg", NUMBERS),
     ("parameters.engine.J_e", NUMBERS),
     ("parameters.body.m_SD", NUMBERS),
@@ -106,7 +107,10 @@ def check_run(out: Path, code: int, err: str) -> None:
         rows = [r for r in csv.read_text().splitlines()[1:] if not r.startswith("#")]
         assert rows and all(math.isfinite(float(v)) for r in rows for v in r.split(",")), "non-finite recorded"
         assert json.loads(status.read_text())["completed"] is True
-    if code == 1:  # a marked CSV, or none when the run stopped before it set one up; a status file always
+    if code == 1 and (json.loads(status.read_text()).get("error_estimate") or {}).get("within_tolerance") is False:
+        # a tolerance not met: the finest run's results complete and kept, the status saying so
+        assert json.loads(status.read_text())["completed"] is True and "was not met" in err, err
+    elif code == 1:  # a marked CSV, or none when the run stopped before it set one up; a status file always
         if csv.exists():
             assert csv.read_text().splitlines()[-1].startswith("# run stopped "), err
         assert json.loads(status.read_text())["completed"] is False, err

@@ -1,6 +1,7 @@
 """Every regime scenario (scenarios/regimes/) at the shipped default master and step against its monolithic
 reference: the clutch switches where the reference's do (break-away and re-lock within 5 ms of the times its
-root finding locates), and the co-simulation stays within the step study's default error budget.
+root finding locates), the co-simulation stays within the step study's default error budget, and the
+run's own error estimate (orchestrator/estimate.py) lies within 1 to 10 times its true error.
 
 The windows end 30 s in, past each regime's switches (the 20 s upshift, the 25 s downshift); the full 60 s
 runs are the README's table ("Regimes").
@@ -15,6 +16,8 @@ import pytest
 
 from orchestrator.api import run_reference_scenario, run_scenario
 from orchestrator.study_budget import DEFAULT_BUDGET, signal_errors
+
+NOISE = 0.1  # of a signal's budget: below it the true error is the reference's and the sampling's floor
 
 pytestmark = [pytest.mark.slow]
 
@@ -35,11 +38,16 @@ def locked_switches(switches, vehicle: str) -> list[tuple[float, int]]:
     return [(s["time"], int(s["to"])) for s in switches if s["variable"] == f"{vehicle}.clutch_transmission.locked"]
 
 
-@pytest.mark.parametrize("name", sorted(REGIMES))
-def test_the_default_co_simulation_switches_and_moves_as_the_reference(name):
-    path = ROOT / "scenarios" / "regimes" / f"{name}.toml"
-    ref = run_reference_scenario(path, stop=STOP)
-    result, rec = run_scenario(path, stop=STOP)
+@pytest.fixture(scope="module", params=sorted(REGIMES))
+def regime(request):
+    """(name, reference, the default co-simulation with its error estimate), each regime once."""
+    path = ROOT / "scenarios" / "regimes" / f"{request.param}.toml"
+    return request.param, run_reference_scenario(path, stop=STOP), run_scenario(path, stop=STOP, estimate=True)
+
+
+def test_the_default_co_simulation_switches_and_moves_as_the_reference(regime):
+    name, ref, run = regime
+    result, rec = run
     assert (result.algorithm, result.step_size) == ("gauss-seidel-iterative", 0.02)  # the shipped default
     for vehicle, expected in REGIMES[name].items():
         want = locked_switches(ref.switches, vehicle)
@@ -59,3 +67,24 @@ def test_the_default_co_simulation_switches_and_moves_as_the_reference(name):
         if not errors[limit.signal][limit.metric] <= limit.value
     }
     assert not over, f"{name}: over the default budget: {over}"
+
+
+def test_the_runs_error_estimate_is_one_to_ten_times_its_true_error(regime):
+    """The estimate a user sees against the error it estimates: the run's largest (the status file's
+    ``largest_ratio``, what the warning compares with the budget) and every signal's where the true error
+    is above the noise (a tenth of its budget; below, the estimate only has to stay under the budget)."""
+    name, ref, run = regime
+    result, rec = run
+    assert run.estimate is not None and run.estimate.complete, run.estimate_note
+    roles = {"leader": "leader", "follower": "follower"}
+    true = signal_errors(rec.data, rec.time, ref.columns, ref.time, roles, 0.1)
+    ratios = {}
+    for s in run.estimate.signals:
+        limit = next(lim for lim in DEFAULT_BUDGET if lim.signal == s.signal)
+        e = true[s.signal][limit.metric]
+        assert s.ratio <= 1.0, f"{name}: {s.describe()} (true {e:.3g})"  # within budget, as the runs are
+        if e >= NOISE * limit.value:
+            ratios[s.signal] = s.value / e
+    worst_true = max(true[lim.signal][lim.metric] / lim.value for lim in DEFAULT_BUDGET)
+    ratios["largest"] = run.estimate.largest.ratio / worst_true
+    assert ratios and all(1.0 <= r <= 10.0 for r in ratios.values()), f"{name}: estimate / true error {ratios}"

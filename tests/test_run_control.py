@@ -143,9 +143,11 @@ def test_a_second_run_into_the_same_directory_fails_at_once_and_a_killed_runs_lo
 def test_a_run_removes_the_files_the_previous_run_listed_and_nothing_else(tmp_path):
     assert main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q"]) == EXIT_OK
     status = json.loads((tmp_path / "results.csv.status.json").read_text())
-    assert status["files"] == ["paths.png", "replay.html", "results.csv", "results.csv.status.json", "signals.png"]
+    listed = ["paths.png", "replay.html", "results.csv", "results.csv.estimate.csv", "results.csv.status.json"]
+    assert status["files"] == [*listed, "signals.png"]
     (tmp_path / "notes.txt").write_text("mine")
-    assert main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q", "--no-plots"]) == EXIT_OK
+    argv = ["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q", "--no-plots", "--no-estimate"]
+    assert main(argv) == EXIT_OK
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt", "results.csv", "results.csv.status.json"]
     # bad input leaves the last results alone: they are removed only when a new run is about to write
     assert main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "-1", "-q"]) == EXIT_BAD_INPUT

@@ -1,0 +1,184 @@
+"""The error estimate's companion run (:mod:`orchestrator.estimate`): the same experiment at twice the step,
+in a forked process of its own so that it runs on the other core while the run itself goes on.
+
+It costs the run no wall time on an idle two-core machine (it has half the steps, so it is done first) and
+about half again its CPU time. The companion is a helper, never the result: it records only the
+estimate's columns into memory, writes nothing, prints nothing (its FMUs' logging is off; a companion that
+diverges is a finding of the estimate, not an error of the run), and sends what it recorded back through
+a pipe. :meth:`CompanionRun.cancel` kills it when the run fails or is interrupted; a supervised run killed
+for a hang is killed with its process group, the companion in it; and a companion whose parent died
+anyway stops at its next communication point. Its FMU extractions go into a
+temporary folder of the parent's, removed whatever happened to the child.
+
+Where ``os.fork`` is missing it runs when its result is asked for, after the run.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import signal
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, Pipe
+
+import numpy as np
+
+from components.errors import TraverseError
+
+from .estimate import EstimatePlan, Series
+from .interrupt import STOP_REQUEST
+from .observers import Observer
+
+_LOG = logging.getLogger("traverse.companion")
+
+
+@dataclass(frozen=True)
+class CompanionResult:
+    series: Series
+    error: str | None  # why it stopped before its stop time (a coupling that did not converge at 2h)
+    cpu_time: float
+
+
+class _ParentWatch(Observer):
+    """Ends the companion's process at the first communication point after its parent died (an orphan
+    would run on, unseen, to its stop time)."""
+
+    def __init__(self, parent: int) -> None:
+        self.parent = parent  # taken before the fork: the parent may be gone by the time the child asks
+
+    def on_step(self, n: int, t: float) -> None:
+        if os.getppid() != self.parent:
+            os._exit(1)
+
+
+def _record(plan: EstimatePlan, *, parent: int | None = None) -> CompanionResult:
+    from .experiment import run_experiment
+    from .observers import MemoryRecorder
+
+    rec = MemoryRecorder(plan.columns, interval=plan.companion_interval)
+    cpu = time.process_time()
+    error = None
+    try:
+        watch = [] if parent is None else [_ParentWatch(parent)]
+        run_experiment(plan.companion, [rec, *watch], logging_on=False)
+    except TraverseError as exc:
+        error = str(exc)
+    series = Series(
+        rec.time,
+        {c: np.asarray(rec[c], float) for c in plan.columns} if len(rec) else {c: np.zeros(0) for c in plan.columns},
+    )
+    return CompanionResult(series, error, time.process_time() - cpu)
+
+
+def _quiet_child(tmp: str) -> None:
+    """The companion's process: deaf to the terminal's signals (the parent decides), silent, its FMU
+    extractions in ``tmp``, and not the run's stop request or progress record."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    STOP_REQUEST.armed = False
+    STOP_REQUEST.progress = STOP_REQUEST.supervisor = None
+    STOP_REQUEST.limit(None)
+    devnull = open(os.devnull, "w")
+    sys.stdout = sys.stderr = devnull
+    logging.disable(logging.CRITICAL)
+    tempfile.tempdir = tmp
+
+
+class CompanionRun:
+    """``start()`` forks the companion; ``result()`` waits for what it recorded; ``cancel()`` kills it."""
+
+    def __init__(self, plan: EstimatePlan):
+        self.plan = plan
+        self.pid: int | None = None
+        self._conn: Connection | None = None
+        self._tmp: str | None = None
+        self._result: CompanionResult | None = None
+
+    def start(self) -> CompanionRun:
+        if not hasattr(os, "fork"):
+            return self
+        self._tmp = tempfile.mkdtemp(prefix="traverse_companion_")
+        reader, writer = Pipe(duplex=False)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        parent = os.getpid()
+        pid = os.fork()
+        if pid == 0:  # the companion: never returns into the caller's code
+            try:
+                reader.close()
+                _quiet_child(self._tmp)
+                if os.getppid() != parent:  # it died already
+                    os._exit(1)
+                writer.send(_record(self.plan, parent=parent))
+            except BaseException:  # noqa: BLE001 - whatever it was, the parent sees a companion without result
+                pass
+            finally:
+                os._exit(0)
+        writer.close()
+        self.pid, self._conn = pid, reader
+        return self
+
+    def result(self, *, poll: float = 0.1) -> CompanionResult:
+        """What the companion recorded (running it now where it could not fork). While it waits, a signal
+        to this process stops the wait (:class:`orchestrator.interrupt.RunInterrupted`), the companion
+        killed. A companion that died without a result raises :class:`CompanionLost`."""
+        if self._result is not None:
+            return self._result
+        if self.pid is None:
+            self._result = _record(self.plan)
+            return self._result
+        assert self._conn is not None
+        try:
+            while not self._conn.poll(poll):
+                STOP_REQUEST.check()
+                done, _ = os.waitpid(self.pid, os.WNOHANG)
+                if done:
+                    self.pid = None
+                    if not self._conn.poll(0):
+                        raise CompanionLost("the error estimate's companion run died without a result")
+                    break
+            try:
+                self._result = self._conn.recv()
+            except (EOFError, OSError):
+                raise CompanionLost("the error estimate's companion run died without a result") from None
+        except BaseException:
+            self.cancel()
+            raise
+        self._reap()
+        return self._result
+
+    def cancel(self) -> None:
+        if self.pid is not None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        self._reap()
+
+    def _reap(self) -> None:
+        if self.pid is not None:
+            try:
+                os.waitpid(self.pid, 0)
+            except ChildProcessError:
+                pass
+            self.pid = None
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+    def __enter__(self) -> CompanionRun:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.cancel()
+
+
+class CompanionLost(TraverseError):
+    """The companion's process died without sending what it recorded (killed from outside, out of memory)."""

@@ -1,0 +1,313 @@
+"""How sure a run is: its error estimated by step doubling, signal by signal, against the step study's budget.
+
+A fixed-step co-simulation of this kind converges at first order in the communication step h (the inputs
+are held, or iterated to their end-of-step values, over each step; the controllers' samples are taken on
+the first communication point at or after k Ts). For a first-order method the error of the run at h is
+about the difference to the same run at 2h: e_h = y_h - y* ~ C h, y_2h - y_h ~ C h. So every run has a
+*companion*: the same experiment at twice the step (:mod:`orchestrator.companion` runs it on the other core
+while the run itself goes on), and the estimate of a signal at a compared point is
+
+    FACTOR * |y_h(t) - y_2h(t)|
+
+with the signals, their metrics (max or RMS over the run) and their limits those of the step study's
+budget (:mod:`orchestrator.study_budget`), compared at the points both runs record, leaving out the
+controller sample instants as the study does (a sampled command changes there).
+
+Why FACTOR = 3 and not 1: the estimate has to stay above the true error where the run is not yet in its
+asymptotic range. Measured on the regime scenarios at the shipped default (20 ms against 40 ms, the true
+error against the monolithic reference; README, "How sure a run is"), |y_h - y_2h| / e_h lies between 0.67
+and 2.99 for positions, heading, speed, drawbar and pressure, and drops to 0.26-0.44 for the engine speed
+of a follower whose clutch slips: there the engine speed is set by the throttle against the clutch's
+dynamic capacity, the follower's speed loop amplifies millimetres of position into rpm, and the error
+converges at an observed order of 0.3-0.9 (5, 10, 20, 40 ms). A factor of 3 puts the run's largest
+estimate at 2.3-8.3 times its true largest error on every regime.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from components.errors import TraverseError
+
+from .experiment import Experiment
+from .study_budget import _COLUMNS, DEFAULT_BUDGET, SIGNALS, Limit, sample_mask, signal_errors
+
+FACTOR = 3.0
+_UNITS = {key: unit for key, _, unit in SIGNALS}
+_LABELS = {key: label for key, label, _ in SIGNALS}
+
+
+class NoEstimate(TraverseError):
+    """The run cannot estimate its error (what it lacks is the message); the run itself goes on."""
+
+
+def vehicle_roles(experiment: Experiment) -> dict[str, str]:
+    """vehicle -> "leader" | "follower": from the scenario's vehicles, else (an SSP system) from the
+    structure: every ``<v>.body``, a leader where ``<v>.controller`` is the leader driver's FMU."""
+    vehicles = getattr(experiment.description, "vehicles", None)
+    if vehicles:
+        return {v.name: ("leader" if v.controller == "leader_driver" else "follower") for v in vehicles}
+    s = experiment.structure
+    roles = {}
+    for name in s.names:
+        if name.endswith(".body"):
+            v = name.removesuffix(".body")
+            controller = s.fmus.get(f"{v}.controller")
+            roles[v] = (
+                "leader" if controller is not None and controller.model_name == "TraverseLeaderDriver" else "follower"
+            )
+    return roles
+
+
+def _signal_columns(signal: str, vehicle: str) -> tuple[str, ...]:
+    if signal.endswith("_position"):
+        return (f"{vehicle}.body.x", f"{vehicle}.body.y")
+    return (f"{vehicle}.{_COLUMNS[signal]}",)
+
+
+@dataclass(frozen=True)
+class EstimatePlan:
+    """What a run and its companion record for the estimate, decided before either starts."""
+
+    roles: Mapping[str, str]
+    columns: tuple[str, ...]  # recorded by both runs
+    budget: tuple[Limit, ...]  # the limits of the signals this system has
+    sample_time: float | None
+    companion: Experiment  # the same experiment at twice the step
+    companion_interval: int  # its recording interval, in its own steps
+    left_out: tuple[str, ...] = ()  # budget signals the system lacks (an FMU without that output)
+
+    @property
+    def companion_step(self) -> float:
+        return self.companion.step
+
+
+def plan_estimate(experiment: Experiment, budget: Sequence[Limit] = DEFAULT_BUDGET) -> EstimatePlan:
+    """The estimate's plan for ``experiment``; :class:`NoEstimate` says why there is none (a system without
+    tractors, a span that is not a whole number of doubled steps)."""
+    from .algorithms.base import to_ns
+
+    roles = vehicle_roles(experiment)
+    if not roles:
+        raise NoEstimate("no error estimate: the system has no tractor body (the budget's signals are a tractor's)")
+    outputs = {f"{c}.{o.name}" for c in experiment.structure.names for o in experiment.structure.fmus[c].outputs}
+    kept, left_out = [], []
+    for limit in budget:
+        needs = [
+            c for v, role in roles.items() if _applies(limit.signal, role) for c in _signal_columns(limit.signal, v)
+        ]
+        if needs and all(c in outputs for c in needs):
+            kept.append(limit)
+        else:
+            left_out.append(limit.signal)
+    if not kept:
+        raise NoEstimate("no error estimate: the system has none of the budget's signals")
+    columns = tuple(
+        dict.fromkeys(
+            c
+            for lim in kept
+            for v, role in roles.items()
+            if _applies(lim.signal, role)
+            for c in _signal_columns(lim.signal, v)
+        )
+    )
+    h2 = 2 * to_ns(experiment.step, "step")
+    span = to_ns(experiment.stop, "stop time") - to_ns(experiment.start, "start time")
+    if span % h2:
+        raise NoEstimate(
+            f"no error estimate: the run ({span / 1e9:g} s) is not a whole number of doubled steps "
+            f"({h2 / 1e9:g} s), so the companion run at twice the step cannot end where it does"
+        )
+    grid = math.lcm(to_ns(experiment.output_interval, "output interval"), h2)
+    companion = experiment.replace(step=h2 / 1e9, output_interval=grid / 1e9)
+    return EstimatePlan(
+        roles=dict(roles),
+        columns=columns,
+        budget=tuple(kept),
+        sample_time=experiment.sample_time,
+        companion=companion,
+        companion_interval=grid // h2,
+        left_out=tuple(left_out),
+    )
+
+
+def _applies(signal: str, role: str) -> bool:
+    """leader_position is the leaders' signal, follower_position the followers'; the others every vehicle's."""
+    return not signal.endswith("_position") or signal == f"{role}_position"
+
+
+@dataclass(frozen=True)
+class Series:
+    """Recorded values at the times a run recorded them (a MemoryRecorder's, or one sent between processes)."""
+
+    time: np.ndarray
+    data: Mapping[str, np.ndarray]
+
+    @classmethod
+    def of(cls, recorder: Any) -> Series:
+        return cls(recorder.time, recorder.data)
+
+
+@dataclass(frozen=True)
+class SignalEstimate:
+    signal: str
+    metric: str  # "max" | "rms", the budget's
+    value: float  # FACTOR * the metric of |y_h - y_2h|, in the signal's unit
+    limit: float  # the budget's limit
+    time: float  # where the compared difference was largest
+
+    @property
+    def ratio(self) -> float:
+        return self.value / self.limit
+
+    @property
+    def unit(self) -> str:
+        return _UNITS[self.signal]
+
+    def describe(self) -> str:
+        return (
+            f"{_LABELS[self.signal]} {self.value:.3g} {self.unit} ({self.metric}; largest at {self.time:.2f} s), "
+            f"{self.ratio:.2f} of its budget {self.limit:g} {self.unit}"
+        )
+
+
+@dataclass(frozen=True)
+class ErrorEstimate:
+    """A run's estimated error (see the module doc): per signal, and per compared point in ``points``."""
+
+    step: float
+    companion_step: float
+    signals: tuple[SignalEstimate, ...]
+    time: np.ndarray  # the compared points
+    points: Mapping[str, np.ndarray]  # signal -> FACTOR |y_h - y_2h| at each point (the largest over vehicles)
+    until: float  # the end of what both runs cover
+    stop: float  # where the run ended
+    companion_error: str | None = None  # why the companion stopped early, if it did
+    left_out: tuple[str, ...] = ()
+
+    @property
+    def complete(self) -> bool:
+        return self.companion_error is None and self.until >= self.stop - 1e-9 * max(1.0, abs(self.stop))
+
+    @property
+    def largest(self) -> SignalEstimate:
+        return max(self.signals, key=lambda s: s.ratio)
+
+    def over(self, tolerance: float = 1.0) -> list[SignalEstimate]:
+        """The signals whose estimate exceeds ``tolerance`` times their budget."""
+        return [s for s in self.signals if not s.ratio <= tolerance]
+
+    def record(self, tolerance: float | None = None) -> dict[str, Any]:
+        """The status file's ``error_estimate``."""
+        largest = self.largest
+        return {
+            "method": f"step doubling: {FACTOR:g} x |y(h) - y(2h)| against a companion run at twice the step",
+            "factor": FACTOR,
+            "step": self.step,
+            "companion_step": self.companion_step,
+            "complete": self.complete,
+            "until": self.until,
+            "companion_error": self.companion_error,
+            "largest": _signal_record(largest),
+            "largest_ratio": largest.ratio,
+            "tolerance": tolerance,
+            "within_tolerance": None if tolerance is None else largest.ratio <= tolerance,
+            "signals": {s.signal: _signal_record(s) for s in self.signals},
+            "left_out": list(self.left_out),
+        }
+
+    def write_csv(self, path: Path) -> Path:
+        """The estimate per compared point: ``time`` and one column per signal, in the signal's unit."""
+        names = [s.signal for s in self.signals]
+        with open(path, "w", newline="", encoding="utf-8") as f:
+            f.write(
+                f"# estimated error per compared point: {FACTOR:g} x |y(h = {self.step:g} s) - "
+                f"y(2h = {self.companion_step:g} s)|; units: " + ", ".join(f"{n} {_UNITS[n]}" for n in names) + "\n"
+            )
+            w = csv.writer(f, lineterminator="\n")
+            w.writerow(["time", *names])
+            for i, t in enumerate(self.time):
+                w.writerow([float(t), *(float(self.points[n][i]) for n in names)])
+            if not self.complete:
+                f.write(f"# estimate ends at t = {self.until!r} s: {self.companion_error or 'the run went on'}\n")
+        return path
+
+
+def _signal_record(s: SignalEstimate) -> dict[str, Any]:
+    return {
+        "signal": s.signal,
+        "metric": s.metric,
+        "value": s.value,
+        "unit": s.unit,
+        "limit": s.limit,
+        "ratio": s.ratio,
+        "time": s.time,
+    }
+
+
+def estimate_error(
+    plan: EstimatePlan, run: Series, companion: Series, *, step: float, stop: float, companion_error: str | None = None
+) -> ErrorEstimate:
+    """The estimate of the run at ``step`` (which recorded ``run``, ended at ``stop``) from its companion
+    at twice the step; :class:`NoEstimate` when they share no point to compare."""
+    ta, tb = np.round(np.asarray(run.time, float), 9), np.round(np.asarray(companion.time, float), 9)
+    t, ia, ib = np.intersect1d(ta, tb, return_indices=True)
+    if plan.sample_time:
+        keep = sample_mask(t, plan.sample_time)
+        t, ia, ib = t[keep], ia[keep], ib[keep]
+    if len(t) == 0:
+        why = f": {companion_error}" if companion_error else ""
+        raise NoEstimate(f"no error estimate: the companion run at {2 * step:g} s compared no point with the run{why}")
+    a = {c: np.asarray(run.data[c], float)[ia] for c in plan.columns}
+    b = {c: np.asarray(companion.data[c], float)[ib] for c in plan.columns}
+    totals = signal_errors(a, t, b, t, plan.roles, None)  # the sample instants are left out above
+    points = _point_errors(a, b, plan)
+    signals = []
+    for limit in plan.budget:
+        p = points[limit.signal]
+        signals.append(
+            SignalEstimate(
+                limit.signal,
+                limit.metric,
+                FACTOR * totals[limit.signal][limit.metric],
+                limit.value,
+                float(t[int(np.nanargmax(p))]) if np.any(np.isfinite(p)) else float(t[0]),
+            )
+        )
+    return ErrorEstimate(
+        step=step,
+        companion_step=2 * step,
+        signals=tuple(signals),
+        time=t,
+        points={k: FACTOR * v for k, v in points.items()},
+        until=float(min(ta[-1], tb[-1])),  # what both runs cover (the last point may be a sample instant)
+        stop=stop,
+        companion_error=companion_error,
+        left_out=plan.left_out,
+    )
+
+
+def _point_errors(
+    a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray], plan: EstimatePlan
+) -> dict[str, np.ndarray]:
+    """signal -> |a - b| at each point, the largest over the vehicles it applies to."""
+    out = {}
+    for limit in plan.budget:
+        rows = []
+        for v, role in plan.roles.items():
+            if not _applies(limit.signal, role):
+                continue
+            cols = _signal_columns(limit.signal, v)
+            if len(cols) == 2:
+                rows.append(np.hypot(a[cols[0]] - b[cols[0]], a[cols[1]] - b[cols[1]]))
+            else:
+                rows.append(np.abs(a[cols[0]] - b[cols[0]]))
+        out[limit.signal] = np.max(np.vstack(rows), axis=0)
+    return out
