@@ -192,9 +192,10 @@ def test_a_signal_over_its_budget_is_a_warning_naming_it_and_when(tmp_path, caps
     assert err.count("warning: the estimated error of") == 1  # only the signal over its budget
 
 
+@pytest.mark.slow  # five runs, down to 1.25 ms
 def test_a_tolerance_not_met_at_a_sixteenth_of_the_step_exits_1_with_the_finest_results_kept(tmp_path, capsys):
     out = tmp_path / "out"
-    argv = ["run", str(PAPER), "--out", str(out), "--stop", "3.6", "-q", "--no-plots"]
+    argv = ["run", str(PAPER), "--out", str(out), "--stop", "3.2", "-q", "--no-plots"]  # past the 3 s shift
     code = main([*argv, "--budget", "speed=1e-12", "--tolerance", "1"])
     err = capsys.readouterr().err
     status = json.loads((out / "results.csv.status.json").read_text())
