@@ -111,3 +111,66 @@ def test_an_error_status_stops_the_master_with_the_slaves_message(call):
     assert err.value.instance == "A" and err.value.call == call and err.value.status_name == "error"
     assert err.value.message == f"fake {call} answers 3"
     assert alg.state == "failed"
+
+
+def unrecorded_output_system(multiple: int = 1):
+    """A -> B coupled one way, and C on its own (C.y0 = 1 + 2 t: its input held at 2 from its start value)."""
+    import dataclasses
+
+    infos = {"A": fake_info("A"), "B": fake_info("B"), "C": fake_info("C")}
+    structure = fake_structure(infos, [("A.y0", "B.u0")])
+    comps = tuple(
+        dataclasses.replace(c, start_values={"u0": 2.0}, step_multiple=multiple) if c.name == "C" else c
+        for c in structure.components
+    )
+    structure = dataclasses.replace(structure, components=comps)
+    slaves = {
+        "A": FakeSlave(infos["A"], "A", [1.0]),
+        "B": FakeSlave(infos["B"], "B", [0.0]),
+        "C": FakeSlave(infos["C"], "C", [1.0]),
+    }
+    return structure, slaves
+
+
+@pytest.mark.parametrize("master", [Jacobi, GaussSeidel])
+def test_an_output_nobody_needs_is_read_only_at_the_points_it_is_recorded(master):
+    """C feeds no connection and declares no range: a communication point leaves it unread, and a reader
+    reads it then, at the point it asks for (the FMU has not stepped since): the values are those of an
+    eager read (1 + 2 t exactly), the calls one per point recorded."""
+    structure, slaves = unrecorded_output_system()
+    alg = master()
+    alg.setup(structure, slaves, H_NS, 0, STEPS * H_NS)
+    alg.initialize()
+    read = alg.reader(["C.y0"])
+    before = slaves["C"].calls.count("fmi2GetReal")
+    seen = {}
+    for n in range(STEPS):
+        alg.do_step(n)
+        if (n + 1) % 3 == 0:
+            seen[n + 1] = read()[0]
+            assert read()[0] == seen[n + 1]  # a second read at the same point makes no call
+    # points 3, 6, 9 read on demand, point 10 (the stop) by the final exchange, which reads everything
+    assert slaves["C"].calls.count("fmi2GetReal") - before == 4
+    x = [1.0]  # C's explicit Euler recursion
+    for _ in range(STEPS):
+        x.append(x[-1] + H * 2.0)
+    assert seen == {n: x[n] for n in (3, 6, 9)} and read()[0] == x[STEPS]
+    # A feeds B: read at every point
+    assert slaves["A"].calls.count("fmi2GetReal") >= STEPS
+
+
+def test_a_multi_rate_component_is_read_when_it_is_due_whoever_records_it():
+    """C steps every 2 base steps: its outputs must be those of the point it was due at (a staircase),
+    never a value from the end of the step it is taking, so they are read at every due point."""
+    structure, slaves = unrecorded_output_system(multiple=2)
+    alg = Jacobi()
+    alg.setup(structure, slaves, H_NS, 0, STEPS * H_NS)
+    alg.initialize()
+    read = alg.reader(["C.y0"])
+    values = []
+    for n in range(STEPS):
+        alg.do_step(n)
+        values.append(read()[0])
+    # C is due at even points: at odd points it publishes the value of the point before
+    expected = [1.0 + 2.0 * (2 * ((n + 1) // 2)) * H for n in range(STEPS)]
+    assert values == pytest.approx(expected, rel=0, abs=1e-12)

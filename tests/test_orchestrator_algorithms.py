@@ -249,8 +249,7 @@ def test_exchange_is_one_batched_get_and_one_set_per_fmu(fmus):
         ("G2", "set"),
         ("G2", "get"),
         ("G3", "set"),
-        ("G3", "get"),
-    ]
+    ]  # G3's output feeds nothing and declares no range: it is read when an observer reads it
 
 
 def test_exchange_between_fmus_feeding_each_other_splits_only_the_reads_it_must(fmus):

@@ -15,7 +15,7 @@ from ..fmi import Instance, StepCall
 from ..structure import SystemStructure
 from .graph import check_algebraic_loops
 from .hold import HoldStrategy, ZeroOrderHold
-from .plan import Buffers, Call, Exchange, GetOp, SetOp, Step, SweepExchange
+from .plan import Buffers, Call, Exchange, GetOp, Node, SetOp, Step, SweepExchange
 
 NS_PER_S = 1_000_000_000
 _LOG = logging.getLogger("traverse.orchestrator")
@@ -194,6 +194,7 @@ class Algorithm(abc.ABC):
         self._cache: dict[tuple[bool, ...], tuple[tuple, tuple]] = {}
         all_due = (True,) * len(self.names)
         self.hold.setup(self)
+        self._defer_outputs()
         self._final_exchange = self._compile_exchange(self.buffers.exchange_plan(all_due))
         if self._period <= _PHASE_TABLE_LIMIT:
             self._phases: list[tuple[tuple, tuple]] | None = [self._compiled(self._due(r)) for r in range(self._period)]
@@ -217,6 +218,35 @@ class Algorithm(abc.ABC):
         self.n = 0
         self._phase = "ready"
 
+    def _defer_outputs(self) -> None:
+        """Which outputs a communication point leaves to be read when an observer asks for them
+        (:meth:`Buffers.deferrable`); the final point reads every output."""
+        b = self.buffers
+        batches = b.deferrable(self._needed_outputs(), self.multiples)
+        self._deferred = frozenset((self.names[i], o) for i, kind in batches for o in b.outputs[i][kind])
+        self._deferred_ops = tuple(GetOp(b.out_batch[i][kind], i) for i, kind in batches)
+        self._stale = False  # True between a communication point and the first read of its deferred outputs
+
+    def _needed_outputs(self) -> set[Node]:
+        """The outputs this master reads at every communication point: those feeding a connection, those
+        range-checked, the switch indicators and what its hold strategy watches (a subclass adds its own)."""
+        s = self.structure
+        needed: set[Node] = {cn.source for cn in s.connections.values()} | set(self.hold.watched)
+        needed |= {(c.name, o) for c in s.components for o in c.switch_indicators}
+        for comp, name in self.buffers.out_pos:
+            var = s.fmus[comp].variables[name]
+            if var.min is not None or var.max is not None:
+                needed.add((comp, name))
+        return needed
+
+    def _read_deferred(self) -> None:
+        t0 = perf_counter_ns()
+        t = self.time_of(self.n)
+        for op in self._deferred_ops:
+            op.run(t, self.n)
+        self._stale = False
+        self.counters.exchange_ns += perf_counter_ns() - t0
+
     def _due(self, n: int) -> tuple[bool, ...]:
         return tuple(n % k == 0 for k in self.multiples)
 
@@ -225,7 +255,7 @@ class Algorithm(abc.ABC):
         if due not in self._cache:
             self._cache[due] = (
                 self._compile_program(self._plan_step(due), due),
-                self._compile_exchange(self.buffers.exchange_plan(due), held="point"),
+                self._compile_exchange(self.buffers.exchange_plan(due, self._deferred), held="point"),
             )
         return self._cache[due]
 
@@ -344,6 +374,7 @@ class Algorithm(abc.ABC):
             ex = self._compiled(self._due(m))[1]
         t0 = perf_counter_ns()
         self._exchange(ex, self.time_of(m), m)
+        self._stale = m != self.n_stop and bool(self._deferred_ops)
         self.counters.exchange_ns += perf_counter_ns() - t0
 
     def do_step(self, n: int) -> None:
@@ -425,8 +456,18 @@ class Algorithm(abc.ABC):
         return self.structure.variable(*self.buffers.by_full_name[name]).kind
 
     def reader(self, names: Sequence[str]):
-        """A function returning the published values of ``names`` (Python values) in that order."""
-        return self.buffers.reader(names)
+        """A function returning the published values of ``names`` (Python values) in that order, those of
+        the last communication point (the outputs it deferred read now: the FMUs have not stepped since)."""
+        read = self.buffers.reader(names)
+        if not self._deferred_ops:
+            return read
+
+        def current() -> list:
+            if self._stale:
+                self._read_deferred()
+            return read()
+
+        return current
 
     def diagnostics(self) -> dict[str, Any]:
         """What the master found out about the run so far, for its record (JSON values)."""
@@ -465,7 +506,7 @@ class Algorithm(abc.ABC):
         """The calls of the exchange at a communication point where ``due`` components are due (default:
         all): (component, "get" | "set", FMI type, variables), in the order they are made."""
         due = tuple(due) if due is not None else (True,) * len(self.names)
-        return self.buffers.schedule(self.buffers.exchange_plan(due))
+        return self.buffers.schedule(self.buffers.exchange_plan(due, self._deferred))
 
     def values(self, names: Sequence[str]) -> dict[str, Any]:
         return dict(zip(names, self.reader(names)(), strict=True))

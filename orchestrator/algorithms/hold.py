@@ -22,8 +22,11 @@ class HoldStrategy:
 
     ``setup(algorithm)`` is called once the buffers exist; ``compile(exchange, where)`` returns an operation
     (with ``run(t, n)``) to append to the exchange's operations, or None. ``where`` is "point" (a
-    communication point) or "sweep" (an exchange inside a Gauss-Seidel sweep).
+    communication point) or "sweep" (an exchange inside a Gauss-Seidel sweep). ``watched`` are the outputs
+    it reads at every communication point besides the connected ones (set by ``setup``).
     """
+
+    watched: frozenset[Node] = frozenset()
 
     def setup(self, algorithm: Algorithm) -> None:
         pass
@@ -78,6 +81,7 @@ class MidStepHold(HoldStrategy):
         # Every output of discrete variability (gears, clutch states, controller commands): when one changes
         # the continuous signals jump with it (a shift makes the locked engine's speed jump), and a line
         # through a value before and one after the jump extrapolates nonsense, so that step holds.
+        self.watched = frozenset((c, v.name) for c in b.names for v in s.fmus[c].outputs if v.variability == "discrete")
         self.discrete_watch = tuple(
             b.source((c, v.name)) for c in b.names for v in s.fmus[c].outputs if v.variability == "discrete"
         )

@@ -142,6 +142,12 @@ class JacobiIterative(SwitchResolution, Algorithm):
             "switches": [sw.as_dict() for sw in self.switches],
         }
 
+    def _needed_outputs(self) -> set[Node]:
+        # a coupling group watches its members' Integer and Boolean outputs for the switches it resolves
+        s = self.structure
+        discrete = {(c, v.name) for c in self.names for v in s.fmus[c].outputs if v.kind in ("Integer", "Boolean")}
+        return super()._needed_outputs() | discrete
+
     def _check_structure(self, structure: SystemStructure) -> None:
         multi = [c.name for c in structure.components if c.step_multiple != 1]
         if multi:

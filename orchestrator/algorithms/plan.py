@@ -293,11 +293,29 @@ class Buffers:
     def all_outputs(self, name: str) -> tuple[Node, ...]:
         return tuple((name, o) for outs in self.outputs[self.index[name]].values() for o in outs)
 
-    def exchange_plan(self, due: Sequence[bool]) -> Exchange:
-        """Every connected input and every output of the components ``due``."""
+    def exchange_plan(self, due: Sequence[bool], deferred: frozenset[Node] = frozenset()) -> Exchange:
+        """Every connected input and every output of the components ``due`` (but the ``deferred`` ones)."""
         inputs = tuple((n, u) for i, n in enumerate(self.names) if due[i] for u in self.inputs_connected[i])
-        outputs = tuple(node for i, n in enumerate(self.names) if due[i] for node in self.all_outputs(n))
+        outputs = tuple(
+            node for i, n in enumerate(self.names) if due[i] for node in self.all_outputs(n) if node not in deferred
+        )
         return Exchange(inputs, outputs)
+
+    def deferrable(self, needed: set[Node], multiples: Sequence[int]) -> list[tuple[int, str]]:
+        """The (component, call type) batches of outputs nobody needs at a communication point: none of their
+        outputs is in ``needed`` (what feeds a connection, is range-checked, discrete or a switch indicator:
+        what the master reads), and their component is due at every point (step multiple 1: a multi-rate
+        component's outputs must be read when it is due, before it steps on). Read only when an observer
+        reads them, at that point (``Algorithm.reader``): one call fewer per batch and point that nobody
+        records."""
+        out = []
+        for i, name in enumerate(self.names):
+            if multiples[i] != 1:
+                continue
+            for kind, outs in self.outputs[i].items():
+                if not any((name, o) in needed for o in outs):
+                    out.append((i, kind))
+        return out
 
     def refresh(self, members: Sequence[str], advanced: set[str], reread: set[str]) -> Exchange | None:
         """What a Gauss-Seidel sweep exchanges before ``members`` step: their inputs whose sources have

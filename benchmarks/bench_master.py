@@ -1,0 +1,225 @@
+"""The master's own cost on C FMUs we did not write, side by side in one run: traverse, a bare ctypes loop of
+the same FMI calls, ecos and libcosim.
+
+The system (the Modelica Association's Reference FMUs, FMI 2.0, ``../shared/reference-fmus``):
+VanDerPol.x0 -> Feedthrough f1 -> Feedthrough f2, plus a Dahlquist on its own; Jacobi at 1 ms for
+``--stop`` s (default 100: 100 000 macro steps), every output recorded every 20 ms.
+
+* **traverse**: ``Simulation`` with the Jacobi master and a ``MemoryRecorder`` every 20 steps (status,
+  range and NaN checks, integer time, profiling: everything a run does but writing a CSV).
+* **bare**: the calls a Jacobi master must make, through fmpy's ctypes function pointers on preallocated
+  arrays, no checks, float time: per step one fmi2GetReal of VanDerPol.x0 and of f1's output, the two
+  fmi2SetReal of the connected inputs, four fmi2DoStep; every 20 steps one fmi2GetReal per FMU of every
+  Real output, appended to a list. What is left of Python's floor for this loop.
+* **ecos** (ecospy) and **libcosim** (libcosimpy): the same system built with their APIs, stepped to the
+  stop time (ecos: its own fixed-step algorithm; libcosim: its fixed-step algorithm), in a process of
+  their own each (either may segfault on a bad FMU).
+
+Each is run ``--repeats`` times (alternated); printed: medians in microseconds per macro step and the
+ratio to the bare loop:
+
+    python benchmarks/bench_master.py [--stop 100] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from time import perf_counter
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+H = 1e-3
+EVERY = 20
+ROOT = Path(__file__).resolve().parents[1]
+CORPUS = Path(os.environ.get("TRAVERSE_REFERENCE_FMUS", ROOT.parent / "shared" / "reference-fmus"))
+MODELS = {"vdp": "VanDerPol", "f1": "Feedthrough", "f2": "Feedthrough", "dq": "Dahlquist"}
+LINKS = [
+    ("vdp", "x0", "f1", "Float64_continuous_input"),
+    ("f1", "Float64_continuous_output", "f2", "Float64_continuous_input"),
+]
+
+
+def fmu(name: str) -> Path:
+    return CORPUS / "fmi2" / f"{MODELS[name]}.fmu"
+
+
+def time_traverse(stop: float) -> float:
+    from orchestrator.observers import MemoryRecorder
+    from orchestrator.simulation import Simulation
+    from orchestrator.structure import Component, Connection, build_structure
+
+    structure = build_structure(
+        [Component(n, fmu(n)) for n in MODELS], [Connection(f"{a}.{x}", f"{b}.{y}") for a, x, b, y in LINKS]
+    )
+    rec = MemoryRecorder(interval=EVERY)
+    with Simulation(structure, H, "jacobi", [rec]) as sim:
+        result = sim.run(stop)
+    assert len(rec) == round(stop / H) // EVERY + 1
+    return result.wall_time / result.steps
+
+
+def time_bare(stop: float) -> float:
+    import ctypes
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    slaves, mds, dirs = {}, {}, []
+    for n in MODELS:
+        md = read_model_description(fmu(n))
+        d = extract(fmu(n))
+        dirs.append(d)
+        s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier, instanceName=n)
+        s.instantiate()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        slaves[n], mds[n] = s, md
+    vr = {n: {v.name: v.valueReference for v in mds[n].modelVariables} for n in MODELS}
+    one = ctypes.c_uint * 1
+    links = []
+    for a, x, b, y in LINKS:
+        src_vr, src_val = one(vr[a][x]), (ctypes.c_double * 1)()
+        dst_vr, dst_val = one(vr[b][y]), (ctypes.c_double * 1)()
+        links.append(
+            (
+                slaves[a].fmi2GetReal,
+                slaves[a].component,
+                src_vr,
+                src_val,
+                slaves[b].fmi2SetReal,
+                slaves[b].component,
+                dst_vr,
+                dst_val,
+            )
+        )
+    records = []
+    for n in MODELS:
+        outs = [v.valueReference for v in mds[n].modelVariables if v.causality == "output" and v.type == "Real"]
+        records.append(
+            (
+                slaves[n].fmi2GetReal,
+                slaves[n].component,
+                (ctypes.c_uint * len(outs))(*outs),
+                (ctypes.c_double * len(outs))(),
+                len(outs),
+            )
+        )
+    steps = [(slaves[n].fmi2DoStep, slaves[n].component) for n in MODELS]
+    rows = []
+    n_steps = round(stop / H)
+    t0 = perf_counter()
+    for k in range(n_steps):
+        if k % EVERY == 0:
+            rows.append(
+                [k * H, *(v for get, c, vrs, vals, m in records for v in (get(c, vrs, m, vals), list(vals))[1])]
+            )
+        for get, c, svr, sval, put, d, dvr, dval in links:
+            get(c, svr, 1, sval)
+            dval[0] = sval[0]
+            put(d, dvr, 1, dval)
+        t = k * H
+        for do_step, c in steps:
+            do_step(c, t, H, 1)
+    rows.append([n_steps * H, *(v for get, c, vrs, vals, m in records for v in (get(c, vrs, m, vals), list(vals))[1])])
+    wall = perf_counter() - t0
+    for s in slaves.values():
+        s.terminate()
+        s.freeInstance()
+    return wall / n_steps
+
+
+def time_ecos(stop: float) -> float:
+    from ecospy import EcosSimulation, EcosSimulationStructure
+
+    structure = EcosSimulationStructure()
+    for n in MODELS:
+        structure.add_model(n, str(fmu(n)))
+    for a, x, b, y in LINKS:
+        structure.make_real_connection(f"{a}::{x}", f"{b}::{y}")
+    n_steps = round(stop / H)
+    with EcosSimulation(structure=structure, step_size=H) as sim:
+        sim.init()
+        t0 = perf_counter()
+        sim.step(n_steps)
+        wall = perf_counter() - t0
+        sim.terminate()
+    return wall / n_steps
+
+
+def time_libcosim(stop: float) -> float:
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    log_output_level(CosimLogLevel.ERROR)
+    ex = CosimExecution.from_step_size(step_size=round(H * 1e9))
+    index = {}
+    for n in MODELS:
+        index[n] = ex.add_local_slave(CosimLocalSlave(fmu_path=str(fmu(n)), instance_name=n))
+    refs = {n: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for n, i in index.items()}
+    for a, x, b, y in LINKS:
+        ex.connect_real_variables(index[a], refs[a][x], index[b], refs[b][y])
+    n_steps = round(stop / H)
+    t0 = perf_counter()
+    if not ex.step(n_steps):
+        raise RuntimeError("libcosim failed")
+    return (perf_counter() - t0) / n_steps
+
+
+TOOLS = {"traverse": time_traverse, "bare": time_bare, "ecos": time_ecos, "libcosim": time_libcosim}
+
+
+def one(tool: str, stop: float, out: Path) -> float | None:
+    """``tool`` timed in a process of its own; None if it is not installed or failed (its reason printed)."""
+    done = subprocess.run(
+        [sys.executable, __file__, "--one", tool, "--stop", str(stop), "--json", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    if done.returncode or not out.exists():
+        print(f"  {tool}: not measured ({(done.stderr or done.stdout).strip().splitlines()[-1:] or 'no output'})")
+        return None
+    return json.loads(out.read_text())["seconds_per_step"]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--stop", type=float, default=100.0)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--one", choices=tuple(TOOLS), help=argparse.SUPPRESS)
+    p.add_argument("--json", type=Path, help=argparse.SUPPRESS)
+    a = p.parse_args()
+    if a.one:
+        a.json.write_text(json.dumps({"seconds_per_step": TOOLS[a.one](a.stop)}))
+        return
+    if not fmu("vdp").is_file():
+        raise SystemExit(f"the Reference FMUs are not in {CORPUS} (TRAVERSE_REFERENCE_FMUS)")
+    times: dict[str, list[float]] = {t: [] for t in TOOLS}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(a.repeats):
+            order = list(TOOLS) if r % 2 == 0 else list(reversed(TOOLS))
+            for tool in order:
+                s = one(tool, a.stop, Path(tmp) / f"{tool}{r}.json")
+                if s is not None:
+                    times[tool].append(s)
+    bare = statistics.median(times["bare"])
+    system = "Reference FMUs VanDerPol -> Feedthrough -> Feedthrough + Dahlquist"
+    print(f"{system}, Jacobi at {H * 1e3:g} ms, {a.stop:g} s; medians of {a.repeats}")
+    print(f"{'':10s} {'us/step':>8s} {'/ bare':>7s}")
+    for tool, ts in times.items():
+        if ts:
+            m = statistics.median(ts)
+            print(f"{tool:10s} {m * 1e6:8.2f} {m / bare:7.2f}")
+
+
+if __name__ == "__main__":
+    main()
