@@ -7,10 +7,11 @@ VanDerPol.x0 -> Feedthrough f1 -> Feedthrough f2, plus a Dahlquist on its own; J
 
 * **traverse**: ``Simulation`` with the Jacobi master and a ``MemoryRecorder`` every 20 steps (status,
   range and NaN checks, integer time, profiling: everything a run does but writing a CSV).
-* **bare**: the calls a Jacobi master must make, through fmpy's ctypes function pointers on preallocated
-  arrays, no checks, float time: per step one fmi2GetReal of VanDerPol.x0 and of f1's output, the two
-  fmi2SetReal of the connected inputs, four fmi2DoStep; every 20 steps one fmi2GetReal per FMU of every
-  Real output, appended to a list. What is left of Python's floor for this loop.
+* **bare**: the calls a Jacobi master must make, through the library's ctypes function pointers (fmpy's
+  argument types, not its checking wrappers) on preallocated arrays, no checks, float time: per step one
+  fmi2GetReal of VanDerPol.x0 and of f1's output, the two fmi2SetReal of the connected inputs, four
+  fmi2DoStep; every 20 steps one fmi2GetReal per FMU of every Real output, appended to a list. What is
+  left of Python's floor for this loop.
 * **ecos** (ecospy) and **libcosim** (libcosimpy): the same system built with their APIs, stepped to the
   stop time (ecos: its own fixed-step algorithm; libcosim: its fixed-step algorithm), in a process of
   their own each (either may segfault on a bad FMU).
@@ -90,11 +91,11 @@ def time_bare(stop: float) -> float:
         dst_vr, dst_val = one(vr[b][y]), (ctypes.c_double * 1)()
         links.append(
             (
-                slaves[a].fmi2GetReal,
+                slaves[a].dll.fmi2GetReal,
                 slaves[a].component,
                 src_vr,
                 src_val,
-                slaves[b].fmi2SetReal,
+                slaves[b].dll.fmi2SetReal,
                 slaves[b].component,
                 dst_vr,
                 dst_val,
@@ -105,14 +106,14 @@ def time_bare(stop: float) -> float:
         outs = [v.valueReference for v in mds[n].modelVariables if v.causality == "output" and v.type == "Real"]
         records.append(
             (
-                slaves[n].fmi2GetReal,
+                slaves[n].dll.fmi2GetReal,
                 slaves[n].component,
                 (ctypes.c_uint * len(outs))(*outs),
                 (ctypes.c_double * len(outs))(),
                 len(outs),
             )
         )
-    steps = [(slaves[n].fmi2DoStep, slaves[n].component) for n in MODELS]
+    steps = [(slaves[n].dll.fmi2DoStep, slaves[n].component) for n in MODELS]
     rows = []
     n_steps = round(stop / H)
     t0 = perf_counter()

@@ -139,6 +139,7 @@ def test_the_estimate_is_a_norm_of_the_difference(plan, seed, scale):
 # --- the method's premise: first order ------------------------------------------------------------------
 
 
+@pytest.mark.slow  # three runs of 4 s, the last at 5 ms
 def test_the_estimate_halves_with_the_step_on_the_paper_scenario(tmp_path):
     """Step doubling assumes the error is proportional to the step: asking for a tolerance below the
     estimate at 20 ms halves the step twice, and each halving must halve the estimate (0.5 for first

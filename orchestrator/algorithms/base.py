@@ -225,6 +225,7 @@ class Algorithm(abc.ABC):
         batches = b.deferrable(self._needed_outputs(), self.multiples)
         self._deferred = frozenset((self.names[i], o) for i, kind in batches for o in b.outputs[i][kind])
         self._deferred_ops = tuple(GetOp(b.out_batch[i][kind], i) for i, kind in batches)
+        self._defers = bool(self._deferred_ops)
         self._stale = False  # True between a communication point and the first read of its deferred outputs
 
     def _needed_outputs(self) -> set[Node]:
@@ -373,8 +374,10 @@ class Algorithm(abc.ABC):
         else:
             ex = self._compiled(self._due(m))[1]
         t0 = perf_counter_ns()
-        self._exchange(ex, self.time_of(m), m)
-        self._stale = m != self.n_stop and bool(self._deferred_ops)
+        t = self.time_of(m)
+        for op in ex:
+            op.run(t, m)
+        self._stale = self._defers and m != self.n_stop
         self.counters.exchange_ns += perf_counter_ns() - t0
 
     def do_step(self, n: int) -> None:
@@ -416,19 +419,25 @@ class Algorithm(abc.ABC):
         counters = self.counters
         step_ns, calls = counters.step_ns, counters.step_calls
         # an exchange inside a step moves values of components that have advanced: they are of t_{n+1}
-        t_next = self.time_of(n + 1)
+        t_next = None
+        t0 = perf_counter_ns()  # one clock reading per call: each call's time runs from the previous reading
         for item in program:
             if type(item) is SweepExchange:
-                t0 = perf_counter_ns()
-                self._exchange(item.ops, t_next, n + 1)
-                counters.exchange_ns += perf_counter_ns() - t0
+                if t_next is None:
+                    t_next = self.time_of(n + 1)
+                for op in item.ops:
+                    op.run(t_next, n + 1)
+                t1 = perf_counter_ns()
+                counters.exchange_ns += t1 - t0
             else:  # a slave's StepCall
-                t0 = perf_counter_ns()
                 status = item.fn(item.component, t, item.h, 1)
-                step_ns[item.index] += perf_counter_ns() - t0
+                t1 = perf_counter_ns()
+                step_ns[item.index] += t1 - t0
                 calls[item.index] += 1
                 if status:
                     item.instance.check_step(status, t)
+                    t1 = perf_counter_ns()
+            t0 = t1
 
     def _exchange(self, ops: tuple, t: float, n: int) -> None:
         for op in ops:
