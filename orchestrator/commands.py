@@ -152,7 +152,10 @@ def _report_estimate(estimated, csv_path: Path, outdir) -> int:
     est, tolerance = estimated.estimate, estimated.tolerance
     if est is None:
         add_to_status(csv_path, error_estimate={"complete": False, "note": estimated.note})
-        print(f"traverse run: warning: {estimated.note}", file=sys.stderr)
+        if estimated.applicable or tolerance is not None:
+            print(f"traverse run: warning: {estimated.note}", file=sys.stderr)
+        else:  # nothing to estimate: said, not warned
+            print(f"  {estimated.note}")
         return EXIT_FAILED if tolerance is not None else EXIT_OK
     path = outdir.wrote(est.write_csv(estimate_path(csv_path)))
     record = est.record(tolerance)

@@ -48,6 +48,10 @@ class NoEstimate(TraverseError):
     """The run cannot estimate its error (what it lacks is the message); the run itself goes on."""
 
 
+class NotApplicable(NoEstimate):
+    """The system has none of the budget's signals (no tractor): there is nothing to estimate."""
+
+
 def vehicle_roles(experiment: Experiment) -> dict[str, str]:
     """vehicle -> "leader" | "follower": from the scenario's vehicles, else (an SSP system) from the
     structure: every ``<v>.body``, a leader where ``<v>.controller`` is the leader driver's FMU."""
@@ -96,7 +100,7 @@ def plan_estimate(experiment: Experiment, budget: Sequence[Limit] = DEFAULT_BUDG
 
     roles = vehicle_roles(experiment)
     if not roles:
-        raise NoEstimate("no error estimate: the system has no tractor body (the budget's signals are a tractor's)")
+        raise NotApplicable("no error estimate: the system has no tractor body (the budget's signals are a tractor's)")
     outputs = {f"{c}.{o.name}" for c in experiment.structure.names for o in experiment.structure.fmus[c].outputs}
     kept, left_out = [], []
     for limit in budget:
@@ -108,7 +112,7 @@ def plan_estimate(experiment: Experiment, budget: Sequence[Limit] = DEFAULT_BUDG
         else:
             left_out.append(limit.signal)
     if not kept:
-        raise NoEstimate("no error estimate: the system has none of the budget's signals")
+        raise NotApplicable("no error estimate: the system has none of the budget's signals")
     columns = tuple(
         dict.fromkeys(
             c

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 from .companion import CompanionLost, CompanionRun
 from .errors import ScenarioError
-from .estimate import ErrorEstimate, NoEstimate, Series, estimate_error, plan_estimate
+from .estimate import ErrorEstimate, NoEstimate, NotApplicable, Series, estimate_error, plan_estimate
 from .experiment import Experiment, run_experiment
 from .observers import MemoryRecorder, Observer
 from .simulation import RunResult
@@ -37,6 +37,7 @@ class EstimatedRun:
     tolerance: float | None = None
     attempts: list[ErrorEstimate] = field(default_factory=list)  # every run's estimate, the kept one last
     companion_cpu_time: float = 0.0
+    applicable: bool = True  # False: the system has none of the budget's signals (no tractor)
 
     @property
     def within_tolerance(self) -> bool | None:
@@ -65,7 +66,8 @@ def run_estimated(
             plan = plan_estimate(run, budget)
         except NoEstimate as exc:
             result = run_experiment(run, list(observers(run)))
-            return EstimatedRun(result, run, None, str(exc), tolerance, attempts, companion_cpu)
+            applicable = not isinstance(exc, NotApplicable)
+            return EstimatedRun(result, run, None, str(exc), tolerance, attempts, companion_cpu, applicable)
         companion = CompanionRun(plan).start() if previous is None else None
         recorder = MemoryRecorder(plan.columns, interval=run.recording_interval)
         try:

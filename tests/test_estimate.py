@@ -227,6 +227,21 @@ def test_the_scenario_can_ask_for_a_tolerance_and_bad_ones_are_named(tmp_path, c
     assert "unknown signal 'speeed'" in capsys.readouterr().err
 
 
+def test_a_system_without_a_tractor_runs_and_says_it_has_nothing_to_estimate(tmp_path, capsys):
+    engine = tmp_path / "engine.toml"  # one engine FMU, throttle held: none of the budget's signals
+    engine.write_text(
+        f'[simulation]\nstop = 0.4\nstep = 0.02\n[components.e]\nfmu = "{ROOT / "fmus" / "engine.fmu"}"\n'
+    )
+    assert main(["run", str(engine), "--out", str(tmp_path / "o"), "-q", "--no-plots"]) == 0
+    out, err = capsys.readouterr()
+    assert "no error estimate: the system has no tractor body" in out and "warning" not in err
+    status = json.loads((tmp_path / "o" / "results.csv.status.json").read_text())
+    assert status["completed"] is True and status["error_estimate"]["complete"] is False
+    # asked for a tolerance it cannot check: the run is kept, the command says so and exits 1
+    assert main(["run", str(engine), "--out", str(tmp_path / "o"), "-q", "--no-plots", "--tolerance", "1"]) == 1
+    assert "warning: no error estimate" in capsys.readouterr().err
+
+
 def test_no_estimate_writes_none(tmp_path):
     out = tmp_path / "out"
     assert main(["run", str(PAPER), "--out", str(out), "--stop", "0.4", "-q", "--no-plots", "--no-estimate"]) == 0
