@@ -125,7 +125,8 @@ class CompanionRun:
     def result(self, *, poll: float = 0.1) -> CompanionResult:
         """What the companion recorded (running it now where it could not fork). While it waits, a signal
         to this process stops the wait (:class:`orchestrator.interrupt.RunInterrupted`), the companion
-        killed. A companion that died without a result raises :class:`CompanionLost`."""
+        killed. A companion that died without a result, or had none when the run's ``--timeout`` ran out,
+        raises :class:`CompanionLost`."""
         if self._result is not None:
             return self._result
         if self.pid is None:
@@ -135,6 +136,11 @@ class CompanionRun:
         try:
             while not self._conn.poll(poll):
                 STOP_REQUEST.check()
+                if STOP_REQUEST.deadline is not None and time.monotonic() > STOP_REQUEST.deadline:
+                    raise CompanionLost(
+                        f"the error estimate's companion run had not ended when --timeout {STOP_REQUEST.timeout:g} s "
+                        "ran out (the run's own results are complete)"
+                    )
                 done, _ = os.waitpid(self.pid, os.WNOHANG)
                 if done:
                     self.pid = None

@@ -296,6 +296,24 @@ def test_a_cancelled_companion_is_killed_and_reaped(paper):
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="the companion runs in a forked process")
+def test_a_companion_still_running_when_the_timeout_runs_out_is_given_up_and_killed(paper):
+    from orchestrator.companion import CompanionLost
+    from orchestrator.interrupt import STOP_REQUEST
+
+    companion = CompanionRun(plan_estimate(paper.replace(stop=3600.0))).start()
+    pid = companion.pid
+    STOP_REQUEST.limit(0.3)
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(CompanionLost, match="--timeout 0.3 s ran out"):
+            companion.result()
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        STOP_REQUEST.limit(None)
+    assert pid is not None and wait_until(lambda: gone(pid), 5.0)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="the companion runs in a forked process")
 def test_a_companion_whose_parent_died_stops_on_its_own(paper):
     """The parent killed before it could cancel (SIGKILL of an in-process run): the orphan notices at its
     next communication point and exits, instead of running on unseen (here: an hour of simulated time)."""
