@@ -16,8 +16,9 @@ VanDerPol.x0 -> Feedthrough f1 -> Feedthrough f2, plus a Dahlquist on its own; J
   stop time (ecos: its own fixed-step algorithm; libcosim: its fixed-step algorithm), in a process of
   their own each (either may segfault on a bad FMU).
 
-Each is run ``--repeats`` times (alternated); printed: medians in microseconds per macro step and the
-ratio to the bare loop:
+Each is run ``--repeats`` times (alternated); printed: medians in microseconds per macro step, the ratio
+to the bare loop's median, and the median of each round's ratio to the bare loop run beside it (this VM
+changes speed in spells; the paired ratio is the steadier number):
 
     python benchmarks/bench_master.py [--stop 100] [--repeats 3]
 """
@@ -213,13 +214,19 @@ def main() -> None:
                 if s is not None:
                     times[tool].append(s)
     bare = statistics.median(times["bare"])
+    # this VM runs in spells of two speeds (up to 1.7x apart): a tool's ratio to the bare loop of the same
+    # round, measured next to it, is steadier than the ratio of the medians
+    paired = {
+        t: statistics.median(x / b for x, b in zip(ts, times["bare"], strict=False)) if ts else None
+        for t, ts in times.items()
+    }
     system = "Reference FMUs VanDerPol -> Feedthrough -> Feedthrough + Dahlquist"
     print(f"{system}, Jacobi at {H * 1e3:g} ms, {a.stop:g} s; medians of {a.repeats}")
-    print(f"{'':10s} {'us/step':>8s} {'/ bare':>7s}")
+    print(f"{'':10s} {'us/step':>8s} {'/ bare':>7s} {'paired':>7s}")
     for tool, ts in times.items():
         if ts:
             m = statistics.median(ts)
-            print(f"{tool:10s} {m * 1e6:8.2f} {m / bare:7.2f}")
+            print(f"{tool:10s} {m * 1e6:8.2f} {m / bare:7.2f} {paired[tool]:7.2f}")
 
 
 if __name__ == "__main__":
