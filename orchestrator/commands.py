@@ -174,6 +174,8 @@ def _report_estimate(estimated, csv_path: Path, outdir) -> int:
             f"traverse run: warning: the estimated error of {s.signal} is over {what}: {s.describe()}",
             file=sys.stderr,
         )
+    for caveat in est.caveats:
+        print(f"traverse run: warning: the error estimate may be low: {caveat.describe()}", file=sys.stderr)
     if not est.complete:
         print(
             f"traverse run: warning: the error estimate covers the run only to {est.until:g} s of "

@@ -26,6 +26,7 @@ estimate at 2.3-8.3 times its true largest error on every regime.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -87,6 +88,8 @@ class EstimatePlan:
     companion: Experiment  # the same experiment at twice the step
     companion_interval: int  # its recording interval, in its own steps
     left_out: tuple[str, ...] = ()  # budget signals the system lacks (an FMU without that output)
+    # (column, low, high): outputs feeding an input that declares both bounds (a throttle in [0, 1])
+    limited: tuple[tuple[str, float, float], ...] = ()
 
     @property
     def companion_step(self) -> float:
@@ -131,14 +134,23 @@ def plan_estimate(experiment: Experiment, budget: Sequence[Limit] = DEFAULT_BUDG
         )
     grid = math.lcm(to_ns(experiment.output_interval, "output interval"), h2)
     companion = experiment.replace(step=h2 / 1e9, output_interval=grid / 1e9)
+    s = experiment.structure
+    limited: dict[str, tuple[float, float]] = {}
+    for cn in s.connections.values():
+        target = s.variable(*cn.target)
+        if target.kind == "Real" and target.min is not None and target.max is not None:
+            gain, offset = s.conversions.get(cn.target, (1.0, 0.0))
+            if gain == 1.0 and offset == 0.0:  # the source's own value at the bound (no unit conversion between)
+                limited.setdefault(".".join(cn.source), (target.min, target.max))
     return EstimatePlan(
         roles=dict(roles),
-        columns=columns,
+        columns=columns + tuple(c for c in limited if c not in columns),
         budget=tuple(kept),
         sample_time=experiment.sample_time,
         companion=companion,
         companion_interval=grid // h2,
         left_out=tuple(left_out),
+        limited=tuple((c, lo, hi) for c, (lo, hi) in limited.items()),
     )
 
 
@@ -195,6 +207,7 @@ class ErrorEstimate:
     stop: float  # where the run ended
     companion_error: str | None = None  # why the companion stopped early, if it did
     left_out: tuple[str, ...] = ()
+    caveats: tuple[LimitShift, ...] = ()  # signals whose time at a limit moves with the step
 
     @property
     def complete(self) -> bool:
@@ -225,6 +238,7 @@ class ErrorEstimate:
             "within_tolerance": None if tolerance is None else largest.ratio <= tolerance,
             "signals": {s.signal: _signal_record(s) for s in self.signals},
             "left_out": list(self.left_out),
+            "caveats": [dataclasses.asdict(c) | {"says": c.describe()} for c in self.caveats],
         }
 
     def write_csv(self, path: Path) -> Path:
@@ -242,6 +256,49 @@ class ErrorEstimate:
             if not self.complete:
                 f.write(f"# estimate ends at t = {self.until!r} s: {self.companion_error or 'the run went on'}\n")
         return path
+
+
+# A signal at a limit for a share of the compared points that differs by this much between the run and its
+# companion: the limit moves with the step. Measured on the regimes (h = 20 ms): the follower's throttle on
+# Swedish snow 0.35 of the points at 1.0 against 0.40 at 40 ms, where the estimate of the engine speed is
+# low; every other throttle and clutch command within 0.005.
+LIMIT_SHIFT = 0.03
+
+
+@dataclass(frozen=True)
+class LimitShift:
+    """A bounded signal whose time at its limit moves with the step: step doubling assumes the run is
+    smooth in the step, and a saturating control is not (the estimate may be low downstream of it)."""
+
+    variable: str
+    low: float
+    high: float
+    run_share: float  # of the compared points at a limit, in the run
+    companion_share: float  # in the companion run at twice the step
+
+    def describe(self) -> str:
+        return (
+            f"{self.variable} is at its limit ({self.low:g} or {self.high:g}) at {100 * self.run_share:.0f} % of the "
+            f"compared points, {100 * self.companion_share:.0f} % at twice the step: the limit moves with the step, "
+            f"where step doubling can underestimate what depends on it"
+        )
+
+
+def _at_limit(v: np.ndarray, lo: float, hi: float) -> float:
+    """The share of ``v`` at ``lo`` or ``hi`` (to a billionth of the range)."""
+    eps = 1e-9 * max(1.0, hi - lo)
+    return float(np.mean((v <= lo + eps) | (v >= hi - eps))) if len(v) else 0.0
+
+
+def _limit_shifts(
+    plan: EstimatePlan, a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray]
+) -> tuple[LimitShift, ...]:
+    out = []
+    for column, lo, hi in plan.limited:
+        fa, fb = _at_limit(a[column], lo, hi), _at_limit(b[column], lo, hi)
+        if abs(fa - fb) >= LIMIT_SHIFT:
+            out.append(LimitShift(column, lo, hi, fa, fb))
+    return tuple(out)
 
 
 def _signal_record(s: SignalEstimate) -> dict[str, Any]:
@@ -295,6 +352,7 @@ def estimate_error(
         stop=stop,
         companion_error=companion_error,
         left_out=plan.left_out,
+        caveats=_limit_shifts(plan, a, b),
     )
 
 

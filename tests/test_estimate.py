@@ -111,6 +111,40 @@ def test_a_companion_that_stopped_early_leaves_an_estimate_that_says_so(plan):
         estimate_error(plan, run, series(plan, 0.04, 0.0), step=0.02, stop=1.0)
 
 
+def test_a_bounded_signal_whose_time_at_its_limit_moves_with_the_step_is_a_caveat(plan):
+    """The throttles feed engine inputs declared in [0, 1]: both runs record them, and a share of compared
+    points at a limit that differs by 3 % or more between the run and its companion is named."""
+    assert ("follower.controller.throttle", 0.0, 1.0) in plan.limited
+    run, companion = series(plan, 0.02, 1.0, 0.5), series(plan, 0.04, 1.0, 0.5)
+    est = estimate_error(plan, run, companion, step=0.02, stop=1.0)
+    assert est.caveats == () and est.record()["caveats"] == []
+    throttle = "follower.controller.throttle"
+    run.data[throttle][run.time >= 0.5] = 1.0  # at the limit from 0.5 s on in the run, from 0.7 s in the companion
+    companion.data[throttle][companion.time >= 0.7] = 1.0
+    (caveat,) = estimate_error(plan, run, companion, step=0.02, stop=1.0).caveats
+    n = len(est.time)  # 20 compared points; at the limit: 0.52..0.96 (10) in the run, 0.72..0.96 (6) in the companion
+    assert (caveat.variable, caveat.run_share, caveat.companion_share) == (throttle, 10 / n, 6 / n)
+    assert (
+        "follower.controller.throttle is at its limit (0 or 1) at 50 % of the compared points, 30 %"
+        in caveat.describe()
+    )
+    companion.data[throttle][:] = run.data[throttle][::2]  # the same share: no caveat
+    assert estimate_error(plan, run, companion, step=0.02, stop=1.0).caveats == ()
+
+
+@pytest.mark.slow
+def test_swedish_snow_flags_the_followers_throttle_where_its_engine_speed_estimate_is_low(tmp_path, capsys):
+    """Over its 50 s the slipping follower's throttle sits at 1 for 35 % of the points at 20 ms and 40 % at
+    40 ms (README, "How sure a run is"): the run says the estimate may be low there."""
+    out = tmp_path / "out"
+    assert main(["run", str(SWEDEN), "--out", str(out), "-q", "--no-plots"]) == 0
+    err = capsys.readouterr().err
+    caveats = json.loads((out / "results.csv.status.json").read_text())["error_estimate"]["caveats"]
+    assert [c["variable"] for c in caveats] == ["follower.controller.throttle"]
+    assert caveats[0]["companion_share"] - caveats[0]["run_share"] >= 0.03
+    assert "warning: the error estimate may be low: follower.controller.throttle" in err
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),

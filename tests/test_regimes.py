@@ -76,6 +76,7 @@ def test_the_runs_error_estimate_is_one_to_ten_times_its_true_error(regime):
     name, ref, run = regime
     result, rec = run
     assert run.estimate is not None and run.estimate.complete, run.estimate_note
+    assert run.estimate.caveats == (), [c.describe() for c in run.estimate.caveats]  # no limit moves by 30 s
     roles = {"leader": "leader", "follower": "follower"}
     true = signal_errors(rec.data, rec.time, ref.columns, ref.time, roles, 0.1)
     ratios = {}
