@@ -175,7 +175,10 @@ def _report_estimate(estimated, csv_path: Path, outdir) -> int:
             file=sys.stderr,
         )
     for caveat in est.caveats:
-        print(f"traverse run: warning: the error estimate may be low: {caveat.describe()}", file=sys.stderr)
+        if est.checked_at is None:
+            print(f"traverse run: warning: the error estimate may be low: {caveat.describe()}", file=sys.stderr)
+        else:
+            print(f"  {caveat.describe()}: checked against a run at half the step ({est.checked_at:g} s)")
     if not est.complete:
         print(
             f"traverse run: warning: the error estimate covers the run only to {est.until:g} s of "

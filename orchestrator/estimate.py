@@ -208,6 +208,7 @@ class ErrorEstimate:
     companion_error: str | None = None  # why the companion stopped early, if it did
     left_out: tuple[str, ...] = ()
     caveats: tuple[LimitShift, ...] = ()  # signals whose time at a limit moves with the step
+    checked_at: float | None = None  # the half step of the run that sharpened it (:func:`sharpened`)
 
     @property
     def complete(self) -> bool:
@@ -239,6 +240,7 @@ class ErrorEstimate:
             "signals": {s.signal: _signal_record(s) for s in self.signals},
             "left_out": list(self.left_out),
             "caveats": [dataclasses.asdict(c) | {"says": c.describe()} for c in self.caveats],
+            "checked_at_half_step": self.checked_at,
         }
 
     def write_csv(self, path: Path) -> Path:
@@ -354,6 +356,38 @@ def estimate_error(
         left_out=plan.left_out,
         caveats=_limit_shifts(plan, a, b),
     )
+
+
+HALF_FACTOR = 2 * FACTOR  # first order: e_h ~ 2 (y_h - y_h/2), with the same safety as FACTOR
+
+
+def sharpened(
+    estimate: ErrorEstimate, plan: EstimatePlan, run: Series, half: Series, half_step: float
+) -> ErrorEstimate:
+    """``estimate`` (the run against its companion at twice the step) checked against a run at half the
+    step: at each of its points and for each signal, the larger of FACTOR |y_h - y_2h| and HALF_FACTOR
+    |y_h - y_h/2| (an RMS signal: the larger of the two RMS). Where a limit moves with the step
+    (``caveats``) the run at twice the step can sit at the limit for longer and drift less, so the coarse
+    difference underestimates; the fine one does not see that limit more than the run does. Raises
+    :class:`NoEstimate` when the half-step run does not cover the estimate's points."""
+    on = np.isin(np.round(np.asarray(half.time, float), 9), np.round(estimate.time, 9))
+    fine = estimate_error(
+        plan,
+        run,
+        Series(np.asarray(half.time)[on], {c: np.asarray(v)[on] for c, v in half.data.items()}),
+        step=estimate.step,
+        stop=estimate.stop,
+    )
+    if len(fine.time) != len(estimate.time):
+        raise NoEstimate(f"the run at half the step ({half_step:g} s) ended before the estimate's last point")
+    scale = HALF_FACTOR / FACTOR
+    points = {k: np.maximum(v, scale * fine.points[k]) for k, v in estimate.points.items()}
+    signals = []
+    for coarse, f in zip(estimate.signals, fine.signals, strict=True):
+        p = points[coarse.signal]
+        value = max(coarse.value, scale * f.value)
+        signals.append(dataclasses.replace(coarse, value=value, time=float(estimate.time[int(np.nanargmax(p))])))
+    return dataclasses.replace(estimate, signals=tuple(signals), points=points, checked_at=half_step)
 
 
 def _point_errors(

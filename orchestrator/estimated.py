@@ -17,9 +17,11 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from components.errors import TraverseError
+
 from .companion import CompanionLost, CompanionRun
 from .errors import ScenarioError
-from .estimate import ErrorEstimate, NoEstimate, NotApplicable, Series, estimate_error, plan_estimate
+from .estimate import ErrorEstimate, NoEstimate, NotApplicable, Series, estimate_error, plan_estimate, sharpened
 from .experiment import Experiment, run_experiment
 from .observers import MemoryRecorder, Observer
 from .simulation import RunResult
@@ -99,7 +101,30 @@ def run_estimated(
         if on_attempt is not None:
             on_attempt(estimate, finer)
         if finer is None:
+            if estimate.caveats:
+                estimate = _checked_at_half_step(estimate, plan, Series.of(recorder), run)
+                attempts[-1] = estimate
             note = None if estimate.complete else f"the error estimate ends at {estimate.until:g} s"
             return EstimatedRun(result, run, estimate, note, tolerance, attempts, companion_cpu)
         previous, run = Series.of(recorder), finer
     raise AssertionError("unreachable: the last halving returns")
+
+
+def _checked_at_half_step(estimate: ErrorEstimate, plan, recorded: Series, run: Experiment) -> ErrorEstimate:
+    """Where a limit moves with the step, the estimate checked against a run at half the step (recording
+    only the estimate's columns; :func:`orchestrator.estimate.sharpened`). Its cost (about twice the run's)
+    is paid only there; a half step that is not a whole number of nanoseconds, or a run that fails, leaves
+    the estimate as it was (its caveat still says it may be low)."""
+    try:
+        half = run.replace(step=run.step / 2)
+    except ScenarioError:
+        return estimate
+    recorder = MemoryRecorder(plan.columns, interval=half.recording_interval)
+    try:
+        run_experiment(half, [recorder], logging_on=False)
+    except TraverseError:
+        return estimate
+    try:
+        return sharpened(estimate, plan, recorded, Series.of(recorder), half.step)
+    except NoEstimate:
+        return estimate

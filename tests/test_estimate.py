@@ -133,16 +133,34 @@ def test_a_bounded_signal_whose_time_at_its_limit_moves_with_the_step_is_a_cavea
 
 
 @pytest.mark.slow
-def test_swedish_snow_flags_the_followers_throttle_where_its_engine_speed_estimate_is_low(tmp_path, capsys):
+def test_swedish_snow_checks_its_estimate_at_half_the_step_where_the_followers_throttle_saturates(tmp_path, capsys):
     """Over its 50 s the slipping follower's throttle sits at 1 for 35 % of the points at 20 ms and 40 % at
-    40 ms (README, "How sure a run is"): the run says the estimate may be low there."""
+    40 ms (README, "How sure a run is"): there the coarse difference underestimates the engine speed's
+    error (0.77 of it), so the estimate is checked against a run at 10 ms, and every signal's estimate above
+    the noise is then 1 to 10 times its true error against the monolithic reference."""
+    from orchestrator.api import run_reference_scenario
+    from orchestrator.study_budget import signal_errors
+
     out = tmp_path / "out"
     assert main(["run", str(SWEDEN), "--out", str(out), "-q", "--no-plots"]) == 0
-    err = capsys.readouterr().err
-    caveats = json.loads((out / "results.csv.status.json").read_text())["error_estimate"]["caveats"]
-    assert [c["variable"] for c in caveats] == ["follower.controller.throttle"]
-    assert caveats[0]["companion_share"] - caveats[0]["run_share"] >= 0.03
-    assert "warning: the error estimate may be low: follower.controller.throttle" in err
+    printed = capsys.readouterr().out
+    est = json.loads((out / "results.csv.status.json").read_text())["error_estimate"]
+    assert [c["variable"] for c in est["caveats"]] == ["follower.controller.throttle"]
+    assert est["caveats"][0]["companion_share"] - est["caveats"][0]["run_share"] >= 0.03
+    assert est["checked_at_half_step"] == 0.01 and "checked against a run at half the step (0.01 s)" in printed
+    ref = run_reference_scenario(SWEDEN)
+    with open(out / "results.csv", newline="") as f:
+        rows = [r for r in csv.reader(f) if not r[0].startswith("#")]
+    cols = {name: np.array([float(r[j]) for r in rows[1:]]) for j, name in enumerate(rows[0])}
+    true = signal_errors(cols, cols["time"], ref.columns, ref.time, {"leader": "leader", "follower": "follower"}, 0.1)
+    for limit in DEFAULT_BUDGET:
+        e = true[limit.signal][limit.metric]
+        if e >= 0.1 * limit.value:  # above the noise (tests/test_regimes.py)
+            assert 1.0 <= est["signals"][limit.signal]["value"] / e <= 10.0, (
+                limit.signal,
+                est["signals"][limit.signal],
+                e,
+            )
 
 
 @settings(max_examples=60, deadline=None)
