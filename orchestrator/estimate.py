@@ -16,11 +16,16 @@ controller sample instants as the study does (a sampled command changes there).
 Why FACTOR = 3 and not 1: the estimate has to stay above the true error where the run is not yet in its
 asymptotic range. Measured on the regime scenarios at the shipped default (20 ms against 40 ms, the true
 error against the monolithic reference; README, "How sure a run is"), |y_h - y_2h| / e_h lies between 0.67
-and 2.99 for positions, heading, speed, drawbar and pressure, and drops to 0.26-0.44 for the engine speed
-of a follower whose clutch slips: there the engine speed is set by the throttle against the clutch's
-dynamic capacity, the follower's speed loop amplifies millimetres of position into rpm, and the error
-converges at an observed order of 0.3-0.9 (5, 10, 20, 40 ms). A factor of 3 puts the run's largest
-estimate at 2.3-8.3 times its true largest error on every regime.
+and 2.99 for positions, heading, speed, drawbar and pressure, and drops to 0.37 over the first 30 s of
+Swedish snow for the engine speed of a follower whose clutch slips (the factor makes that 1.1).
+
+Where it still falls short: a bounded control at its limit (a throttle at 1.0) for a share of the time
+that moves with the step. The run at 2h then sits at the limit for longer and drifts less, so its
+difference to the run at h underestimates the error (Swedish snow past 30 s: 0.77 of the engine speed's
+error). Both runs record every output feeding an input that declares both bounds; where the share of
+points at a bound differs by LIMIT_SHIFT or more, the estimate carries a caveat and is checked against a
+run at half the step (:func:`sharpened`; the run at h/2 does not sit at the limit longer than the run
+at h does).
 """
 
 from __future__ import annotations
