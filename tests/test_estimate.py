@@ -294,6 +294,18 @@ def test_a_system_without_a_tractor_runs_and_says_it_has_nothing_to_estimate(tmp
     assert "warning: no error estimate" in capsys.readouterr().err
 
 
+def test_an_ssp_export_of_the_convoy_finds_its_tractors_by_their_fmus(tmp_path, capsys):
+    """An SSP system has no [vehicles]: the tractors are the ``<v>.body`` components, a leader the one whose
+    controller is the leader driver's FMU; the estimate is the same kind as the scenario's."""
+    ssp = tmp_path / "lf.ssp"
+    assert main(["export-ssp", str(PAPER), str(ssp), "--stop", "1.2"]) == 0
+    out = tmp_path / "out"
+    assert main(["run", str(ssp), "--out", str(out), "-q", "--no-plots"]) == 0
+    est = json.loads((out / "results.csv.status.json").read_text())["error_estimate"]
+    assert set(est["signals"]) == {lim.signal for lim in DEFAULT_BUDGET} and est["complete"] is True
+    assert "error estimate: largest" in capsys.readouterr().out
+
+
 def test_no_estimate_writes_none(tmp_path):
     out = tmp_path / "out"
     assert main(["run", str(PAPER), "--out", str(out), "--stop", "0.4", "-q", "--no-plots", "--no-estimate"]) == 0
