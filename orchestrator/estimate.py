@@ -76,6 +76,22 @@ def vehicle_roles(experiment: Experiment) -> dict[str, str]:
     return roles
 
 
+def controller_sample_time(experiment: Experiment) -> float | None:
+    """The controllers' sample period: the experiment's (a scenario's), else (an SSP system) the
+    ``scenario.Ts`` every ``<v>.controller`` component runs with, when they agree."""
+    if experiment.sample_time:
+        return experiment.sample_time
+    s = experiment.structure
+    periods = set()
+    for c in s.components:
+        var = s.fmus[c.name].variables.get("scenario.Ts") if c.name.endswith(".controller") else None
+        if var is not None:
+            value = c.parameters.get("scenario.Ts", var.start)
+            if isinstance(value, (int, float)) and value > 0:
+                periods.add(float(value))
+    return periods.pop() if len(periods) == 1 else None
+
+
 def _signal_columns(signal: str, vehicle: str) -> tuple[str, ...]:
     if signal.endswith("_position"):
         return (f"{vehicle}.body.x", f"{vehicle}.body.y")
@@ -151,7 +167,7 @@ def plan_estimate(experiment: Experiment, budget: Sequence[Limit] = DEFAULT_BUDG
         roles=dict(roles),
         columns=columns + tuple(c for c in limited if c not in columns),
         budget=tuple(kept),
-        sample_time=experiment.sample_time,
+        sample_time=controller_sample_time(experiment),
         companion=companion,
         companion_interval=grid // h2,
         left_out=tuple(left_out),

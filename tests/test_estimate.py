@@ -304,6 +304,9 @@ def test_an_ssp_export_of_the_convoy_finds_its_tractors_by_their_fmus(tmp_path, 
     est = json.loads((out / "results.csv.status.json").read_text())["error_estimate"]
     assert set(est["signals"]) == {lim.signal for lim in DEFAULT_BUDGET} and est["complete"] is True
     assert "error estimate: largest" in capsys.readouterr().out
+    # the controllers' sample instants are left out as in a scenario's run: Ts from their scenario.Ts
+    times = [float(r.split(",")[0]) for r in (out / "results.csv.estimate.csv").read_text().splitlines()[2:]]
+    assert times and not any(abs(t / 0.1 - round(t / 0.1)) < 1e-6 for t in times)
 
 
 def test_no_estimate_writes_none(tmp_path):
