@@ -117,8 +117,17 @@ def _run_into(experiment, out: Path, args, outdir, budget) -> int:
     if args.no_estimate:
         ran, result, estimated = experiment, run_experiment(experiment, observers(experiment)), None
     else:
+
+        def check(estimate, half_step: float) -> None:
+            names = ", ".join(c.variable for c in estimate.caveats)
+            print(
+                f"  checking the error estimate against a run at half the step ({half_step:g} s): the time "
+                f"{names} spends at a limit moves with the step",
+                file=sys.stderr,
+            )
+
         estimated = run_estimated(
-            experiment, observers, budget=budget, tolerance=experiment.tolerance, on_attempt=attempt
+            experiment, observers, budget=budget, tolerance=experiment.tolerance, on_attempt=attempt, on_check=check
         )
         ran, result = estimated.experiment, estimated.result
     prof = result.profile

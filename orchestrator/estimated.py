@@ -23,6 +23,7 @@ from .companion import CompanionLost, CompanionRun
 from .errors import ScenarioError
 from .estimate import ErrorEstimate, NoEstimate, NotApplicable, Series, estimate_error, plan_estimate, sharpened
 from .experiment import Experiment, run_experiment
+from .interrupt import RunInterrupted
 from .observers import MemoryRecorder, Observer
 from .simulation import RunResult
 from .study_budget import DEFAULT_BUDGET, Limit
@@ -55,10 +56,12 @@ def run_estimated(
     budget: Sequence[Limit] = DEFAULT_BUDGET,
     tolerance: float | None = None,
     on_attempt: Callable[[ErrorEstimate, Experiment | None], None] | None = None,
+    on_check: Callable[[ErrorEstimate, float], None] | None = None,
 ) -> EstimatedRun:
     """Run ``experiment`` with ``observers(experiment)`` (fresh for every run of the tolerance's ladder) and
     estimate its error; ``on_attempt(estimate, next)`` hears of every run's estimate and of the experiment
-    run next (None: this one is kept)."""
+    run next (None: this one is kept), ``on_check(estimate, half_step)`` of a check at half the step
+    before it runs."""
     run = experiment
     previous: Series | None = None  # the last run's recording: the companion of the next, at half its step
     attempts: list[ErrorEstimate] = []
@@ -102,6 +105,8 @@ def run_estimated(
             on_attempt(estimate, finer)
         if finer is None:
             if estimate.caveats:
+                if on_check is not None:
+                    on_check(estimate, run.step / 2)
                 estimate = _checked_at_half_step(estimate, plan, Series.of(recorder), run)
                 attempts[-1] = estimate
             note = None if estimate.complete else f"the error estimate ends at {estimate.until:g} s"
@@ -122,6 +127,8 @@ def _checked_at_half_step(estimate: ErrorEstimate, plan, recorded: Series, run: 
     recorder = MemoryRecorder(plan.columns, interval=half.recording_interval)
     try:
         run_experiment(half, [recorder], logging_on=False)
+    except RunInterrupted:  # a signal stops the command, as during the run itself (--timeout: the check ends)
+        raise
     except TraverseError:
         return estimate
     try:

@@ -132,6 +132,30 @@ def test_a_bounded_signal_whose_time_at_its_limit_moves_with_the_step_is_a_cavea
     assert estimate_error(plan, run, companion, step=0.02, stop=1.0).caveats == ()
 
 
+def test_a_signal_during_the_half_step_check_stops_the_command_a_failed_check_keeps_the_estimate(
+    paper, plan, monkeypatch
+):
+    from components.errors import SimulationError
+    from orchestrator import estimated
+    from orchestrator.interrupt import RunInterrupted
+
+    run, companion = series(plan, 0.02, 1.0, 0.5), series(plan, 0.04, 1.0, 0.5)
+    est = estimate_error(plan, run, companion, step=0.02, stop=1.0)
+
+    def interrupted(*args, **kwargs):
+        raise RunInterrupted(signal.SIGINT, 0.5, 50)
+
+    monkeypatch.setattr(estimated, "run_experiment", interrupted)
+    with pytest.raises(RunInterrupted):
+        estimated._checked_at_half_step(est, plan, run, paper)
+
+    def diverged(*args, **kwargs):
+        raise SimulationError("coupling iteration did not converge")
+
+    monkeypatch.setattr(estimated, "run_experiment", diverged)
+    assert estimated._checked_at_half_step(est, plan, run, paper) is est
+
+
 @pytest.mark.slow
 def test_swedish_snow_checks_its_estimate_at_half_the_step_where_the_followers_throttle_saturates(tmp_path, capsys):
     """Over its 50 s the slipping follower's throttle sits at 1 for 35 % of the points at 20 ms and 40 % at
@@ -143,11 +167,13 @@ def test_swedish_snow_checks_its_estimate_at_half_the_step_where_the_followers_t
 
     out = tmp_path / "out"
     assert main(["run", str(SWEDEN), "--out", str(out), "-q", "--no-plots"]) == 0
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
     est = json.loads((out / "results.csv.status.json").read_text())["error_estimate"]
     assert [c["variable"] for c in est["caveats"]] == ["follower.controller.throttle"]
     assert est["caveats"][0]["companion_share"] - est["caveats"][0]["run_share"] >= 0.03
     assert est["checked_at_half_step"] == 0.01 and "checked against a run at half the step (0.01 s)" in printed
+    assert "checking the error estimate against a run at half the step (0.01 s)" in captured.err
     ref = run_reference_scenario(SWEDEN)
     with open(out / "results.csv", newline="") as f:
         rows = [r for r in csv.reader(f) if not r[0].startswith("#")]
