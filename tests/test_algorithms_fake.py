@@ -174,3 +174,43 @@ def test_a_multi_rate_component_is_read_when_it_is_due_whoever_records_it():
     # C is due at even points: at odd points it publishes the value of the point before
     expected = [1.0 + 2.0 * (2 * ((n + 1) // 2)) * H for n in range(STEPS)]
     assert values == pytest.approx(expected, rel=0, abs=1e-12)
+
+
+def test_the_sampled_profile_scales_to_every_call_and_sees_a_sample_every_fifth_step_as_often_as_it_happens():
+    """The step loop times one step in PROFILE_EVERY (a clock reading costs what a C FMU's call does): the
+    profile scales the timed calls to all of them. A slave that works 200 us on every fifth step (like a
+    controller sampling) must come out at its true total, which a period sharing a factor with 5 would
+    miss by up to five times."""
+    import time as _time
+
+    from orchestrator.algorithms.base import PROFILE_EVERY, Counters
+
+    c = Counters(step_ns=[1000], step_calls=[26], untimed_calls=[24], sampled_exchange_ns=500, steps=26, timed_steps=2)
+    assert c.do_step_seconds(0) == pytest.approx(1000 * 26 / 2 / 1e9)
+    assert c.exchange_seconds == pytest.approx(500 * 13 / 1e9)
+
+    structure, slaves = two_integrators()
+    busy = slaves["B"]
+    plain = busy._do_step
+    count = [0]
+
+    def sampling_step(component, t, h, no_set_prior):
+        count[0] += 1
+        if (count[0] - 1) % 5 == 0:
+            end = _time.perf_counter() + 200e-6
+            while _time.perf_counter() < end:
+                pass
+        return plain(component, t, h, no_set_prior)
+
+    busy._do_step = sampling_step
+    steps = 10 * 5 * PROFILE_EVERY
+    alg = Jacobi()
+    alg.setup(structure, slaves, H_NS, 0, steps * H_NS)
+    alg.initialize()
+    for n in range(steps):
+        alg.do_step(n)
+    profile = alg.profile(1.0)
+    assert profile.do_step_calls == {"A": steps, "B": steps}
+    true_total = (steps // 5) * 200e-6
+    assert profile.do_step["B"] == pytest.approx(true_total, rel=0.4)
+    assert profile.do_step["A"] < 0.2 * true_total

@@ -51,10 +51,30 @@ class IterationCounts:
 class Counters(IterationCounts):
     """What a master counts while it runs (wall times in ns)."""
 
-    step_ns: list[int] = field(default_factory=list)  # per component: wall time in doStep
-    step_calls: list[int] = field(default_factory=list)
-    exchange_ns: int = 0
+    step_ns: list[int] = field(default_factory=list)  # per component: wall time in the doSteps timed
+    step_calls: list[int] = field(default_factory=list)  # every doStep
+    untimed_calls: list[int] = field(default_factory=list)  # doSteps of steps the sampled profile skipped
+    exchange_ns: int = 0  # exchanges timed every time (set-up, iterated groups, deferred reads)
+    sampled_exchange_ns: int = 0  # a step's own exchanges (in its sweep and at its point), timed steps only
+    steps: int = 0
+    timed_steps: int = 0
     state_ns: int = 0  # saving and restoring FMU states (iterative algorithms)
+
+    def do_step_seconds(self, i: int) -> float:
+        """Component i's doStep time: what was timed, scaled to every call."""
+        timed = self.step_calls[i] - self.untimed_calls[i]
+        return self.step_ns[i] * (self.step_calls[i] / timed) / NS_PER_S if timed else 0.0
+
+    @property
+    def exchange_seconds(self) -> float:
+        sampled = self.sampled_exchange_ns * (self.steps / self.timed_steps) if self.timed_steps else 0.0
+        return (self.exchange_ns + sampled) / NS_PER_S
+
+
+# A step loop times its calls (doSteps and its exchanges) one step in PROFILE_EVERY: a clock reading costs
+# as much as a C FMU's call; prime, so that no step pattern (multi-rate components, a controller's sample
+# every 5 or 100 steps) is seen more or less often than it happens.
+PROFILE_EVERY = 13
 
 
 @dataclass
@@ -189,7 +209,8 @@ class Algorithm(abc.ABC):
         self.buffers = Buffers(structure, self.names, self.instances)
         self._index = self.buffers.index
         self._setup_events()
-        self.counters = Counters(step_ns=[0] * len(self.names), step_calls=[0] * len(self.names))
+        n = len(self.names)
+        self.counters = Counters(step_ns=[0] * n, step_calls=[0] * n, untimed_calls=[0] * n)
         self._period = math.lcm(*self.multiples) if self.multiples else 1
         self._cache: dict[tuple[bool, ...], tuple[tuple, tuple]] = {}
         all_due = (True,) * len(self.names)
@@ -373,12 +394,19 @@ class Algorithm(abc.ABC):
             ex = self._phases[m % self._period][1]
         else:
             ex = self._compiled(self._due(m))[1]
-        t0 = perf_counter_ns()
         t = self.time_of(m)
-        for op in ex:
-            op.run(t, m)
+        if m == 0 or (m - 1) % PROFILE_EVERY == 0:  # the point of a timed step (or the first point)
+            t0 = perf_counter_ns()
+            for op in ex:
+                op.run(t, m)
+            if m:
+                self.counters.sampled_exchange_ns += perf_counter_ns() - t0
+            else:
+                self.counters.exchange_ns += perf_counter_ns() - t0
+        else:
+            for op in ex:
+                op.run(t, m)
         self._stale = self._defers and m != self.n_stop
-        self.counters.exchange_ns += perf_counter_ns() - t0
 
     def do_step(self, n: int) -> None:
         """Advance from t_n to t_{n+1}, then perform communication point n + 1."""
@@ -389,6 +417,10 @@ class Algorithm(abc.ABC):
         if self.n_stop is not None and n >= self.n_stop:
             raise OrchestratorError(f"{type(self).__name__}.do_step({n}): the stop is step {self.n_stop}")
         self._phase = "failed"  # until the step completes
+        counters = self.counters
+        counters.steps += 1
+        if n % PROFILE_EVERY == 0:  # its point's exchange is timed (and, in _run, its calls)
+            counters.timed_steps += 1
         self._advance(n)
         self.n = n + 1
         self._communication_point(n + 1)
@@ -418,6 +450,20 @@ class Algorithm(abc.ABC):
     def _run(self, program: tuple, t: float, n: int) -> None:
         counters = self.counters
         step_ns, calls = counters.step_ns, counters.step_calls
+        if n % PROFILE_EVERY:  # not timed: counted only (PROFILE_EVERY)
+            untimed = counters.untimed_calls
+            for item in program:
+                if type(item) is SweepExchange:
+                    t_sweep = self.time_of(n + 1)
+                    for op in item.ops:
+                        op.run(t_sweep, n + 1)
+                else:
+                    status = item.fn(item.component, t, item.h, 1)
+                    calls[item.index] += 1
+                    untimed[item.index] += 1
+                    if status:
+                        item.instance.check_step(status, t)
+            return
         # an exchange inside a step moves values of components that have advanced: they are of t_{n+1}
         t_next = None
         t0 = perf_counter_ns()  # one clock reading per call: each call's time runs from the previous reading
@@ -428,7 +474,7 @@ class Algorithm(abc.ABC):
                 for op in item.ops:
                     op.run(t_next, n + 1)
                 t1 = perf_counter_ns()
-                counters.exchange_ns += t1 - t0
+                counters.sampled_exchange_ns += t1 - t0
             else:  # a slave's StepCall
                 status = item.fn(item.component, t, item.h, 1)
                 t1 = perf_counter_ns()
@@ -523,8 +569,8 @@ class Algorithm(abc.ABC):
     def profile(self, total_s: float) -> Profile:
         """The profile of the run so far, ``total_s`` being the wall time of the step loop."""
         c = self.counters
-        steps = {n: ns / NS_PER_S for n, ns in zip(self.names, c.step_ns, strict=True)}
-        exchange = c.exchange_ns / NS_PER_S
+        steps = {n: c.do_step_seconds(i) for i, n in enumerate(self.names)}
+        exchange = c.exchange_seconds
         state = c.state_ns / NS_PER_S
         return Profile(
             do_step=steps,
