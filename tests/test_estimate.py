@@ -320,6 +320,7 @@ def test_a_system_without_a_tractor_runs_and_says_it_has_nothing_to_estimate(tmp
     assert "warning: no error estimate" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_an_ssp_export_of_the_convoy_finds_its_tractors_by_their_fmus(tmp_path, capsys):
     """An SSP system has no [vehicles]: the tractors are the ``<v>.body`` components, a leader the one whose
     controller is the leader driver's FMU; the estimate is the same kind as the scenario's."""
@@ -342,6 +343,7 @@ def test_no_estimate_writes_none(tmp_path):
     assert not (out / "results.csv.estimate.csv").exists()
 
 
+@pytest.mark.slow
 def test_a_companion_that_diverges_leaves_the_run_with_an_estimate_marked_short(tmp_path, capsys):
     """Swedish snow at 40 ms: its companion at 80 ms does not converge after the 3 s shift. The run is
     fine; the estimate covers it up to there, and says so."""
