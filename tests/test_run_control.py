@@ -113,7 +113,11 @@ def test_a_signal_while_the_command_line_starts_is_no_traceback(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(0.15)  # inside the imports (they take a few tenths of a second) or just after them
+    # inside the imports (they take a few tenths of a second) or just after them: once numpy's library is
+    # mapped the command line's import is under way, and with it the start-up's own handlers (a fixed
+    # sleep could land before the interpreter reached them on a slow machine: a KeyboardInterrupt traceback)
+    maps = Path(f"/proc/{proc.pid}/maps")
+    wait_for(lambda: proc.poll() is not None or (maps.exists() and "numpy" in maps.read_text()), timeout=30)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == EXIT_SIGINT and "Traceback" not in err and "interrupted by SIGINT" in err
