@@ -16,7 +16,9 @@ reaches only this supervisor) and waits for it:
   does not within ``GRACE`` seconds (a call that does not return), or on a second Ctrl-C, it is killed,
   with its process group (the error estimate's companion run, :mod:`orchestrator.companion`);
 * a supervisor that is killed leaves a child that notices at its next communication point and stops
-  there, its results marked (as interrupted by SIGHUP);
+  there, its results marked (as interrupted by SIGHUP); a child that does not reach one within ``GRACE``
+  seconds of the supervisor's death (hung inside an FMU call, where nobody is left to kill it) marks its
+  results itself from a watchdog thread (ctypes releases the interpreter lock during the call) and exits;
 * ``--timeout``: the child stops itself at the first communication point past the limit; one still
   inside a call ``GRACE`` seconds later is killed;
 * when the child dies (a signal: SIGSEGV, SIGABRT, SIGKILL, the kill above), the CSV gets the marker
@@ -37,6 +39,7 @@ import shutil
 import signal
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from multiprocessing.connection import Connection, Pipe
@@ -88,12 +91,36 @@ class _Forwarded:
         pass
 
 
-def _child(work: Callable[[], int], name: str, debug: bool, conn: Connection, progress: mmap.mmap, tmp: str) -> int:
+_ORPHAN_POLL = 0.5  # seconds between the watchdog's looks at its parent
+
+
+def _orphan_watch(supervisor: int, csv_path: Path, progress: mmap.mmap) -> None:
+    """The child's watchdog thread: once the supervisor died, give the run ``GRACE`` seconds to stop at its
+    next communication point (which ends this process); a run still marked running then is hung inside a
+    call: mark its results at the last point reached, and exit."""
+    while os.getppid() == supervisor:
+        time.sleep(_ORPHAN_POLL)
+    time.sleep(GRACE)
+    n, t = PROGRESS.unpack_from(progress, 0)
+    reason = (
+        f"the supervising process died and the simulation did not reach its next communication point within "
+        f"{GRACE:g} s (a call into an FMU that does not return?)"
+    )
+    if mark_abandoned(csv_path, n, t if n >= 0 else None, reason, "SIGHUP") is not None:
+        os._exit(EXIT_FAILED)  # still running: hung (a run that has ended, drawing its plots, goes on)
+
+
+def _child(
+    work: Callable[[], int], name: str, debug: bool, conn: Connection, progress: mmap.mmap, tmp: str, csv_path: Path
+) -> int:
     try:
         os.setpgid(0, 0)  # the terminal's Ctrl-C goes to the supervisor only; it passes it on once
     except OSError:
         pass
     STOP_REQUEST.supervisor = os.getppid()  # if it dies, the run stops at its next point (as on SIGHUP)
+    threading.Thread(
+        target=_orphan_watch, args=(STOP_REQUEST.supervisor, csv_path, progress), name="orphan-watch", daemon=True
+    ).start()
     tempfile.tempdir = tmp  # FMU extractions go where the supervisor removes them, whatever happens here
     old = {"out": sys.stdout, "err": sys.stderr}
     sys.stdout = _Forwarded(conn, "out", old["out"])
@@ -130,7 +157,7 @@ def run_supervised(
         code = EXIT_FAILED
         try:
             reader.close()
-            code = _child(work, name, debug, writer, progress, tmp)
+            code = _child(work, name, debug, writer, progress, tmp, csv_path)
         finally:
             try:
                 sys.stdout.flush()

@@ -239,6 +239,44 @@ def test_a_signal_to_a_run_hung_in_an_fmu_kills_it_after_the_grace_and_marks_it_
     assert lines[-1] == "# run interrupted by SIGTERM at t = 0.5 s (step 2)" and status["interrupted"] == "SIGTERM"
 
 
+@pytest.mark.slow
+def test_a_run_hung_in_an_fmu_whose_supervisor_is_killed_marks_its_results_itself_and_exits(c_fmu, tmp_path):
+    """SIGKILL of the supervisor while the simulation hangs inside fmi2DoStep: nobody is left to kill it.
+    Its watchdog thread sees the supervisor gone, waits GRACE for a communication point that never comes,
+    marks the results at the last point reached (as interrupted by SIGHUP, like a run that stops at its
+    next point) and ends the process: no orphan hangs on."""
+    from orchestrator.supervise import GRACE
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.entry", "run", str(fault_system(c_fmu, tmp_path / "sys", -7))]
+        + ["--step", "0.25", "--out", str(out), "-q"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    csv = out / "results.csv"
+    deadline = time.monotonic() + 60
+    while not (csv.exists() and len(csv.read_text().splitlines()) >= 4):  # hung in its third step
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+    assert len(children) == 1, children
+    child = int(children[0])
+    proc.kill()
+    proc.communicate(timeout=60)
+    deadline = time.monotonic() + GRACE + 10
+    while Path(f"/proc/{child}").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    if Path(f"/proc/{child}").exists():
+        os.kill(child, signal.SIGKILL)  # not left spinning on the machine
+        raise AssertionError("the hung simulation outlived its supervisor")
+    lines, status = ended(out)
+    assert lines[-1] == "# run interrupted by SIGHUP at t = 0.5 s (step 2)"
+    assert status["completed"] is False and status["running"] is False and status["interrupted"] == "SIGHUP"
+    assert "did not reach its next communication point" in status["reason"]
+
+
 def test_an_fmu_that_ends_normally_under_supervision_gives_the_same_csv_as_in_process(c_fmu, tmp_path, capsys):
     from orchestrator.cli import main
 
