@@ -7,8 +7,8 @@ estimate's columns into memory, writes nothing, prints nothing (its FMUs' loggin
 diverges is a finding of the estimate, not an error of the run), and sends what it recorded back through
 a pipe. :meth:`CompanionRun.cancel` kills it when the run fails or is interrupted; a supervised run killed
 for a hang is killed with its process group, the companion in it; and a companion whose parent died
-anyway stops at its next communication point. Its FMU extractions go into a
-temporary folder of the parent's, removed whatever happened to the child.
+anyway stops at its next communication point. Its FMU extractions go into a temporary folder of the
+parent's, removed whatever happened to the child.
 
 Where ``os.fork`` is missing it runs when its result is asked for, after the run.
 """
@@ -32,8 +32,6 @@ from components.errors import TraverseError
 from .estimate import EstimatePlan, Series
 from .interrupt import STOP_REQUEST
 from .observers import Observer
-
-_LOG = logging.getLogger("traverse.companion")
 
 
 @dataclass(frozen=True)
