@@ -91,12 +91,13 @@ def source_record(source: str | Path | None, bases: Any = None) -> dict[str, Any
 
 def experiment_record(experiment: Any) -> dict[str, Any]:
     """What only the experiment knows: its source file (and the files it is built on), the master's
-    options, the output interval and the controllers' sample time."""
+    options, the output interval, the controllers' sample time and the tolerance asked for."""
     return {
         **source_record(experiment.source, getattr(experiment.description, "bases", ())),
         "algorithm_options": dict(experiment.algorithm_options),
         "output_interval": experiment.output_interval,
         "sample_time": experiment.sample_time,
+        "tolerance": getattr(experiment, "tolerance", None),
     }
 
 

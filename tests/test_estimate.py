@@ -232,6 +232,7 @@ def test_the_estimate_halves_with_the_step_on_the_paper_scenario(tmp_path):
         assert 0.4 < fine / coarse < 0.7, ratios
     assert status["error_estimate"]["within_tolerance"] is True and ratios[-1] <= 0.05 < ratios[-2]
     assert status["run"]["step"] == steps[-1] and status["completed"] is True  # the kept results are the last run's
+    assert status["run"]["tolerance"] == 0.05
 
 
 # --- traverse run ---------------------------------------------------------------------------------------
