@@ -148,13 +148,12 @@ def plan_estimate(experiment: Experiment, budget: Sequence[Limit] = DEFAULT_BUDG
     )
     h2 = 2 * to_ns(experiment.step, "step")
     span = to_ns(experiment.stop, "stop time") - to_ns(experiment.start, "start time")
-    if span % h2:
-        raise NoEstimate(
-            f"no error estimate: the run ({span / 1e9:g} s) is not a whole number of doubled steps "
-            f"({h2 / 1e9:g} s), so the companion run at twice the step cannot end where it does"
-        )
+    if span < h2:
+        raise NoEstimate(f"no error estimate: the run ({span / 1e9:g} s) is shorter than twice its step")
     grid = math.lcm(to_ns(experiment.output_interval, "output interval"), h2)
-    companion = experiment.replace(step=h2 / 1e9, output_interval=grid / 1e9)
+    # a span that is not a whole number of doubled steps: the companion ends at the last one before the stop
+    stop_ns = to_ns(experiment.start, "start time") + (span // h2) * h2
+    companion = experiment.replace(step=h2 / 1e9, output_interval=grid / 1e9, stop=stop_ns / 1e9)
     s = experiment.structure
     limited: dict[str, tuple[float, float]] = {}
     for cn in s.connections.values():
@@ -226,6 +225,7 @@ class ErrorEstimate:
     points: Mapping[str, np.ndarray]  # signal -> FACTOR |y_h - y_2h| at each point (the largest over vehicles)
     until: float  # the end of what both runs cover
     stop: float  # where the run ended
+    covers: float = math.inf  # where the companion was to end (its last doubled step up to the run's stop)
     companion_error: str | None = None  # why the companion stopped early, if it did
     left_out: tuple[str, ...] = ()
     caveats: tuple[LimitShift, ...] = ()  # signals whose time at a limit moves with the step
@@ -233,7 +233,8 @@ class ErrorEstimate:
 
     @property
     def complete(self) -> bool:
-        return self.companion_error is None and self.until >= self.stop - 1e-9 * max(1.0, abs(self.stop))
+        end = min(self.stop, self.covers)
+        return self.companion_error is None and self.until >= end - 1e-9 * max(1.0, abs(end))
 
     @property
     def largest(self) -> SignalEstimate:
@@ -373,6 +374,7 @@ def estimate_error(
         points={k: FACTOR * v for k, v in points.items()},
         until=float(min(ta[-1], tb[-1])),  # what both runs cover (the last point may be a sample instant)
         stop=stop,
+        covers=plan.companion.stop,
         companion_error=companion_error,
         left_out=plan.left_out,
         caveats=_limit_shifts(plan, a, b),

@@ -65,9 +65,16 @@ def test_the_companion_is_the_same_experiment_at_twice_the_step_recorded_where_b
     assert coarse.companion.output_interval == pytest.approx(0.2) and coarse.companion_interval == 5
 
 
-def test_a_run_that_is_not_a_whole_number_of_doubled_steps_or_has_no_tractor_gets_no_estimate(paper, tmp_path):
-    with pytest.raises(NoEstimate, match="not a whole number of doubled steps"):
-        plan_estimate(paper.replace(stop=0.98))
+def test_a_run_of_an_odd_number_of_steps_is_compared_to_its_last_doubled_step_and_one_without_a_tractor_not(
+    paper, tmp_path
+):
+    odd = plan_estimate(paper.replace(stop=0.98))  # 49 steps of 20 ms: the companion takes 24 of 40 ms
+    assert odd.companion.stop == pytest.approx(0.96) and odd.companion.step == 0.04
+    run, companion = series(odd, 0.02, 0.98), series(odd, 0.04, 0.96)
+    assert estimate_error(odd, run, companion, step=0.02, stop=0.98).complete
+    assert not estimate_error(odd, run, series(odd, 0.04, 0.8), step=0.02, stop=0.98).complete
+    with pytest.raises(NoEstimate, match="shorter than twice its step"):
+        plan_estimate(paper.replace(stop=0.02))
     relay = tmp_path / "relay.toml"  # a system of one example FMU: none of the budget's signals
     relay.write_text(
         '[simulation]\nstop = 1.0\nstep = 0.1\n[components.r]\nfmu = "' + str(ROOT / "fmus" / "engine.fmu") + '"\n'
