@@ -230,6 +230,7 @@ class ErrorEstimate:
     left_out: tuple[str, ...] = ()
     caveats: tuple[LimitShift, ...] = ()  # signals whose time at a limit moves with the step
     checked_at: float | None = None  # the half step of the run that sharpened it (:func:`sharpened`)
+    before_check: Mapping[str, float] | None = None  # each signal's estimate against 2h alone, then
 
     @property
     def complete(self) -> bool:
@@ -263,6 +264,7 @@ class ErrorEstimate:
             "left_out": list(self.left_out),
             "caveats": [dataclasses.asdict(c) | {"says": c.describe()} for c in self.caveats],
             "checked_at_half_step": self.checked_at,
+            "before_check": None if self.before_check is None else dict(self.before_check),
         }
 
     def write_csv(self, path: Path) -> Path:
@@ -410,7 +412,10 @@ def sharpened(
         p = points[coarse.signal]
         value = max(coarse.value, scale * f.value)
         signals.append(dataclasses.replace(coarse, value=value, time=float(estimate.time[int(np.nanargmax(p))])))
-    return dataclasses.replace(estimate, signals=tuple(signals), points=points, checked_at=half_step)
+    before = {c.signal: c.value for c in estimate.signals}
+    return dataclasses.replace(
+        estimate, signals=tuple(signals), points=points, checked_at=half_step, before_check=before
+    )
 
 
 def _point_errors(
