@@ -217,9 +217,9 @@ def test_a_step_that_never_returns_is_killed_at_the_timeout_and_marked(c_fmu, tm
     assert status["stopped_at"] == 0.5 and "--timeout" in status["reason"] and status["interrupted"] is None
 
 
-@pytest.mark.slow
-def test_a_signal_to_a_run_hung_in_an_fmu_kills_it_after_the_grace_and_marks_it_interrupted(c_fmu, tmp_path):
-    out = tmp_path / "out"
+def start_hung_run(c_fmu: Path, tmp_path: Path, out: Path) -> subprocess.Popen:
+    """`traverse run` of a system whose FMU never returns from its third step, started in a process of its
+    own; returned once that step hangs (the CSV has its first three rows)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "orchestrator.entry", "run", str(fault_system(c_fmu, tmp_path / "sys", -7))]
         + ["--step", "0.25", "--out", str(out), "-q"],
@@ -232,6 +232,13 @@ def test_a_signal_to_a_run_hung_in_an_fmu_kills_it_after_the_grace_and_marks_it_
     while not (csv.exists() and len(csv.read_text().splitlines()) >= 4):  # hung in its third step
         assert time.monotonic() < deadline
         time.sleep(0.05)
+    return proc
+
+
+@pytest.mark.slow
+def test_a_signal_to_a_run_hung_in_an_fmu_kills_it_after_the_grace_and_marks_it_interrupted(c_fmu, tmp_path):
+    out = tmp_path / "out"
+    proc = start_hung_run(c_fmu, tmp_path, out)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143 and "run interrupted by SIGTERM at t = 0.5 s (step 2)" in err
@@ -248,18 +255,7 @@ def test_a_run_hung_in_an_fmu_whose_supervisor_is_killed_marks_its_results_itsel
     from orchestrator.supervise import GRACE
 
     out = tmp_path / "out"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "orchestrator.entry", "run", str(fault_system(c_fmu, tmp_path / "sys", -7))]
-        + ["--step", "0.25", "--out", str(out), "-q"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    csv = out / "results.csv"
-    deadline = time.monotonic() + 60
-    while not (csv.exists() and len(csv.read_text().splitlines()) >= 4):  # hung in its third step
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    proc = start_hung_run(c_fmu, tmp_path, out)
     children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
     assert len(children) == 1, children
     child = int(children[0])
