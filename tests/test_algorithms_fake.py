@@ -178,9 +178,10 @@ def test_a_multi_rate_component_is_read_when_it_is_due_whoever_records_it():
 
 def test_the_sampled_profile_scales_to_every_call_and_sees_a_sample_every_fifth_step_as_often_as_it_happens():
     """The step loop times one step in PROFILE_EVERY (a clock reading costs what a C FMU's call does): the
-    profile scales the timed calls to all of them. A slave that works 200 us on every fifth step (like a
+    profile scales the timed calls to all of them. A slave that works 1 ms on every fifth step (like a
     controller sampling) must come out at its true total, which a period sharing a factor with 5 would
-    miss by up to five times."""
+    miss by up to five times. (1 ms of work, so that the fakes' own microseconds, slower under load, stay
+    small beside it.)"""
     import time as _time
 
     from orchestrator.algorithms.base import PROFILE_EVERY, Counters
@@ -193,14 +194,18 @@ def test_the_sampled_profile_scales_to_every_call_and_sees_a_sample_every_fifth_
     busy = slaves["B"]
     plain = busy._do_step
     count = [0]
+    spent = [0.0]  # the slave's own measure of its calls: the truth the sampled profile estimates
 
     def sampling_step(component, t, h, no_set_prior):
+        start = _time.perf_counter()
         count[0] += 1
         if (count[0] - 1) % 5 == 0:
-            end = _time.perf_counter() + 200e-6
+            end = start + 1e-3
             while _time.perf_counter() < end:
                 pass
-        return plain(component, t, h, no_set_prior)
+        status = plain(component, t, h, no_set_prior)
+        spent[0] += _time.perf_counter() - start
+        return status
 
     busy._do_step = sampling_step
     steps = 10 * 5 * PROFILE_EVERY
@@ -211,6 +216,6 @@ def test_the_sampled_profile_scales_to_every_call_and_sees_a_sample_every_fifth_
         alg.do_step(n)
     profile = alg.profile(1.0)
     assert profile.do_step_calls == {"A": steps, "B": steps}
-    true_total = (steps // 5) * 200e-6
-    assert profile.do_step["B"] == pytest.approx(true_total, rel=0.4)
-    assert profile.do_step["A"] < 0.2 * true_total
+    assert spent[0] >= (steps // 5) * 1e-3
+    assert profile.do_step["B"] == pytest.approx(spent[0], rel=0.4)
+    assert profile.do_step["A"] < 0.25 * spent[0]
