@@ -395,17 +395,15 @@ class Algorithm(abc.ABC):
         else:
             ex = self._compiled(self._due(m))[1]
         t = self.time_of(m)
-        if m == 0 or (m - 1) % PROFILE_EVERY == 0:  # the point of a timed step (or the first point)
-            t0 = perf_counter_ns()
-            for op in ex:
-                op.run(t, m)
+        timed = m == 0 or (m - 1) % PROFILE_EVERY == 0  # the point of a timed step (or the first point)
+        t0 = perf_counter_ns() if timed else 0
+        for op in ex:
+            op.run(t, m)
+        if timed:
             if m:
                 self.counters.sampled_exchange_ns += perf_counter_ns() - t0
             else:
                 self.counters.exchange_ns += perf_counter_ns() - t0
-        else:
-            for op in ex:
-                op.run(t, m)
         self._stale = self._defers and m != self.n_stop
 
     def do_step(self, n: int) -> None:

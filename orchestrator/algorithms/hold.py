@@ -81,10 +81,9 @@ class MidStepHold(HoldStrategy):
         # Every output of discrete variability (gears, clutch states, controller commands): when one changes
         # the continuous signals jump with it (a shift makes the locked engine's speed jump), and a line
         # through a value before and one after the jump extrapolates nonsense, so that step holds.
-        self.watched = frozenset((c, v.name) for c in b.names for v in s.fmus[c].outputs if v.variability == "discrete")
-        self.discrete_watch = tuple(
-            b.source((c, v.name)) for c in b.names for v in s.fmus[c].outputs if v.variability == "discrete"
-        )
+        discrete = [(c, v.name) for c in b.names for v in s.fmus[c].outputs if v.variability == "discrete"]
+        self.watched = frozenset(discrete)
+        self.discrete_watch = tuple(b.source(x) for x in discrete)
         self.discrete_last: list | None = None
         self.hold_step = False
 
