@@ -43,7 +43,7 @@ import numpy as np
 from components.errors import TraverseError
 
 from .experiment import Experiment
-from .study_budget import _COLUMNS, DEFAULT_BUDGET, SIGNALS, Limit, sample_mask, signal_errors
+from .study_budget import _COLUMNS, DEFAULT_BUDGET, SIGNALS, Limit, error_rows, sample_mask, signal_errors
 
 FACTOR = 3.0
 _UNITS = {key: unit for key, _, unit in SIGNALS}
@@ -354,7 +354,8 @@ def estimate_error(
         raise NoEstimate(f"no error estimate: the companion run at {2 * step:g} s compared no point with the run{why}")
     a = {c: np.asarray(run.data[c], float)[ia] for c in plan.columns}
     b = {c: np.asarray(companion.data[c], float)[ib] for c in plan.columns}
-    totals = signal_errors(a, t, b, t, plan.roles, None)  # the sample instants are left out above
+    # the sample instants are left out above; only the signals this system has (a system may lack one)
+    totals = signal_errors(a, t, b, t, plan.roles, None, [lim.signal for lim in plan.budget])
     points = _point_errors(a, b, plan)
     signals = []
     for limit in plan.budget:
@@ -422,16 +423,6 @@ def _point_errors(
     a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray], plan: EstimatePlan
 ) -> dict[str, np.ndarray]:
     """signal -> |a - b| at each point, the largest over the vehicles it applies to."""
-    out = {}
-    for limit in plan.budget:
-        rows = []
-        for v, role in plan.roles.items():
-            if not _applies(limit.signal, role):
-                continue
-            cols = _signal_columns(limit.signal, v)
-            if len(cols) == 2:
-                rows.append(np.hypot(a[cols[0]] - b[cols[0]], a[cols[1]] - b[cols[1]]))
-            else:
-                rows.append(np.abs(a[cols[0]] - b[cols[0]]))
-        out[limit.signal] = np.max(np.vstack(rows), axis=0)
-    return out
+    n = len(next(iter(a.values())))
+    rows = error_rows(a, b, plan.roles, n, [lim.signal for lim in plan.budget])
+    return {key: np.max(np.abs(np.vstack(r)), axis=0) for key, r in rows.items()}

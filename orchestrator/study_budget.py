@@ -133,8 +133,10 @@ def signal_errors(
     reference_time: np.ndarray,
     roles: Mapping[str, str],
     sample_time: float | None,
+    signals: Sequence[str] = SIGNAL_KEYS,
 ) -> dict[str, dict[str, float]]:
-    """{signal: {"max": e, "rms": e}} of the co-simulation against the reference (see the module doc).
+    """{signal: {"max": e, "rms": e}} of the co-simulation against the reference (see the module doc), for
+    ``signals`` (default: all).
 
     Both runs must cover the same output grid; the controller sample instants are left out (None: every
     point is compared).
@@ -148,7 +150,6 @@ def signal_errors(
             "(output_interval must be a multiple of the step)"
         )
     keep = sample_mask(reference_time[:n], sample_time) if sample_time else np.ones(n, dtype=bool)
-    out: dict[str, dict[str, float]] = {}
 
     def stats(err_rows: list[np.ndarray]) -> dict[str, float]:
         if not err_rows:
@@ -156,16 +157,26 @@ def signal_errors(
         e = np.concatenate([np.abs(r[:n][keep]) for r in err_rows])
         return {"max": float(np.max(e)), "rms": float(np.sqrt(np.mean(e * e)))}
 
-    for role in ("leader", "follower"):
-        rows = []
-        for v, r in roles.items():
-            if r == role:
-                dx = cosim[f"{v}.body.x"][:n] - reference[f"{v}.body.x"][:n]
-                dy = cosim[f"{v}.body.y"][:n] - reference[f"{v}.body.y"][:n]
-                rows.append(np.hypot(dx, dy))
-        out[f"{role}_position"] = stats(rows)
-    for key, suffix in _COLUMNS.items():
-        out[key] = stats([cosim[f"{v}.{suffix}"][:n] - reference[f"{v}.{suffix}"][:n] for v in roles])
+    return {key: stats(rows) for key, rows in error_rows(cosim, reference, roles, n, signals).items()}
+
+
+def error_rows(
+    a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray], roles: Mapping[str, str], n: int, signals: Sequence[str]
+) -> dict[str, list[np.ndarray]]:
+    """signal -> a - b over the first ``n`` points, one row per vehicle the signal is about: the leaders'
+    or the followers' distance for a position, every vehicle's difference otherwise."""
+    out: dict[str, list[np.ndarray]] = {}
+    for key in signals:
+        if key.endswith("_position"):
+            rows = []
+            for v, r in roles.items():
+                if key == f"{r}_position":
+                    dx = a[f"{v}.body.x"][:n] - b[f"{v}.body.x"][:n]
+                    dy = a[f"{v}.body.y"][:n] - b[f"{v}.body.y"][:n]
+                    rows.append(np.hypot(dx, dy))
+            out[key] = rows
+        else:
+            out[key] = [a[f"{v}.{_COLUMNS[key]}"][:n] - b[f"{v}.{_COLUMNS[key]}"][:n] for v in roles]
     return out
 
 

@@ -108,6 +108,25 @@ def test_the_estimate_is_three_times_the_difference_to_the_companion_left_out_at
     assert est.points["leader_position"][np.isclose(est.time, 0.52)][0] == pytest.approx(FACTOR * 0.003)
 
 
+def test_a_system_without_one_of_the_budgets_signals_is_estimated_on_the_others(plan):
+    """A swapped steering FMU without a hose-pressure output: the pressure is left out of the plan, and the
+    estimate compares only what both runs recorded (it once asked the budget's every signal: KeyError)."""
+    import dataclasses
+
+    lacking = dataclasses.replace(
+        plan,
+        budget=tuple(lim for lim in plan.budget if lim.signal != "pressure"),
+        columns=tuple(c for c in plan.columns if not c.endswith(".steering.pressure")),
+        left_out=("pressure",),
+    )
+    run, companion = series(lacking, 0.02, 1.0), series(lacking, 0.04, 1.0)
+    run.data["leader.body.speed"][:] = 0.001
+    est = estimate_error(lacking, run, companion, step=0.02, stop=1.0)
+    assert [s.signal for s in est.signals] == [lim.signal for lim in lacking.budget]
+    assert est.largest.signal == "speed" and est.largest.value == pytest.approx(FACTOR * 0.001)
+    assert est.record()["left_out"] == ["pressure"]
+
+
 def test_a_companion_that_stopped_early_leaves_an_estimate_that_says_so(plan):
     run, companion = series(plan, 0.02, 1.0), series(plan, 0.04, 0.6)
     est = estimate_error(plan, run, companion, step=0.02, stop=1.0, companion_error="did not converge")
