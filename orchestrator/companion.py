@@ -65,10 +65,7 @@ def _record(plan: EstimatePlan, *, parent: int | None = None) -> CompanionResult
         run_experiment(plan.companion, [rec, *watch], logging_on=False)
     except TraverseError as exc:
         error = str(exc)
-    series = Series(
-        rec.time,
-        {c: np.asarray(rec[c], float) for c in plan.columns} if len(rec) else {c: np.zeros(0) for c in plan.columns},
-    )
+    series = Series(rec.time, {c: np.asarray(rec[c], float) for c in plan.columns})
     return CompanionResult(series, error, time.process_time() - cpu)
 
 

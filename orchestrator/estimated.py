@@ -97,10 +97,7 @@ def run_estimated(
         attempts.append(estimate)
         finer = None
         if tolerance is not None and estimate.largest.ratio > tolerance and halving < MAX_HALVINGS:
-            try:
-                finer = run.replace(step=run.step / 2)
-            except ScenarioError:  # half the step is no longer a whole number of nanoseconds
-                finer = None
+            finer = _at_half_step(run)
         if on_attempt is not None:
             on_attempt(estimate, finer)
         if finer is None:
@@ -115,14 +112,21 @@ def run_estimated(
     raise AssertionError("unreachable: the last halving returns")
 
 
+def _at_half_step(run: Experiment) -> Experiment | None:
+    """``run`` at half its step; None where half the step is no longer a whole number of nanoseconds."""
+    try:
+        return run.replace(step=run.step / 2)
+    except ScenarioError:
+        return None
+
+
 def _checked_at_half_step(estimate: ErrorEstimate, plan, recorded: Series, run: Experiment) -> ErrorEstimate:
     """Where a limit moves with the step, the estimate checked against a run at half the step (recording
     only the estimate's columns; :func:`orchestrator.estimate.sharpened`). Its cost (about twice the run's)
     is paid only there; a half step that is not a whole number of nanoseconds, or a run that fails, leaves
     the estimate as it was (its caveat still says it may be low)."""
-    try:
-        half = run.replace(step=run.step / 2)
-    except ScenarioError:
+    half = _at_half_step(run)
+    if half is None:
         return estimate
     recorder = MemoryRecorder(plan.columns, interval=half.recording_interval)
     try:
