@@ -24,7 +24,7 @@ if TYPE_CHECKING:  # imported where used: reading a scenario needs no FMI machin
 def vehicle_specs(scenario):
     """Scenario vehicles -> the monolithic reference's VehicleSpecs, each with its own copy of the parameter
     set load_scenario assembled and checked (orchestrator.scenario.vehicle_parameters)."""
-    from components.monolithic import VehicleSpec
+    from components.convoy import VehicleSpec
 
     return [
         VehicleSpec(
@@ -115,8 +115,8 @@ def load_experiment(
 
 
 def _prepare_scenario(scenario_path, *, fmu_dir, build_stale, step, overrides):
+    from components.convoy import initial_trims
     from components.fmu.build import DEFAULT_FMU_DIR, build_all
-    from components.monolithic import initial_trims
     from components.tractor import STATE_NAMES
     from orchestrator.expand import expand_scenario
     from orchestrator.scenario import read_scenario
