@@ -8,8 +8,11 @@ the traceback); 130 / 143 interrupted by SIGINT / SIGTERM (the results so far ke
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import os
 import sys
+from collections.abc import Iterator
 
 from .boundary import guarded
 from .commands import (
@@ -69,6 +72,23 @@ def _positive_fraction(text: str) -> float:
     return value
 
 
+@contextlib.contextmanager
+def _python_fmus(mode: str | None) -> Iterator[None]:
+    """``--python-fmus`` for this command, through the environment so that its worker processes inherit it."""
+    from orchestrator.fmi.direct import ENVIRONMENT
+
+    before = os.environ.get(ENVIRONMENT)
+    if mode is not None:
+        os.environ[ENVIRONMENT] = mode
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(ENVIRONMENT, None)
+        else:
+            os.environ[ENVIRONMENT] = before
+
+
 def build_parser() -> argparse.ArgumentParser:
     from components.fmu.build import DEFAULT_FMU_DIR
     from orchestrator.algorithms import ALGORITHMS
@@ -80,6 +100,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     p.add_argument("--debug", action="store_true", help="show the traceback of an internal error (exit 3)")
+    p.add_argument(
+        "--python-fmus",
+        choices=("direct", "binary"),
+        help="how FMUs made with pythonfmu are called: direct, their slave class in this interpreter without "
+        "the C++ bridge (the default; the same results, faster), or binary, through their shared library as "
+        "any other tool calls them (default: the environment's TRAVERSE_PYTHON_FMUS, else direct)",
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="co-simulate a scenario with the FMUs; CSV, plots and replay into --out")
@@ -283,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     def command() -> int:
-        with stop_on_signals():
+        with stop_on_signals(), _python_fmus(args.python_fmus):
             return args.func(args)
 
     return guarded(f"traverse {args.command}", command, debug=args.debug)

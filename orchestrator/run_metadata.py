@@ -27,6 +27,8 @@ from typing import Any
 
 from components.file_cache import FileCache
 
+from .fmi.direct import called_directly
+
 FORMAT = "traverse-run/1"
 _UMASK = os.umask(0)
 os.umask(_UMASK)  # read once: the process's umask, to give the status file the CSV's permissions
@@ -121,6 +123,8 @@ def describe_run(s: Any, algorithm: str, start: float, stop: float, step: float,
             "fmi_version": fmu.fmi_version,
             "sha256": file_sha256(c.fmu),
             "generation_tool": fmu.generation_tool,
+            # a pythonfmu FMU's slave class called in this interpreter, or any FMU through its binary
+            "called": "direct" if called_directly(fmu) else "binary",
             "step_multiple": c.step_multiple,
             "parameters": dict(c.parameters),
             "start_values": dict(c.start_values),

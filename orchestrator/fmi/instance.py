@@ -189,6 +189,7 @@ class Instance:
     STEP_CALL = "fmi2DoStep"
     FREE_CALL = "fmi2FreeInstance"
     FMU_CLASS: Any = FMU2Slave  # FMPy's class over the library, and fmi2Instantiate's fmuType
+    BATCH: type[ValueBatch] = ValueBatch
     INTERFACE_TYPE = fmi2CoSimulation
 
     def __init__(self, info: FmuInfo, name: str, unzip_dir: str | Path):
@@ -203,7 +204,7 @@ class Instance:
         self.error_logged: str | None = None
         self.time = math.nan  # the master's last time for this instance, for error messages
         self.ended_at: float | None = None
-        self.component = None
+        self.component: Any = None  # the FMU's fmi2Component (a direct instance: its Slave)
         self._fmu: FMU2Slave | None = None
         self._callbacks = None
         self._environment = next(_ENVIRONMENT_IDS)
@@ -392,7 +393,7 @@ class Instance:
         """A preallocated typed get ("get") or set ("set") of ``value_references``."""
         if direction not in ("get", "set") or call_type not in CALL_TYPES:
             raise OrchestratorError(f"batch: direction must be get/set and type one of {CALL_TYPES}")
-        return ValueBatch(self, direction, call_type, value_references, names)
+        return self.BATCH(self, direction, call_type, value_references, names)
 
     def get(self, names: Iterable[str]) -> list[Any]:
         """Values of variables by name (one call per type; allocates: not for the step loop)."""

@@ -262,7 +262,9 @@ def make_instance(
 ) -> Instance:
     """An instance of the FMU as ``info`` describes it: FMI 2.0 or 3.0, co-simulation or Model Exchange
     (integrated by the master with the solver's relative ``tolerance`` and ``max_step``,
-    :mod:`.model_exchange`), the same seam."""
+    :mod:`.model_exchange`), the same seam. An FMU made with pythonfmu is called directly in this interpreter
+    (:mod:`.direct`) unless ``TRAVERSE_PYTHON_FMUS=binary``."""
+    from .direct import DirectInstance, called_directly, is_pythonfmu
     from .model_exchange import MeInstance, MeInstance3
 
     fmi3 = info.fmi_version.startswith("3")
@@ -270,4 +272,6 @@ def make_instance(
         inst = (MeInstance3 if fmi3 else MeInstance)(info, name, unzip_dir)
         inst.tolerance, inst.max_step = tolerance, max_step
         return inst
+    if called_directly(info) and is_pythonfmu(info, unzip_dir):
+        return DirectInstance(info, name, unzip_dir)
     return (Instance3 if fmi3 else Instance)(info, name, unzip_dir)
