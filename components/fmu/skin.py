@@ -70,6 +70,7 @@ class ModelSlave(Fmi2Slave):
         self._error: str | None = None  # a failed set/get/initialization: the next doStep fails
         for var in self.model.variables:
             self._register(var)
+        self._tables()
 
     # --- variables -----------------------------------------------------------------------------------
     def _register(self, var: Var) -> None:
@@ -182,7 +183,8 @@ class ModelSlave(Fmi2Slave):
         return ""
 
     # The pythonfmu base class calls one Python lambda per value reference; a master exchanges dozens of
-    # values per step, so gets and sets go through one table lookup per value instead (same checks).
+    # values per step, always the same lists, so each list is checked once and remembered as a plan: what
+    # each value reference is (input, output, parameter) and its name.
     def _tables(self):
         kinds, names, types = [], [], []
         for var in self.vars.values():
@@ -190,28 +192,47 @@ class ModelSlave(Fmi2Slave):
             names.append(var.name)
             types.append(type(var).__name__)
         self._kinds, self._names, self._vtypes = kinds, names, types
+        self._plans = {}
+
+    def _plan(self, kind: str, vrs) -> tuple[int, tuple[int, ...], tuple[str, ...]]:
+        """(0 all inputs, 1 all outputs, 2 mixed; the kinds; the names) of ``vrs``; raises TypeError for a
+        value reference of another type (IndexError for an unknown one)."""
+        key = (kind, tuple(vrs))
+        plan = self._plans.get(key)
+        if plan is None:
+            if len(self._plans) >= 1024:  # a host that never asks for the same list twice: keep memory bounded
+                self._plans.clear()
+            kinds, names, types = self._kinds, self._names, self._vtypes
+            for vr in key[1]:
+                if types[vr] != kind:
+                    raise TypeError(f"variable with valueReference={vr} ({names[vr]}) is not of type {kind}")
+            ks = tuple(kinds[vr] for vr in key[1])
+            uniform = ks[0] if ks and len(set(ks)) == 1 and ks[0] < 2 else 2
+            plan = self._plans[key] = (uniform, ks, tuple(names[vr] for vr in key[1]))
+        return plan
 
     def _get(self, kind: str, vrs, convert):
         try:
-            if not hasattr(self, "_kinds"):
-                self._tables()
-            model, kinds, names, types = self.model, self._kinds, self._names, self._vtypes
+            uniform, kinds, names = self._plan(kind, vrs)
+            model = self.model
+            if uniform == 1:  # outputs only: the common case of a master's exchange
+                if not model.initialized:
+                    model.initialize(self._start_time)
+                computed = model.outputs()
+                return [convert(computed[n]) for n in names]
             out = None
             values = []
-            for vr in vrs:
-                if types[vr] != kind:
-                    raise TypeError(f"variable with valueReference={vr} ({names[vr]}) is not of type {kind}")
-                k = kinds[vr]
+            for k, name in zip(kinds, names):
                 if k == 1:
                     if out is None:
                         if not model.initialized:
                             model.initialize(self._start_time)
                         out = model.outputs()
-                    values.append(convert(out[names[vr]]))
+                    values.append(convert(out[name]))
                 elif k == 0:
-                    values.append(convert(getattr(model, names[vr])))
+                    values.append(convert(getattr(model, name)))
                 else:
-                    values.append(convert(model.parameter_values[names[vr]]))
+                    values.append(convert(model.parameter_values[name]))
             return values
         except Exception as exc:
             # Never raise into pythonfmu: its exception path corrupts reference counts (the host crashes
@@ -222,20 +243,21 @@ class ModelSlave(Fmi2Slave):
 
     def _set(self, kind: str, vrs, values):
         try:
-            if not hasattr(self, "_kinds"):
-                self._tables()
-            model, kinds, names, types = self.model, self._kinds, self._names, self._vtypes
-            for vr, value in zip(vrs, values):
-                if types[vr] != kind:
-                    raise TypeError(f"variable with valueReference={vr} ({names[vr]}) is not of type {kind}")
-                k = kinds[vr]
+            uniform, kinds, names = self._plan(kind, vrs)
+            model = self.model
+            if uniform == 0:  # inputs only
+                for name, value in zip(names, values):
+                    setattr(model, name, value)
+                model._out = None
+                return
+            for k, name, value in zip(kinds, names, values):
                 if k == 0:
-                    setattr(model, names[vr], value)
+                    setattr(model, name, value)
                     model._out = None
                 elif k == 2:
-                    self._set_parameter(names[vr], value)
+                    self._set_parameter(name, value)
                 else:
-                    raise TypeError(f"{names[vr]} is an output: it cannot be set")
+                    raise TypeError(f"{name} is an output: it cannot be set")
         except Exception as exc:
             self._fail(f"fmi2Set{kind}", exc)  # logged now; the next doStep fails (see _get)
 

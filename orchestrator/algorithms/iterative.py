@@ -505,7 +505,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
             f = np.array(g.values()) / scale
             us = u / scale
             r = f - us
-            err = float(np.max(np.abs(r))) if len(r) else 0.0
+            err = float(np.abs(r).max()) if len(r) else 0.0
             if err <= self._rtol:
                 self.counters.iterated_steps += 1
                 break

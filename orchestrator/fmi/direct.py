@@ -35,7 +35,7 @@ import importlib
 import math
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -105,7 +105,10 @@ class Slave:
         del queue[:]
 
     def fail(self, what: str, exc: BaseException) -> int:
-        """The bridge's reading of an exception out of the slave: fatal, logged, the slave gone."""
+        """The bridge's reading of an exception out of the slave: its queued messages, then the fatal one;
+        the slave is gone."""
+        if self.queue:
+            self.flush()
         self.dead = what
         self.instance._log(_FATAL, None, f"Fatal py exception encountered: {what}\n{exc!r}".encode())
         return _FATAL
@@ -117,7 +120,7 @@ class Slave:
 
 def _guarded(what: str, body: Callable[..., int | None]) -> Callable[..., int]:
     """An FMI function over the slave: ``body(slave, *args)`` does the work and returns a status (None: OK);
-    an exception out of it is fatal."""
+    an exception out of it is fatal. (The hot calls below write this out: one Python frame, not two.)"""
 
     def call(slave: Slave, *args) -> int:
         if slave.dead is not None:
@@ -126,58 +129,65 @@ def _guarded(what: str, body: Callable[..., int | None]) -> Callable[..., int]:
             status = body(slave, *args)
         except Exception as exc:  # noqa: BLE001 - any exception out of the slave is the bridge's fatal
             return slave.fail(what, exc)
-        finally:
-            if slave.queue:
-                slave.flush()
+        if slave.queue:
+            slave.flush()
         return status or 0
 
     return call
 
 
-def _getter(kind: str) -> Callable[..., int]:
-    method = f"get_{kind.lower()}"
-    if kind == "Boolean":
+def _value_call(direction: str, kind: str) -> Callable[..., int]:
+    """fmi2Get<kind> or fmi2Set<kind> over the slave's get_<kind> or set_<kind>."""
+    method = f"{direction}_{kind.lower()}"
+    what = f"[{direction}{kind}] PyObject_CallMethod"
+    get = direction == "get"
+    if kind in ("Boolean", "String"):  # converted as the bridge does: by truth value, from and to UTF-8
+        convert: Callable[[Any], Any]
+        if get:
+            convert = (lambda v: 1 if v else 0) if kind == "Boolean" else (lambda v: str(v).encode("utf-8"))
+        else:
+            convert = bool if kind == "Boolean" else (lambda v: None if v is None else v.decode("utf-8"))
 
         def body(slave: Slave, vrs, n, values) -> None:
-            values[:] = [1 if v else 0 for v in _exactly(n, getattr(slave.obj, method)(vrs))]
-    elif kind == "String":
+            if not get:
+                getattr(slave.obj, method)(vrs, [convert(v) for v in values[:n]])
+                return
+            got = getattr(slave.obj, method)(vrs)
+            if len(got) != n:
+                raise ValueError(f"returned {len(got)} values for {n} value references")
+            values[:] = [convert(v) for v in got]
 
-        def body(slave: Slave, vrs, n, values) -> None:
-            values[:] = [str(v).encode("utf-8") for v in _exactly(n, getattr(slave.obj, method)(vrs))]
-    else:
+        return _guarded(what, body)
 
-        def body(slave: Slave, vrs, n, values) -> None:
-            values[:] = getattr(slave.obj, method)(vrs)  # ctypes converts as the bridge does; length checked
+    # Real and Integer: _guarded written out, one Python frame instead of two on the exchange's hot path
+    def call(slave: Slave, vrs, n, values) -> int:
+        if slave.dead is not None:
+            return slave.refused(what)
+        try:
+            if get:
+                values[:] = getattr(slave.obj, method)(vrs)  # ctypes converts as the bridge does; length checked
+            else:
+                getattr(slave.obj, method)(vrs, values[:n])  # a fresh list of Python numbers, as the bridge's
+        except Exception as exc:  # noqa: BLE001
+            return slave.fail(what, exc)
+        if slave.queue:
+            slave.flush()
+        return 0
 
-    return _guarded(f"[get{kind}] PyObject_CallMethod", body)
-
-
-def _exactly(n: int, values: Sequence[Any]) -> Sequence[Any]:
-    if len(values) != n:
-        raise ValueError(f"returned {len(values)} values for {n} value references")
-    return values
-
-
-def _setter(kind: str) -> Callable[..., int]:
-    method = f"set_{kind.lower()}"
-    if kind == "String":
-
-        def body(slave: Slave, vrs, n, values) -> None:
-            getattr(slave.obj, method)(vrs, [None if v is None else v.decode("utf-8") for v in values[:n]])
-    elif kind == "Boolean":
-
-        def body(slave: Slave, vrs, n, values) -> None:
-            getattr(slave.obj, method)(vrs, [bool(v) for v in values[:n]])
-    else:
-
-        def body(slave: Slave, vrs, n, values) -> None:
-            getattr(slave.obj, method)(vrs, values[:n])  # a fresh list of Python numbers, as the bridge's
-
-    return _guarded(f"[set{kind}] PyObject_CallMethod", body)
+    return call
 
 
 def _do_step(slave: Slave, t: float, h: float, no_set_prior: int) -> int:
-    if slave.obj.do_step(t, h):
+    what = "[doStep] PyObject_CallMethod"
+    if slave.dead is not None:
+        return slave.refused(what)
+    try:
+        ok = slave.obj.do_step(t, h)
+    except Exception as exc:  # noqa: BLE001
+        return slave.fail(what, exc)
+    if slave.queue:
+        slave.flush()
+    if ok:
         slave.last_successful_time = t + h
         return 0
     slave.last_successful_time = t
@@ -208,13 +218,13 @@ FUNCTIONS: dict[str, Callable[..., int]] = {
     "fmi2ExitInitializationMode": _guarded(
         "[exitInitializationMode] PyObject_CallMethod", _method("exit_initialization_mode")
     ),
-    "fmi2DoStep": _guarded("[doStep] PyObject_CallMethod", _do_step),
+    "fmi2DoStep": _do_step,
     "fmi2Terminate": _guarded("[terminate] PyObject_CallMethod", _method("terminate")),
     "fmi2Reset": _guarded("[initialize] PyObject_Call", _reset),
 }
 for _kind in _CTYPES:
-    FUNCTIONS[f"fmi2Get{_kind}"] = _getter(_kind)
-    FUNCTIONS[f"fmi2Set{_kind}"] = _setter(_kind)
+    FUNCTIONS[f"fmi2Get{_kind}"] = _value_call("get", _kind)
+    FUNCTIONS[f"fmi2Set{_kind}"] = _value_call("set", _kind)
 
 
 class DirectValueBatch(ValueBatch):
