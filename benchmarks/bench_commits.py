@@ -7,6 +7,11 @@ machine's load falls on both alike. Printed: per side the medians of the step lo
 and the ratios this checkout / the other. Use it for "no slower than before" claims:
 
     python benchmarks/bench_commits.py --base 83f7715 [--repeats 5] [--stop 60] [--scenario ...]
+
+``--whole`` times the whole ``traverse run`` process instead (start-up, FMU loading, the loop, CSV, the
+plots and the replay page: what a user waits for), its wall and CPU time; ``--this-args`` are extra
+``traverse run`` options for this checkout only (``--this-args=--no-estimate`` against a commit from
+before the error estimate).
 """
 
 from __future__ import annotations
@@ -14,10 +19,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
+import shlex
 import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,6 +38,17 @@ cpu0 = time.process_time()
 result, _ = run_scenario(sys.argv[1], stop=float(sys.argv[2]), variables=[])
 print(json.dumps({"loop_wall": result.wall_time, "cpu": time.process_time() - cpu0}))
 """
+
+
+def _whole(tree: Path, scenario: str, stop: float, extra: list[str]) -> dict[str, float]:
+    env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONHASHSEED": "0"}
+    with tempfile.TemporaryDirectory(prefix="traverse_whole_") as out:
+        command = [sys.executable, "-m", "orchestrator.entry", "run", scenario, "--out", out, "--stop", str(stop), "-q"]
+        t0, usage0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run([*command, *extra], cwd=tree, env=env, capture_output=True, check=True)
+        wall, usage = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (usage.ru_utime - usage0.ru_utime) + (usage.ru_stime - usage0.ru_stime)
+    return {"loop_wall": wall, "cpu": cpu}
 
 
 def _run(tree: Path, scenario: str, stop: float) -> dict[str, float]:
@@ -51,7 +70,10 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--stop", type=float, default=60.0)
     ap.add_argument("--scenario", default="scenarios/leader_follower.toml")
+    ap.add_argument("--whole", action="store_true", help="time the whole traverse run process, plots included")
+    ap.add_argument("--this-args", default="", help="extra traverse run options for this checkout (with --whole)")
     args = ap.parse_args()
+    extra = shlex.split(args.this_args)
     with tempfile.TemporaryDirectory(prefix="traverse_base_") as tmp:
         base = Path(tmp) / "tree"
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(base), args.base], check=True)
@@ -66,16 +88,27 @@ def main() -> None:
                 )
             runs: dict[str, list[dict[str, float]]] = {"base": [], "this": []}
             for _ in range(args.repeats):
-                runs["base"].append(_run(base, args.scenario, args.stop))
-                runs["this"].append(_run(ROOT, args.scenario, args.stop))
+                if args.whole:
+                    runs["base"].append(_whole(base, args.scenario, args.stop, []))
+                    runs["this"].append(_whole(ROOT, args.scenario, args.stop, extra))
+                else:
+                    runs["base"].append(_run(base, args.scenario, args.stop))
+                    runs["this"].append(_run(ROOT, args.scenario, args.stop))
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], check=False)
     med = {side: {k: statistics.median(r[k] for r in rs) for k in ("loop_wall", "cpu")} for side, rs in runs.items()}
-    print(f"{args.scenario}, {args.stop:g} s, medians of {args.repeats} alternating runs")
-    for side, label in (("base", args.base), ("this", "this checkout")):
-        print(f"  {label:>14}: step loop {med[side]['loop_wall']:.2f} s wall, run {med[side]['cpu']:.2f} s CPU")
+    what = "whole process" if args.whole else "step loop"
     print(
-        f"  this / base: step loop {med['this']['loop_wall'] / med['base']['loop_wall']:.3f}, "
+        f"{args.scenario}, {args.stop:g} s, medians of {args.repeats} alternating runs"
+        + (f" ({what}; this checkout with {args.this_args})" if extra else "")
+    )
+    for side, label in (("base", args.base), ("this", "this checkout")):
+        wall = med[side]["loop_wall"]
+        print(
+            f"  {label:>14}: {what} {wall:.2f} s wall ({args.stop / wall:.1f}x real time), {med[side]['cpu']:.2f} s CPU"
+        )
+    print(
+        f"  this / base: {what} {med['this']['loop_wall'] / med['base']['loop_wall']:.3f}, "
         f"CPU {med['this']['cpu'] / med['base']['cpu']:.3f}"
     )
 
