@@ -5,7 +5,9 @@
 * :mod:`.instance`: checked instances (:class:`Instance`) and the precompiled calls a master's loop makes
   (:class:`ValueBatch`, :class:`StepCall`, :class:`StateStore`): the slave seam the algorithms see;
 * :mod:`.instance3`: the same seam over FMI 3.0 co-simulation FMUs (:class:`Instance3`);
-  :func:`make_instance` gives the right one for an FMU.
+  :func:`make_instance` gives the right one for an FMU;
+* :mod:`.direct`: FMUs made with pythonfmu, their slave class called in this interpreter past the C++
+  bridge (:class:`~.direct.DirectInstance`), the same seam.
 """
 
 from .description import (
