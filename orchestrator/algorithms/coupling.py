@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -51,6 +52,56 @@ class IterationError(OrchestratorError, SimulationError):
         )
 
 
+def secant_coefficients(columns: Sequence[Sequence[float]], b: Sequence[float], rcond: float = 1e-12) -> list[float]:
+    """The ``alpha`` that minimizes ``|sum_j alpha_j columns[j] - b|``: modified Gram-Schmidt on the
+    columns and then ``b`` (as on the augmented matrix [V | b]: backward stable for least squares, Bjorck
+    1967), back substitution. A column whose part orthogonal to the columns before it is at most ``rcond``
+    of the longest column is dropped (its coefficient 0), as ``lstsq``'s ``rcond`` drops the singular
+    values below that share of the largest; the newest secant pairs come first, so an older pair that
+    repeats them is the one left out. (A cutoff relative to each column's own length kept a tiny, nearly
+    converged pair beside large ones: the downshift regime's coupling at 40 ms then diverged at 26 s.)
+
+    Written out in Python floats, not with ``numpy.linalg.lstsq``, because LAPACK's result depends in its
+    last bits on the BLAS kernel the CPU selects: the coupling of a slipping tractor at the edge of
+    convergence (Swedish snow at 80 ms) then converged on one machine and diverged on another. Scalar
+    IEEE-754 arithmetic in a fixed order gives the same bits on every machine for a given Python.
+    """
+    mul = operator.mul
+    q: list[list[float]] = []  # the orthonormal columns kept
+    r_cols: list[list[float]] = []  # R's columns of the kept ones (the diagonal last)
+    kept: list[int] = []
+    floor = rcond * max(math.hypot(*v) for v in columns) if columns else 0.0
+    projections: list[float] = []  # b's coefficients on q
+    for j, v in enumerate([*columns, b]):  # b last: Gram-Schmidt on [V | b]
+        w = list(v)
+        coefficients = []
+        for qi in q:
+            c = sum(map(mul, qi, w))
+            coefficients.append(c)
+            w = [a - c * e for a, e in zip(w, qi)]
+        if j == len(columns):
+            projections = coefficients
+            break
+        length = math.hypot(*w)
+        if not length > floor:  # dependent on the columns before (or zero, or not finite)
+            continue
+        scale = 1.0 / length
+        q.append([x * scale for x in w])
+        coefficients.append(length)
+        r_cols.append(coefficients)
+        kept.append(j)
+    solved = [0.0] * len(q)
+    for i in range(len(q) - 1, -1, -1):
+        t = projections[i]
+        for m in range(i + 1, len(q)):
+            t -= r_cols[m][i] * solved[m]
+        solved[i] = t / r_cols[i][i]
+    alpha = [0.0] * len(columns)
+    for i, j in enumerate(kept):
+        alpha[j] = solved[i]
+    return alpha
+
+
 class IqnIls:
     """Interface quasi-Newton with an inverse Jacobian from a least-squares model (IQN-ILS, Degroote et
     al. 2009) of one coupling group.
@@ -92,10 +143,13 @@ class IqnIls:
             self.new_w.insert(0, f - self.f_prev)
         cols_v = (self.new_v + self.old_v)[: len(r)]
         if self.accelerate and cols_v:
-            V = np.column_stack(cols_v)
-            W = np.column_stack((self.new_w + self.old_w)[: len(r)])
-            alpha = np.linalg.lstsq(V, -r, rcond=1e-12)[0]
-            us_next = f + W @ alpha
+            cols_w = (self.new_w + self.old_w)[: len(r)]
+            alpha = secant_coefficients([c.tolist() for c in cols_v], (-r).tolist())
+            step = [0.0] * len(r)
+            for a, w in zip(alpha, cols_w):  # W alpha, a column at a time in a fixed order
+                if a:
+                    step = [s + a * x for s, x in zip(step, w.tolist())]
+            us_next = f + np.array(step)
         else:
             us_next = us + self.relaxation * r
         self.r_prev, self.f_prev = r, f

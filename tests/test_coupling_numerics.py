@@ -1,0 +1,100 @@
+"""The coupling iteration's least squares (orchestrator.algorithms.coupling.secant_coefficients): the same
+solution as LAPACK's where the problem is well posed, the same choice where it is not, and the same bits
+on every CPU.
+
+numpy.linalg.lstsq gave results whose last bits depend on the BLAS kernel OpenBLAS selects for the CPU;
+on Swedish snow at 80 ms the slipping follower's coupling sits at the edge of convergence, and a last-bit
+difference decided whether it converged (it did on one machine and diverged at 3.2 s on another).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from orchestrator.algorithms.coupling import secant_coefficients
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _columns(m: np.ndarray) -> list[list[float]]:
+    return [m[:, j].tolist() for j in range(m.shape[1])]
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), rows=st.integers(1, 14), data=st.data())
+def test_well_posed_problems_have_lapacks_solution(seed, rows, data):
+    """Full column rank, moderately conditioned (as the secant pairs of a converging iteration): the
+    coefficients agree with LAPACK's to the conditioning's accuracy, and the residual is as small."""
+    cols = data.draw(st.integers(1, rows))
+    rng = np.random.default_rng(seed)
+    v = rng.standard_normal((rows, cols)) * 10.0 ** rng.uniform(-6, 3)
+    b = rng.standard_normal(rows)
+    cond = np.linalg.cond(v)
+    if cond > 1e6:
+        return
+    want = np.linalg.lstsq(v, b, rcond=1e-12)[0]
+    got = np.array(secant_coefficients(_columns(v), b.tolist()))
+    scale = np.abs(want).max() + 1e-300
+    assert np.abs(got - want).max() <= 1e-12 * cond * scale * rows
+    assert np.linalg.norm(v @ got - b) <= np.linalg.norm(v @ want - b) * (1 + 1e-9) + 1e-15 * np.linalg.norm(b)
+
+
+def test_a_column_that_repeats_earlier_ones_is_left_out():
+    """The newest pairs come first: an older pair that is a combination of them gets coefficient 0, and the
+    fit is LAPACK's minimum (the residual of the rank-deficient problem)."""
+    rng = np.random.default_rng(7)
+    a, c = rng.standard_normal(12), rng.standard_normal(12)
+    v = np.column_stack([a, c, 2.0 * a - 0.5 * c])
+    b = rng.standard_normal(12)
+    got = secant_coefficients(_columns(v), b.tolist())
+    assert got[2] == 0.0
+    best = np.linalg.lstsq(v, b, rcond=1e-12)[0]
+    assert np.linalg.norm(v @ np.array(got) - b) == pytest.approx(np.linalg.norm(v @ best - b), rel=1e-12)
+
+
+def test_a_column_below_rcond_of_the_longest_is_left_out_as_lapack_drops_its_singular_value():
+    """An independent column of 1e-13 the length of the others: LAPACK's rcond of 1e-12 drops the singular
+    value it brings; so does this (a cutoff relative to its own length would keep it, and a secant step
+    along it is a wild one: the downshift regime diverged at 40 ms that way)."""
+    rng = np.random.default_rng(3)
+    big = rng.standard_normal((12, 2))
+    tiny = rng.standard_normal(12) * 1e-13
+    v = np.column_stack([big, tiny])
+    b = rng.standard_normal(12)
+    got = secant_coefficients(_columns(v), b.tolist())
+    assert got[2] == 0.0
+    np.testing.assert_allclose(got[:2], np.linalg.lstsq(big, b, rcond=1e-12)[0], rtol=1e-12)
+    _, s, _ = np.linalg.svd(v)
+    assert s[-1] < 1e-12 * s[0]  # LAPACK's own cutoff drops it too
+
+
+def test_nothing_to_fit_and_columns_that_are_not_finite():
+    assert secant_coefficients([], [1.0, 2.0]) == []
+    assert secant_coefficients([[0.0, 0.0]], [1.0, 2.0]) == [0.0]
+    got = secant_coefficients([[1.0, 0.0], [float("nan"), 1.0]], [3.0, 4.0])
+    assert got[1] == 0.0 and got[0] == pytest.approx(3.0)
+
+
+@pytest.mark.slow
+def test_results_do_not_depend_on_the_blas_kernel_the_cpu_selects(tmp_path):
+    """The same run under two of OpenBLAS's kernels that this CPU can run (the generic SSE3 one and the
+    AVX2 one): byte-identical CSVs. Swedish snow at 40 ms is where the last bits once decided whether the
+    coupling converged."""
+    outputs = []
+    for kernel in ("Prescott", "Haswell"):
+        out = tmp_path / kernel
+        env = {**os.environ, "OPENBLAS_CORETYPE": kernel}
+        argv = ["run", "scenarios/regimes/snow_sweden.toml", "--out", str(out), "--stop", "8", "--step", "0.04"]
+        argv += ["--output-interval", "0.04"]
+        command = [sys.executable, "-m", "orchestrator.entry", *argv, "-q", "--no-plots", "--no-estimate"]
+        subprocess.run(command, cwd=ROOT, env=env, check=True, capture_output=True)
+        outputs.append((out / "results.csv").read_bytes())
+    assert outputs[0] == outputs[1] and len(outputs[0]) > 10_000
