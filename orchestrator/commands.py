@@ -93,6 +93,15 @@ def cmd_run(args) -> int:
 
 
 def _run_into(experiment, out: Path, args, outdir, budget) -> int:
+    from orchestrator.figures import FigureDrawers
+    from orchestrator.plots import FIGURES
+
+    kinds = FIGURES if _draws_figures(args, experiment.structure) else ()
+    with FigureDrawers(kinds) as drawers:  # forked before the FMUs are: matplotlib imported beside the steps
+        return _simulate_and_report(experiment, out, args, outdir, budget, drawers)
+
+
+def _simulate_and_report(experiment, out: Path, args, outdir, budget, drawers) -> int:
     from orchestrator.estimated import run_estimated
     from orchestrator.experiment import run_experiment
     from orchestrator.observers import CsvRecorder, Observer, ProgressObserver
@@ -149,7 +158,7 @@ def _run_into(experiment, out: Path, args, outdir, budget) -> int:
         more = f" and {len(flips) - 4} more" if len(flips) > 4 else ""
         print(f"  switches: {shown}{more} (all in {status_path(csv_path).name}, diagnostics)")
     code = EXIT_OK if estimated is None else _report_estimate(estimated, csv_path, outdir)
-    _figures(csv_path, out, outdir, args, ran.structure)
+    _figures(csv_path, out, outdir, args, ran.structure, drawers)
     return code
 
 
@@ -204,20 +213,30 @@ def _report_estimate(estimated, csv_path: Path, outdir) -> int:
     return EXIT_OK
 
 
-def _figures(csv_path: Path, out: Path, outdir, args, structure) -> None:
-    from orchestrator.plots import plot_results
+def _draws_figures(args, structure) -> bool:
+    return not args.no_plots and any(n.endswith(".body") for n in structure.names)  # an SSP may hold no tractor
+
+
+def _figures(csv_path: Path, out: Path, outdir, args, structure, drawers) -> None:
     from orchestrator.replay import ReplayError, load_replay, write_replay
     from orchestrator.replay_csv import ResultsCsvError
 
-    if not args.no_plots and any(n.endswith(".body") for n in structure.names):  # an SSP may hold no tractor
-        for path in plot_results(csv_path, out):
-            print(f"wrote {outdir.wrote(path)}")
+    if _draws_figures(args, structure):
+        drawers.ask(csv_path, out)  # the replay is written while the drawer draws
+        page: Path | None = None
+        note = ""
         try:
             replay = load_replay(csv_path)
         except (ReplayError, ResultsCsvError) as exc:  # another body FMU, say: the run itself went well
-            print(f"traverse run: warning: no replay: {exc}", file=sys.stderr)
+            note = f"no replay: {exc}"
         else:
-            print(f"wrote {outdir.wrote(write_replay(replay, out / 'replay.html'))}")
+            page = outdir.wrote(write_replay(replay, out / "replay.html"))
+        for path in drawers.collect():
+            print(f"wrote {outdir.wrote(path)}")
+        if page is not None:
+            print(f"wrote {page}")
+        else:
+            print(f"traverse run: warning: {note}", file=sys.stderr)
 
 
 def cmd_view(args) -> int:
@@ -353,14 +372,15 @@ def _inspect(info, causality: str | None) -> None:
 
 
 def cmd_plot(args) -> int:
-    from orchestrator.plots import plot_results
+    from orchestrator.figures import FigureDrawers
+    from orchestrator.plots import FIGURES
     from orchestrator.run_metadata import status_path
 
     # the directory is locked while the figures are written (refused while a run writes there); a status
     # file beside the CSV lists them, so that the next run there removes them with its own
     out = Path(args.out) if args.out else Path(args.results).parent
-    with OutputDirectory(out, status_path(Path(args.results)).name) as outdir:
-        for path in plot_results(args.results, out):
+    with OutputDirectory(out, status_path(Path(args.results)).name) as outdir, FigureDrawers(FIGURES) as drawers:
+        for path in drawers.draw(args.results, out):  # the two figures at once
             print(f"wrote {outdir.wrote(path)}")
     return EXIT_OK
 

@@ -15,21 +15,19 @@ Where ``os.fork`` is missing it runs when its result is asked for, after the run
 
 from __future__ import annotations
 
-import logging
 import os
 import shutil
-import signal
-import sys
 import tempfile
 import time
 from dataclasses import dataclass
-from multiprocessing.connection import Connection, Pipe
+from multiprocessing.connection import Connection
 
 import numpy as np
 
 from components.errors import TraverseError
 
 from .estimate import EstimatePlan, Series
+from .forked import fork_helper, kill_and_reap, quiet_child, reap
 from .interrupt import STOP_REQUEST
 from .observers import Observer
 
@@ -69,20 +67,6 @@ def _record(plan: EstimatePlan, *, parent: int | None = None) -> CompanionResult
     return CompanionResult(series, error, time.process_time() - cpu)
 
 
-def _quiet_child(tmp: str) -> None:
-    """The companion's process: deaf to the terminal's signals (the parent decides), silent, its FMU
-    extractions in ``tmp``, and not the run's stop request or progress record."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    STOP_REQUEST.armed = False
-    STOP_REQUEST.progress = STOP_REQUEST.supervisor = None
-    STOP_REQUEST.limit(None)
-    devnull = open(os.devnull, "w")
-    sys.stdout = sys.stderr = devnull
-    logging.disable(logging.CRITICAL)
-    tempfile.tempdir = tmp
-
-
 class CompanionRun:
     """``start()`` forks the companion; ``result()`` waits for what it recorded; ``cancel()`` kills it."""
 
@@ -96,25 +80,15 @@ class CompanionRun:
     def start(self) -> CompanionRun:
         if not hasattr(os, "fork"):
             return self
-        self._tmp = tempfile.mkdtemp(prefix="traverse_companion_")
-        reader, writer = Pipe(duplex=False)
-        sys.stdout.flush()
-        sys.stderr.flush()
-        parent = os.getpid()
-        pid = os.fork()
-        if pid == 0:  # the companion: never returns into the caller's code
-            try:
-                reader.close()
-                _quiet_child(self._tmp)
-                if os.getppid() != parent:  # it died already
-                    os._exit(1)
-                writer.send(_record(self.plan, parent=parent))
-            except BaseException:  # noqa: BLE001 - whatever it was, the parent sees a companion without result
-                pass
-            finally:
-                os._exit(0)
-        writer.close()
-        self.pid, self._conn = pid, reader
+        self._tmp = tmp = tempfile.mkdtemp(prefix="traverse_companion_")
+
+        def companion(writer: Connection, parent: int) -> None:
+            quiet_child(tmp)
+            if os.getppid() != parent:  # it died already
+                os._exit(1)
+            writer.send(_record(self.plan, parent=parent))
+
+        self.pid, self._conn = fork_helper(companion)
         return self
 
     def result(self, *, poll: float = 0.1) -> CompanionResult:
@@ -153,19 +127,13 @@ class CompanionRun:
         return self._result
 
     def cancel(self) -> None:
-        if self.pid is not None:
-            try:
-                os.kill(self.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        kill_and_reap(self.pid)
+        self.pid = None
         self._reap()
 
     def _reap(self) -> None:
         if self.pid is not None:
-            try:
-                os.waitpid(self.pid, 0)
-            except ChildProcessError:
-                pass
+            reap(self.pid)
             self.pid = None
         if self._conn is not None:
             self._conn.close()

@@ -121,8 +121,18 @@ def vehicles_of(columns) -> list[str]:
     return [n[: -len(".body.x")] for n in columns if n.endswith(".body.x")]
 
 
+FIGURES = ("paths", "signals")  # paths.png (Fig. 14), signals.png (Fig. 15)
+
+
 def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict | None = None) -> list[Path]:
     """Write ``paths.png`` (Fig. 14) and ``signals.png`` (Fig. 15) into ``out_dir``; returns their paths."""
+    return [draw_figure(kind, csv_path, out_dir, waypoints=waypoints) for kind in FIGURES]
+
+
+def draw_figure(kind: str, csv_path: str | Path, out_dir: str | Path, *, waypoints: dict | None = None) -> Path:
+    """Write one of the :data:`FIGURES` of the results file into ``out_dir``; returns its path. Each reads
+    the file itself, so that the two can be drawn at once in processes of their own
+    (:mod:`orchestrator.figures`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -131,9 +141,6 @@ def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict |
     col = read_results(csv_path, _plotted)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if waypoints is None:
-        wp_file = Path(csv_path).with_name("waypoints.json")
-        waypoints = json.loads(wp_file.read_text()) if wp_file.exists() else {}
     names = vehicles_of(col)
     if not names:
         raise TraverseError(f"{csv_path}: no '<vehicle>.body.x' column to plot")
@@ -142,15 +149,33 @@ def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict |
         raise TraverseError(f"{csv_path}: a vehicle's path needs x, y and heading; missing {', '.join(missing)}")
     if len(col["time"]) == 0:
         raise TraverseError(f"{csv_path}: no rows to plot")
-    t = col["time"]
-    styles = ["-", ":", "--", "-."]
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    if kind == "paths":
+        if waypoints is None:
+            wp_file = Path(csv_path).with_name("waypoints.json")
+            waypoints = json.loads(wp_file.read_text()) if wp_file.exists() else {}
+        fig = _paths_figure(plt, col, names, waypoints, colors)
+    elif kind == "signals":
+        fig = _signals_figure(plt, col, names, colors)
+    else:
+        raise ValueError(f"no figure {kind!r}: one of {', '.join(FIGURES)}")
+    path = out_dir / f"{kind}.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
+
+_STYLES = ["-", ":", "--", "-."]
+
+
+def _paths_figure(plt, col: dict[str, np.ndarray], names: list[str], waypoints: dict, colors: list[str]):
+    t = col["time"]
     fig, ax = plt.subplots(figsize=(9, 6))
     for k, v in enumerate(names):
         x, y, th = col[f"{v}.body.x"], col[f"{v}.body.y"], col[f"{v}.body.heading"]
         c = colors[k % len(colors)]
-        ax.plot(*_path_points(x, y), styles[k % len(styles)], color=c, label=v)
+        ax.plot(*_path_points(x, y), _STYLES[k % len(_STYLES)], color=c, label=v)
         for i in (0, len(t) - 1):  # snapshots of the tractor at the start and the end, as in Fig. 14
             ax.plot(x[i], y[i], marker=(3, 0, math.degrees(th[i]) - 90), markersize=12, color=c)
         wps = waypoints.get(v)
@@ -169,26 +194,22 @@ def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict |
     ax.grid(True, alpha=0.3)
     ax.legend()
     ax.set_title("Paths (paper Fig. 14)")
-    paths_png = out_dir / "paths.png"
-    fig.tight_layout()
-    fig.savefig(paths_png, dpi=120)
-    plt.close(fig)
+    return fig
 
+
+def _signals_figure(plt, col: dict[str, np.ndarray], names: list[str], colors: list[str]):
+    t = col["time"]
     fig, axes = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
     for ax, (label, sig, scale) in zip(axes.flat, SIGNAL_PANELS):
         for k, v in enumerate(names):
             name = f"{v}.{sig}"
             if name in col:
                 tt, yy = thinned(t, col[name] * scale, _SIGNAL_BUCKETS)
-                ax.plot(tt, yy, styles[k % len(styles)], color=colors[k % len(colors)], label=v)
+                ax.plot(tt, yy, _STYLES[k % len(_STYLES)], color=colors[k % len(colors)], label=v)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
     axes[0, 0].legend()
     fig.suptitle("Leader and follower signals (paper Fig. 15)")
-    fig.tight_layout()
-    signals_png = out_dir / "signals.png"
-    fig.savefig(signals_png, dpi=120)
-    plt.close(fig)
-    return [paths_png, signals_png]
+    return fig

@@ -389,7 +389,7 @@ variable = "follower.controller.lateral_error"
         while time.monotonic() < deadline and not killed:
             busy = {w: keys for w, keys in client.processing().items() if keys}
             if busy:
-                time.sleep(1.0)  # well inside the case (20 s of simulation, ~3 s of wall time)
+                time.sleep(0.3)  # inside the case (20 s of simulation: 1.5-3 s of wall time)
                 worker, keys = next(iter(busy.items()))
                 killed.update(pid=pids[worker], key=str(keys[0]))
                 os.kill(pids[worker], signal.SIGKILL)

@@ -1,0 +1,143 @@
+"""A run's two figures drawn at once, each in a forked process of its own, matplotlib imported there while
+the run steps.
+
+``traverse run`` used to spend 1.3 s after its last step on the figures: matplotlib's import (0.4-0.5 s)
+and the two figures one after the other (0.4-0.6 s each). :meth:`FigureDrawers.start` forks one drawer
+per figure before the run steps (before its FMUs are instantiated: a drawer holds none of them); each
+imports matplotlib and waits. :meth:`FigureDrawers.draw` hands them the finished CSV at once and waits for
+their files. On two cores the imports go beside the step loop and the figures beside each other.
+
+A drawer is deaf to the terminal's signals (the parent decides, :func:`orchestrator.forked.quiet_child`);
+one whose parent died finds its pipe closed and exits; :meth:`FigureDrawers.cancel` (a failed or
+interrupted run) kills them. A drawer that dies, or where ``os.fork`` is missing, leaves its figure to be
+drawn in this process: a figure is never lost to its drawer. A figure that cannot be drawn (a results
+file without a tractor's path) raises the same :class:`~components.errors.TraverseError` as
+:func:`orchestrator.plots.draw_figure` in this process would.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+from components.errors import TraverseError
+
+from .forked import fork_helper, kill_and_reap, quiet_child, reap
+from .interrupt import STOP_REQUEST
+
+
+def _answer(kind: str, csv_path: str, out_dir: str) -> tuple[str, str, str]:
+    from .plots import draw_figure
+
+    try:
+        return ("ok", kind, str(draw_figure(kind, csv_path, out_dir)))
+    except TraverseError as exc:
+        return ("error", kind, str(exc))
+
+
+def _drawer(conn: Connection, parent: int) -> None:
+    """The drawer's process: matplotlib imported at a low priority (beside the step loop and the companion
+    it only takes what they leave), then the first figure here and each other one in a fork of this
+    process, matplotlib imported already."""
+    quiet_child()
+    try:
+        os.nice(10)
+    except OSError:
+        pass
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401 - the import is the work done ahead
+
+    try:
+        kinds, csv_path, out_dir = conn.recv()
+    except (EOFError, OSError):  # the parent is gone, or drew without us
+        return
+
+    def other(kind: str) -> Callable[[Connection, int], None]:
+        return lambda writer, _: writer.send(_answer(kind, csv_path, out_dir))
+
+    others = [fork_helper(other(kind)) for kind in kinds[1:]]
+    answers = [_answer(kinds[0], csv_path, out_dir)]
+    for pid, reader in others:
+        try:
+            answers.append(reader.recv())
+        except (EOFError, OSError):  # that fork died: the parent draws its figure
+            pass
+        reap(pid)
+    conn.send(answers)
+
+
+class FigureDrawers:
+    """``start()`` forks the drawer; ``ask(csv, out_dir)`` hands it the finished results, ``collect()``
+    returns the figures' paths in the order of ``kinds`` (``draw`` is both); ``cancel()`` kills the drawer
+    if it still runs. A context manager."""
+
+    def __init__(self, kinds: tuple[str, ...]):
+        self.kinds = kinds
+        self._drawer: tuple[int, Connection] | None = None
+        self._job: tuple[tuple[str, ...], str, str] | None = None
+
+    def start(self) -> FigureDrawers:
+        if self.kinds and hasattr(os, "fork"):
+            self._drawer = fork_helper(_drawer, duplex=True)
+        return self
+
+    def ask(self, csv_path: str | Path, out_dir: str | Path) -> None:
+        """Hand the drawer its job (``collect`` waits for it): the caller can do other work meanwhile."""
+        self._job = (self.kinds, str(csv_path), str(out_dir))
+        if self._drawer is not None:
+            try:
+                self._drawer[1].send(self._job)
+            except OSError:  # it died: its figures are drawn here
+                self.cancel()
+
+    def draw(self, csv_path: str | Path, out_dir: str | Path, *, poll: float = 0.05) -> list[Path]:
+        """Every figure of ``csv_path`` into ``out_dir``: ``ask`` and ``collect``."""
+        self.ask(csv_path, out_dir)
+        return self.collect(poll=poll)
+
+    def collect(self, *, poll: float = 0.05) -> list[Path]:
+        """The figures asked for, in the order of ``kinds``. While it waits, a signal to this process stops
+        the wait (:class:`orchestrator.interrupt.RunInterrupted`), the drawer killed."""
+        from .plots import draw_figure
+
+        assert self._job is not None, "collect() before ask()"
+        _, csv_path, out_dir = self._job
+        answers: list[tuple[str, str, str]] = []
+        try:
+            if self._drawer is not None:
+                answers = self._answers(*self._drawer, poll)
+        finally:
+            self.cancel()
+        errors = [text for status, _, text in answers if status == "error"]
+        if errors:
+            raise TraverseError(errors[0])
+        drawn = {kind: Path(text) for _, kind, text in answers}
+        return [drawn[k] if k in drawn else draw_figure(k, csv_path, out_dir) for k in self.kinds]
+
+    @staticmethod
+    def _answers(pid: int, conn: Connection, poll: float) -> list[tuple[str, str, str]]:
+        try:
+            while not conn.poll(poll):
+                STOP_REQUEST.check()
+                if os.waitpid(pid, os.WNOHANG)[0] and not conn.poll(0):
+                    return []
+            return conn.recv()
+        except (EOFError, OSError):  # it died: its figures are drawn here
+            return []
+
+    def cancel(self) -> None:
+        if self._drawer is not None:
+            pid, conn = self._drawer
+            conn.close()
+            kill_and_reap(pid)
+            self._drawer = None
+
+    def __enter__(self) -> FigureDrawers:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.cancel()

@@ -1,0 +1,150 @@
+"""The figures drawn in forked drawers (orchestrator/figures.py): the same files as drawn in-process, never
+lost to a drawer that died, the same errors, and no process left behind."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from components.errors import TraverseError
+from orchestrator.figures import FigureDrawers
+from orchestrator.interrupt import RunInterrupted
+from orchestrator.plots import FIGURES, draw_figure
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> Path:
+    """A small results file of two tractors on a curve (the columns the figures draw)."""
+    path = tmp_path_factory.mktemp("figures") / "results.csv"
+    t = np.arange(0.0, 12.0, 0.02)
+    names = []
+    columns = []
+    for k, v in enumerate(("leader", "follower")):
+        x, y = 40.0 * np.sin(t / 12.0) - 8.0 * k, 40.0 * (1 - np.cos(t / 12.0))
+        for name, values in (
+            ("body.x", x),
+            ("body.y", y),
+            ("body.heading", t / 12.0),
+            ("body.speed", 3.3 + 0.1 * np.sin(t)),
+            ("body.yaw_rate", np.full_like(t, 1 / 12.0)),
+            ("engine.speed_rpm", 1800 + 10 * np.cos(t)),
+        ):
+            names.append(f"{v}.{name}")
+            columns.append(values)
+    rows = np.column_stack([t, *columns])
+    lines = [",".join(["time", *names])] + [",".join(repr(float(v)) for v in row) for row in rows]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_the_drawers_write_the_figures_this_process_would(results, tmp_path):
+    with FigureDrawers(FIGURES) as drawers:
+        assert drawers._drawer is not None
+        pid = drawers._drawer[0]
+        assert os.getpid() != pid and os.getpriority(os.PRIO_PROCESS, pid) >= os.getpriority(os.PRIO_PROCESS, 0)
+        got = drawers.draw(results, tmp_path / "forked")
+    want = [draw_figure(kind, results, tmp_path / "here") for kind in FIGURES]
+    assert [p.name for p in got] == ["paths.png", "signals.png"]
+    for a, b in zip(got, want, strict=True):
+        assert a.read_bytes() == b.read_bytes() and a.stat().st_size > 10_000
+    with pytest.raises(ChildProcessError):  # reaped: no zombie left
+        os.waitpid(pid, os.WNOHANG)
+
+
+def test_a_drawer_that_died_leaves_its_figures_to_this_process(results, tmp_path):
+    with FigureDrawers(FIGURES) as drawers:
+        assert drawers._drawer is not None
+        os.kill(drawers._drawer[0], signal.SIGKILL)
+        got = drawers.draw(results, tmp_path)
+    assert [p.name for p in got] == ["paths.png", "signals.png"]
+    assert got[1].read_bytes() == draw_figure("signals", results, tmp_path / "here").read_bytes()
+
+
+def test_a_fork_of_the_drawer_that_died_leaves_its_figure_to_this_process(results, tmp_path, monkeypatch):
+    """The drawer draws the first figure and forks for the second; that fork killed, the second figure is
+    drawn here and the first is the drawer's."""
+    from orchestrator import figures
+
+    answer = figures._answer
+
+    def dies_for_signals(kind, csv_path, out_dir):
+        if kind == "signals":
+            os.kill(os.getpid(), signal.SIGKILL)
+        return answer(kind, csv_path, out_dir)
+
+    monkeypatch.setattr(figures, "_answer", dies_for_signals)  # before the fork: the drawer has it
+    with FigureDrawers(FIGURES) as drawers:
+        monkeypatch.setattr(figures, "_answer", answer)
+        got = drawers.draw(results, tmp_path)
+    assert [p.name for p in got] == ["paths.png", "signals.png"] and all(p.exists() for p in got)
+
+
+def test_a_figure_that_cannot_be_drawn_says_why_as_in_this_process(tmp_path):
+    path = tmp_path / "results.csv"
+    path.write_text("time,a.engine.speed\n0.0,1.0\n0.02,1.1\n", encoding="utf-8")
+    with pytest.raises(TraverseError) as here:
+        draw_figure("paths", path, tmp_path)
+    with FigureDrawers(FIGURES) as drawers, pytest.raises(TraverseError) as forked:
+        drawers.draw(path, tmp_path)
+    assert str(forked.value) == str(here.value) and "no '<vehicle>.body.x' column" in str(here.value)
+    assert not list(tmp_path.glob("*.png"))
+
+
+def test_a_signal_while_waiting_stops_the_wait_and_kills_the_drawers(results, tmp_path, monkeypatch):
+    from orchestrator import figures
+
+    def interrupted():
+        raise RunInterrupted(signal.SIGINT, 1.0, 50)
+
+    drawers = FigureDrawers(FIGURES).start()
+    assert drawers._drawer is not None
+    pid = drawers._drawer[0]
+    monkeypatch.setattr(figures.STOP_REQUEST, "check", interrupted)
+    with pytest.raises(RunInterrupted):
+        drawers.draw(results, tmp_path, poll=1e-4)
+    assert drawers._drawer is None and not _alive(pid)
+
+
+def test_drawers_whose_parent_died_exit(tmp_path):
+    """The parent killed before it asked for anything: its drawer finds its pipe closed and exits."""
+    script = (
+        "import os, sys\n"
+        "from orchestrator.figures import FigureDrawers\n"
+        "d = FigureDrawers(('paths', 'signals')).start()\n"
+        "print(d._drawer[0], flush=True)\n"
+        "os.kill(os.getpid(), 9)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True)
+    pids = [int(p) for p in out.stdout.split()]
+    assert len(pids) == 1
+    deadline = time.monotonic() + 20.0
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(p) for p in pids)
+
+
+def test_without_fork_the_figures_are_drawn_here(results, tmp_path, monkeypatch):
+    from orchestrator import figures
+
+    monkeypatch.delattr(figures.os, "fork")
+    with FigureDrawers(FIGURES) as drawers:
+        assert drawers._drawer is None
+        got = drawers.draw(results, tmp_path)
+    assert [p.name for p in got] == ["paths.png", "signals.png"] and all(p.exists() for p in got)
