@@ -15,7 +15,7 @@ import pytest
 
 from orchestrator.errors import FmuCallError
 from orchestrator.fmi import Extractions, Instance, make_instance, read_fmu
-from orchestrator.fmi.direct import ENVIRONMENT, DirectInstance, is_pythonfmu, python_fmus_mode
+from orchestrator.fmi.direct import ENVIRONMENT, FUNCTIONS, DirectInstance, is_pythonfmu, python_fmus_mode
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -144,6 +144,35 @@ def test_a_failing_model_and_an_out_of_range_input_fail_alike(fmus, monkeypatch)
     assert direct == binary
     assert ("step", "failed", "fmi2DoStep", "discard") in direct  # the skin logs an error, returns false
     assert any(e[0] == "log" and b"deliberate failure" in e[3] for e in direct)
+
+
+def test_a_list_bound_once_fails_at_its_call_as_the_binary_does(fmus, monkeypatch):
+    """The skin binds a direct batch's list of value references once (``bound_get``/``bound_set``): a
+    Real get of a Boolean variable still fails at each call, not at the bind, with the binary's log and
+    NaN, and the step after it fails; an outputs-only list and an inputs-only one give the binary's."""
+
+    def script(inst, say):
+        _start(inst, say)
+        variables = inst.info.variables.values()
+        boolean = next(v for v in variables if v.call_type == "Boolean")
+        outputs = [v for v in variables if v.causality == "output" and v.call_type == "Real"]
+        inputs = [v for v in variables if v.causality == "input" and v.call_type == "Real"]
+        get = inst.batch("get", "Real", [v.value_reference for v in outputs])
+        put = inst.batch("set", "Real", [v.value_reference for v in inputs])
+        if isinstance(inst, DirectInstance):  # bound, not the call that passes the list each time
+            assert get.fn is not FUNCTIONS["fmi2GetReal"] and put.fn is not FUNCTIONS["fmi2SetReal"]
+        for i in range(3):
+            put.values[:] = [0.4 * (i - 1)] * len(inputs)
+            say("set", lambda: put(0.0))
+            say("step", lambda i=i: inst.do_step(0.25 * i, 0.25))
+            say("get", lambda: (get(0.0), list(get.values))[1])
+        wrong = inst.batch("get", "Real", [boolean.value_reference])
+        say("wrong type", lambda: (wrong(0.75), [repr(v) for v in wrong.values])[1])
+        say("step after it", lambda: inst.do_step(0.75, 0.25))
+
+    binary, direct = _both(fmus["example_relay"], script, monkeypatch)
+    assert direct == binary
+    assert ("wrong type", ["nan"]) in direct and ("step after it", "failed", "fmi2DoStep", "discard") in direct
 
 
 @pytest.mark.parametrize("name", ["engine", "clutch_transmission", "steering", "body", "leader_driver", "follower"])

@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import uuid
+from collections.abc import Callable
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
@@ -33,6 +34,7 @@ from ..units import UNIT_DEFINITIONS
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 _BAD = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}  # returned by a failed get
+_CONVERT = {"Real": float, "Integer": int, "Boolean": bool, "String": str}  # what a get returns
 _BASE_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 # Filled in by the build (components/fmu/build.py writes it into the script as SOURCE_HASH).
 GUID_NAMESPACE = uuid.UUID("6f1f2c1e-3a4b-4d5e-9f60-7a8b9c0d1e2f")
@@ -260,6 +262,56 @@ class ModelSlave(Fmi2Slave):
                     raise TypeError(f"{name} is an output: it cannot be set")
         except Exception as exc:
             self._fail(f"fmi2Set{kind}", exc)  # logged now; the next doStep fails (see _get)
+
+    # A host that calls this slave in its own interpreter (orchestrator/fmi/direct.py) and asks for the same
+    # lists every time binds each list once: the plan is taken then, not per call.
+    def _all_of(self, causality: int, kind: str, vrs: list) -> tuple[str, ...] | None:
+        """The names of ``vrs`` if all are inputs (0) or all outputs (1), else None (also for a list the
+        call itself will refuse, which then reports it as it always does)."""
+        try:
+            uniform, _, names = self._plan(kind, vrs)
+        except Exception:  # noqa: BLE001
+            return None
+        return names if uniform == causality else None
+
+    def bound_get(self, kind: str, vrs) -> Callable[[], list]:
+        """``get_<kind>(vrs)`` as a function of no arguments: the same values, the same failures."""
+        convert = _CONVERT[kind]
+        vrs = list(vrs)
+        names = self._all_of(1, kind, vrs)
+        if names is None:
+            return lambda: self._get(kind, vrs, convert)
+        model = self.model
+
+        def get() -> list:
+            try:
+                if not model.initialized:
+                    model.initialize(self._start_time)
+                computed = model.outputs()
+                return [convert(computed[n]) for n in names]
+            except Exception as exc:
+                self._fail(f"fmi2Get{kind}", exc)
+                return [_BAD[kind]] * len(names)
+
+        return get
+
+    def bound_set(self, kind: str, vrs) -> Callable[[list], None]:
+        """``set_<kind>(vrs, values)`` as a function of the values: the same effects, the same failures."""
+        vrs = list(vrs)
+        names = self._all_of(0, kind, vrs)
+        if names is None:
+            return lambda values: self._set(kind, vrs, values)
+        model = self.model
+
+        def set_(values: list) -> None:
+            try:
+                for name, value in zip(names, values):
+                    setattr(model, name, value)
+                model._out = None
+            except Exception as exc:
+                self._fail(f"fmi2Set{kind}", exc)
+
+        return set_
 
     def get_real(self, vrs):
         return self._get("Real", vrs, float)

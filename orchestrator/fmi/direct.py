@@ -136,8 +136,10 @@ def _guarded(what: str, body: Callable[..., int | None]) -> Callable[..., int]:
     return call
 
 
-def _value_call(direction: str, kind: str) -> Callable[..., int]:
-    """fmi2Get<kind> or fmi2Set<kind> over the slave's get_<kind> or set_<kind>."""
+def _value_call(direction: str, kind: str, bound: Callable[..., Any] | None = None) -> Callable[..., int]:
+    """fmi2Get<kind> or fmi2Set<kind> over the slave's get_<kind> or set_<kind>; for Real and Integer,
+    ``bound`` is that call for one fixed list of value references (``bound_get``/``bound_set`` of
+    Traverse's skin, :class:`DirectValueBatch`), which then goes without the value references."""
     method = f"{direction}_{kind.lower()}"
     what = f"[{direction}{kind}] PyObject_CallMethod"
     get = direction == "get"
@@ -164,7 +166,12 @@ def _value_call(direction: str, kind: str) -> Callable[..., int]:
         if slave.dead is not None:
             return slave.refused(what)
         try:
-            if get:
+            if bound is not None:
+                if get:
+                    values[:] = bound()
+                else:
+                    bound(values[:n])
+            elif get:
                 values[:] = getattr(slave.obj, method)(vrs)  # ctypes converts as the bridge does; length checked
             else:
                 getattr(slave.obj, method)(vrs, values[:n])  # a fresh list of Python numbers, as the bridge's
@@ -236,6 +243,10 @@ class DirectValueBatch(ValueBatch):
     def _bind(self, raw: Any, direction: str) -> None:
         super()._bind(raw, direction)
         self.vrs = list(self.vrs)
+        # Traverse's skin takes a list of value references once for all the calls that ask for it
+        bind = getattr(self.component.obj, f"bound_{direction}", None)
+        if bind is not None and self.type in ("Real", "Integer"):
+            self.fn = _value_call(direction, self.type, bind(self.type, self.vrs))
 
 
 class DirectStateStore(StateStore):
