@@ -98,3 +98,20 @@ def test_results_do_not_depend_on_the_blas_kernel_the_cpu_selects(tmp_path):
         subprocess.run(command, cwd=ROOT, env=env, check=True, capture_output=True)
         outputs.append((out / "results.csv").read_bytes())
     assert outputs[0] == outputs[1] and len(outputs[0]) > 10_000
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=14))
+def test_the_largest_residual_is_numpys_nan_and_ties_included(r):
+    """The iteration's convergence test on Python lists (orchestrator.algorithms.iterative._largest): the
+    value and index numpy's abs(r).max() and argmax give, a NaN winning (an iteration with one must never
+    pass for converged)."""
+    from orchestrator.algorithms.iterative import _largest
+
+    err, worst = _largest(r)
+    if not r:
+        assert (err, worst) == (0.0, 0)
+        return
+    a = np.abs(np.array(r, dtype=float))
+    want = float(a.max())
+    assert (err == want or (np.isnan(err) and np.isnan(want))) and worst == int(np.argmax(a))

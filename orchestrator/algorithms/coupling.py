@@ -8,8 +8,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from components.errors import SimulationError
 
 from ..errors import OrchestratorError
@@ -137,21 +135,22 @@ class IqnIls:
         self.new_v, self.new_w, self.old_v, self.old_w = [], [], [], []
         self.r_prev, self.f_prev = r_prev, f_prev
 
-    def next_guess(self, us: Any, f: Any, r: Any) -> Any:
+    def next_guess(self, us: list[float], f: list[float], r: list[float]) -> list[float]:
         if self.r_prev is not None:
-            self.new_v.insert(0, r - self.r_prev)
-            self.new_w.insert(0, f - self.f_prev)
+            self.new_v.insert(0, [a - b for a, b in zip(r, self.r_prev)])
+            self.new_w.insert(0, [a - b for a, b in zip(f, self.f_prev)])
         cols_v = (self.new_v + self.old_v)[: len(r)]
         if self.accelerate and cols_v:
             cols_w = (self.new_w + self.old_w)[: len(r)]
-            alpha = secant_coefficients([c.tolist() for c in cols_v], (-r).tolist())
+            alpha = secant_coefficients(cols_v, [-x for x in r])
             step = [0.0] * len(r)
             for a, w in zip(alpha, cols_w):  # W alpha, a column at a time in a fixed order
                 if a:
-                    step = [s + a * x for s, x in zip(step, w.tolist())]
-            us_next = f + np.array(step)
+                    step = [s + a * x for s, x in zip(step, w)]
+            us_next = [a + b for a, b in zip(f, step)]
         else:
-            us_next = us + self.relaxation * r
+            relaxation = self.relaxation
+            us_next = [a + relaxation * b for a, b in zip(us, r)]
         self.r_prev, self.f_prev = r, f
         return us_next
 
@@ -207,8 +206,8 @@ class CouplingGroup:
     def indicator_values(self) -> list[float]:
         return [float(src[k]) for src, k in self.indicators]
 
-    def restore_sources(self, y: Any) -> None:
-        for (src, k), v in zip(self.sources, y.tolist(), strict=True):
+    def restore_sources(self, y: list[float]) -> None:
+        for (src, k), v in zip(self.sources, y, strict=True):
             src[k] = v
 
 

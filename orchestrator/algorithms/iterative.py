@@ -6,8 +6,6 @@ import math
 from time import perf_counter_ns
 from typing import Any
 
-import numpy as np
-
 from ..errors import OrchestratorError
 from ..structure import SystemStructure
 from .base import NS_PER_S, Algorithm
@@ -344,7 +342,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
         new_modes = g.last_modes is not None and (d_modes != g.last_modes or d_out != g.last_out)
         new_commands = g.last_commands is not None and d_commands != g.last_commands
         event = new_modes or new_commands
-        y_pre = None
+        y_pre: list[float] = []  # the sources before the new commands' exchange (Gauss-Seidel)
         if event and self.gauss_seidel:
             y_pre = g.values()
             # New commands, refreshed just now: carry them through the group's feedthrough chain at t_n
@@ -360,28 +358,28 @@ class JacobiIterative(SwitchResolution, Algorithm):
             # which must be those of t_n, and those that follow from them at the same instant: event
             # iteration in micro-steps (refine.py); the iteration then covers the rest of the step.
             start, h = self._settle(g, n, t, h)
-        y_n = np.array(g.values())
+        y_n = g.values()
         nominal = g.nominal
-        for j, v in enumerate(y_n.tolist()):
+        for j, v in enumerate(y_n):
             a = abs(v)
             if a > nominal[j]:
                 nominal[j] = a
         # A source still near zero (the pump torque before any steering) is scaled by a hundredth of the
         # largest source of its unit, so that its first real values do not read as huge residuals.
         unit_max = {same: 1e-2 * max([nominal[i] for i in same]) for same in g.unit_sets}
-        scale = np.array([max(nominal[j], unit_max[same]) for j, same in enumerate(g.same_unit)])
+        scale = [max(nominal[j], unit_max[same]) for j, same in enumerate(g.same_unit)]
         # A new gear or clutch state: the secant pairs of earlier steps belong to another map. After any
         # discrete change the signals jumped, and a line through their last two values predicts nothing.
         if new_modes:
             g.secant.forget_steps()
-        if self.predictor == "hold" or g.last is None or new_modes or (new_commands and y_pre is None):
+        if self.predictor == "hold" or g.last is None or new_modes or (new_commands and not y_pre):
             u = y_n
         elif new_commands:  # y_n has the commands' jump already: continue the trend from before it
-            u = y_n + (np.array(y_pre) - g.last)
+            u = [a + (b - c) for a, b, c in zip(y_n, y_pre, g.last)]
         elif self.predictor == "quadratic" and g.last2 is not None:
-            u = 3.0 * (y_n - g.last) + g.last2
+            u = [3.0 * (a - b) + c for a, b, c in zip(y_n, g.last, g.last2)]
         else:
-            u = 2.0 * y_n - g.last
+            u = [2.0 * a - b for a, b in zip(y_n, g.last)]
         g.last2, g.last = (None if event else g.last), y_n
         g.last_modes, g.last_commands, g.last_out = d_modes, d_commands, d_out
         held = new_modes and not g.micro  # no micro-step possible: the step holds the values of t_n
@@ -429,7 +427,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
             g.secant.forget_steps()
             g.restore_sources(y_n)
             self._advance_group(g, n, t, start, 0.5 * h, t1, y_n, y_n, scale, held, depth + 1, refine)
-            y_mid = np.array(g.values())
+            y_mid = g.values()
             self._advance_group(g, n, t, start + 0.5 * h, 0.5 * h, t1, y_mid, y_mid, scale, False, depth + 1, refine)
         finally:
             self._free(g, states)
@@ -502,10 +500,10 @@ class JacobiIterative(SwitchResolution, Algorithm):
                     u = y_n
                     k += 1
                     continue
-            f = np.array(g.values()) / scale
-            us = u / scale
-            r = f - us
-            err = float(np.abs(r).max()) if len(r) else 0.0
+            f = [a / b for a, b in zip(g.values(), scale)]
+            us = [a / b for a, b in zip(u, scale)]
+            r = [a - b for a, b in zip(f, us)]
+            err, worst = _largest(r)
             if err <= self._rtol:
                 self.counters.iterated_steps += 1
                 break
@@ -513,7 +511,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
                 err0 = err
             k += 1
             if k >= self.max_iterations:
-                return k, err, int(np.argmax(np.abs(r))), err0
+                return k, err, worst, err0
             if best is not None and err > _DIVERGING * best[0]:
                 # The guess went far off (the secant pairs describe another state of the plant, or the
                 # map is too nonlinear for the step taken): forget the pairs and step from the best
@@ -521,12 +519,13 @@ class JacobiIterative(SwitchResolution, Algorithm):
                 _, us_b, f_b, r_b = best
                 secant.forget(r_b, f_b)
                 backtracks += 1
-                u = (us_b + self.relaxation * 0.5**backtracks * r_b) * scale
+                relax = self.relaxation * 0.5**backtracks
+                u = [(a + relax * b) * c for a, b, c in zip(us_b, r_b, scale)]
                 continue
             if best is None or err < best[0]:
                 best = (err, us, f, r)
                 backtracks = 0
-            u = secant.next_guess(us, f, r) * scale
+            u = [a * b for a, b in zip(secant.next_guess(us, f, r), scale)]
         secant.end()
         return None
 
@@ -536,13 +535,28 @@ class JacobiIterative(SwitchResolution, Algorithm):
         if states is not None:
             self._restore(g, states, t)
         # every evaluation, u = y_n too: the exchange leaves the held inputs nothing depends on alone (setup)
-        self._set_held(g, ((1.0 - self.theta) * y_n + self.theta * u).tolist(), t)
+        theta = self.theta
+        self._set_held(g, [(1.0 - theta) * a + theta * b for a, b in zip(y_n, u)], t)
         for op in g.steps:
             self._step(op, t, h, 0)  # 0: a state before this point may be set again
         t0 = perf_counter_ns()
         self._exchange(g.exchange, t1, n + 1)
         self.counters.exchange_ns += perf_counter_ns() - t0
         self.counters.iterations += 1
+
+
+def _largest(r: list[float]) -> tuple[float, int]:
+    """The largest magnitude of ``r`` and its index, as numpy's ``abs(r).max()`` and ``argmax`` give them
+    (a NaN wins: an iteration with one never counts as converged); (0.0, 0) for no residual."""
+    if not r:
+        return 0.0, 0
+    magnitudes = list(map(abs, r))
+    total = sum(magnitudes)
+    if total != total:  # a NaN among them (an infinity alone sums to inf, which equals itself)
+        worst = next(i for i, m in enumerate(magnitudes) if m != m)
+        return math.nan, worst
+    err = max(magnitudes)
+    return err, magnitudes.index(err)
 
 
 class GaussSeidelIterative(JacobiIterative):

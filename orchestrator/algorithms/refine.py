@@ -36,8 +36,6 @@ from dataclasses import dataclass
 from time import perf_counter_ns
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from .coupling import CouplingGroup
 
 _EVENT_STEP = 1e-6  # s: the micro-step that takes an iterated group's discrete decisions at one instant
@@ -161,7 +159,7 @@ class SwitchResolution:
             if g.micro and g.discrete_values() != seen:
                 a, length = self._settle(g, n, a, length)
             seen = g.discrete_values()
-            y = np.array(g.values())
+            y = g.values()
             self._advance_group(g, n, a, a, length, t1, y, y, scale, False, 0, refine)
 
         # an interval longer than an internal step is refined in turn if it holds a switch after all (a
