@@ -163,6 +163,10 @@ class Integrators:
         # each. It is part of the model's state: a restored state steps again with the same W.
         inputs = tuple(getattr(self, v.name) for v in self.INPUTS) if self.JACOBIAN_OF_INPUTS else ()
         jac = self._jacobian
+        # The step is compared exactly. A master's integer clock gives it as t(n+1) - t(n), which differs in
+        # its last bits from step to step, so in practice the Jacobian is evaluated again at most steps:
+        # compared to a relative 1e-9 the paper's run is 10 % faster with the same errors, but the error
+        # estimate on the slipping regimes gets worse (README, where the "twice as fast" issue stands).
         if (
             jac is None
             or jac[1] != gdt
