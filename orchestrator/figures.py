@@ -1,16 +1,17 @@
-"""A run's two figures drawn at once, each in a forked process of its own, matplotlib imported there while
-the run steps.
+"""A run's two figures drawn at once in a forked drawer, matplotlib imported there while the run steps.
 
 ``traverse run`` used to spend 1.3 s after its last step on the figures: matplotlib's import (0.4-0.5 s)
-and the two figures one after the other (0.4-0.6 s each). :meth:`FigureDrawers.start` forks one drawer
-per figure before the run steps (before its FMUs are instantiated: a drawer holds none of them); each
-imports matplotlib and waits. :meth:`FigureDrawers.draw` hands them the finished CSV at once and waits for
-their files. On two cores the imports go beside the step loop and the figures beside each other.
+and the two figures one after the other (0.4-0.6 s each). :meth:`FigureDrawers.start` forks a drawer
+before the run steps (before its FMUs are instantiated: the drawer holds none of them), which imports
+matplotlib at a low priority and waits. :meth:`FigureDrawers.ask` hands it the finished CSV; it draws the
+first figure and forks itself for each other one (matplotlib imported already), while the run writes its
+replay page; :meth:`FigureDrawers.collect` waits for the files. On two cores the import goes beside the
+step loop and the figures beside each other.
 
-A drawer is deaf to the terminal's signals (the parent decides, :func:`orchestrator.forked.quiet_child`);
+The drawer is deaf to the terminal's signals (the parent decides, :func:`orchestrator.forked.quiet_child`);
 one whose parent died finds its pipe closed and exits; :meth:`FigureDrawers.cancel` (a failed or
-interrupted run) kills them. A drawer that dies, or where ``os.fork`` is missing, leaves its figure to be
-drawn in this process: a figure is never lost to its drawer. A figure that cannot be drawn (a results
+interrupted run) kills it. A figure whose drawer (or fork of it) died, or where ``os.fork`` is missing,
+is drawn in this process: a figure is never lost to its drawer. A figure that cannot be drawn (a results
 file without a tractor's path) raises the same :class:`~components.errors.TraverseError` as
 :func:`orchestrator.plots.draw_figure` in this process would.
 """

@@ -68,6 +68,7 @@ def test_the_drawers_write_the_figures_this_process_would(results, tmp_path):
         os.waitpid(pid, os.WNOHANG)
 
 
+@pytest.mark.slow  # a second of figures each: the inner loop keeps the identity test
 def test_a_drawer_that_died_leaves_its_figures_to_this_process(results, tmp_path):
     with FigureDrawers(FIGURES) as drawers:
         assert drawers._drawer is not None
@@ -77,6 +78,7 @@ def test_a_drawer_that_died_leaves_its_figures_to_this_process(results, tmp_path
     assert got[1].read_bytes() == draw_figure("signals", results, tmp_path / "here").read_bytes()
 
 
+@pytest.mark.slow  # a second of figures each: the inner loop keeps the identity test
 def test_a_fork_of_the_drawer_that_died_leaves_its_figure_to_this_process(results, tmp_path, monkeypatch):
     """The drawer draws the first figure and forks for the second; that fork killed, the second figure is
     drawn here and the first is the drawer's."""
@@ -122,6 +124,7 @@ def test_a_signal_while_waiting_stops_the_wait_and_kills_the_drawers(results, tm
     assert drawers._drawer is None and not _alive(pid)
 
 
+@pytest.mark.slow  # a second of figures each: the inner loop keeps the identity test
 def test_drawers_whose_parent_died_exit(tmp_path):
     """The parent killed before it asked for anything: its drawer finds its pipe closed and exits."""
     script = (
@@ -140,6 +143,7 @@ def test_drawers_whose_parent_died_exit(tmp_path):
     assert not any(_alive(p) for p in pids)
 
 
+@pytest.mark.slow  # a second of figures each: the inner loop keeps the identity test
 def test_without_fork_the_figures_are_drawn_here(results, tmp_path, monkeypatch):
     from orchestrator import figures
 
