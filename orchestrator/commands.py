@@ -437,10 +437,13 @@ def cmd_study_step(args) -> int:
 
 
 def cmd_reference(args) -> int:
+    from orchestrator.figures import FigureDrawers
+    from orchestrator.plots import FIGURES
     from orchestrator.run_metadata import reference_record, status_path, write_json
 
     out = Path(args.out)
-    with OutputDirectory(out, "reference.csv.status.json") as outdir:
+    drawers = FigureDrawers(() if args.no_plots else FIGURES)  # matplotlib imported beside the solve
+    with OutputDirectory(out, "reference.csv.status.json") as outdir, drawers:
         bar = None if args.quiet else _Progress()
 
         def progress(t: float, stop: float) -> None:  # once per controller sample: a signal stops the solve here
@@ -470,10 +473,8 @@ def cmd_reference(args) -> int:
             f"in {result.wall_time:.1f} s wall, {stop / result.wall_time:.1f}x real time; "
             f"{result.stats['clutch_events']} clutch events, {result.stats['shifts']} shifts"
         )
-        if not args.no_plots:
-            from orchestrator.plots import plot_results
-
-            for path in plot_results(csv_path, out, waypoints=result.waypoints):
+        if not args.no_plots:  # the way points from waypoints.json beside the CSV
+            for path in drawers.draw(csv_path, out):
                 print(f"wrote {outdir.wrote(path)}")
     return EXIT_OK
 

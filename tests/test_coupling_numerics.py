@@ -44,7 +44,9 @@ def test_well_posed_problems_have_lapacks_solution(seed, rows, data):
     got = np.array(secant_coefficients(_columns(v), b.tolist()))
     scale = np.abs(want).max() + 1e-300
     assert np.abs(got - want).max() <= 1e-12 * cond * scale * rows
-    assert np.linalg.norm(v @ got - b) <= np.linalg.norm(v @ want - b) * (1 + 1e-9) + 1e-15 * np.linalg.norm(b)
+    # as small a residual, to the rounding of V alpha (an exactly solvable square system leaves ~1e-15 both ways)
+    rounding = 1e-13 * (np.linalg.norm(v) * np.linalg.norm(want) + np.linalg.norm(b))
+    assert np.linalg.norm(v @ got - b) <= np.linalg.norm(v @ want - b) * (1 + 1e-9) + rounding
 
 
 def test_a_column_that_repeats_earlier_ones_is_left_out():
