@@ -12,6 +12,8 @@ VanDerPol.x0 -> Feedthrough f1 -> Feedthrough f2, plus a Dahlquist on its own; J
   fmi2GetReal of VanDerPol.x0 and of f1's output, the two fmi2SetReal of the connected inputs, four
   fmi2DoStep; every 20 steps one fmi2GetReal per FMU of every Real output, appended to a list. What is
   left of Python's floor for this loop.
+* **straight**: the bare calls plus everything traverse checks and keeps per step, written out as a
+  generated step function of this system would be (``time_straight``): where the master's own cost can go.
 * **ecos** (ecospy) and **libcosim** (libcosimpy): the same system built with their APIs, stepped to the
   stop time (ecos: its own fixed-step algorithm; libcosim: its fixed-step algorithm), in a process of
   their own each (either may segfault on a bad FMU).
@@ -67,17 +69,19 @@ def time_traverse(stop: float) -> float:
     return result.wall_time / result.steps
 
 
-def time_bare(stop: float) -> float:
+def _raw_system():
+    """The four FMUs instantiated and initialized through fmpy's FMU2Slave, with the raw calls of a Jacobi
+    step: (slaves, links, records, steps); links (get, its component, vrs, values, set, its component, vrs,
+    values), records (get, component, vrs, values, count) of every Real output, steps (doStep, component)."""
     import ctypes
 
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    slaves, mds, dirs = {}, {}, []
+    slaves, mds = {}, {}
     for n in MODELS:
         md = read_model_description(fmu(n))
         d = extract(fmu(n))
-        dirs.append(d)
         s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier, instanceName=n)
         s.instantiate()
         s.setupExperiment(startTime=0.0)
@@ -115,14 +119,27 @@ def time_bare(stop: float) -> float:
             )
         )
     steps = [(slaves[n].dll.fmi2DoStep, slaves[n].component) for n in MODELS]
+    return slaves, links, records, steps
+
+
+def _row(t: float, records) -> list[float]:
+    return [t, *(v for get, c, vrs, vals, m in records for v in (get(c, vrs, m, vals), list(vals))[1])]
+
+
+def _free(slaves) -> None:
+    for s in slaves.values():
+        s.terminate()
+        s.freeInstance()
+
+
+def time_bare(stop: float) -> float:
+    slaves, links, records, steps = _raw_system()
     rows = []
     n_steps = round(stop / H)
     t0 = perf_counter()
     for k in range(n_steps):
         if k % EVERY == 0:
-            rows.append(
-                [k * H, *(v for get, c, vrs, vals, m in records for v in (get(c, vrs, m, vals), list(vals))[1])]
-            )
+            rows.append(_row(k * H, records))
         for get, c, svr, sval, put, d, dvr, dval in links:
             get(c, svr, 1, sval)
             dval[0] = sval[0]
@@ -130,11 +147,71 @@ def time_bare(stop: float) -> float:
         t = k * H
         for do_step, c in steps:
             do_step(c, t, H, 1)
-    rows.append([n_steps * H, *(v for get, c, vrs, vals, m in records for v in (get(c, vrs, m, vals), list(vals))[1])])
+    rows.append(_row(n_steps * H, records))
     wall = perf_counter() - t0
-    for s in slaves.values():
-        s.terminate()
-        s.freeInstance()
+    _free(slaves)
+    return wall / n_steps
+
+
+def time_straight(stop: float) -> float:
+    """The step a generated step function of traverse would run, written out for this system: the bare
+    calls plus what traverse checks and keeps (every status, a set value's non-finiteness, integer time,
+    call counters, one attention flag per point, the recorder's call with its interval test). Not in the
+    project: where the master's own cost can go."""
+    slaves, links, records, steps = _raw_system()
+    (g1, c1, v1, s1, p1, d1, w1, t1), (g2, c2, v2, s2, p2, d2, w2, t2) = links  # the system's two links
+    (st1, k1), (st2, k2), (st3, k3), (st4, k4) = steps
+    calls = [0, 0, 0, 0]
+    attention = [False]  # what an instance would raise on a logged error or a termination
+    rows: list[list[float]] = []
+
+    def on_step(n: int, t: float) -> None:
+        if n % EVERY == 0:
+            rows.append(_row(t, records))
+
+    def fail() -> None:
+        raise RuntimeError("a call failed")
+
+    h_ns = round(H * 1e9)
+
+    def step(n: int) -> None:
+        t = n * h_ns / 1e9
+        if g1(c1, v1, 1, s1):
+            fail()
+        v = s1[0]
+        if v - v != 0.0:
+            fail()
+        t1[0] = v
+        if p1(d1, w1, 1, t1):
+            fail()
+        if g2(c2, v2, 1, s2):
+            fail()
+        v = s2[0]
+        if v - v != 0.0:
+            fail()
+        t2[0] = v
+        if p2(d2, w2, 1, t2):
+            fail()
+        if st1(k1, t, H, 1) or st2(k2, t, H, 1) or st3(k3, t, H, 1) or st4(k4, t, H, 1):
+            fail()
+        calls[0] += 1
+        calls[1] += 1
+        calls[2] += 1
+        calls[3] += 1
+
+    n_steps = round(stop / H)
+    observers = [on_step]
+    t0 = perf_counter()
+    on_step(0, 0.0)
+    for n in range(n_steps):
+        step(n)
+        if attention[0]:
+            fail()
+        t = (n + 1) * h_ns / 1e9
+        for ob in observers:
+            ob(n + 1, t)
+    wall = perf_counter() - t0
+    _free(slaves)
     return wall / n_steps
 
 
@@ -176,7 +253,13 @@ def time_libcosim(stop: float) -> float:
     return (perf_counter() - t0) / n_steps
 
 
-TOOLS = {"traverse": time_traverse, "bare": time_bare, "ecos": time_ecos, "libcosim": time_libcosim}
+TOOLS = {
+    "traverse": time_traverse,
+    "bare": time_bare,
+    "straight": time_straight,
+    "ecos": time_ecos,
+    "libcosim": time_libcosim,
+}
 
 
 def one(tool: str, stop: float, out: Path) -> float | None:
