@@ -174,7 +174,7 @@ def time_straight(stop: float) -> float:
 
     h_ns = round(H * 1e9)
 
-    def step(n: int) -> None:
+    def step(n: int) -> None:  # the two links written out, not looped: the straight line is what is measured
         t = n * h_ns / 1e9
         if g1(c1, v1, 1, s1):
             fail()

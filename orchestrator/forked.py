@@ -38,10 +38,7 @@ def fork_helper(body: Callable[[Connection, int], None], *, duplex: bool = False
     pid and the parent's end (read-only unless ``duplex``). The parent's pid is taken before the fork: by
     the time the helper asks, its parent may be gone. Whatever the helper raises, it exits without
     returning into the caller's code (the parent sees a helper without an answer)."""
-    if duplex:
-        mine, theirs = Pipe(duplex=True)
-    else:
-        mine, theirs = Pipe(duplex=False)  # (reader, writer)
+    mine, theirs = Pipe(duplex=duplex)  # one-way: (reader, writer)
     sys.stdout.flush()
     sys.stderr.flush()
     parent = os.getpid()

@@ -71,7 +71,7 @@ def secant_coefficients(columns: Sequence[Sequence[float]], b: Sequence[float], 
     floor = rcond * max(math.hypot(*v) for v in columns) if columns else 0.0
     projections: list[float] = []  # b's coefficients on q
     for j, v in enumerate([*columns, b]):  # b last: Gram-Schmidt on [V | b]
-        w = list(v)
+        w = v  # never changed in place: each step below makes a new list
         coefficients = []
         for qi in q:
             c = sum(map(mul, qi, w))
