@@ -48,7 +48,12 @@ class Observer:
     early, with the point at which it stopped (the step that failed starts at t_n, or the exchange at
     t_n failed), after which the error is raised to the caller. When FMUs end the run themselves (FMI
     termination), ``on_ended_by(n, t, instances)`` precedes ``on_end`` at that point: no failure.
+
+    ``every``: a simulation calls ``on_step`` only at the points n with n % every == 0 (a recorder's
+    interval: a call per point it does not record costs as much as a C FMU's call).
     """
+
+    every = 1
 
     def on_setup(self, run: RunInfo) -> None:
         pass
@@ -88,6 +93,10 @@ class _Recorder(Observer, abc.ABC):
         self._read: Callable[[], list] = _not_set_up
         self._last = -1
         self.completed: bool | None = None
+
+    @property
+    def every(self) -> int:  # type: ignore[override]  # read at each run's start: the interval may change
+        return self.interval
 
     def on_setup(self, run: RunInfo) -> None:
         self.columns = list(run.output_names if self.variables is None else self.variables)

@@ -109,6 +109,7 @@ class Simulation:
         self.logging_on = logging_on
         self._extractions = Extractions()
         self._instances: dict[str, Instance] = {}
+        self._attention = [False]  # shared by the instances: one of them logged an error or ended the run
         self.algorithm: Algorithm | None = None
 
     # --- context ---------------------------------------------------------------------------------------
@@ -130,6 +131,7 @@ class Simulation:
             inst = make_instance(
                 info, c.name, self._extractions.directory(info), tolerance=c.tolerance, max_step=c.max_step
             )
+            inst.attention = self._attention
             inst.instantiate(logging_on=self.logging_on)
             self._instances[c.name] = inst
         return dict(self._instances)
@@ -199,31 +201,34 @@ class Simulation:
             logging = tuple(instances.values())
 
             ended: list[str] = []  # instances that asked to end the run (FMI termination, no error logged)
+            attention = self._attention
 
-            def in_range(n: int) -> None:
+            def look(n: int) -> None:
+                attention[0] = False
                 for inst in logging:
                     if inst.error_logged is not None:
                         inst.check_logged(alg.time_of(n))
                     if inst.ended_at is not None:
                         ended.append(inst.name)
+
+            observers = self.observers
+            each = tuple(ob.on_step for ob in observers if ob.every == 1)
+            sparse = tuple((ob.every, ob.on_step) for ob in observers if ob.every != 1)
+
+            def after_point(n: int, t: float) -> bool:  # True: the run ends here, every component reached it
+                if attention[0]:
+                    look(n)
                 if range_check is not None:
                     range_check(n)
+                for on_step in each:
+                    on_step(n, t)
+                for every, on_step in sparse:
+                    if n % every == 0:
+                        on_step(n, t)
+                return bool(ended)
 
-            in_range(0)
-            observers = self.observers
-            for ob in observers:
-                ob.on_step(0, alg.time)
-            do_step = alg.do_step
-            last = 0 if ended else n_stop
-            for n in range(n_stop if not ended else 0):
-                do_step(n)
-                in_range(n + 1)
-                t = alg.time
-                for ob in observers:
-                    ob.on_step(n + 1, t)
-                if ended:  # the run ends at this communication point, every component having reached it
-                    last = n + 1
-                    break
+            look(0)
+            last = 0 if after_point(0, alg.time) else alg.advance_to(n_stop, after_point)
             alg.terminate()
             wall = perf_counter() - wall0
             for ob in observers:

@@ -6,7 +6,6 @@ import abc
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from time import perf_counter_ns
 from typing import Any
 
@@ -16,82 +15,11 @@ from ..structure import SystemStructure
 from .graph import check_algebraic_loops
 from .hold import HoldStrategy, ZeroOrderHold
 from .plan import Buffers, Call, Exchange, GetOp, Node, SetOp, Step, SweepExchange
+from .straight import compile_step
+from .timing import NS_PER_S, PROFILE_EVERY, Counters, Profile, to_ns
 
-NS_PER_S = 1_000_000_000
 _LOG = logging.getLogger("traverse.orchestrator")
 _PHASE_TABLE_LIMIT = 4096  # step-multiple patterns repeating within this many steps get a table lookup
-
-
-def to_ns(seconds: float, what: str) -> int:
-    """Seconds as integer nanoseconds; a value that is not a whole number of nanoseconds is an error."""
-    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not math.isfinite(seconds):
-        raise OrchestratorError(f"{what} {seconds!r}: expected a finite number of seconds")
-    exact = seconds * NS_PER_S
-    if not abs(exact) < 2.0**63:
-        raise OrchestratorError(f"{what} {seconds!r} s is beyond what integer time counts (about 292 years, in ns)")
-    ns = round(exact)
-    if abs(ns - exact) > 1e-3 + 1e-12 * abs(exact):
-        raise OrchestratorError(f"{what} {seconds!r} s is not a whole number of nanoseconds (time is counted in ns)")
-    return ns
-
-
-@dataclass(kw_only=True)
-class IterationCounts:
-    """What the iterated masters count (zero for the others), in the counters and in the profile."""
-
-    iterations: int = 0  # evaluations of iterated coupling groups (each: restore, step, exchange)
-    iterated_steps: int = 0  # group steps iterated to convergence
-    held_steps: int = 0  # group steps taken once with every input held at t_n (decisions kept flipping)
-    event_steps: int = 0  # group steps begun with a micro-step for a discrete input change
-    split_steps: int = 0  # iterated group steps (or halves of them) that did not converge and were halved
-    refined_steps: int = 0  # iterated group intervals taken again in internal steps for a switch inside
-
-
-@dataclass
-class Counters(IterationCounts):
-    """What a master counts while it runs (wall times in ns)."""
-
-    step_ns: list[int] = field(default_factory=list)  # per component: wall time in the doSteps timed
-    step_calls: list[int] = field(default_factory=list)  # every doStep
-    untimed_calls: list[int] = field(default_factory=list)  # doSteps of steps the sampled profile skipped
-    exchange_ns: int = 0  # exchanges timed every time (set-up, iterated groups, deferred reads)
-    sampled_exchange_ns: int = 0  # a step's own exchanges (in its sweep and at its point), timed steps only
-    steps: int = 0
-    timed_steps: int = 0
-    state_ns: int = 0  # saving and restoring FMU states (iterative algorithms)
-
-    def do_step_seconds(self, i: int) -> float:
-        """Component i's doStep time: what was timed, scaled to every call."""
-        timed = self.step_calls[i] - self.untimed_calls[i]
-        return self.step_ns[i] * (self.step_calls[i] / timed) / NS_PER_S if timed else 0.0
-
-    @property
-    def exchange_seconds(self) -> float:
-        sampled = self.sampled_exchange_ns * (self.steps / self.timed_steps) if self.timed_steps else 0.0
-        return (self.exchange_ns + sampled) / NS_PER_S
-
-
-# A step loop times its calls (doSteps and its exchanges) one step in PROFILE_EVERY: a clock reading costs
-# as much as a C FMU's call; prime, so that no step pattern (multi-rate components, a controller's sample
-# every 5 or 100 steps) is seen more or less often than it happens.
-PROFILE_EVERY = 13
-
-
-@dataclass
-class Profile(IterationCounts):
-    """Where the wall time of a run went (seconds)."""
-
-    do_step: dict[str, float]
-    do_step_calls: dict[str, int]
-    exchange: float
-    master: float
-    total: float
-    simulated: float
-    state: float = 0.0  # saving and restoring FMU states (iterative algorithms)
-
-    @property
-    def real_time_factor(self) -> float:
-        return self.simulated / self.total if self.total > 0 else math.inf
 
 
 class Algorithm(abc.ABC):
@@ -236,6 +164,7 @@ class Algorithm(abc.ABC):
                     tails.add(last_start)
         self._tail_steps = frozenset(tails)
         self._compile()
+        self._straight = self._compile_straight()
         self.n = 0
         self._phase = "ready"
 
@@ -347,6 +276,23 @@ class Algorithm(abc.ABC):
                 raise OrchestratorError(f"{type(self).__name__}: unknown plan item {item!r}")
         return tuple(program)
 
+    def _compile_straight(self) -> list | None:
+        """One generated step function per phase (:func:`.straight.compile_step`), or None for a master that
+        advances or communicates otherwise than the base class (the iterated ones) or whose phases are not
+        tabled. ``_loop_steps`` are the steps the loop keeps: shortened ones, those before events, the last."""
+        cls = type(self)
+        own = cls._advance is Algorithm._advance and cls._communication_point is Algorithm._communication_point
+        if not own or cls._run is not Algorithm._run or self._phases is None:
+            self._loop_steps: frozenset[int] = frozenset()
+            return None
+        loop = set(self._tail_steps) | {m - 1 for m in self._event_steps}
+        if self.n_stop is not None:
+            loop.add(self.n_stop - 1)
+        self._loop_steps = frozenset(loop)
+        c, phases, p = self.counters, self._phases, self._period
+        # step n: the program of n's due pattern, then the exchange of point n + 1's
+        return [compile_step(phases[r][0], phases[(r + 1) % p][1], c.step_calls, c.untimed_calls) for r in range(p)]
+
     # --- running -----------------------------------------------------------------------------------------
     def time_of(self, n: int) -> float:
         return (self.start_ns + n * self.h_ns) / NS_PER_S
@@ -415,6 +361,40 @@ class Algorithm(abc.ABC):
         if self.n_stop is not None and n >= self.n_stop:
             raise OrchestratorError(f"{type(self).__name__}.do_step({n}): the stop is step {self.n_stop}")
         self._phase = "failed"  # until the step completes
+        self._one_step(n)
+        self._phase = "stepping"
+
+    def advance_to(self, n_end: int, after_point: Callable[[int, float], bool]) -> int:
+        """``do_step(n)`` for n from the current step to ``n_end`` - 1, each followed by ``after_point(m, t_m)``
+        (m = n + 1);
+        stop after a point where it returns True. Returns the step reached. The checks of ``do_step`` are
+        made once; a fixed-step master runs the steps the sampled profile does not time through its
+        generated step functions (:mod:`.straight`): the same calls, values and errors."""
+        n = self.n
+        if self._phase != "stepping":
+            raise OrchestratorError(f"{type(self).__name__}.advance_to: not stepping (state: {self._phase})")
+        if self.n_stop is not None and n_end > self.n_stop:
+            raise OrchestratorError(f"{type(self).__name__}.advance_to({n_end}): the stop is step {self.n_stop}")
+        self._phase = "failed"  # until the steps complete
+        straight, period, loop_only = self._straight, self._period, self._loop_steps
+        counters, one_step = self.counters, self._one_step
+        start, h_ns, defers = self.start_ns, self.h_ns, self._defers
+        while n < n_end:
+            t1 = (start + (n + 1) * h_ns) / NS_PER_S
+            if straight is not None and n % PROFILE_EVERY and n not in loop_only:
+                counters.steps += 1
+                straight[n % period](n, (start + n * h_ns) / NS_PER_S, t1)
+                self._stale = defers
+                self.n = n = n + 1
+            else:
+                one_step(n)
+                n += 1
+            if after_point(n, t1):
+                break
+        self._phase = "stepping"
+        return n
+
+    def _one_step(self, n: int) -> None:
         counters = self.counters
         counters.steps += 1
         if n % PROFILE_EVERY == 0:  # its point's exchange is timed (and, in _run, its calls)
@@ -422,7 +402,6 @@ class Algorithm(abc.ABC):
         self._advance(n)
         self.n = n + 1
         self._communication_point(n + 1)
-        self._phase = "stepping"
 
     def _advance(self, n: int) -> None:
         """Advance every component from t_n to t_{n+1} (the compiled plan of step n)."""

@@ -20,7 +20,7 @@ import math
 import weakref
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import fmpy
 from fmpy.fmi2 import (
@@ -167,6 +167,24 @@ class FmuState:
         self.handle = handle
 
 
+_V = TypeVar("_V")
+
+
+class _RaisesAttention(Generic[_V]):
+    """An instance attribute whose every value but None raises the instance's ``attention`` flag."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.slot = "_" + name
+
+    def __get__(self, obj: Any, owner: type | None = None) -> _V | None:
+        return getattr(obj, self.slot)
+
+    def __set__(self, obj: Any, value: _V | None) -> None:
+        setattr(obj, self.slot, value)
+        if value is not None:
+            obj.attention[0] = True
+
+
 class Instance:
     """One instance of an FMI 2.0 co-simulation FMU, every call status-checked.
 
@@ -199,16 +217,22 @@ class Instance:
         self.logger = logging.getLogger(f"traverse.instance.{name}")
         self.last_message = ""
         self.last_status = 0
+        # Raised (attention[0] = True) whenever error_logged or ended_at is set, so that a communication
+        # point looks at its instances only then; a simulation shares one list among its instances.
+        self.attention: list[bool] = [False]
         # the last error-level message the FMU logged since the last communication point (or restored
         # state): a step that logged an error is a failure, whatever status carried it
-        self.error_logged: str | None = None
+        self.error_logged = None
         self.time = math.nan  # the master's last time for this instance, for error messages
-        self.ended_at: float | None = None
+        self.ended_at = None
         self.component: Any = None  # the FMU's fmi2Component (a direct instance: its Slave)
         self._fmu: FMU2Slave | None = None
         self._callbacks = None
         self._environment = next(_ENVIRONMENT_IDS)
         self.freed = False
+
+    error_logged = _RaisesAttention[str]()
+    ended_at = _RaisesAttention[float]()
 
     # --- plumbing ------------------------------------------------------------------------------------
     def function(self, call: str):

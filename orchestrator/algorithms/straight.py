@@ -1,0 +1,108 @@
+"""A fixed-step master's step as one generated function: the straight line of its compiled operations.
+
+The base class runs a step by looping over its compiled program (:class:`~orchestrator.fmi.StepCall` and
+:class:`~.plan.SweepExchange`) and the point's exchange (:class:`~.plan.GetOp`, :class:`~.plan.SetOp`, a
+hold strategy's op), one method call per operation. At Python's speed that dispatch is a third of a master's
+own cost on C FMUs (``benchmarks/bench_master.py``). :func:`compile_step` writes the same operations out as
+the source of one function, with every call, buffer, value reference array, gain and offset bound as a
+closure variable, and compiles it once per due pattern at setup.
+
+The generated step does exactly what the loop does for a step the sampled profile does not time, in the
+same order, with the same values and errors: each doStep counted (``step_calls``, ``untimed_calls``), each
+status checked through its instance when it is not OK, each value crossing a connection checked finite
+before it is converted (target = source * gain + offset, the same two roundings), each partial read copied
+into its buffer. An operation it does not know is called through its own ``run``. Timed steps, shortened
+last steps, steps whose point applies events and the final point keep the loop (``Algorithm.advance_to``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from ..errors import NonFiniteValueError
+from .plan import GetOp, SetOp, SweepExchange
+
+
+def _non_finite(connection: Any, t: float, value: float, n: int) -> None:
+    raise NonFiniteValueError(".".join(connection.source), t, value, ".".join(connection.target), n)
+
+
+class _Source:
+    """The generated function's text and the objects its names stand for."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self.bound: dict[str, Any] = {"non_finite": _non_finite}
+        self._names: dict[int, str] = {}  # id of a bound object -> its name (each object bound once)
+
+    def bind(self, prefix: str, value: Any) -> str:
+        name = self._names.get(id(value))
+        if name is None:
+            name = self._names[id(value)] = f"{prefix}{len(self.bound)}"
+            self.bound[name] = value
+        return name
+
+    def emit(self, line: str) -> None:
+        self.lines.append("        " + line)
+
+    def exchange(self, ops: Sequence[Any], t: str) -> None:
+        """The operations of an exchange at time ``t`` (a variable of the step), point n + 1."""
+        for op in ops:
+            if type(op) is GetOp:
+                self._get(op, t)
+            elif type(op) is SetOp:
+                self._set(op, t)
+            else:  # a hold strategy's op, or anything else: its own run
+                self.emit(f"{self.bind('op', op)}.run({t}, m)")
+
+    def _get(self, op: GetOp, t: str) -> None:
+        fn, c, vrs, values = (
+            self.bind(p, v) for p, v in (("f", op.fn), ("c", op.component), ("r", op.vrs), ("v", op.values))
+        )
+        self.emit(f"s = {fn}({c}, {vrs}, {op.n}, {values})")
+        self.emit(f"if s: {self.bind('i', op.instance)}.check({op.call!r}, s, {t})")
+        for dst, slot, j in op.copies:
+            self.emit(f"{self.bind('b', dst)}[{slot}] = {values}[{j}]")
+
+    def _set(self, op: SetOp, t: str) -> None:
+        values = self.bind("v", op.values)
+        for j, src, k, gain, offset, cn in op.reals:
+            s, g, o = self.bind("b", src), self.bind("g", gain), self.bind("o", offset)
+            self.emit(f"x = {s}[{k}]")
+            self.emit(f"if x - x != 0.0: non_finite({self.bind('cn', cn)}, {t}, x, m)")
+            self.emit(f"{values}[{j}] = x * {g} + {o}")
+        for j, src, k in op.plains:
+            self.emit(f"{values}[{j}] = {self.bind('b', src)}[{k}]")
+        fn, c, vrs = (self.bind(p, v) for p, v in (("f", op.fn), ("c", op.component), ("r", op.vrs)))
+        self.emit(f"s = {fn}({c}, {vrs}, {op.n}, {values})")
+        self.emit(f"if s: {self.bind('i', op.instance)}.check({op.call!r}, s, {t})")
+
+    def step_call(self, item: Any) -> None:
+        fn, c, h = self.bind("f", item.fn), self.bind("c", item.component), self.bind("h", item.h)
+        self.emit(f"s = {fn}({c}, t, {h}, 1)")
+        self.emit(f"calls[{item.index}] += 1")
+        self.emit(f"untimed[{item.index}] += 1")
+        self.emit(f"if s: {self.bind('i', item.instance)}.check_step(s, t)")
+
+
+def compile_step(program: Sequence[Any], exchange: Sequence[Any], calls: list[int], untimed: list[int]) -> Callable:
+    """``step(n, t, t1)``: the step ``program`` from t = t_n, then the point-(n + 1) ``exchange`` at t1 = t_n+1,
+    as the base class's loop runs them for a step it does not time, counting into ``calls`` and ``untimed``
+    (the counters' lists, kept by identity)."""
+    src = _Source()
+    src.bound.update(calls=calls, untimed=untimed)
+    for item in program:
+        if type(item) is SweepExchange:
+            src.exchange(item.ops, "t1")
+        else:
+            src.step_call(item)
+    src.exchange(exchange, "t1")
+    names = ", ".join(src.bound)
+    body = src.lines or ["        pass"]
+    text = "\n".join([f"def make({names}):", "    def step(n, t, t1):", "        m = n + 1", *body, "    return step"])
+    namespace: dict[str, Any] = {}
+    exec(compile(text, "<traverse generated step>", "exec"), namespace)  # noqa: S102 - our own text, names bound
+    step = namespace["make"](**src.bound)
+    step.source = text  # for reading and for the tests
+    return step

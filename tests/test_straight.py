@@ -1,0 +1,148 @@
+"""The fixed-step masters' generated step functions (orchestrator/algorithms/straight.py) against the loop
+over compiled operations that ``do_step`` runs: the same FMI calls in the same order, the same values to
+the bit, the same counters and the same errors, on in-memory slaves (tests/fakes.py)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from types import MappingProxyType
+
+import pytest
+from fakes import FakeSlave, fake_info, fake_structure
+
+from orchestrator.algorithms import ALGORITHMS
+from orchestrator.errors import FmuCallError, NonFiniteValueError
+from orchestrator.observers import MemoryRecorder
+
+H_NS = 100_000_000
+STEPS = 60  # past four profiled steps (one in 13), so that both kinds of step alternate
+FIXED = ["jacobi", "gauss-seidel", "jacobi-extrapolated", "gauss-seidel-extrapolated"]
+NAMES = ["A.y0", "B.y0", "C.y0"]
+
+
+def chain(multiple_c: int = 1):
+    """A (feedthrough) <-> B coupled both ways, B -> C, C stepping every ``multiple_c`` steps; the
+    connection into C converts (gain 2, offset -0.5), so the generated conversion is exercised."""
+    infos = {"A": fake_info("A", feedthrough=True), "B": fake_info("B"), "C": fake_info("C")}
+    s = fake_structure(infos, [("A.y0", "B.u0"), ("B.y0", "A.u0"), ("B.y0", "C.u0")])
+    components = tuple(replace(c, step_multiple=multiple_c) if c.name == "C" else c for c in s.components)
+    conversions = MappingProxyType({**s.conversions, ("C", "u0"): (2.0, -0.5)})
+    s = replace(s, components=components, conversions=conversions)
+    slaves = {
+        "A": FakeSlave(infos["A"], "A", [1.0]),
+        "B": FakeSlave(infos["B"], "B", [-0.25]),
+        "C": FakeSlave(infos["C"], "C", [0.0]),
+    }
+    return s, slaves
+
+
+def _start(algorithm: str, multiple_c: int):
+    structure, slaves = chain(multiple_c)
+    alg = ALGORITHMS[algorithm]()
+    alg.setup(structure, slaves, H_NS, 0, STEPS * H_NS)
+    alg.initialize()
+    return alg, slaves
+
+
+def by_do_step(algorithm: str, multiple_c: int = 1, fault=None):
+    """Values at every point, each slave's calls and the counters, stepping with ``do_step`` (the loop)."""
+    alg, slaves = _start(algorithm, multiple_c)
+    read = alg.reader(NAMES)
+    values = [read()]
+    for n in range(STEPS):
+        if fault is not None:
+            fault(n, slaves)
+        alg.do_step(n)
+        values.append(read())
+    return values, slaves, alg
+
+
+def by_advance_to(algorithm: str, multiple_c: int = 1, fault=None):
+    alg, slaves = _start(algorithm, multiple_c)
+    read = alg.reader(NAMES)
+    values = [read()]
+    times = []
+
+    def after_point(m: int, t: float) -> bool:
+        values.append(read())
+        times.append(t)
+        if fault is not None and m < STEPS:
+            fault(m, slaves)
+        return False
+
+    if fault is not None:
+        fault(0, slaves)
+    assert alg.advance_to(STEPS, after_point) == STEPS
+    assert times == [alg.time_of(m) for m in range(1, STEPS + 1)]
+    return values, slaves, alg
+
+
+@pytest.mark.parametrize("multiple_c", [1, 3])
+@pytest.mark.parametrize("algorithm", FIXED)
+def test_generated_steps_make_the_loops_calls_with_the_same_values(algorithm, multiple_c):
+    loop_values, loop_slaves, loop = by_do_step(algorithm, multiple_c)
+    values, slaves, alg = by_advance_to(algorithm, multiple_c)
+    assert alg._straight is not None and len(alg._straight) == (1 if multiple_c == 1 else 3)
+    assert values == loop_values  # bit for bit (lists of floats compare exactly)
+    for name in slaves:
+        assert slaves[name].calls == loop_slaves[name].calls, name
+    a, b = alg.counters, loop.counters
+    assert (a.steps, a.timed_steps, a.step_calls, a.untimed_calls) == (
+        b.steps,
+        b.timed_steps,
+        b.step_calls,
+        b.untimed_calls,
+    )
+    # the untimed steps are the generated ones: every profiled step (one in 13) went through the loop
+    timed = len(range(0, STEPS, 13))
+    assert a.untimed_calls[0] == STEPS - timed and a.step_calls[0] == STEPS
+    assert values[-1][2] != 0.0  # C integrated the converted input
+
+
+def test_generated_steps_convert_as_the_loop_does():
+    """C's input is 2 B.y0 - 0.5: at the first point C steps from u = 2 (-0.25) - 0.5 = -1."""
+    values, slaves, _ = by_advance_to("jacobi")
+    assert values[1][2] == 0.1 * (2.0 * -0.25 - 0.5)
+
+
+def test_iterated_masters_keep_the_loop():
+    alg, _ = _start("jacobi-iterative", 1)
+    assert alg._straight is None
+    values = []
+    assert alg.advance_to(5, lambda m, t: values.append(m) or m == 3) == 3  # stops where told
+    assert values == [1, 2, 3] and alg.n == 3 and alg.state == "stepping"
+
+
+def _fail_step_of(name: str, at: int):
+    def fault(n, slaves):
+        if n == at:
+            slaves[name].answer["fmi2DoStep"] = 3
+
+    return fault
+
+
+def _nan_at(name: str, at: int):
+    def fault(n, slaves):
+        if n == at:
+            slaves[name].x = [math.nan]
+
+    return fault
+
+
+@pytest.mark.parametrize("algorithm", FIXED)
+@pytest.mark.parametrize("at", [5, 13])  # an untimed step (generated) and a profiled one (the loop)
+def test_generated_steps_fail_where_and_as_the_loop_does(algorithm, at):
+    for fault, error in ((_fail_step_of("B", at), FmuCallError), (_nan_at("B", at), NonFiniteValueError)):
+        with pytest.raises(error) as loop_err:
+            by_do_step(algorithm, 3, fault)
+        with pytest.raises(error) as err:
+            by_advance_to(algorithm, 3, fault)
+        assert str(err.value) == str(loop_err.value)
+        assert getattr(err.value, "step", None) == getattr(loop_err.value, "step", None)
+
+
+def test_a_recorder_is_called_at_its_interval_even_when_changed_after_construction():
+    rec = MemoryRecorder(interval=4)
+    rec.interval = 6
+    assert rec.every == 6
