@@ -3,7 +3,9 @@ the same FMI calls, ecos and libcosim.
 
 The system (the Modelica Association's Reference FMUs, FMI 2.0, ``../shared/reference-fmus``):
 VanDerPol.x0 -> Feedthrough f1 -> Feedthrough f2, plus a Dahlquist on its own; Jacobi at 1 ms for
-``--stop`` s (default 100: 100 000 macro steps), every output recorded every 20 ms.
+``--stop`` s (default 100: 100 000 macro steps), every Real output recorded every 20 ms (all sides record
+the same seven values: a Feedthrough's Integer, Boolean and String outputs would be six more calls per row
+for traverse alone).
 
 * **traverse**: ``Simulation`` with the Jacobi master and a ``MemoryRecorder`` every 20 steps (status,
   range and NaN checks, integer time, profiling: everything a run does but writing a CSV).
@@ -62,7 +64,8 @@ def time_traverse(stop: float) -> float:
     structure = build_structure(
         [Component(n, fmu(n)) for n in MODELS], [Connection(f"{a}.{x}", f"{b}.{y}") for a, x, b, y in LINKS]
     )
-    rec = MemoryRecorder(interval=EVERY)
+    reals = [f"{n}.{v.name}" for n in MODELS for v in structure.fmus[n].outputs if v.kind == "Real"]
+    rec = MemoryRecorder(reals, interval=EVERY)
     with Simulation(structure, H, "jacobi", [rec]) as sim:
         result = sim.run(stop)
     assert len(rec) == round(stop / H) // EVERY + 1

@@ -215,7 +215,7 @@ class Simulation:
             each = tuple(ob.on_step for ob in observers if ob.every == 1)
             sparse = tuple((ob.every, ob.on_step) for ob in observers if ob.every != 1)
 
-            def after_point(n: int, t: float) -> bool:  # True: the run ends here, every component reached it
+            def after_point(n: int, t: float) -> list[str]:  # not empty: the run ends here, all having reached it
                 if attention[0]:
                     look(n)
                 if range_check is not None:
@@ -223,9 +223,9 @@ class Simulation:
                 for on_step in each:
                     on_step(n, t)
                 for every, on_step in sparse:
-                    if n % every == 0:
+                    if not n % every:
                         on_step(n, t)
-                return bool(ended)
+                return ended
 
             look(0)
             last = 0 if after_point(0, alg.time) else alg.advance_to(n_stop, after_point)

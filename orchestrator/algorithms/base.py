@@ -364,12 +364,11 @@ class Algorithm(abc.ABC):
         self._one_step(n)
         self._phase = "stepping"
 
-    def advance_to(self, n_end: int, after_point: Callable[[int, float], bool]) -> int:
+    def advance_to(self, n_end: int, after_point: Callable[[int, float], object]) -> int:
         """``do_step(n)`` for n from the current step to ``n_end`` - 1, each followed by ``after_point(m, t_m)``
-        (m = n + 1);
-        stop after a point where it returns True. Returns the step reached. The checks of ``do_step`` are
-        made once; a fixed-step master runs the steps the sampled profile does not time through its
-        generated step functions (:mod:`.straight`): the same calls, values and errors."""
+        (m = n + 1); stop after a point where it returns something true. Returns the step reached. The
+        checks of ``do_step`` are made once; a fixed-step master runs the steps the sampled profile does not
+        time through its generated step functions (:mod:`.straight`): the same calls, values and errors."""
         n = self.n
         if self._phase != "stepping":
             raise OrchestratorError(f"{type(self).__name__}.advance_to: not stepping (state: {self._phase})")
@@ -377,20 +376,26 @@ class Algorithm(abc.ABC):
             raise OrchestratorError(f"{type(self).__name__}.advance_to({n_end}): the stop is step {self.n_stop}")
         self._phase = "failed"  # until the steps complete
         straight, period, loop_only = self._straight, self._period, self._loop_steps
-        counters, one_step = self.counters, self._one_step
-        start, h_ns, defers = self.start_ns, self.h_ns, self._defers
-        while n < n_end:
-            t1 = (start + (n + 1) * h_ns) / NS_PER_S
-            if straight is not None and n % PROFILE_EVERY and n not in loop_only:
-                counters.steps += 1
-                straight[n % period](n, (start + n * h_ns) / NS_PER_S, t1)
-                self._stale = defers
-                self.n = n = n + 1
-            else:
-                one_step(n)
-                n += 1
-            if after_point(n, t1):
-                break
+        one_step, defers = self._one_step, self._defers
+        start, h_ns = self.start_ns, self.h_ns
+        t1 = (start + n * h_ns) / NS_PER_S
+        generated = 0  # steps the generated functions took (counted once, at the end)
+        try:
+            while n < n_end:
+                t, t1 = t1, (start + (n + 1) * h_ns) / NS_PER_S
+                if straight is not None and n % PROFILE_EVERY and n not in loop_only:
+                    generated += 1
+                    straight[n % period](n, t, t1)
+                    if defers:
+                        self._stale = True
+                    self.n = n = n + 1
+                else:
+                    one_step(n)
+                    n += 1
+                if after_point(n, t1):
+                    break
+        finally:
+            self.counters.steps += generated
         self._phase = "stepping"
         return n
 
