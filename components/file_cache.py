@@ -3,7 +3,8 @@
 A :class:`FileCache` maps a file (its resolved path, modification time and size) and an optional extra
 key to the value computed from it: a changed file is read again, an unchanged one never twice. Each use
 is an explicit, named object (the parsed parameter file, the declared ranges, the FMU descriptions, file
-hashes) with ``clear()``; nothing else in the project keeps module-level state of this kind.
+hashes) with ``clear()``; nothing else in the project keeps module-level state of this kind but the
+trims' disk cache (:mod:`components.trim_cache`), which outlives the process.
 """
 
 from __future__ import annotations

@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import root
 
 from .body import N_STATES as N_BODY
 from .body import STATE_NAMES as BODY_STATES
@@ -26,6 +25,7 @@ from .clutch_transmission import ClutchTransmission
 from .engine import RPM, Engine
 from .errors import SimulationError
 from .steering import Steering
+from .trim_cache import TrimCache
 
 N_STATES = N_BODY + 3
 I_OMEGA_E, I_PRESSURE, I_DEVIATION = N_BODY, N_BODY + 1, N_BODY + 2
@@ -188,6 +188,9 @@ class Tractor:
         }
 
 
+TRIMS = TrimCache()  # the roots of earlier trims, on disk (components/trim_cache.py)
+
+
 def trim(
     params: dict, *, gear: int, throttle: float, x0: float = 0.0, y0: float = 0.0, heading: float = 0.0
 ) -> np.ndarray:
@@ -206,19 +209,22 @@ def trim(
         tractor.rhs(x, 0, dx)
         return [dx[5], dx[10]]
 
-    # Start from the no-slip speed at 90 % of the governor speed: inside the basin of the upper (stable) root.
-    # In the low gears that root lies within a few rpm of the governor speed, on the steep taper of eq. 37,
-    # where the 90 % guess does not converge: then start closer to the governor speed.
-    for fraction in (0.9, 0.97, 0.99, 0.995, 0.999):
-        w_guess = fraction * tractor.engine.Omega_gov / (tractor.ct.ratio * tractor.ct.g_FD)
-        sol = root(residual, [0.95 * tractor.body.r * w_guess, w_guess], method="hybr", options={"xtol": 1e-13})
-        if sol.success and sol.x[0] > 0:
-            break
-    if not sol.success or sol.x[0] <= 0:
+    def solve():
+        from scipy.optimize import root  # 0.4 s of import: only when the cache has no root (TRIMS)
+
+        # Start from the no-slip speed at 90 % of the governor speed: inside the basin of the upper (stable)
+        # root. In the low gears that root lies within a few rpm of the governor speed, on the steep taper of
+        # eq. 37, where the 90 % guess does not converge: then start closer to the governor speed.
+        for fraction in (0.9, 0.97, 0.99, 0.995, 0.999):
+            w_guess = fraction * tractor.engine.Omega_gov / (tractor.ct.ratio * tractor.ct.g_FD)
+            sol = root(residual, [0.95 * tractor.body.r * w_guess, w_guess], method="hybr", options={"xtol": 1e-13})
+            if sol.success and sol.x[0] > 0:
+                return list(sol.x)
         raise SimulationError(
             f"trim in gear {gear} at throttle {throttle}: no straight-line steady state ({sol.message})"
         )
-    residual(sol.x)
+
+    residual(TRIMS.solve({"params": params, "gear": gear, "throttle": throttle}, residual, solve))
     x[0], x[1], x[2] = x0, y0, heading
     x[I_OMEGA_E] = tractor.ct.input_speed(x[10], x[11])
     return x

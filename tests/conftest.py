@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 
 for _threads in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):  # as the console script (orchestrator/entry.py)
     os.environ.setdefault(_threads, "1")
+# the trims' disk cache (components/trim_cache.py) of this session only, for every process it starts
+_TRIM_CACHE = tempfile.mkdtemp(prefix="traverse-test-trims-")
+os.environ["TRAVERSE_CACHE_DIR"] = _TRIM_CACHE
+atexit.register(shutil.rmtree, _TRIM_CACHE, True)
 
 import pytest  # noqa: E402
 
