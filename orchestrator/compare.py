@@ -119,6 +119,8 @@ def plot(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .plots import save_tight
+
     t = col["time"]
     fig, axes = plt.subplots(3, 1, figsize=(10, 11))
     ax = axes[0]
@@ -149,10 +151,7 @@ def plot(
     ax.legend()
     for a in axes:
         a.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_tight(fig, path)
 
 
 def compare_followers(

@@ -12,6 +12,7 @@ import math
 from array import array
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -159,9 +160,19 @@ def draw_figure(kind: str, csv_path: str | Path, out_dir: str | Path, *, waypoin
         fig = _signals_figure(plt, col, names, colors)
     else:
         raise ValueError(f"no figure {kind!r}: one of {', '.join(FIGURES)}")
-    path = out_dir / f"{kind}.png"
+    return save_tight(fig, out_dir / f"{kind}.png")
+
+
+def save_tight(fig: Any, path: Path, dpi: int = 120) -> Path:
+    """``fig`` laid out by tight_layout, written to ``path`` and closed."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    # tight_layout leaves a placeholder layout engine behind, and for a figure with an engine savefig draws
+    # the whole figure once more before the drawing it saves (a third of signals.png's time); the layout
+    # is final here, and the picture the same to the byte
+    fig.set_layout_engine(None)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 

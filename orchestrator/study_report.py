@@ -325,6 +325,8 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .plots import save_tight
+
     metric_of = {lim.signal: lim.metric for lim in result.budget}
     limit_of = {lim.signal: lim.value for lim in result.budget}
     markers = "osD^v<>"
@@ -402,10 +404,7 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
         f"(x: unstable; dashed: budget; dotted: first order)",
         fontsize=11,
     )
-    fig.tight_layout()
-    errors = out / "errors.png"
-    fig.savefig(errors, dpi=110)
-    plt.close(fig)
+    errors = save_tight(fig, out / "errors.png", dpi=110)
 
     fig, ax = plt.subplots(figsize=(7, 5))
     for i, part in enumerate(parts):
@@ -424,11 +423,7 @@ def plot_study(result: StudyResult, out: Path) -> list[Path]:
     ax.set_title("Accuracy against cost (labels: step in ms)", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    wall = out / "wall_time.png"
-    fig.savefig(wall, dpi=110)
-    plt.close(fig)
-    return [errors, wall]
+    return [errors, save_tight(fig, out / "wall_time.png", dpi=110)]
 
 
 def _cost_line(
