@@ -80,12 +80,18 @@ def thinned(x: np.ndarray, y: np.ndarray, buckets: int) -> tuple[np.ndarray, np.
     if n <= 4 * buckets:
         return x, y
     edges = np.linspace(0, n, buckets + 1).astype(int)
-    picks = []
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        if b > a:
-            seg = y[a:b]
-            picks += sorted({a, b - 1, a + int(np.argmin(seg)), a + int(np.argmax(seg))})
-    i = np.asarray(picks)
+    starts, sizes = edges[:-1], np.diff(edges)  # every bucket holds more than 4 points here
+    # the buckets as rows of one array, padded past their ends so that the padding never is a row's first
+    # lowest (+inf) or highest (-inf) point: np.argmin/argmax per row as per bucket, NaN winning alike
+    index = starts[:, None] + np.arange(sizes.max())[None, :]
+    inside = np.arange(sizes.max())[None, :] < sizes[:, None]
+    values = y[np.minimum(index, n - 1)]
+    lowest = np.argmin(np.where(inside, values, np.inf), axis=1)
+    highest = np.argmax(np.where(inside, values, -np.inf), axis=1)
+    picks = np.sort(np.stack([starts, starts + sizes - 1, starts + lowest, starts + highest], axis=1), axis=1)
+    keep = np.ones(picks.shape, dtype=bool)
+    keep[:, 1:] = picks[:, 1:] != picks[:, :-1]  # each point once, in time order
+    i = picks[keep]
     return x[i], y[i]
 
 

@@ -29,6 +29,54 @@ def test_chosen_columns_are_the_full_reads_columns(tmp_path):
         read_results(path)
 
 
+def _thinned_by_loop(x: np.ndarray, y: np.ndarray, buckets: int) -> tuple[np.ndarray, np.ndarray]:
+    """The thinning written as a loop over the buckets (what plots.thinned computes with arrays)."""
+    if len(x) <= 4 * buckets:
+        return x, y
+    edges = np.linspace(0, len(x), buckets + 1).astype(int)
+    picks: list[int] = []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        seg = y[a:b]
+        picks += sorted({a, b - 1, a + int(np.argmin(seg)), a + int(np.argmax(seg))})
+    i = np.asarray(picks)
+    return x[i], y[i]
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.lists(
+        st.one_of(st.floats(-1e6, 1e6, allow_nan=False), st.sampled_from([0.0, 1.0, np.inf, -np.inf, np.nan])),
+        min_size=1,
+        max_size=3000,
+    ),
+    st.integers(min_value=1, max_value=200),
+)
+def test_thinning_picks_the_points_the_bucket_loop_picks(values, buckets):
+    """Ties (a flat stretch), infinities and NaN included: the same points, in the same order."""
+    y = np.asarray(values)
+    x = np.arange(len(y)) * 0.02
+    tx, ty = thinned(x, y, buckets)
+    ex, ey = _thinned_by_loop(x, y, buckets)
+    assert tx.tobytes() == ex.tobytes() and ty.tobytes() == ey.tobytes()
+
+
+@pytest.mark.parametrize("n", [2401, 3001, 3599, 30001])
+def test_thinning_a_runs_line_as_the_bucket_loop_does(n):
+    """The figures' case, 600 buckets of a few points each (unequal by one), positive and signed lines,
+    a flat one and one with a NaN."""
+    rng = np.random.default_rng(n)
+    x = np.arange(n) * 0.02
+    for y in (
+        rng.uniform(1.0, 2.0, n),
+        rng.normal(size=n),
+        np.full(n, 3.0),
+        np.where(np.arange(n) == n // 3, np.nan, x),
+    ):
+        tx, ty = thinned(x, y, 600)
+        ex, ey = _thinned_by_loop(x, y, 600)
+        assert tx.tobytes() == ex.tobytes() and ty.tobytes() == ey.tobytes()
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=1, max_size=3000),
