@@ -12,6 +12,11 @@ and the ratios this checkout / the other. Use it for "no slower than before" cla
 plots and the replay page: what a user waits for), its wall and CPU time; ``--this-args`` are extra
 ``traverse run`` options for this checkout only (``--this-args=--no-estimate`` against a commit from
 before the error estimate).
+
+Both trees are byte-compiled first (``compileall``), as an installed package or any second start is: a
+machine with ``PYTHONDONTWRITEBYTECODE=1`` (this one) would otherwise compile the project's ~80 modules
+at every start (0.3-0.4 s of a 5 s run), or only on the side that has a ``__pycache__`` from earlier.
+``--no-bytecode`` removes both trees' ``__pycache__`` folders instead: every start compiles.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import json
 import os
 import resource
 import shlex
+import shutil
 import statistics
 import subprocess
 import sys
@@ -64,6 +70,17 @@ def _run(tree: Path, scenario: str, stop: float) -> dict[str, float]:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _bytecode(tree: Path, compiled: bool) -> None:
+    """The tree's own packages byte-compiled (``compiled``) or without any ``__pycache__``."""
+    packages = [str(tree / p) for p in ("orchestrator", "components")]
+    if compiled:
+        subprocess.run([sys.executable, "-m", "compileall", "-q", *packages], check=True, capture_output=True)
+        return
+    for package in packages:
+        for cache in Path(package).rglob("__pycache__"):
+            shutil.rmtree(cache)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--base", required=True, help="the commit to compare with (any git revision)")
@@ -72,6 +89,7 @@ def main() -> None:
     ap.add_argument("--scenario", default="scenarios/leader_follower.toml")
     ap.add_argument("--whole", action="store_true", help="time the whole traverse run process, plots included")
     ap.add_argument("--this-args", default="", help="extra traverse run options for this checkout (with --whole)")
+    ap.add_argument("--no-bytecode", action="store_true", help="no __pycache__ in either tree: every start compiles")
     args = ap.parse_args()
     extra = shlex.split(args.this_args)
     with tempfile.TemporaryDirectory(prefix="traverse_base_") as tmp:
@@ -86,6 +104,7 @@ def main() -> None:
                     env={**os.environ, "PYTHONPATH": str(tree)},
                     capture_output=True,
                 )
+                _bytecode(tree, not args.no_bytecode)
             runs: dict[str, list[dict[str, float]]] = {"base": [], "this": []}
             for _ in range(args.repeats):
                 if args.whole:
