@@ -45,9 +45,11 @@ def _start(algorithm: str, multiple_c: int):
     return alg, slaves
 
 
-def by_do_step(algorithm: str, multiple_c: int = 1, fault=None):
+def by_do_step(algorithm: str, multiple_c: int = 1, fault=None, started=None):
     """Values at every point, each slave's calls and the counters, stepping with ``do_step`` (the loop)."""
     alg, slaves = _start(algorithm, multiple_c)
+    if started is not None:
+        started.append(alg)
     read = alg.reader(NAMES)
     values = [read()]
     for n in range(STEPS):
@@ -58,8 +60,10 @@ def by_do_step(algorithm: str, multiple_c: int = 1, fault=None):
     return values, slaves, alg
 
 
-def by_advance_to(algorithm: str, multiple_c: int = 1, fault=None):
+def by_advance_to(algorithm: str, multiple_c: int = 1, fault=None, started=None):
     alg, slaves = _start(algorithm, multiple_c)
+    if started is not None:
+        started.append(alg)
     read = alg.reader(NAMES)
     values = [read()]
     times = []
@@ -130,16 +134,29 @@ def _nan_at(name: str, at: int):
     return fault
 
 
+def _fail_get_of(name: str, at: int):
+    def fault(n, slaves):
+        if n == at:
+            slaves[name].answer["fmi2GetReal"] = 3
+
+    return fault
+
+
 @pytest.mark.parametrize("algorithm", FIXED)
 @pytest.mark.parametrize("at", [5, 13])  # an untimed step (generated) and a profiled one (the loop)
 def test_generated_steps_fail_where_and_as_the_loop_does(algorithm, at):
-    for fault, error in ((_fail_step_of("B", at), FmuCallError), (_nan_at("B", at), NonFiniteValueError)):
+    """A failed doStep, a NaN crossing a connection and a failed read of the point after the step: the
+    same error, and the algorithm at the same step (where the run says it stopped)."""
+    faults = ((_fail_step_of("B", at), FmuCallError), (_nan_at("B", at), NonFiniteValueError))
+    for fault, error in (*faults, (_fail_get_of("C", at), FmuCallError)):
+        loop, generated = [], []
         with pytest.raises(error) as loop_err:
-            by_do_step(algorithm, 3, fault)
+            by_do_step(algorithm, 3, fault, loop)
         with pytest.raises(error) as err:
-            by_advance_to(algorithm, 3, fault)
+            by_advance_to(algorithm, 3, fault, generated)
         assert str(err.value) == str(loop_err.value)
         assert getattr(err.value, "step", None) == getattr(loop_err.value, "step", None)
+        assert generated[0].n == loop[0].n
 
 
 def test_a_recorder_is_called_at_its_interval_even_when_changed_after_construction():

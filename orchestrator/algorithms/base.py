@@ -291,7 +291,9 @@ class Algorithm(abc.ABC):
         self._loop_steps = frozenset(loop)
         c, phases, p = self.counters, self._phases, self._period
         # step n: the program of n's due pattern, then the exchange of point n + 1's
-        return [compile_step(phases[r][0], phases[(r + 1) % p][1], c.step_calls, c.untimed_calls) for r in range(p)]
+        return [
+            compile_step(phases[r][0], phases[(r + 1) % p][1], c.step_calls, c.untimed_calls, self) for r in range(p)
+        ]
 
     # --- running -----------------------------------------------------------------------------------------
     def time_of(self, n: int) -> float:
@@ -385,10 +387,10 @@ class Algorithm(abc.ABC):
                 t, t1 = t1, (start + (n + 1) * h_ns) / NS_PER_S
                 if straight is not None and n % PROFILE_EVERY and n not in loop_only:
                     generated += 1
-                    straight[n % period](n, t, t1)
+                    straight[n % period](n, t, t1)  # sets self.n = n + 1 before the point's exchange
                     if defers:
                         self._stale = True
-                    self.n = n = n + 1
+                    n += 1
                 else:
                     one_step(n)
                     n += 1

@@ -86,17 +86,21 @@ class _Source:
         self.emit(f"if s: {self.bind('i', item.instance)}.check_step(s, t)")
 
 
-def compile_step(program: Sequence[Any], exchange: Sequence[Any], calls: list[int], untimed: list[int]) -> Callable:
-    """``step(n, t, t1)``: the step ``program`` from t = t_n, then the point-(n + 1) ``exchange`` at t1 = t_n+1,
-    as the base class's loop runs them for a step it does not time, counting into ``calls`` and ``untimed``
-    (the counters' lists, kept by identity)."""
+def compile_step(
+    program: Sequence[Any], exchange: Sequence[Any], calls: list[int], untimed: list[int], owner: Any
+) -> Callable:
+    """``step(n, t, t1)``: the step ``program`` from t = t_n, then ``owner.n = n + 1`` (the algorithm is at
+    point n + 1 from there on, as in its loop: an error of the point's exchange belongs to it), then the
+    point-(n + 1) ``exchange`` at t1 = t_n+1, as the base class's loop runs them for a step it does not
+    time, counting into ``calls`` and ``untimed`` (the counters' lists, kept by identity)."""
     src = _Source()
-    src.bound.update(calls=calls, untimed=untimed)
+    src.bound.update(calls=calls, untimed=untimed, owner=owner)
     for item in program:
         if type(item) is SweepExchange:
             src.exchange(item.ops, "t1")
         else:
             src.step_call(item)
+    src.emit("owner.n = m")
     src.exchange(exchange, "t1")
     names = ", ".join(src.bound)
     body = src.lines or ["        pass"]
