@@ -35,7 +35,10 @@ class Algorithm(abc.ABC):
     * ``initialize()`` sets parameters and input start values, enters initialization mode, propagates
       outputs along the connections once in the order of the initialization dependencies
       (InitialUnknowns), exits initialization mode and performs communication point 0.
-    * ``do_step(n)`` advances from t_n to t_{n+1} and then performs communication point n + 1.
+    * ``do_step(n)`` advances from t_n to t_{n+1} and then performs communication point n + 1;
+      ``advance_to(n_end, after_point)`` does so step after step with the checks made once (what a
+      simulation's loop calls), through generated straight-line steps where the master is the base
+      class's own loop (:mod:`.straight`).
     * A communication point m applies the events whose time is t_m (an event off the grid is an error at
       setup), then exchanges: the outputs of the components due at m are read and the inputs of those
       components set from them, converted along each connection (target = gain source + offset), in the
