@@ -118,6 +118,12 @@ class _Recorder(Observer, abc.ABC):
         """Record the values of step ``n`` at time ``t``."""
 
 
+def csv_line(t: float, values: Sequence[Any]) -> str:
+    """The row ``t, *values`` as ``csv.writer(f, lineterminator="\n")`` writes it, for values that need no
+    quoting (numbers, hexadecimal text)."""
+    return f"{t!r},{','.join(map(str, values))}\n" if values else f"{t!r}\n"
+
+
 class CsvRecorder(_Recorder):
     """Rows ``time, <instance>.<variable>, ...`` every ``interval`` base steps (and at the end), flushed
     as written. Booleans are written 0/1, Binary values (FMI 3.0) as hexadecimal digits.
@@ -151,6 +157,9 @@ class CsvRecorder(_Recorder):
         self._diagnostics = run.diagnostics
         self._bools = [i for i, c in enumerate(self.columns) if run.output_type(c) == "Boolean"]
         self._binaries = [i for i, c in enumerate(self.columns) if run.output_type(c) == "Binary"]
+        # Numbers, 0/1 and hexadecimal digits never need the csv module's quoting, and joined by hand a row
+        # costs three quarters of writerow (the same text: the csv module writes numbers as str() does)
+        self._joined = all(run.output_type(c) != "String" for c in self.columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.status_path.exists():
             self.status_path.unlink()  # a sidecar from an earlier run would describe the wrong file
@@ -170,7 +179,10 @@ class CsvRecorder(_Recorder):
             values[i] = int(values[i])
         for i in self._binaries:
             values[i] = values[i].hex()
-        self._writer.writerow([t] + values)
+        if self._joined:
+            self._file.write(csv_line(t, values))
+        else:
+            self._writer.writerow([t] + values)
         self._file.flush()
         self._last = n
         self.rows += 1

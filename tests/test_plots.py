@@ -1,12 +1,16 @@
-"""The figures' reader and line thinning (orchestrator/plots.py): what a long run's plots keep of its data."""
+"""The results file: its rows as written, the figures' reader and line thinning (orchestrator/observers.py, plots.py)."""
 
 from __future__ import annotations
+
+import csv
+import io
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from orchestrator.observers import csv_line
 from orchestrator.plots import read_results, thinned
 
 
@@ -97,3 +101,23 @@ def test_a_thinned_line_keeps_its_ends_and_every_buckets_extremes(values, bucket
             if b > a:
                 inside = ty[(tx >= x[a]) & (tx <= x[b - 1])]
                 assert inside.max() == y[a:b].max() and inside.min() == y[a:b].min()
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.lists(
+        st.one_of(
+            st.floats(allow_nan=True, allow_infinity=True),
+            st.integers(min_value=-(2**70), max_value=2**70),
+            st.sampled_from([0, 1, -0.0, 5e-324, 1e308]),
+            st.binary(max_size=8).map(bytes.hex),
+        ),
+        max_size=12,
+    ),
+)
+def test_a_results_row_is_the_text_csv_writer_writes(t, values):
+    """The recorder joins a row of numbers (and Binary values' hexadecimal digits) itself: the same text."""
+    out = io.StringIO()
+    csv.writer(out, lineterminator="\n").writerow([t, *values])
+    assert csv_line(t, values) == out.getvalue()
