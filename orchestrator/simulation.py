@@ -212,8 +212,10 @@ class Simulation:
                         ended.append(inst.name)
 
             observers = self.observers
-            each = tuple(ob.on_step for ob in observers if ob.every == 1)
-            sparse = tuple((ob.every, ob.on_step) for ob in observers if ob.every != 1)
+            # an observer that does not derive from Observer (duck-typed) is called at every point
+            every = [getattr(ob, "every", 1) for ob in observers]
+            each = tuple(ob.on_step for ob, k in zip(observers, every, strict=True) if k == 1)
+            sparse = tuple((k, ob.on_step) for ob, k in zip(observers, every, strict=True) if k != 1)
 
             def after_point(n: int, t: float) -> list[str]:  # not empty: the run ends here, all having reached it
                 if attention[0]:

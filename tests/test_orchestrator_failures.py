@@ -125,6 +125,42 @@ def test_an_observer_failing_stops_the_run_and_frees_instances(fmus, tmp_path):
     assert csv.read_text().splitlines()[-1] == "# run stopped at t = 0.4 s (step 4): disk full"
 
 
+def test_observers_are_called_at_their_points(fmus):
+    """An observer's ``every`` (a recorder's interval, changed after construction too) decides at which
+    points its on_step runs; one that does not derive from Observer is called at every point."""
+
+    class Every3(Observer):
+        every = 3
+
+        def __init__(self):
+            self.points = []
+
+        def on_step(self, n, t):
+            self.points.append(n)
+
+    class DuckTyped:  # the observer protocol without the base class
+        def __init__(self):
+            self.points = []
+
+        def on_setup(self, run):
+            pass
+
+        def on_step(self, n, t):
+            self.points.append(n)
+
+        def on_end(self, n, t):
+            pass
+
+    rec = MemoryRecorder(["F.y"], interval=2)
+    rec.interval = 4
+    every3, duck = Every3(), DuckTyped()
+    with Simulation(faulty_chain(fmus, fail_time=10.0), 0.1, observers=[every3, duck, rec]) as sim:
+        sim.run(1.0)
+    assert every3.points == [0, 3, 6, 9]
+    assert duck.points == list(range(11))
+    assert list(rec.time) == pytest.approx([0.0, 0.4, 0.8, 1.0])  # every 4 steps, and the end
+
+
 def test_unknown_recorded_variable_is_reported_with_a_suggestion(fmus, tmp_path):
     from orchestrator.errors import StructureError
 

@@ -1,4 +1,4 @@
-"""The results file: its rows as written, the figures' reader and line thinning (orchestrator/observers.py, plots.py)."""
+"""The results file: its rows as written, the figures' reader, line thinning (observers.py, plots.py)."""
 
 from __future__ import annotations
 
