@@ -13,6 +13,7 @@ from typing import Any
 
 from fmpy import read_model_description
 
+from components.file_cache import FileCache
 from components.problems import Problems, close_match
 
 from .errors import ScenarioError
@@ -32,13 +33,23 @@ from .vehicles import (
 )
 
 
-def _parameter_starts(path: Path) -> dict[str, Any]:
+def _read_parameter_starts(path: Path) -> dict[str, Any]:
     md = read_model_description(str(path))
     out = {}
     for v in md.modelVariables:
         if v.causality == "parameter":
             out[v.name] = v.start
     return out
+
+
+# An FMU's parameters and their start values (as fmpy gives them), read once per version of the file: a
+# convoy's tractors share their six FMUs, and reading a description is 3 ms (convoy_8: 40 reads of 6 files).
+PARAMETER_STARTS: FileCache[dict[str, Any]] = FileCache("parameter start values of FMU files")
+
+
+def _parameter_starts(path: Path) -> dict[str, Any]:
+    """The FMU's parameters -> start values; the cached dict itself, to be read, never changed."""
+    return PARAMETER_STARTS.get(path, _read_parameter_starts)
 
 
 def _coerce(start: Any, value: Any) -> Any:

@@ -3,6 +3,7 @@ caller runs with run_experiment."""
 
 from __future__ import annotations
 
+import os
 import tomllib
 from pathlib import Path
 
@@ -74,3 +75,27 @@ def test_a_scenario_run_is_a_dataframe_for_a_notebook_and_unpacks_as_before():
     meta = run.metadata
     assert meta["stop"] == 0.2 and meta["steps"] == result.steps and meta["algorithm"] == run.experiment.algorithm
     assert meta["fmus"]["leader.body"].endswith("body.fmu")
+
+
+def test_a_convoys_fmus_are_read_once_for_their_parameters(monkeypatch):
+    """convoy_8's 40 instances share six FMU files: each description is read once for its parameters,
+    and again only when the file changes."""
+    from orchestrator import expand
+
+    read = []
+    real = expand._read_parameter_starts
+    monkeypatch.setattr(expand, "_read_parameter_starts", lambda path: read.append(path) or real(path))
+    expand.PARAMETER_STARTS.clear()
+    exp = load_experiment(ROOT / "scenarios" / "convoy_8.toml", stop=1.0)
+    assert len(exp.structure.components) == 40
+    assert len(read) == len(set(read)) == 6
+    load_experiment(ROOT / "scenarios" / "convoy_8.toml", stop=1.0)
+    assert len(read) == 6
+    changed = read[0]
+    st = changed.stat()
+    try:
+        os.utime(changed, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # as a rebuild would
+        load_experiment(ROOT / "scenarios" / "convoy_8.toml", stop=1.0)
+    finally:
+        os.utime(changed, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert read[6:] == [changed]
