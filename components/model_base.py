@@ -34,6 +34,7 @@ from typing import Any
 from .errors import InputRangeError, ParameterError
 from .integrators import Integrators
 from .model_variables import Var, _param_var, _plain_copy, flatten, parameter_descriptions, unflatten, used_parameters
+from .parameter_ranges import parameter_ranges
 from .parameters import load_parameters
 
 
@@ -58,12 +59,14 @@ class ComponentModel(Integrators, abc.ABC):
         self.base_params = params if params is not None else load_parameters()
         keys = used_parameters(self._build_physics, self.base_params)
         descr = parameter_descriptions()
+        ranges = parameter_ranges()  # once, not per parameter: each lookup stats and resolves the file
         flat = flatten(self.base_params, keys)
         parameters = tuple(
             _param_var(
                 n,
                 v,
                 descr.get(n.split("[")[0]) or f"{n.split('[')[0]} of the parameter file (components/parameters.toml)",
+                ranges,
             )
             for n, v in flat.items()
         )

@@ -10,11 +10,13 @@ file its ``_build_physics`` reads (:func:`used_parameters`), flattened to ``"sec
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from .errors import ParameterError
+from .file_cache import FileCache
 from .units import PARAMETER_UNITS
 
 VERSION = "0.1.0"
@@ -113,11 +115,15 @@ def unflatten(flat: dict[str, Any], base: dict) -> dict:
     return params
 
 
-def _param_var(name: str, value: Any, description: str) -> Var:
-    from .parameter_ranges import parameter_ranges
+def _param_var(name: str, value: Any, description: str, ranges: Mapping[str, Any] | None = None) -> Var:
+    """The FMU variable of a parameter; ``ranges`` the parameter file's (:func:`.parameter_ranges.parameter_ranges`,
+    looked up once by a caller making many)."""
+    if ranges is None:
+        from .parameter_ranges import parameter_ranges
 
+        ranges = parameter_ranges()
     base = name.split("[")[0]
-    rng = parameter_ranges().get(base)
+    rng = ranges.get(base)
     low, high = (None, None) if rng is None else (rng.fmi_min, rng.fmi_max)
     if isinstance(value, bool):
         return Var(name, "Boolean", "parameter", None, description, value, variability="fixed")
@@ -131,12 +137,22 @@ def _param_var(name: str, value: Any, description: str) -> Var:
     return Var(name, "String", "parameter", None, description, str(value), variability="fixed")
 
 
+# every model instance describes its parameters: the file is parsed once per version of it
+DESCRIPTIONS: FileCache[dict[str, str]] = FileCache("parameter descriptions of parameter files")
+
+
 def parameter_descriptions(path=None) -> dict[str, str]:
-    """``"section.key" -> comment`` from the parameter file's trailing comments (its sources and meaning)."""
-    from .parameter_ranges import strip_range
+    """``"section.key" -> comment`` from the parameter file's trailing comments (its sources and meaning);
+    the cached dict itself, to be read, never changed."""
     from .parameters import DEFAULT_PARAMETER_FILE
 
-    text = open(path or DEFAULT_PARAMETER_FILE, encoding="utf-8").read().splitlines()
+    return DESCRIPTIONS.get(path or DEFAULT_PARAMETER_FILE, _read_descriptions)
+
+
+def _read_descriptions(path: Path) -> dict[str, str]:
+    from .parameter_ranges import strip_range
+
+    text = open(path, encoding="utf-8").read().splitlines()
     section, out = None, {}
     block: list[str] = []  # the last comment block of the section: explains the keys below it
     in_block = False
