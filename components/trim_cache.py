@@ -118,7 +118,11 @@ class TrimCache:
             return None
         if not all(math.isfinite(v) for v in root):
             return None
-        again = [float(v) for v in residual(root)]
+        try:
+            again = [float(v) for v in residual(root)]
+        except Exception as exc:  # noqa: BLE001 - a root of the wrong length, or one the equations refuse
+            _LOG.debug("trim cache entry %s does not fit the equations (%s): solving again", path, exc)
+            return None
         if again != stored:
             _LOG.debug("trim cache entry %s does not reproduce its residual: solving again", path)
             return None

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from components import tractor
@@ -72,9 +72,13 @@ def test_another_gear_throttle_or_parameter_is_another_entry(cache):
         st.just(b""),
         st.just(b'{"format": 1, "root": ["nan", "1.0"], "residual": ["0.0", "0.0"]}'),
         st.just(b'{"root": [1, 2, 3]}'),
+        st.just(b'{"format": 1, "root": ["1.0"], "residual": ["0.0"]}'),  # one unknown short
+        st.just(b'{"format": 1, "root": "12", "residual": ["0.0", "0.0"]}'),
         st.just(b"[]"),
     )
 )
+@example(damage=b'{"format": 1, "root": ["1.0"], "residual": ["0.0"]}')
+@example(damage=b"")
 def test_a_damaged_entry_is_solved_again_and_rewritten(cache, damage):
     fresh = _solved()
     _trim()

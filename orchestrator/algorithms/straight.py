@@ -103,8 +103,8 @@ def compile_step(
     src.emit("owner.n = m")
     src.exchange(exchange, "t1")
     names = ", ".join(src.bound)
-    body = src.lines or ["        pass"]
-    text = "\n".join([f"def make({names}):", "    def step(n, t, t1):", "        m = n + 1", *body, "    return step"])
+    head = [f"def make({names}):", "    def step(n, t, t1):", "        m = n + 1"]
+    text = "\n".join([*head, *src.lines, "    return step"])
     namespace: dict[str, Any] = {}
     exec(compile(text, "<traverse generated step>", "exec"), namespace)  # noqa: S102 - our own text, names bound
     step = namespace["make"](**src.bound)
