@@ -213,9 +213,9 @@ class Simulation:
 
             observers = self.observers
             # an observer that does not derive from Observer (duck-typed) is called at every point
-            every = [getattr(ob, "every", 1) for ob in observers]
-            each = tuple(ob.on_step for ob, k in zip(observers, every, strict=True) if k == 1)
-            sparse = tuple((k, ob.on_step) for ob, k in zip(observers, every, strict=True) if k != 1)
+            intervals = [getattr(ob, "every", 1) for ob in observers]
+            each = tuple(ob.on_step for ob, k in zip(observers, intervals, strict=True) if k == 1)
+            sparse = tuple((k, ob.on_step) for ob, k in zip(observers, intervals, strict=True) if k != 1)
 
             def after_point(n: int, t: float) -> list[str]:  # not empty: the run ends here, all having reached it
                 if attention[0]:
@@ -224,8 +224,8 @@ class Simulation:
                     range_check(n)
                 for on_step in each:
                     on_step(n, t)
-                for every, on_step in sparse:
-                    if not n % every:
+                for k, on_step in sparse:
+                    if not n % k:
                         on_step(n, t)
                 return ended
 

@@ -176,8 +176,8 @@ class _RaisesAttention(Generic[_V]):
     def __set_name__(self, owner: type, name: str) -> None:
         self.slot = "_" + name
 
-    def __get__(self, obj: Any, owner: type | None = None) -> _V | None:
-        return getattr(obj, self.slot)
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:  # _V | None on an instance
+        return self if obj is None else getattr(obj, self.slot)
 
     def __set__(self, obj: Any, value: _V | None) -> None:
         setattr(obj, self.slot, value)
