@@ -37,9 +37,12 @@ def chain(multiple_c: int = 1):
     return s, slaves
 
 
-def _start(algorithm: str, multiple_c: int):
+def _start(algorithm: str, multiple_c: int, started: list | None = None):
+    """The algorithm set up and initialized on the chain (and appended to ``started``), its slaves."""
     structure, slaves = chain(multiple_c)
     alg = ALGORITHMS[algorithm]()
+    if started is not None:
+        started.append(alg)
     alg.setup(structure, slaves, H_NS, 0, STEPS * H_NS)
     alg.initialize()
     return alg, slaves
@@ -47,9 +50,7 @@ def _start(algorithm: str, multiple_c: int):
 
 def by_do_step(algorithm: str, multiple_c: int = 1, fault=None, started=None):
     """Values at every point, each slave's calls and the counters, stepping with ``do_step`` (the loop)."""
-    alg, slaves = _start(algorithm, multiple_c)
-    if started is not None:
-        started.append(alg)
+    alg, slaves = _start(algorithm, multiple_c, started)
     read = alg.reader(NAMES)
     values = [read()]
     for n in range(STEPS):
@@ -61,9 +62,7 @@ def by_do_step(algorithm: str, multiple_c: int = 1, fault=None, started=None):
 
 
 def by_advance_to(algorithm: str, multiple_c: int = 1, fault=None, started=None):
-    alg, slaves = _start(algorithm, multiple_c)
-    if started is not None:
-        started.append(alg)
+    alg, slaves = _start(algorithm, multiple_c, started)
     read = alg.reader(NAMES)
     values = [read()]
     times = []
