@@ -14,6 +14,8 @@ for traverse alone).
   fmi2GetReal of VanDerPol.x0 and of f1's output, the two fmi2SetReal of the connected inputs, four
   fmi2DoStep; every 20 steps one fmi2GetReal per FMU of every Real output, appended to a list. What is
   left of Python's floor for this loop.
+* **calls**: the bare loop's ten FMI calls per step and nothing else, no recording at all (the issue's
+  own yardstick); traverse's paired ratio to it is printed last.
 * **straight**: the bare calls plus everything traverse checks and keeps per step, written out as a
   generated step function of this system would be (``time_straight``): where the master's own cost can go.
 * **ecos** (ecospy) and **libcosim** (libcosimpy): the same system built with their APIs, stepped to the
@@ -156,6 +158,24 @@ def time_bare(stop: float) -> float:
     return wall / n_steps
 
 
+def time_calls(stop: float) -> float:
+    """The bare loop's ten FMI calls per step and nothing else: no recording (the issue's yardstick)."""
+    slaves, links, _, steps = _raw_system()
+    n_steps = round(stop / H)
+    t0 = perf_counter()
+    for k in range(n_steps):
+        for get, c, svr, sval, put, d, dvr, dval in links:
+            get(c, svr, 1, sval)
+            dval[0] = sval[0]
+            put(d, dvr, 1, dval)
+        t = k * H
+        for do_step, c in steps:
+            do_step(c, t, H, 1)
+    wall = perf_counter() - t0
+    _free(slaves)
+    return wall / n_steps
+
+
 def time_straight(stop: float) -> float:
     """The step a generated step function of traverse would run, written out for this system: the bare
     calls plus what traverse checks and keeps (every status, a set value's non-finiteness, integer time,
@@ -259,6 +279,7 @@ def time_libcosim(stop: float) -> float:
 TOOLS = {
     "traverse": time_traverse,
     "bare": time_bare,
+    "calls": time_calls,
     "straight": time_straight,
     "ecos": time_ecos,
     "libcosim": time_libcosim,
@@ -313,6 +334,9 @@ def main() -> None:
         if ts:
             m = statistics.median(ts)
             print(f"{tool:10s} {m * 1e6:8.2f} {m / bare:7.2f} {paired[tool]:7.2f}")
+    if times["calls"] and times["traverse"]:
+        against = statistics.median(x / c for x, c in zip(times["traverse"], times["calls"], strict=False))
+        print(f"traverse against the calls alone (no recording at all), paired: {against:.2f}")
 
 
 if __name__ == "__main__":
