@@ -14,6 +14,7 @@ typed error is raised. Leaving the ``with`` block removes the extracted files.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from time import perf_counter
@@ -229,8 +230,15 @@ class Simulation:
                         on_step(n, t)
                 return ended
 
+            # with no range to check and no observer at every point, a point needs after_point only where a
+            # sparse observer is due (the intervals' gcd) or an instance raised the attention flag
+            if range_check is None and not each:
+                every = math.gcd(*(k for k, _ in sparse)) if sparse else n_stop + 1
+            else:
+                every = 1
             look(0)
-            last = 0 if after_point(0, alg.time) else alg.advance_to(n_stop, after_point)
+            stopped_at_start = after_point(0, alg.time)
+            last = 0 if stopped_at_start else alg.advance_to(n_stop, after_point, every=every, attention=attention)
             alg.terminate()
             wall = perf_counter() - wall0
             for ob in observers:

@@ -103,6 +103,20 @@ def test_a_step_that_logged_an_error_is_a_failure_whatever_status_carried_it(c_f
     assert lines[1:4] == ["0.0,0", "0.25,1", "0.5,2"] and lines[-1].startswith("# run stopped at t = 0.75 s")
 
 
+def test_a_logged_error_stops_the_run_where_it_happened_between_sparse_recordings(c_fmu):
+    """With only a recorder every 4 points and no declared range, the loop skips the points in between, but
+    the flag the instance raises when it logs an error makes the run look at that point: it stops at 0.75 s
+    (step 3), not at the next recorded point (1.0 s)."""
+    structure = build_structure([Component("C", c_fmu, parameters={"k": -1.0})], [])
+    rec = MemoryRecorder(["C.steps"], interval=4)
+    with Simulation(structure, 0.25, "jacobi", [rec]) as sim:
+        with pytest.raises(FmuCallError) as err:
+            sim.run(2.0)
+        assert sim.algorithm is not None and sim.algorithm.n == 3
+    assert (err.value.instance, err.value.time) == ("C", 0.75)
+    assert list(rec.time) == [0.0] and rec.error is err.value
+
+
 @pytest.mark.parametrize(
     ("k", "status", "says"),
     [(-2.0, "error", "k = -2 is negative"), (-3.0, "fatal", "k = -3 is negative"), (-4.0, "discard", "k = -4")],

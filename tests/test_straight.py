@@ -117,6 +117,21 @@ def test_iterated_masters_keep_the_loop():
     assert values == [1, 2, 3] and alg.n == 3 and alg.state == "stepping"
 
 
+def test_after_point_runs_every_kth_point_and_where_attention_is_raised():
+    alg, _ = _start("jacobi", 1)
+    flag = [False]
+    seen = []
+
+    def after_point(m: int, t: float) -> bool:
+        seen.append(m)
+        flag[0] = m == 3  # as an instance would raise it in the step to point 4 (Simulation resets it)
+        return False
+
+    assert alg.advance_to(14, after_point, every=3, attention=flag) == 14
+    assert seen == [3, 4, 6, 9, 12]  # point 4 for the flag; not 14, which is no multiple of 3
+    assert alg.n == 14 and alg.counters.steps == 14
+
+
 def _fail_step_of(name: str, at: int):
     def fault(n, slaves):
         if n == at:
@@ -156,6 +171,10 @@ def test_generated_steps_fail_where_and_as_the_loop_does(algorithm, at):
         assert str(err.value) == str(loop_err.value)
         assert getattr(err.value, "step", None) == getattr(loop_err.value, "step", None)
         assert generated[0].n == loop[0].n
+        # the counters: every step before the failing one; a generated step that failed is not counted (the
+        # loop counts the step it fails in: its last)
+        lost = 1 if (loop[0].counters.steps - 1) % 13 else 0
+        assert generated[0].counters.steps == loop[0].counters.steps - lost
 
 
 def test_a_recorder_is_called_at_its_interval_even_when_changed_after_construction():

@@ -292,11 +292,13 @@ class Algorithm(abc.ABC):
         if self.n_stop is not None:
             loop.add(self.n_stop - 1)
         self._loop_steps = frozenset(loop)
-        c, phases, p = self.counters, self._phases, self._period
-        # step n: the program of n's due pattern, then the exchange of point n + 1's
-        return [
-            compile_step(phases[r][0], phases[(r + 1) % p][1], c.step_calls, c.untimed_calls, self) for r in range(p)
+        phases, p = self._phases, self._period
+        # per phase, the components whose doStep its program calls (counted once a step completed)
+        self._straight_calls = [
+            tuple(item.index for item in program if type(item) is not SweepExchange) for program, _ in phases
         ]
+        # step n: the program of n's due pattern, then the exchange of point n + 1's
+        return [compile_step(phases[r][0], phases[(r + 1) % p][1], self) for r in range(p)]
 
     # --- running -----------------------------------------------------------------------------------------
     def time_of(self, n: int) -> float:
@@ -369,11 +371,19 @@ class Algorithm(abc.ABC):
         self._one_step(n)
         self._phase = "stepping"
 
-    def advance_to(self, n_end: int, after_point: Callable[[int, float], object]) -> int:
+    def advance_to(
+        self,
+        n_end: int,
+        after_point: Callable[[int, float], object],
+        *,
+        every: int = 1,
+        attention: list[bool] | None = None,
+    ) -> int:
         """``do_step(n)`` for n from the current step to ``n_end`` - 1, each followed by ``after_point(m, t_m)``
-        (m = n + 1); stop after a point where it returns something true. Returns the step reached. The
-        checks of ``do_step`` are made once; a fixed-step master runs the steps the sampled profile does not
-        time through its generated step functions (:mod:`.straight`): the same calls, values and errors."""
+        (m = n + 1) at the points m with m % ``every`` == 0 and where ``attention[0]`` is true (a call per
+        point costs what a C FMU's call does); stop after a point where it returns something true. Returns
+        the step reached. ``do_step``'s checks are made once; a fixed-step master runs the steps its sampled
+        profile does not time as generated functions (:mod:`.straight`): the same calls, values, errors."""
         n = self.n
         if self._phase != "stepping":
             raise OrchestratorError(f"{type(self).__name__}.advance_to: not stepping (state: {self._phase})")
@@ -382,27 +392,38 @@ class Algorithm(abc.ABC):
         self._phase = "failed"  # until the steps complete
         straight, period, loop_only = self._straight, self._period, self._loop_steps
         one_step, defers = self._one_step, self._defers
-        start, h_ns = self.start_ns, self.h_ns
-        t1 = (start + n * h_ns) / NS_PER_S
-        generated = 0  # steps the generated functions took (counted once, at the end)
+        start, h_ns, ns_per_s, profile_every = self.start_ns, self.h_ns, NS_PER_S, PROFILE_EVERY
+        look = attention if attention is not None else [False]
+        t1 = (start + n * h_ns) / ns_per_s
+        completed = [0] * period  # generated steps completed, per phase (counted at the end)
         try:
             while n < n_end:
-                t, t1 = t1, (start + (n + 1) * h_ns) / NS_PER_S
-                if straight is not None and n % PROFILE_EVERY and n not in loop_only:
-                    generated += 1
-                    straight[n % period](n, t, t1)  # sets self.n = n + 1 before the point's exchange
+                t, t1 = t1, (start + (n + 1) * h_ns) / ns_per_s
+                if straight is not None and n % profile_every and n not in loop_only:
+                    r = n % period
+                    straight[r](n, t, t1)  # sets self.n = n + 1 before the point's exchange
+                    completed[r] += 1
                     if defers:
                         self._stale = True
                     n += 1
                 else:
                     one_step(n)
                     n += 1
-                if after_point(n, t1):
+                if (not n % every or look[0]) and after_point(n, t1):
                     break
         finally:
-            self.counters.steps += generated
+            self._count_generated(completed)
         self._phase = "stepping"
         return n
+
+    def _count_generated(self, completed: list[int]) -> None:
+        c = self.counters
+        for r, k in enumerate(completed):
+            if k:
+                c.steps += k
+                for i in self._straight_calls[r]:
+                    c.step_calls[i] += k
+                    c.untimed_calls[i] += k
 
     def _one_step(self, n: int) -> None:
         counters = self.counters

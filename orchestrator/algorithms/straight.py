@@ -8,11 +8,13 @@ the source of one function, with every call, buffer, value reference array, gain
 closure variable, and compiles it once per due pattern at setup.
 
 The generated step does exactly what the loop does for a step the sampled profile does not time, in the
-same order, with the same values and errors: each doStep counted (``step_calls``, ``untimed_calls``), each
-status checked through its instance when it is not OK, each value crossing a connection checked finite
-before it is converted (target = source * gain + offset, the same two roundings), each partial read copied
-into its buffer. An operation it does not know is called through its own ``run``. Timed steps, shortened
-last steps, steps whose point applies events and the final point keep the loop (``Algorithm.advance_to``).
+same order, with the same values and errors: each status checked through its instance when it is not OK,
+each value crossing a connection checked finite before it is converted (target = source * gain + offset,
+the same two roundings), each partial read copied into its buffer. An operation it does not know is
+called through its own ``run``. Timed steps, shortened last steps, steps whose point applies events and
+the final point keep the loop (``Algorithm.advance_to``). The doSteps are counted per completed step, by
+phase (eight list increments a step were a third of what traverse adds to the bare calls): after a
+failure the counters lack the calls of the step that failed.
 """
 
 from __future__ import annotations
@@ -81,20 +83,16 @@ class _Source:
     def step_call(self, item: Any) -> None:
         fn, c, h = self.bind("f", item.fn), self.bind("c", item.component), self.bind("h", item.h)
         self.emit(f"s = {fn}({c}, t, {h}, 1)")
-        self.emit(f"calls[{item.index}] += 1")
-        self.emit(f"untimed[{item.index}] += 1")
         self.emit(f"if s: {self.bind('i', item.instance)}.check_step(s, t)")
 
 
-def compile_step(
-    program: Sequence[Any], exchange: Sequence[Any], calls: list[int], untimed: list[int], owner: Any
-) -> Callable:
+def compile_step(program: Sequence[Any], exchange: Sequence[Any], owner: Any) -> Callable:
     """``step(n, t, t1)``: the step ``program`` from t = t_n, then ``owner.n = n + 1`` (the algorithm is at
     point n + 1 from there on, as in its loop: an error of the point's exchange belongs to it), then the
     point-(n + 1) ``exchange`` at t1 = t_n+1, as the base class's loop runs them for a step it does not
-    time, counting into ``calls`` and ``untimed`` (the counters' lists, kept by identity)."""
+    time. It counts nothing: its caller counts the steps it completed (``Algorithm.advance_to``)."""
     src = _Source()
-    src.bound.update(calls=calls, untimed=untimed, owner=owner)
+    src.bound.update(owner=owner)
     for item in program:
         if type(item) is SweepExchange:
             src.exchange(item.ops, "t1")
