@@ -137,14 +137,9 @@ def _free(slaves) -> None:
         s.freeInstance()
 
 
-def time_bare(stop: float) -> float:
-    slaves, links, records, steps = _raw_system()
-    rows = []
-    n_steps = round(stop / H)
-    t0 = perf_counter()
-    for k in range(n_steps):
-        if k % EVERY == 0:
-            rows.append(_row(k * H, records))
+def _bare_steps(links, steps, first: int, last: int) -> None:
+    """The bare calls of steps ``first`` to ``last`` - 1: the links' gets and sets, then every doStep."""
+    for k in range(first, last):
         for get, c, svr, sval, put, d, dvr, dval in links:
             get(c, svr, 1, sval)
             dval[0] = sval[0]
@@ -152,6 +147,16 @@ def time_bare(stop: float) -> float:
         t = k * H
         for do_step, c in steps:
             do_step(c, t, H, 1)
+
+
+def time_bare(stop: float) -> float:
+    slaves, links, records, steps = _raw_system()
+    rows = []
+    n_steps = round(stop / H)
+    t0 = perf_counter()
+    for k in range(0, n_steps, EVERY):  # a row, then the steps to the next one
+        rows.append(_row(k * H, records))
+        _bare_steps(links, steps, k, min(k + EVERY, n_steps))
     rows.append(_row(n_steps * H, records))
     wall = perf_counter() - t0
     _free(slaves)
@@ -163,14 +168,7 @@ def time_calls(stop: float) -> float:
     slaves, links, _, steps = _raw_system()
     n_steps = round(stop / H)
     t0 = perf_counter()
-    for k in range(n_steps):
-        for get, c, svr, sval, put, d, dvr, dval in links:
-            get(c, svr, 1, sval)
-            dval[0] = sval[0]
-            put(d, dvr, 1, dval)
-        t = k * H
-        for do_step, c in steps:
-            do_step(c, t, H, 1)
+    _bare_steps(links, steps, 0, n_steps)
     wall = perf_counter() - t0
     _free(slaves)
     return wall / n_steps

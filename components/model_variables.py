@@ -115,13 +115,9 @@ def unflatten(flat: dict[str, Any], base: dict) -> dict:
     return params
 
 
-def _param_var(name: str, value: Any, description: str, ranges: Mapping[str, Any] | None = None) -> Var:
-    """The FMU variable of a parameter; ``ranges`` the parameter file's (:func:`.parameter_ranges.parameter_ranges`,
-    looked up once by a caller making many)."""
-    if ranges is None:
-        from .parameter_ranges import parameter_ranges
-
-        ranges = parameter_ranges()
+def _param_var(name: str, value: Any, description: str, ranges: Mapping[str, Any]) -> Var:
+    """The FMU variable of a parameter; ``ranges`` the parameter file's declared ranges
+    (:func:`.parameter_ranges.parameter_ranges`, looked up once by the caller for all its parameters)."""
     base = name.split("[")[0]
     rng = ranges.get(base)
     low, high = (None, None) if rng is None else (rng.fmi_min, rng.fmi_max)
