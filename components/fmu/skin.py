@@ -31,6 +31,7 @@ from pythonfmu.variables import Boolean, Integer, Real, String
 from ..errors import LEFT_RANGE
 from ..models import VERSION, ComponentModel, Var
 from ..units import UNIT_DEFINITIONS
+from .unload_guard import release_interpreter_state
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 _BAD = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}  # returned by a failed get
@@ -73,6 +74,8 @@ class ModelSlave(Fmi2Slave):
         for var in self.model.variables:
             self._register(var)
         self._tables()
+        # pythonfmu 0.7.0's binary frees its interpreter state twice when the host exits: disarmed here
+        release_interpreter_state(self.resources, self.modelName)
 
     # --- variables -----------------------------------------------------------------------------------
     def _register(self, var: Var) -> None:
