@@ -94,10 +94,13 @@ def cmd_run(args) -> int:
 
 def _run_into(experiment, out: Path, args, outdir, budget) -> int:
     from orchestrator.figures import FigureDrawers
-    from orchestrator.plots import FIGURES
+    from orchestrator.plots import FIGURES, vehicles_of_instances
 
     kinds = FIGURES if _draws_figures(args, experiment.structure) else ()
-    with FigureDrawers(kinds) as drawers:  # forked before the FMUs are: matplotlib imported beside the steps
+    vehicles = vehicles_of_instances(experiment.structure.names)
+    span = (experiment.start, experiment.stop)
+    # forked before the FMUs are: matplotlib imported and the signals figure built beside the steps
+    with FigureDrawers(kinds, vehicles=vehicles, span=span) as drawers:
         return _simulate_and_report(experiment, out, args, outdir, budget, drawers)
 
 

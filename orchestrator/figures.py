@@ -29,19 +29,20 @@ from .forked import fork_helper, kill_and_reap, quiet_child, reap
 from .interrupt import STOP_REQUEST
 
 
-def _answer(kind: str, csv_path: str, out_dir: str) -> tuple[str, str, str]:
+def _answer(kind: str, csv_path: str, out_dir: str, prepared=None) -> tuple[str, str, str]:
     from .plots import draw_figure
 
     try:
-        return ("ok", kind, str(draw_figure(kind, csv_path, out_dir)))
+        return ("ok", kind, str(draw_figure(kind, csv_path, out_dir, prepared=prepared)))
     except TraverseError as exc:
         return ("error", kind, str(exc))
 
 
-def _drawer(conn: Connection, parent: int) -> None:
+def _drawer(conn: Connection, parent: int, vehicles: list[str] | None = None, span=(0.0, 1.0)) -> None:
     """The drawer's process: matplotlib imported at a low priority (beside the step loop and the companion
-    it only takes what they leave), then the first figure here and each other one in a fork of this
-    process, matplotlib imported already."""
+    it only takes what they leave) and, where the run's ``vehicles`` are known, the signals figure built
+    ahead (:class:`orchestrator.plots.PreparedSignals`); then the first figure here and each other one in
+    a fork of this process, matplotlib imported already."""
     quiet_child()
     try:
         os.nice(10)
@@ -52,16 +53,24 @@ def _drawer(conn: Connection, parent: int) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot  # noqa: F401 - the import is the work done ahead
 
+    prepared = None
+    if vehicles:
+        from .plots import PreparedSignals
+
+        try:
+            prepared = PreparedSignals(vehicles, span)
+        except Exception:  # noqa: BLE001 - only a head start: the figure is drawn from scratch instead
+            prepared = None
     try:
         kinds, csv_path, out_dir = conn.recv()
     except (EOFError, OSError):  # the parent is gone, or drew without us
         return
 
     def other(kind: str) -> Callable[[Connection, int], None]:
-        return lambda writer, _: writer.send(_answer(kind, csv_path, out_dir))
+        return lambda writer, _: writer.send(_answer(kind, csv_path, out_dir, prepared))
 
     others = [fork_helper(other(kind)) for kind in kinds[1:]]
-    answers = [_answer(kinds[0], csv_path, out_dir)]
+    answers = [_answer(kinds[0], csv_path, out_dir, prepared)]
     for pid, reader in others:
         try:
             answers.append(reader.recv())
@@ -76,14 +85,20 @@ class FigureDrawers:
     returns the figures' paths in the order of ``kinds`` (``draw`` is both); ``cancel()`` kills the drawer
     if it still runs. A context manager."""
 
-    def __init__(self, kinds: tuple[str, ...]):
+    def __init__(
+        self, kinds: tuple[str, ...], *, vehicles: list[str] | None = None, span: tuple[float, float] = (0.0, 1.0)
+    ):
+        """``vehicles`` (in the results' column order) and ``span`` (the run's start and stop): the run the
+        signals figure is built for ahead, while it steps."""
         self.kinds = kinds
+        self._prepare = (vehicles, span) if vehicles and "signals" in kinds else (None, span)
         self._drawer: tuple[int, Connection] | None = None
         self._job: tuple[tuple[str, ...], str, str] | None = None
 
     def start(self) -> FigureDrawers:
         if self.kinds and hasattr(os, "fork"):
-            self._drawer = fork_helper(_drawer, duplex=True)
+            vehicles, span = self._prepare
+            self._drawer = fork_helper(lambda conn, parent: _drawer(conn, parent, vehicles, span), duplex=True)
         return self
 
     def ask(self, csv_path: str | Path, out_dir: str | Path) -> None:

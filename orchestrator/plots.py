@@ -128,6 +128,12 @@ def vehicles_of(columns) -> list[str]:
     return [n[: -len(".body.x")] for n in columns if n.endswith(".body.x")]
 
 
+def vehicles_of_instances(names) -> list[str]:
+    """Vehicle names that have a body, in the order of a system's instances: the order of their columns in
+    the run's results (what :class:`PreparedSignals` is built for before there are results)."""
+    return [n[: -len(".body")] for n in names if n.endswith(".body")]
+
+
 FIGURES = ("paths", "signals")  # paths.png (Fig. 14), signals.png (Fig. 15)
 
 
@@ -136,10 +142,17 @@ def plot_results(csv_path: str | Path, out_dir: str | Path, *, waypoints: dict |
     return [draw_figure(kind, csv_path, out_dir, waypoints=waypoints) for kind in FIGURES]
 
 
-def draw_figure(kind: str, csv_path: str | Path, out_dir: str | Path, *, waypoints: dict | None = None) -> Path:
+def draw_figure(
+    kind: str,
+    csv_path: str | Path,
+    out_dir: str | Path,
+    *,
+    waypoints: dict | None = None,
+    prepared: PreparedSignals | None = None,
+) -> Path:
     """Write one of the :data:`FIGURES` of the results file into ``out_dir``; returns its path. Each reads
     the file itself, so that the two can be drawn at once in processes of their own
-    (:mod:`orchestrator.figures`)."""
+    (:mod:`orchestrator.figures`); ``prepared``: the signals figure built ahead, used if it fits."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -163,7 +176,7 @@ def draw_figure(kind: str, csv_path: str | Path, out_dir: str | Path, *, waypoin
             waypoints = json.loads(wp_file.read_text()) if wp_file.exists() else {}
         fig = _paths_figure(plt, col, names, waypoints, colors)
     elif kind == "signals":
-        fig = _signals_figure(plt, col, names, colors)
+        fig = (prepared.fill(col) if prepared is not None else None) or _signals_figure(plt, col, names, colors)
     else:
         raise ValueError(f"no figure {kind!r}: one of {', '.join(FIGURES)}")
     return save_tight(fig, out_dir / f"{kind}.png")
@@ -214,19 +227,63 @@ def _paths_figure(plt, col: dict[str, np.ndarray], names: list[str], waypoints: 
     return fig
 
 
-def _signals_figure(plt, col: dict[str, np.ndarray], names: list[str], colors: list[str]):
-    t = col["time"]
+def _signal_panels(plt, names: list[str], colors: list[str], line_data):
+    """Fig. 15's figure: a panel per :data:`SIGNAL_PANELS` entry and in it a line per vehicle whose column
+    ``line_data(column, factor)`` gives points for (None: no line). Returns (figure, axes, {column: (line,
+    factor)})."""
     fig, axes = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
+    lines = {}
     for ax, (label, sig, scale) in zip(axes.flat, SIGNAL_PANELS):
         for k, v in enumerate(names):
-            name = f"{v}.{sig}"
-            if name in col:
-                tt, yy = thinned(t, col[name] * scale, _SIGNAL_BUCKETS)
-                ax.plot(tt, yy, _STYLES[k % len(_STYLES)], color=colors[k % len(colors)], label=v)
+            points = line_data(f"{v}.{sig}", scale)
+            if points is not None:
+                style = _STYLES[k % len(_STYLES)]
+                lines[f"{v}.{sig}"] = (ax.plot(*points, style, color=colors[k % len(colors)], label=v)[0], scale)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
-    axes[0, 0].legend()
     fig.suptitle("Leader and follower signals (paper Fig. 15)")
+    return fig, axes, lines
+
+
+def _signals_figure(plt, col: dict[str, np.ndarray], names: list[str], colors: list[str]):
+    t = col["time"]
+
+    def points(name: str, scale: float):
+        return thinned(t, col[name] * scale, _SIGNAL_BUCKETS) if name in col else None
+
+    fig, axes, _ = _signal_panels(plt, names, colors, points)
+    axes[0, 0].legend()  # after the lines: its "best" place depends on them
     return fig
+
+
+class PreparedSignals:
+    """Fig. 15 built and drawn once before its data exists (the figure drawer does it while the run steps,
+    :mod:`orchestrator.figures`), so that the figure's axes, ticks and text layout are ready when the results
+    come: :meth:`fill` then only sets the lines' points. The PNG is the same to the byte as a figure drawn
+    from scratch (``tests/test_plots.py``); results of other vehicles, or without a column of a line, are
+    not this figure's (:meth:`fill` returns None and the caller draws from scratch)."""
+
+    def __init__(self, names: list[str], span: tuple[float, float] = (0.0, 1.0)):
+        import matplotlib.pyplot as plt
+
+        self.names = list(names)
+        colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        placeholder = ([span[0], span[1]], [0.0, 1.0])
+        self._fig, self._axes, self._lines = _signal_panels(plt, self.names, colors, lambda n, s: placeholder)
+        self._fig.canvas.draw()  # makes the tick objects and lays out their texts ahead (the slow part)
+
+    def fill(self, col: dict[str, np.ndarray]):
+        """The figure with the results ``col`` (once), or None if they are not this figure's."""
+        if self._fig is None or vehicles_of(col) != self.names or any(n not in col for n in self._lines):
+            return None
+        t = col["time"]
+        for name, (line, scale) in self._lines.items():
+            line.set_data(*thinned(t, col[name] * scale, _SIGNAL_BUCKETS))
+        for ax in self._axes.flat:
+            ax.relim()
+            ax.autoscale_view()
+        self._axes[0, 0].legend()
+        fig, self._fig = self._fig, None
+        return fig

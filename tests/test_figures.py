@@ -16,7 +16,17 @@ import pytest
 from components.errors import TraverseError
 from orchestrator.figures import FigureDrawers
 from orchestrator.interrupt import RunInterrupted
-from orchestrator.plots import FIGURES, draw_figure
+from orchestrator.plots import (
+    FIGURES,
+    SIGNAL_PANELS,
+    PreparedSignals,
+    _plotted,
+    draw_figure,
+    read_results,
+    save_tight,
+    vehicles_of,
+    vehicles_of_instances,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -152,3 +162,69 @@ def test_without_fork_the_figures_are_drawn_here(results, tmp_path, monkeypatch)
         assert drawers._drawer is None
         got = drawers.draw(results, tmp_path)
     assert [p.name for p in got] == ["paths.png", "signals.png"] and all(p.exists() for p in got)
+
+
+@pytest.fixture(scope="module")
+def full_results(tmp_path_factory) -> Path:
+    """Results of two tractors with every column the signals figure draws (Fig. 15's six panels)."""
+    path = tmp_path_factory.mktemp("figures_full") / "results.csv"
+    t = np.arange(0.0, 12.0, 0.02)
+    names, columns = [], []
+    for k, v in enumerate(("leader", "follower")):
+        for name, values in (
+            ("body.x", 40.0 * np.sin(t / 12.0) - 8.0 * k),
+            ("body.y", 40.0 * (1 - np.cos(t / 12.0))),
+            ("body.heading", t / 12.0),
+            *((sig, (k + 1) * np.sin(t * (j + 1)) + j) for j, (_, sig, _) in enumerate(SIGNAL_PANELS)),
+        ):
+            names.append(f"{v}.{name}")
+            columns.append(values)
+    rows = np.column_stack([t, *columns])
+    lines = [",".join(["time", *names])] + [",".join(repr(float(v)) for v in row) for row in rows]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def test_the_signals_figure_built_ahead_is_the_one_drawn_from_scratch(full_results, tmp_path):
+    """Built and drawn before the results exist, then filled: the PNG is the fresh figure's to the byte."""
+    prepared = PreparedSignals(["leader", "follower"], (0.0, 12.0))
+    col = read_results(full_results, _plotted)
+    fig = prepared.fill(col)
+    assert fig is not None
+    assert prepared.fill(col) is None  # a figure is filled once
+    ahead = save_tight(fig, tmp_path / "ahead.png")
+    fresh = draw_figure("signals", full_results, tmp_path / "fresh")
+    assert ahead.read_bytes() == fresh.read_bytes() and fresh.stat().st_size > 10_000
+
+
+def test_a_figure_built_for_other_results_is_not_used(results, full_results, tmp_path):
+    """Other vehicles, or results without a column one of its lines draws: the figure is drawn from scratch,
+    the same as without one."""
+    assert PreparedSignals(["leader", "follower"]).fill(read_results(results, _plotted)) is None  # no slip
+    other = PreparedSignals(["leader"])
+    assert other.fill(read_results(full_results, _plotted)) is None
+    used = draw_figure("signals", full_results, tmp_path / "other", prepared=other)
+    assert used.read_bytes() == draw_figure("signals", full_results, tmp_path / "fresh").read_bytes()
+
+
+@pytest.mark.slow  # the inner loop keeps the in-process identity tests above
+def test_drawers_told_the_vehicles_write_the_figures_this_process_would(full_results, tmp_path):
+    with FigureDrawers(FIGURES, vehicles=["leader", "follower"], span=(0.0, 12.0)) as drawers:
+        got = drawers.draw(full_results, tmp_path / "forked")
+    for a in got:
+        assert a.read_bytes() == draw_figure(a.stem, full_results, tmp_path / "here").read_bytes()
+
+
+@pytest.mark.parametrize("scenario", ["leader_follower.toml", "convoy_8.toml"])
+def test_the_vehicles_a_run_announces_are_its_results_vehicles(scenario, tmp_path):
+    """The drawer builds the signals figure for the vehicles of the system's instances, before the results
+    exist: they must be the results' vehicles, in their column order, or the head start is never used."""
+    from orchestrator.api import prepare_system
+    from orchestrator.cli import main
+
+    _, structure = prepare_system(ROOT / "scenarios" / scenario)
+    out = tmp_path / "run"
+    args = ["run", str(ROOT / "scenarios" / scenario), "--out", str(out), "--stop", "0.04", "-q"]
+    assert main([*args, "--no-plots", "--no-estimate"]) == 0
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    assert vehicles_of_instances(structure.names) == vehicles_of(header) and len(vehicles_of(header)) >= 2
