@@ -11,8 +11,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from fmpy import read_model_description
-
 from components.file_cache import FileCache
 from components.problems import Problems, close_match
 
@@ -34,7 +32,7 @@ from .vehicles import (
 
 
 def _read_parameter_starts(path: Path) -> dict[str, Any]:
-    md = read_model_description(str(path))
+    md = read_fmu(path, strict=False).model_description  # the parse the description cache keeps
     out = {}
     for v in md.modelVariables:
         if v.causality == "parameter":

@@ -159,6 +159,30 @@ def test_invalid_model_description_strict_and_lenient(fmus, raw_pythonfmu):
     assert list(rec["D.y"]) == [0.0, 0.0, 1.0, 2.0, 3.0]  # it doubles the input it stepped with
 
 
+def test_a_description_is_parsed_once_however_it_is_read(fmus, raw_pythonfmu, monkeypatch, caplog):
+    """Strict and lenient reads share one parse per file version (a scenario reads each FMU both ways); an
+    invalid one still fails every strict read, and the lenient reads warn once."""
+    import orchestrator.fmi.description as description
+
+    parsed = []
+    real = description.read_model_description
+    monkeypatch.setattr(
+        description, "read_model_description", lambda path, **kw: parsed.append(path) or real(path, **kw)
+    )
+    description.DESCRIPTIONS.clear()
+    description.ACCEPTED.clear()
+    for strict in (True, False, True, False):
+        assert read_fmu(fmus["example_gain"], strict=strict) is read_fmu(fmus["example_gain"])
+    assert parsed == [str(fmus["example_gain"])]
+    with caplog.at_level("WARNING", logger="traverse.orchestrator"):
+        for _ in range(2):
+            with pytest.raises(FmuLoadError, match="is not valid FMI 2.0: .*steps"):
+                read_fmu(raw_pythonfmu)
+            assert read_fmu(raw_pythonfmu, strict=False).problems
+    assert parsed.count(str(raw_pythonfmu)) == 2  # validated, then read without validation: once each
+    assert [r.getMessage().count("accepted despite") for r in caplog.records] == [1]
+
+
 def test_undeclared_dependencies_make_a_feedback_an_algebraic_loop(fmus, raw_pythonfmu):
     structure = build_structure(
         [Component("D", raw_pythonfmu), Component("G", fmus["example_gain"])],

@@ -32,7 +32,7 @@ import pythonfmu
 from .. import alternatives, models, rigid_follower
 from ..model_base import ComponentModel
 from ..models import VERSION
-from .closure import payload
+from .closure import Scan, payload
 
 COMPONENTS_DIR = Path(__file__).resolve().parents[1]
 PROJECT_DIR = COMPONENTS_DIR.parent
@@ -86,10 +86,10 @@ ALTERNATIVE_FMUS: tuple[FmuSpec, ...] = (
 ALL_FMUS: tuple[FmuSpec, ...] = FMUS + ALTERNATIVE_FMUS
 
 
-def _component_files(spec: FmuSpec, scanned: dict[Path, list[str]] | None = None) -> list[Path]:
+def _component_files(spec: FmuSpec, scan: Scan | None = None) -> list[Path]:
     """The files of ``components`` the FMU carries: what its script imports, and the parameter file
-    (``scanned``: the modules' imports already read, see :func:`.closure.import_closure`)."""
-    return payload(["components.fmu.skin", spec.model_class.__module__], COMPONENTS_DIR, scanned)
+    (``scan``: what the check found for the FMUs before this one)."""
+    return payload(["components.fmu.skin", spec.model_class.__module__], COMPONENTS_DIR, scan)
 
 
 def _pythonfmu_files() -> list[Path]:
@@ -101,18 +101,33 @@ def _binaries() -> list[Path]:
     return sorted(p for p in root.rglob("*") if p.suffix in (".so", ".dll", ".dylib"))
 
 
-def source_hash(spec: FmuSpec, scanned: dict[Path, list[str]] | None = None) -> str:
+class SourceScan(Scan):
+    """One check's look at the sources (:class:`.closure.Scan`) and each file's digest: the FMUs share
+    most of their files (pythonfmu's binaries among them), each read and hashed once per check."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.digests: dict[Path, bytes] = {}
+
+    def digest(self, path: Path) -> bytes:
+        if path not in self.digests:
+            self.digests[path] = hashlib.sha256(path.read_bytes()).digest()
+        return self.digests[path]
+
+
+def source_hash(spec: FmuSpec, scan: SourceScan | None = None) -> str:
     """Hash of everything that goes into the FMU (components, pythonfmu, binaries, the script name)."""
+    scan = SourceScan() if scan is None else scan
     h = hashlib.sha256()
     h.update(f"{spec.key}:{spec.class_name}:{spec.script_name}:{pythonfmu.__version__}\n".encode())
     pythonfmu_dir = Path(pythonfmu.__file__).parent
     for base, files in (
-        (COMPONENTS_DIR, _component_files(spec, scanned)),
+        (COMPONENTS_DIR, _component_files(spec, scan)),
         (pythonfmu_dir, _pythonfmu_files() + _binaries()),
     ):
         for f in files:
             h.update(f.relative_to(base).as_posix().encode() + b"\0")
-            h.update(hashlib.sha256(f.read_bytes()).digest())
+            h.update(scan.digest(f))
     return h.hexdigest()
 
 
@@ -204,12 +219,12 @@ def stale_fmus(fmu_dir: str | Path = DEFAULT_FMU_DIR, specs=FMUS) -> list[tuple[
     """(spec, reason) for every FMU of ``specs`` (default: the paper's six) that is missing or older than its
     sources."""
     out = []
-    scanned: dict[Path, list[str]] = {}  # every module's imports read once for all the FMUs
+    scan = SourceScan()  # every module's imports and every file's digest read once for all the FMUs
     for spec in specs:
         path = spec.path(fmu_dir)
         if not path.exists():
             out.append((spec, f"{path} is missing"))
-        elif built_hash(path) != source_hash(spec, scanned):
+        elif built_hash(path) != source_hash(spec, scan):
             out.append((spec, f"{path} is stale: its sources changed since it was built"))
     return out
 

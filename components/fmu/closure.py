@@ -59,13 +59,26 @@ def _imports(path: Path, name: str) -> list[str]:
     return [m for m in found if m.split(".")[0] == PACKAGE]
 
 
-def import_closure(
-    modules: Iterable[str], root: Path = COMPONENTS_DIR, scanned: dict[Path, list[str]] | None = None
-) -> list[Path]:
+class Scan:
+    """What one look at the sources found, for closures taken one after another (the FMUs' closures share
+    most of their files): each module's file and each file's imports. Kept by the caller for one check
+    only: a file edited after it was scanned is not seen."""
+
+    def __init__(self) -> None:
+        self.imports: dict[Path, list[str]] = {}
+        self.files: dict[tuple[str, Path], Path | None] = {}
+
+    def module_file(self, name: str, root: Path) -> Path | None:
+        key = (name, root)
+        if key not in self.files:
+            self.files[key] = module_file(name, root)
+        return self.files[key]
+
+
+def import_closure(modules: Iterable[str], root: Path = COMPONENTS_DIR, scan: Scan | None = None) -> list[Path]:
     """Every source file of ``components`` (at ``root``) that importing ``modules`` may load, sorted by
-    relative path. ``scanned`` (path -> its imports) is a cache the caller keeps across closures: the
-    FMUs' closures share most of their files."""
-    scanned = {} if scanned is None else scanned
+    relative path; ``scan``: what earlier closures of the same check found."""
+    scan = Scan() if scan is None else scan
     todo = list(modules)
     seen: set[str] = set()
     files: set[Path] = set()
@@ -74,16 +87,16 @@ def import_closure(
         if name in seen:
             continue
         seen.add(name)
-        path = module_file(name, root)
+        path = scan.module_file(name, root)
         if path is None:
             continue
         files.add(path)
         parts = name.split(".")
         todo += [".".join(parts[:k]) for k in range(1, len(parts))]  # the packages on the way
-        if path not in scanned:
-            scanned[path] = _imports(path, name)
-        todo += scanned[path]
-    return sorted(files, key=lambda p: p.relative_to(root).as_posix())
+        if path not in scan.imports:
+            scan.imports[path] = _imports(path, name)
+        todo += scan.imports[path]
+    return sorted(files, key=Path.as_posix)  # all under root: the order of their relative paths
 
 
 def data_files(root: Path = COMPONENTS_DIR) -> list[Path]:
@@ -91,8 +104,6 @@ def data_files(root: Path = COMPONENTS_DIR) -> list[Path]:
     return sorted(root.glob("*.toml"))
 
 
-def payload(
-    modules: Iterable[str], root: Path = COMPONENTS_DIR, scanned: dict[Path, list[str]] | None = None
-) -> list[Path]:
+def payload(modules: Iterable[str], root: Path = COMPONENTS_DIR, scan: Scan | None = None) -> list[Path]:
     """What an FMU whose script imports ``modules`` carries of ``components`` (at ``root``)."""
-    return import_closure(modules, root, scanned) + data_files(root)
+    return import_closure(modules, root, scan) + data_files(root)

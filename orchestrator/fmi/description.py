@@ -270,14 +270,29 @@ def read_fmu(path: str | Path, *, strict: bool = True) -> FmuInfo:
         raise FmuLoadError(path, "no such file")
     if path.is_dir():
         raise FmuLoadError(path, "is a directory, not an FMU file")
-    # Expanding a scenario reads each FMU once per instance and check; the description is immutable.
-    return DESCRIPTIONS.get(path, lambda p: _read_fmu(p, strict), extra=strict)
+    # Expanding a scenario reads each FMU once per instance and check, strictly and leniently; the
+    # description is immutable, and one parse serves both (a strict read is a lenient one without problems).
+    info = DESCRIPTIONS.get(path, _read_fmu)
+    if info.problems:
+        if strict:
+            more = f" (and {len(info.problems) - 1} more)" if len(info.problems) > 1 else ""
+            first = info.problems[0]
+            raise FmuLoadError(path, f"modelDescription.xml is not valid FMI {info.fmi_version}: {first}{more}")
+        ACCEPTED.get(path, lambda p: _warn_accepted(p, info.problems))
+    return info
 
 
 DESCRIPTIONS: FileCache[FmuInfo] = FileCache("FMU descriptions")
+ACCEPTED: FileCache[None] = FileCache("FMU descriptions accepted despite validation problems (warned once)")
 
 
-def _read_fmu(path: Path, strict: bool) -> FmuInfo:
+def _warn_accepted(path: Path, problems: tuple[str, ...]) -> None:
+    logging.getLogger("traverse.orchestrator").warning(
+        "%s: accepted despite %d validation problem(s): %s", path, len(problems), "; ".join(problems)
+    )
+
+
+def _read_fmu(path: Path) -> FmuInfo:
     try:
         with zipfile.ZipFile(path) as zf:
             names = zf.namelist()
@@ -309,18 +324,16 @@ def _read_fmu(path: Path, strict: bool) -> FmuInfo:
     try:
         md = read_model_description(str(path), validate=True)
     except ValidationError as exc:
-        found = [one_line(p) for p in exc.problems] or ["(no detail)"]
-        if strict:
-            more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
-            raise FmuLoadError(path, f"modelDescription.xml is not valid FMI {version}: {found[0]}{more}") from None
-        problems = tuple(found)
+        problems = tuple(one_line(p) for p in exc.problems) or ("(no detail)",)
         try:
             md = read_model_description(str(path), validate=False)
         except Exception as exc2:  # noqa: BLE001 - fmpy raises bare Exceptions
-            raise FmuLoadError(path, f"modelDescription.xml cannot be read: {one_line(exc2)}") from None
-        logging.getLogger("traverse.orchestrator").warning(
-            "%s: accepted despite %d validation problem(s): %s", path, len(problems), "; ".join(problems)
-        )
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise FmuLoadError(
+                path,
+                f"modelDescription.xml is not valid FMI {version}: {problems[0]}{more}; nor can it be read "
+                f"without validation: {one_line(exc2)}",
+            ) from None
     except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for malformed descriptions
         raise FmuLoadError(path, f"modelDescription.xml cannot be read: {one_line(exc)}") from None
     return _info(path, md, names, problems)
