@@ -99,8 +99,9 @@ def _run_into(experiment, out: Path, args, outdir, budget) -> int:
     kinds = FIGURES if _draws_figures(args, experiment.structure) else ()
     vehicles = vehicles_of_instances(experiment.structure.names)
     span = (experiment.start, experiment.stop)
-    # forked before the FMUs are: matplotlib imported and the signals figure built beside the steps
-    with FigureDrawers(kinds, vehicles=vehicles, span=span) as drawers:
+    # forked before the FMUs are: matplotlib imported, the signals figure built and the results read
+    # beside the steps
+    with FigureDrawers(kinds, vehicles=vehicles, span=span, results=out / "results.csv") as drawers:
         return _simulate_and_report(experiment, out, args, outdir, budget, drawers)
 
 

@@ -28,21 +28,26 @@ from components.errors import TraverseError
 from .forked import fork_helper, kill_and_reap, quiet_child, reap
 from .interrupt import STOP_REQUEST
 
+_TAIL_EVERY = 0.1  # s between the drawer's looks at the results file while the run writes it
 
-def _answer(kind: str, csv_path: str, out_dir: str, prepared=None) -> tuple[str, str, str]:
+
+def _answer(kind: str, csv_path: str, out_dir: str, prepared=None, columns=None) -> tuple[str, str, str]:
     from .plots import draw_figure
 
     try:
-        return ("ok", kind, str(draw_figure(kind, csv_path, out_dir, prepared=prepared)))
+        return ("ok", kind, str(draw_figure(kind, csv_path, out_dir, prepared=prepared, columns=columns)))
     except TraverseError as exc:
         return ("error", kind, str(exc))
 
 
-def _drawer(conn: Connection, parent: int, vehicles: list[str] | None = None, span=(0.0, 1.0)) -> None:
+def _drawer(
+    conn: Connection, parent: int, vehicles: list[str] | None = None, span=(0.0, 1.0), results: str | None = None
+) -> None:
     """The drawer's process: matplotlib imported at a low priority (beside the step loop and the companion
     it only takes what they leave) and, where the run's ``vehicles`` are known, the signals figure built
-    ahead (:class:`orchestrator.plots.PreparedSignals`); then the first figure here and each other one in
-    a fork of this process, matplotlib imported already."""
+    ahead (:class:`orchestrator.plots.PreparedSignals`); while it waits, the ``results`` file read as the
+    run writes it (:class:`orchestrator.results_tail.ResultsTail`); then the slowest figure here and each
+    other one in a fork of this process, matplotlib imported already."""
     quiet_child()
     try:
         os.nice(10)
@@ -61,16 +66,29 @@ def _drawer(conn: Connection, parent: int, vehicles: list[str] | None = None, sp
             prepared = PreparedSignals(vehicles, span)
         except Exception:  # noqa: BLE001 - only a head start: the figure is drawn from scratch instead
             prepared = None
+    tail = None
+    if results is not None:
+        from .plots import _plotted
+        from .results_tail import ResultsTail
+
+        tail = ResultsTail(results, _plotted)
     try:
+        while not conn.poll(_TAIL_EVERY):  # the pipe is readable at the job, and at the parent's end
+            if tail is not None:
+                tail.advance()
         kinds, csv_path, out_dir = conn.recv()
     except (EOFError, OSError):  # the parent is gone, or drew without us
         return
+    columns = tail.columns() if tail is not None and Path(csv_path) == tail.path else None
 
     def other(kind: str) -> Callable[[Connection, int], None]:
-        return lambda writer, _: writer.send(_answer(kind, csv_path, out_dir, prepared))
+        return lambda writer, _: writer.send(_answer(kind, csv_path, out_dir, prepared, columns))
+
+    if prepared is not None and "signals" in kinds:  # the slowest figure here, the others in forks
+        kinds = ("signals", *(k for k in kinds if k != "signals"))
 
     others = [fork_helper(other(kind)) for kind in kinds[1:]]
-    answers = [_answer(kinds[0], csv_path, out_dir, prepared)]
+    answers = [_answer(kinds[0], csv_path, out_dir, prepared, columns)]
     for pid, reader in others:
         try:
             answers.append(reader.recv())
@@ -86,19 +104,26 @@ class FigureDrawers:
     if it still runs. A context manager."""
 
     def __init__(
-        self, kinds: tuple[str, ...], *, vehicles: list[str] | None = None, span: tuple[float, float] = (0.0, 1.0)
+        self,
+        kinds: tuple[str, ...],
+        *,
+        vehicles: list[str] | None = None,
+        span: tuple[float, float] = (0.0, 1.0),
+        results: str | Path | None = None,
     ):
         """``vehicles`` (in the results' column order) and ``span`` (the run's start and stop): the run the
-        signals figure is built for ahead, while it steps."""
+        signals figure is built for ahead, while it steps; ``results``: the file it writes, read meanwhile."""
         self.kinds = kinds
         self._prepare = (vehicles, span) if vehicles and "signals" in kinds else (None, span)
+        self._results = None if results is None else str(results)
         self._drawer: tuple[int, Connection] | None = None
         self._job: tuple[tuple[str, ...], str, str] | None = None
 
     def start(self) -> FigureDrawers:
         if self.kinds and hasattr(os, "fork"):
             vehicles, span = self._prepare
-            self._drawer = fork_helper(lambda conn, parent: _drawer(conn, parent, vehicles, span), duplex=True)
+            results = self._results
+            self._drawer = fork_helper(lambda conn, parent: _drawer(conn, parent, vehicles, span, results), duplex=True)
         return self
 
     def ask(self, csv_path: str | Path, out_dir: str | Path) -> None:

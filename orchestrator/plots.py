@@ -149,16 +149,18 @@ def draw_figure(
     *,
     waypoints: dict | None = None,
     prepared: PreparedSignals | None = None,
+    columns: dict[str, np.ndarray] | None = None,
 ) -> Path:
     """Write one of the :data:`FIGURES` of the results file into ``out_dir``; returns its path. Each reads
     the file itself, so that the two can be drawn at once in processes of their own
-    (:mod:`orchestrator.figures`); ``prepared``: the signals figure built ahead, used if it fits."""
+    (:mod:`orchestrator.figures`); ``prepared``: the signals figure built ahead, used if it fits;
+    ``columns``: the file's columns read already (:class:`orchestrator.results_tail.ResultsTail`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    col = read_results(csv_path, _plotted)
+    col = columns if columns is not None else read_results(csv_path, _plotted)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     names = vehicles_of(col)

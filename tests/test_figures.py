@@ -228,3 +228,29 @@ def test_the_vehicles_a_run_announces_are_its_results_vehicles(scenario, tmp_pat
     assert main([*args, "--no-plots", "--no-estimate"]) == 0
     header = (out / "results.csv").read_text().splitlines()[0].split(",")
     assert vehicles_of_instances(structure.names) == vehicles_of(header) and len(vehicles_of(header)) >= 2
+
+
+@pytest.mark.slow
+def test_the_drawer_reads_the_results_while_they_are_written(full_results, tmp_path, monkeypatch):
+    """Told the results file, the drawer reads it as the run writes it, row by row: after the run it reads
+    nothing again (the plots' reader is never called, here or in the drawer, a fork of this process), and
+    the figures are those drawn from scratch."""
+    import orchestrator.plots as plots
+
+    results = tmp_path / "run" / "results.csv"
+    results.parent.mkdir()
+    read_again = tmp_path / "read again"
+    real = plots.read_results
+    monkeypatch.setattr(plots, "read_results", lambda *a, **k: read_again.touch() or real(*a, **k))
+    lines = full_results.read_bytes().splitlines(keepends=True)
+    with FigureDrawers(FIGURES, vehicles=["leader", "follower"], span=(0.0, 12.0), results=results) as drawers:
+        with open(results, "wb") as f:
+            for k in range(0, len(lines), 50):
+                f.write(b"".join(lines[k : k + 50]))
+                f.flush()
+                time.sleep(0.05)
+        got = drawers.draw(results, tmp_path / "figures")
+    assert not read_again.exists()
+    monkeypatch.undo()
+    for a in got:
+        assert a.read_bytes() == draw_figure(a.stem, full_results, tmp_path / "here").read_bytes()
