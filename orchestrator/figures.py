@@ -31,6 +31,30 @@ from .interrupt import STOP_REQUEST
 _TAIL_EVERY = 0.1  # s between the drawer's looks at the results file while the run writes it
 
 
+def _lowest_priority() -> None:
+    """While the run steps: the CPU only when the step loop and the companion leave it idle (SCHED_IDLE;
+    at nice 10, the drawer's head start took a tenth of a core from a convoy's loop and companion)."""
+    try:
+        os.nice(10)
+    except OSError:
+        pass
+    if hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except OSError:
+            pass
+
+
+def _drawing_priority() -> None:
+    """The run has ended and waits for the figures: back to nice 10 where the system lets an unprivileged
+    process (else it stays idle-class, which with the run ended costs it little)."""
+    if hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+
+
 def _answer(kind: str, csv_path: str, out_dir: str, prepared=None, columns=None) -> tuple[str, str, str]:
     from .plots import draw_figure
 
@@ -49,10 +73,7 @@ def _drawer(
     run writes it (:class:`orchestrator.results_tail.ResultsTail`); then the slowest figure here and each
     other one in a fork of this process, matplotlib imported already."""
     quiet_child()
-    try:
-        os.nice(10)
-    except OSError:
-        pass
+    _lowest_priority()
     import matplotlib
 
     matplotlib.use("Agg")
@@ -79,6 +100,7 @@ def _drawer(
         kinds, csv_path, out_dir = conn.recv()
     except (EOFError, OSError):  # the parent is gone, or drew without us
         return
+    _drawing_priority()
     columns = tail.columns() if tail is not None and Path(csv_path) == tail.path else None
 
     def other(kind: str) -> Callable[[Connection, int], None]:

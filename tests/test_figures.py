@@ -78,6 +78,20 @@ def test_the_drawers_write_the_figures_this_process_would(results, tmp_path):
         os.waitpid(pid, os.WNOHANG)
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="Linux scheduling classes")
+def test_a_waiting_drawer_takes_only_idle_cpu(results, tmp_path):
+    """While the run steps the drawer is idle-class (it gets a core only when the loop and the companion
+    leave it idle), and it still draws when asked."""
+    with FigureDrawers(FIGURES) as drawers:
+        assert drawers._drawer is not None
+        pid = drawers._drawer[0]
+        deadline = time.monotonic() + 10
+        while os.sched_getscheduler(pid) != os.SCHED_IDLE and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+        assert [p.name for p in drawers.draw(results, tmp_path)] == ["paths.png", "signals.png"]
+
+
 @pytest.mark.slow  # a second of figures each: the inner loop keeps the identity test
 def test_a_drawer_that_died_leaves_its_figures_to_this_process(results, tmp_path):
     with FigureDrawers(FIGURES) as drawers:
