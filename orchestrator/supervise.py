@@ -217,6 +217,9 @@ def _raise(error: Exception) -> int:
     raise error
 
 
+_FIRST_NAP = 1e-3  # s: the first wait for a child that closed its pipe, doubling up to _POLL
+
+
 class _Watch:
     """The supervisor's side while the child runs: its output passed on, signals and the time limit
     enforced. ``killed_for`` says why the child was killed (a signal number, "timeout"; None: it was not)."""
@@ -232,12 +235,14 @@ class _Watch:
         kill_at: float | None = None
         reason: int | str | None = None
         open_pipe = True
+        nap = _FIRST_NAP
         while True:
             try:
                 if open_pipe:
                     open_pipe = _relay(self.reader)
-                else:
-                    time.sleep(_POLL)
+                else:  # the child closed its end as it exits: look again soon (it took 50 ms a run)
+                    time.sleep(nap)
+                    nap = min(2.0 * nap, _POLL)
                 done, status = os.waitpid(self.pid, os.WNOHANG)
                 if done:
                     while open_pipe:
