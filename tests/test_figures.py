@@ -31,29 +31,42 @@ from orchestrator.plots import (
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def results(tmp_path_factory) -> Path:
-    """A small results file of two tractors on a curve (the columns the figures draw)."""
-    path = tmp_path_factory.mktemp("figures") / "results.csv"
+def _on_a_curve(k: int, t: np.ndarray):
+    """Vehicle k's path columns: a left curve of radius 40 m, each vehicle 8 m behind the one before."""
+    return (
+        ("body.x", 40.0 * np.sin(t / 12.0) - 8.0 * k),
+        ("body.y", 40.0 * (1 - np.cos(t / 12.0))),
+        ("body.heading", t / 12.0),
+    )
+
+
+def _write_results(path: Path, columns_of) -> Path:
+    """A results file of two tractors over 12 s: ``columns_of(k, t)`` gives vehicle k's (column, values)."""
     t = np.arange(0.0, 12.0, 0.02)
-    names = []
-    columns = []
+    names, columns = [], []
     for k, v in enumerate(("leader", "follower")):
-        x, y = 40.0 * np.sin(t / 12.0) - 8.0 * k, 40.0 * (1 - np.cos(t / 12.0))
-        for name, values in (
-            ("body.x", x),
-            ("body.y", y),
-            ("body.heading", t / 12.0),
-            ("body.speed", 3.3 + 0.1 * np.sin(t)),
-            ("body.yaw_rate", np.full_like(t, 1 / 12.0)),
-            ("engine.speed_rpm", 1800 + 10 * np.cos(t)),
-        ):
+        for name, values in columns_of(k, t):
             names.append(f"{v}.{name}")
             columns.append(values)
     rows = np.column_stack([t, *columns])
     lines = [",".join(["time", *names])] + [",".join(repr(float(v)) for v in row) for row in rows]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> Path:
+    """A small results file of two tractors on a curve (the columns the figures draw)."""
+
+    def columns_of(k, t):
+        return (
+            *_on_a_curve(k, t),
+            ("body.speed", 3.3 + 0.1 * np.sin(t)),
+            ("body.yaw_rate", np.full_like(t, 1 / 12.0)),
+            ("engine.speed_rpm", 1800 + 10 * np.cos(t)),
+        )
+
+    return _write_results(tmp_path_factory.mktemp("figures") / "results.csv", columns_of)
 
 
 def _alive(pid: int) -> bool:
@@ -181,22 +194,14 @@ def test_without_fork_the_figures_are_drawn_here(results, tmp_path, monkeypatch)
 @pytest.fixture(scope="module")
 def full_results(tmp_path_factory) -> Path:
     """Results of two tractors with every column the signals figure draws (Fig. 15's six panels)."""
-    path = tmp_path_factory.mktemp("figures_full") / "results.csv"
-    t = np.arange(0.0, 12.0, 0.02)
-    names, columns = [], []
-    for k, v in enumerate(("leader", "follower")):
-        for name, values in (
-            ("body.x", 40.0 * np.sin(t / 12.0) - 8.0 * k),
-            ("body.y", 40.0 * (1 - np.cos(t / 12.0))),
-            ("body.heading", t / 12.0),
+
+    def columns_of(k, t):
+        return (
+            *_on_a_curve(k, t),
             *((sig, (k + 1) * np.sin(t * (j + 1)) + j) for j, (_, sig, _) in enumerate(SIGNAL_PANELS)),
-        ):
-            names.append(f"{v}.{name}")
-            columns.append(values)
-    rows = np.column_stack([t, *columns])
-    lines = [",".join(["time", *names])] + [",".join(repr(float(v)) for v in row) for row in rows]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return path
+        )
+
+    return _write_results(tmp_path_factory.mktemp("figures_full") / "results.csv", columns_of)
 
 
 def test_the_signals_figure_built_ahead_is_the_one_drawn_from_scratch(full_results, tmp_path):
