@@ -2,11 +2,14 @@
 
 ``traverse run`` used to spend 1.3 s after its last step on the figures: matplotlib's import (0.4-0.5 s)
 and the two figures one after the other (0.4-0.6 s each). :meth:`FigureDrawers.start` forks a drawer
-before the run steps (before its FMUs are instantiated: the drawer holds none of them), which imports
-matplotlib at a low priority and waits. :meth:`FigureDrawers.ask` hands it the finished CSV; it draws the
-first figure and forks itself for each other one (matplotlib imported already), while the run writes its
-replay page; :meth:`FigureDrawers.collect` waits for the files. On two cores the import goes beside the
-step loop and the figures beside each other.
+before the run steps (before its FMUs are instantiated: the drawer holds none of them), which, in the
+idle scheduling class (it gets a core only when the step loop and the companion leave one idle), imports
+matplotlib, builds the signals figure without its data (:class:`orchestrator.plots.PreparedSignals`)
+and reads the results file as the run writes it (:class:`orchestrator.results_tail.ResultsTail`).
+:meth:`FigureDrawers.ask` hands it the finished CSV; it draws the signals figure and forks itself for
+each other one (matplotlib imported already), while the run writes its replay page;
+:meth:`FigureDrawers.collect` waits for the files. On two cores the head start goes beside the step loop
+and the figures beside each other.
 
 The drawer is deaf to the terminal's signals (the parent decides, :func:`orchestrator.forked.quiet_child`);
 one whose parent died finds its pipe closed and exits; :meth:`FigureDrawers.cancel` (a failed or

@@ -264,7 +264,7 @@ class PreparedSignals:
     """Fig. 15 built and drawn once before its data exists (the figure drawer does it while the run steps,
     :mod:`orchestrator.figures`), so that the figure's axes, ticks and text layout are ready when the results
     come: :meth:`fill` then only sets the lines' points. The PNG is the same to the byte as a figure drawn
-    from scratch (``tests/test_plots.py``); results of other vehicles, or without a column of a line, are
+    from scratch (``tests/test_figures.py``); results of other vehicles, or without a column of a line, are
     not this figure's (:meth:`fill` returns None and the caller draws from scratch)."""
 
     def __init__(self, names: list[str], span: tuple[float, float] = (0.0, 1.0)):
