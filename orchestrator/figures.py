@@ -36,12 +36,14 @@ _TAIL_EVERY = 0.1  # s between the drawer's looks at the results file while the 
 
 def _lowest_priority() -> None:
     """While the run steps: the CPU only when the step loop and the companion leave it idle (SCHED_IDLE;
-    at nice 10, the drawer's head start took a tenth of a core from a convoy's loop and companion)."""
+    at nice 10, the drawer's head start took a tenth of a core from a convoy's loop and companion). Only
+    where the process may leave the idle class again to draw (:func:`can_leave_idle`): an idle-class
+    drawer on a machine busy with other work would wait for its CPU for minutes. Else nice 10."""
     try:
-        os.nice(10)
+        nice = os.nice(10)
     except OSError:
-        pass
-    if hasattr(os, "sched_setscheduler"):
+        return
+    if hasattr(os, "sched_setscheduler") and can_leave_idle(nice):
         try:
             os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
         except OSError:
@@ -49,13 +51,33 @@ def _lowest_priority() -> None:
 
 
 def _drawing_priority() -> None:
-    """The run has ended and waits for the figures: back to nice 10 where the system lets an unprivileged
-    process (else it stays idle-class, which with the run ended costs it little)."""
-    if hasattr(os, "sched_setscheduler"):
+    """The run has ended and waits for the figures: back to the normal class at nice 10."""
+    if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) == os.SCHED_IDLE:
         try:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         except OSError:
             pass
+
+
+_CAP_SYS_NICE = 23  # linux/capability.h
+
+
+def can_leave_idle(nice: int) -> bool:
+    """Whether this process may switch from SCHED_IDLE back to SCHED_OTHER at ``nice`` (sched(7): with
+    CAP_SYS_NICE, or where RLIMIT_NICE allows that nice value, 20 - nice <= its soft limit)."""
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_NICE)
+        if soft == resource.RLIM_INFINITY or 20 - nice <= soft:
+            return True
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("CapEff:"):
+                    return bool(int(line.split()[1], 16) >> _CAP_SYS_NICE & 1)
+    except (ImportError, AttributeError, OSError, ValueError, IndexError):
+        pass
+    return False
 
 
 def _answer(kind: str, csv_path: str, out_dir: str, prepared=None, columns=None) -> tuple[str, str, str]:

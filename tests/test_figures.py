@@ -94,14 +94,21 @@ def test_the_drawers_write_the_figures_this_process_would(results, tmp_path):
 @pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="Linux scheduling classes")
 def test_a_waiting_drawer_takes_only_idle_cpu(results, tmp_path):
     """While the run steps the drawer is idle-class (it gets a core only when the loop and the companion
-    leave it idle), and it still draws when asked."""
+    leave it idle) where it may leave that class to draw, else at nice 10; it draws when asked."""
+    from orchestrator.figures import can_leave_idle
+
+    nice = min(19, os.nice(0) + 10)
+    idle = can_leave_idle(nice)
     with FigureDrawers(FIGURES) as drawers:
         assert drawers._drawer is not None
         pid = drawers._drawer[0]
         deadline = time.monotonic() + 10
-        while os.sched_getscheduler(pid) != os.SCHED_IDLE and time.monotonic() < deadline:
+        while os.getpriority(os.PRIO_PROCESS, pid) != nice and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+        while idle and os.sched_getscheduler(pid) != os.SCHED_IDLE and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert os.getpriority(os.PRIO_PROCESS, pid) == nice
+        assert os.sched_getscheduler(pid) == (os.SCHED_IDLE if idle else os.SCHED_OTHER)
         assert [p.name for p in drawers.draw(results, tmp_path)] == ["paths.png", "signals.png"]
 
 
@@ -273,3 +280,47 @@ def test_the_drawer_reads_the_results_while_they_are_written(full_results, tmp_p
     monkeypatch.undo()
     for a in got:
         assert a.read_bytes() == draw_figure(a.stem, full_results, tmp_path / "here").read_bytes()
+
+
+def _idle_and_back() -> tuple[bool, bool]:
+    """In this process: (what can_leave_idle predicts, what the kernel then does) at nice 10."""
+    from orchestrator.figures import can_leave_idle
+
+    nice = os.nice(10)
+    predicted = can_leave_idle(nice)
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except PermissionError:
+        return predicted, False
+    return predicted, True
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux scheduling classes")
+@pytest.mark.parametrize("who", ["this user", "nobody"])
+def test_the_drawer_predicts_whether_it_may_leave_the_idle_class(who):
+    """The drawer enters the idle class only where it may leave it to draw: the prediction is the kernel's
+    answer, for this user and for an unprivileged one (root dropping to nobody in a fork)."""
+    if who == "nobody" and os.geteuid() != 0:
+        pytest.skip("needs root to become nobody")
+    reader, writer = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into pytest
+        code = 1
+        try:
+            if who == "nobody":
+                os.setgid(65534)
+                os.setuid(65534)
+            predicted, left = _idle_and_back()
+            os.write(writer, f"{int(predicted)}{int(left)}".encode())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(writer)
+    answer = os.read(reader, 2).decode()
+    os.close(reader)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0 and len(answer) == 2
+    assert answer[0] == answer[1], f"predicted {answer[0]}, the kernel answered {answer[1]}"
+    if who == "nobody":
+        assert answer == "00"  # an unprivileged drawer stays at nice 10, in the normal class
