@@ -41,35 +41,57 @@ def read_results(path: str | Path, choose: Callable[[list[str]], Iterable[str]] 
         return _read_rows(path, csv.reader(f), choose, Problems())
 
 
+def skipped(row: list[str]) -> bool:
+    """An empty row, or a comment (``#``: the failure marker a stopped run writes): no values."""
+    return not row or row[0][:1] == "#"
+
+
+class ResultColumns:
+    """The kept columns of a results file (``time`` and those ``choose(header)`` names), filled row by row:
+    the one set of rules for a results file's rows, here and in :mod:`orchestrator.results_tail`."""
+
+    def __init__(self, header: list[str], choose: Callable[[list[str]], Iterable[str]] | None):
+        self.width = len(header)
+        self.keep = ["time", *(n for n in (choose(header) if choose else header[1:]) if n != "time")]
+        self._index = [header.index(n) for n in self.keep]
+        self._values: list[array] = [array("d") for _ in self.keep]
+
+    def add(self, row: list[str]) -> str | None:
+        """Add a row's kept values; else (nothing added) what is wrong with it."""
+        if len(row) != self.width:
+            return f"{len(row)} values, the header names {self.width} columns"
+        try:
+            values = [float(row[i]) for i in self._index]
+        except ValueError:
+            bad = next(row[i] for i in self._index if not _is_number(row[i]))
+            return f"{bad!r} is not a number"
+        for column, v in zip(self._values, values, strict=True):
+            column.append(v)
+        return None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {n: np.frombuffer(v, dtype=float).copy() for n, v in zip(self.keep, self._values, strict=True)}
+
+
 def _read_rows(path: Path, reader, choose, problems: Problems) -> dict[str, np.ndarray]:
     try:
-        header: list[str] = next((r for r in reader if r and r[0][:1] != "#"), [])
+        header: list[str] = next((r for r in reader if not skipped(r)), [])
         if not header or header[0] != "time":
             raise TraverseError(f"{path}: not a results file (the first column must be 'time')")
-        keep = ["time", *(n for n in (choose(header) if choose else header[1:]) if n != "time")]
-        index = [header.index(n) for n in keep]
-        values: list[array] = [array("d") for _ in keep]
+        columns = ResultColumns(header, choose)
         for r in reader:
-            if not r or r[0][:1] == "#":
+            if skipped(r):
                 continue
-            if len(r) != len(header):
-                problems.add(f"line {reader.line_num}: {len(r)} values, the header names {len(header)} columns")
-            else:
-                try:
-                    row = [float(r[i]) for i in index]
-                except ValueError:
-                    bad = next(r[i] for i in index if not _is_number(r[i]))
-                    problems.add(f"line {reader.line_num}: {bad!r} is not a number")
-                else:
-                    for column, v in zip(values, row, strict=True):
-                        column.append(v)
+            problem = columns.add(r)
+            if problem is not None:
+                problems.add(f"line {reader.line_num}: {problem}")
             if len(problems) >= 10:
                 problems.add("(and maybe more: stopped reading)")
                 break
     except csv.Error as exc:
         raise TraverseError(f"{path}: not a CSV file ({exc})") from None
     problems.raise_if_any(TraverseError, path)
-    return {n: np.frombuffer(v, dtype=float).copy() for n, v in zip(keep, values, strict=True)}
+    return columns.arrays()
 
 
 def thinned(x: np.ndarray, y: np.ndarray, buckets: int) -> tuple[np.ndarray, np.ndarray]:

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import csv
 import hashlib
-from array import array
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
+
+from .plots import ResultColumns, skipped
 
 
 class ResultsTail:
@@ -33,10 +34,7 @@ class ResultsTail:
         self._choose = choose
         self._offset = 0  # bytes read: every complete line before it
         self._digest = hashlib.blake2b()
-        self._width = 0  # the header's columns (0: no header yet)
-        self._keep: list[str] = []
-        self._index: list[int] = []
-        self._values: list[array] = []
+        self._columns: ResultColumns | None = None  # from the header on
         self.usable = True
 
     def advance(self) -> None:
@@ -61,26 +59,19 @@ class ResultsTail:
 
     def _read(self, rows) -> None:
         for r in rows:
-            if not r or r[0][:1] == "#":
+            if skipped(r):
                 continue
-            if not self._width:
+            if self._columns is None:
                 if r[0] != "time":
                     raise ValueError("not a results file")
-                self._width = len(r)
-                self._keep = ["time", *(n for n in self._choose(r) if n != "time")]
-                self._index = [r.index(n) for n in self._keep]
-                self._values = [array("d") for _ in self._keep]
-                continue
-            if len(r) != self._width:
-                raise ValueError("a row of another length")
-            row = [float(r[i]) for i in self._index]
-            for column, v in zip(self._values, row, strict=True):
-                column.append(v)
+                self._columns = ResultColumns(r, self._choose)
+            elif self._columns.add(r) is not None:
+                raise ValueError("a row the full reader reports")
 
     def columns(self) -> dict[str, np.ndarray] | None:
         """The columns of the file as it is now, finished (None: read it as always)."""
         self.advance()
-        if not self.usable or not self._width:
+        if not self.usable or self._columns is None:
             return None
         try:
             with open(self.path, "rb") as f:
@@ -90,4 +81,4 @@ class ResultsTail:
             return None
         if rest or hashlib.blake2b(head).digest() != self._digest.digest():
             return None  # a last line without its newline, or not the file read so far
-        return {n: np.frombuffer(v, dtype=float).copy() for n, v in zip(self._keep, self._values, strict=True)}
+        return self._columns.arrays()

@@ -275,15 +275,18 @@ def read_fmu(path: str | Path, *, strict: bool = True) -> FmuInfo:
     info = DESCRIPTIONS.get(path, _read_fmu)
     if info.problems:
         if strict:
-            more = f" (and {len(info.problems) - 1} more)" if len(info.problems) > 1 else ""
-            first = info.problems[0]
-            raise FmuLoadError(path, f"modelDescription.xml is not valid FMI {info.fmi_version}: {first}{more}")
+            raise FmuLoadError(path, _not_valid(info.fmi_version, info.problems))
         ACCEPTED.get(path, lambda p: _warn_accepted(p, info.problems))
     return info
 
 
 DESCRIPTIONS: FileCache[FmuInfo] = FileCache("FMU descriptions")
 ACCEPTED: FileCache[None] = FileCache("FMU descriptions accepted despite validation problems (warned once)")
+
+
+def _not_valid(version: str, problems: tuple[str, ...]) -> str:
+    more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+    return f"modelDescription.xml is not valid FMI {version}: {problems[0]}{more}"
 
 
 def _warn_accepted(path: Path, problems: tuple[str, ...]) -> None:
@@ -328,12 +331,8 @@ def _read_fmu(path: Path) -> FmuInfo:
         try:
             md = read_model_description(str(path), validate=False)
         except Exception as exc2:  # noqa: BLE001 - fmpy raises bare Exceptions
-            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-            raise FmuLoadError(
-                path,
-                f"modelDescription.xml is not valid FMI {version}: {problems[0]}{more}; nor can it be read "
-                f"without validation: {one_line(exc2)}",
-            ) from None
+            why = f"{_not_valid(version, problems)}; nor can it be read without validation: {one_line(exc2)}"
+            raise FmuLoadError(path, why) from None
     except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for malformed descriptions
         raise FmuLoadError(path, f"modelDescription.xml cannot be read: {one_line(exc)}") from None
     return _info(path, md, names, problems)
