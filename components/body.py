@@ -54,10 +54,11 @@ def _bind(fn, constants):
     )
 
 
-def solve_spd5(m, b0, b1, b2, b3, b4):
-    """Solve the 5x5 symmetric positive definite system given by its upper triangle ``m`` (15 entries)."""
+def cholesky5(m):
+    """The Cholesky factor L (M = L L^T) of the 5x5 symmetric positive definite matrix given by its upper
+    triangle ``m`` (15 entries), as its lower triangle row by row (15 entries)."""
     m11, m12, m13, m14, m15, m22, m23, m24, m25, m33, m34, m35, m44, m45, m55 = m
-    # Cholesky M = L L^T, written out: a loop over 5x5 lists costs several times more in CPython.
+    # Written out: a loop over 5x5 lists costs several times more in CPython.
     l11 = math.sqrt(m11)
     l21 = m12 / l11
     l31 = m13 / l11
@@ -73,6 +74,12 @@ def solve_spd5(m, b0, b1, b2, b3, b4):
     l44 = math.sqrt(m44 - l41 * l41 - l42 * l42 - l43 * l43)
     l54 = (m45 - l51 * l41 - l52 * l42 - l53 * l43) / l44
     l55 = math.sqrt(m55 - l51 * l51 - l52 * l52 - l53 * l53 - l54 * l54)
+    return l11, l21, l22, l31, l32, l33, l41, l42, l43, l44, l51, l52, l53, l54, l55
+
+
+def solve_cholesky5(factor, b0, b1, b2, b3, b4):
+    """Solve L L^T x = b for the factor of :func:`cholesky5`: forward, then back substitution."""
+    l11, l21, l22, l31, l32, l33, l41, l42, l43, l44, l51, l52, l53, l54, l55 = factor
     y1 = b0 / l11
     y2 = (b1 - l21 * y1) / l22
     y3 = (b2 - l31 * y1 - l32 * y2) / l33
@@ -84,6 +91,11 @@ def solve_spd5(m, b0, b1, b2, b3, b4):
     x2 = (y2 - l32 * x3 - l42 * x4 - l52 * x5) / l22
     x1 = (y1 - l21 * x2 - l31 * x3 - l41 * x4 - l51 * x5) / l11
     return x1, x2, x3, x4, x5
+
+
+def solve_spd5(m, b0, b1, b2, b3, b4):
+    """Solve the 5x5 symmetric positive definite system given by its upper triangle ``m`` (15 entries)."""
+    return solve_cholesky5(cholesky5(m), b0, b1, b2, b3, b4)
 
 
 class Body:
@@ -168,7 +180,7 @@ class Body:
             self.R_SDx,
             self.R_SDy,
         )
-        a = solve_spd5(self._mass_matrix(phi, psi), *B)
+        a = solve_cholesky5(cholesky5(self._mass_matrix(phi, psi)), *B)
         out[offset] = vx * c - vy * sn  # eq. 16
         out[offset + 1] = vy * c + vx * sn  # eq. 17
         out[offset + 2] = thd
@@ -181,6 +193,69 @@ class Body:
         out[offset + 9] = a[4]
         out[offset + 10] = (tau_L - self.F_L * self.r - self.zeta * s[10]) / self.J_S  # A.22
         out[offset + 11] = (tau_R - self.F_R * self.r - self.zeta * s[11]) / self.J_S  # A.23
+
+    # States whose columns stiff_columns makes: the mass matrix and the heading's cos and sin do not depend
+    # on them (X, Y, theta, phi, psi are the positions).
+    VELOCITY_STATES = frozenset(range(5, 12))
+
+    def stiff_columns(self, s, tau_L: float, tau_R: float, f0, stiff, gdt: float) -> list[tuple[float, ...]]:
+        """For each state j of ``stiff`` (of VELOCITY_STATES), the forward difference
+        ``gdt * (f(s + d e_j) - f0) / d``, d = 1e-7 (1 + |s_j|), of the derivatives f that :meth:`forces` and
+        :meth:`derivatives` give, with ``f0`` = f(s): bit for bit the columns that perturbing the state and
+        evaluating both again would give (tests/test_tractor.py), at about half the cost.
+
+        What does not depend on the perturbed velocity is made once: the mass matrix and its Cholesky
+        factor (functions of phi and psi), cos and sin of the heading, and for a driver speed every
+        force but that track's traction (its slip is the only force that driver's speed enters). The
+        body's force attributes are left as the last full :meth:`forces` set them; every reader of them
+        evaluates the forces of its own state first."""
+        th, phi, psi = s[2], s[3], s[4]
+        c, sn = math.cos(th), math.sin(th)
+        factor = cholesky5(self._mass_matrix(phi, psi))
+        t = self.terrain
+        r, zeta, J_S = self.r, self.zeta, self.J_S
+        self.forces(s)
+        base = (self.F_L, self.F_R, self.R_L, self.R_R, self.R_lF, self.R_lR, self.R_SDx, self.R_SDy)
+        x = list(s)
+        columns = []
+        for j in stiff:
+            xj = x[j]
+            d = 1e-7 * (1.0 + abs(xj))
+            x[j] = xj + d
+            if j == 10:  # the left slip alone, as forces() computes it
+                F_L = t.traction(t.slip(x[10], x[5] - 0.5 * self.b * x[7]))
+                F_R, R_L, R_R, R_lF, R_lR, R_SDx, R_SDy = base[1:]
+            elif j == 11:
+                F_R = t.traction(t.slip(x[11], x[5] + 0.5 * self.b * x[7]))
+                F_L, R_L, R_R, R_lF, R_lR, R_SDx, R_SDy = base[0], *base[2:]
+            else:
+                self.forces(x)
+                F_L, F_R, R_L, R_R = self.F_L, self.F_R, self.R_L, self.R_R
+                R_lF, R_lR, R_SDx, R_SDy = self.R_lF, self.R_lR, self.R_SDx, self.R_SDy
+            vx, vy, thd = x[5], x[6], x[7]
+            B = self._force_vector(
+                phi, psi, vx, vy, thd, x[8], x[9], F_L, F_R, R_L, R_R, R_lF, R_lR, R_lF, R_lR, R_SDx, R_SDy
+            )
+            a0, a1, a2, a3, a4 = solve_cholesky5(factor, *B)
+            # the rows of derivatives(), the same expressions
+            f = (
+                vx * c - vy * sn,
+                vy * c + vx * sn,
+                thd,
+                x[8],
+                x[9],
+                a0,
+                a1,
+                a2,
+                a3,
+                a4,
+                (tau_L - F_L * r - zeta * x[10]) / J_S,
+                (tau_R - F_R * r - zeta * x[11]) / J_S,
+            )
+            x[j] = xj
+            scale = gdt / d
+            columns.append(tuple([(a - b) * scale for a, b in zip(f, f0)]))
+        return columns
 
     def sled_position(self, s) -> tuple[float, float]:
         """Sled CG [X, Y] in frame 0 (eq. 5), for plots."""

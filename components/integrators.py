@@ -21,23 +21,36 @@ def inverse(a: list[list[float]]) -> tuple[tuple[float, ...], ...]:
     pivoting (row swaps, undone on the columns at the end).
 
     Written out rather than taken from numpy so that the FMUs need only the standard library. For the
-    body's 5x5 stiff block it costs about 40 us against numpy's 15 us (array conversion included), once
-    per Jacobian: about 4,000 times, 0.1 s, in the paper's 60 s run. Agrees with LAPACK to a few ulps
-    times the condition number (tests/test_models.py). Raises ZeroDivisionError for a singular matrix."""
+    body's 5x5 stiff block (:func:`_inverse5`) it costs about 13 us against numpy's 15 us (array
+    conversion included), once per Jacobian: about 4,000 times in the paper's 60 s run. Agrees with LAPACK
+    to a few ulps times the condition number (tests/test_models.py). Raises ZeroDivisionError for a
+    singular matrix."""
+    return _inverse5(a) if len(a) == 5 else gauss_jordan(a)
+
+
+def _pivot(m: list[list[float]], swapped: list[int], c: int) -> None:
+    """Partial pivoting for column ``c``: the first row from ``c`` on with the largest magnitude there
+    swapped into row ``c`` (and in ``swapped``)."""
+    n = len(m)
+    p, big = c, abs(m[c][c])
+    for r in range(c + 1, n):
+        v = abs(m[r][c])
+        if v > big:
+            p, big = r, v
+    if big == 0.0:
+        raise ZeroDivisionError(f"singular {n}x{n} matrix (column {c})")
+    if p != c:
+        m[c], m[p] = m[p], m[c]
+        swapped[c], swapped[p] = swapped[p], swapped[c]
+
+
+def gauss_jordan(a: list[list[float]]) -> tuple[tuple[float, ...], ...]:
+    """:func:`inverse` for any size, the elimination in loops."""
     n = len(a)
     m = [list(row) for row in a]
     swapped = list(range(n))
     for c in range(n):
-        p, big = c, abs(m[c][c])
-        for r in range(c + 1, n):
-            v = abs(m[r][c])
-            if v > big:
-                p, big = r, v
-        if big == 0.0:
-            raise ZeroDivisionError(f"singular {n}x{n} matrix (column {c})")
-        if p != c:
-            m[c], m[p] = m[p], m[c]
-            swapped[c], swapped[p] = swapped[p], swapped[c]
+        _pivot(m, swapped, c)
         pivot = m[c]
         scale = 1.0 / pivot[c]
         pivot[c] = 1.0  # the column becomes the inverse's: in place of the identity's column
@@ -52,6 +65,32 @@ def inverse(a: list[list[float]]) -> tuple[tuple[float, ...], ...]:
         for k, v in zip(swapped, row):
             o[k] = v
     return tuple(map(tuple, out))
+
+
+def _inverse5(a: list[list[float]]) -> tuple[tuple[float, ...], ...]:
+    """:func:`inverse` of a 5x5 matrix, the same operations in the same order (so the same bits:
+    tests/test_models.py) with the rows' elimination written out: 13 us instead of 27 (the body's stiff
+    block, once per Jacobian)."""
+    m = [list(row) for row in a]
+    swapped = [0, 1, 2, 3, 4]
+    for c in range(5):
+        _pivot(m, swapped, c)
+        pivot = m[c]
+        scale = 1.0 / pivot[c]
+        pivot[c] = 1.0
+        q0, q1, q2, q3, q4 = pivot
+        q0, q1, q2, q3, q4 = q0 * scale, q1 * scale, q2 * scale, q3 * scale, q4 * scale
+        m[c] = [q0, q1, q2, q3, q4]
+        for r in range(5):
+            if r != c:
+                row = m[r]
+                f = row[c]
+                if f != 0.0:
+                    row[c] = 0.0
+                    r0, r1, r2, r3, r4 = row
+                    m[r] = [r0 - f * q0, r1 - f * q1, r2 - f * q2, r3 - f * q3, r4 - f * q4]
+    order = sorted(range(5), key=swapped.__getitem__)  # the result's column k is m's column order[k]
+    return tuple(tuple([row[j] for j in order]) for row in m)
 
 
 class Integrators:
@@ -121,8 +160,20 @@ class Integrators:
         key = (gdt, tuple(x), inputs)
         if self._w_memo is not None and self._w_memo[0] == key:
             return self._w_memo[1], self._w_memo[2]
-        f0 = list(f0)
-        columns = []  # columns[c][i] = gamma dt df_i/dx_j, j = stiff[c]
+        columns = self._stiff_columns(x, gdt, list(f0), work)
+        stiff = self.STIFF_STATES
+        minv = inverse(
+            [[(1.0 if r == c else 0.0) - columns[c][i] for c in range(len(stiff))] for r, i in enumerate(stiff)]
+        )
+        cols = tuple(columns)
+        self._w_memo = (key, cols, minv)
+        return cols, minv
+
+    def _stiff_columns(self, x, gdt: float, f0, work) -> list[tuple[float, ...]]:
+        """``columns[c][i]`` = gamma dt df_i/dx_j for j = STIFF_STATES[c]: forward differences of the
+        derivatives about ``x`` (left as it was), whose derivatives are ``f0``; ``work`` is scratch. A model
+        may override this with a cheaper evaluation of the same differences (the body: bit for bit)."""
+        columns = []
         for j in self.STIFF_STATES:
             d = 1e-7 * (1.0 + abs(x[j]))
             xj = x[j]
@@ -131,13 +182,7 @@ class Integrators:
             x[j] = xj
             s = gdt / d
             columns.append(tuple([(a - b) * s for a, b in zip(work, f0)]))
-        stiff = self.STIFF_STATES
-        minv = inverse(
-            [[(1.0 if r == c else 0.0) - columns[c][i] for c in range(len(stiff))] for r, i in enumerate(stiff)]
-        )
-        cols = tuple(columns)
-        self._w_memo = (key, cols, minv)
-        return cols, minv
+        return columns
 
     def _integrate_ros2(self, m: int, dt: float) -> None:
         """m sub-steps of ROS2 (Verwer, Spee, Blom, Hundsdorfer 1999, SIAM J. Sci. Comput. 20):

@@ -475,3 +475,10 @@ class BodyModel(ComponentModel):
         b = self.body
         b.forces(x)
         b.derivatives(x, self.sprocket_torque_left, self.sprocket_torque_right, dx)
+
+    def _stiff_columns(self, x, gdt, f0, work):
+        if not self.body.VELOCITY_STATES.issuperset(self.STIFF_STATES):  # a subclass's other choice
+            return super()._stiff_columns(x, gdt, f0, work)
+        return self.body.stiff_columns(
+            x, self.sprocket_torque_left, self.sprocket_torque_right, f0, self.STIFF_STATES, gdt
+        )

@@ -10,11 +10,13 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from components import models
 from components.controllers import Follower, LeaderDriver
 from components.errors import InputRangeError, ParameterError
-from components.integrators import inverse
+from components.integrators import _inverse5, gauss_jordan, inverse
 from components.models import BodyModel
 from components.parameters import load_parameters
 
@@ -333,12 +335,16 @@ def test_ros2_keeps_a_steady_state_and_reuses_its_jacobian():
     t = body.terrain
     tau0 = t.traction(t.slip(x0[10], x0[5])) * body.r + body.zeta * x0[10]
     calls = count_derivative_calls(m)
+    jacobians = []
+    columns = m._stiff_columns
+    m._stiff_columns = lambda *a: jacobians.append(1) or columns(*a)
     x = _drive_body(m, lambda _: (tau0, tau0), 0.02, 1e-3)  # 20 steps of 1 ms
     # a fixed point of f is one of ROS2 (k1 = k2 = 0): the trim holds to rounding
     assert np.allclose(x[3:], x0[3:], rtol=1e-9, atol=1e-9)
-    # per 1 ms step two derivatives, plus one per stiff column for the Jacobian every 0.1 s: once here
+    # per 1 ms step two derivatives, and the Jacobian's columns every 0.1 s: once here (the body makes
+    # them without a call of _derivatives per column: tests/test_tractor.py)
     assert m.jacobian_interval == 0.1
-    assert len(calls) == 20 * 2 + len(BodyModel.STIFF_STATES)
+    assert len(calls) == 20 * 2 and len(jacobians) == 1
 
 
 def test_ros2_integrator_method_is_checked():
@@ -464,3 +470,30 @@ def test_plain_python_inverse_agrees_with_lapack():
     assert np.array(inverse(swap)) @ np.array(swap) == pytest.approx(np.eye(3), abs=1e-15)
     with pytest.raises(ZeroDivisionError, match="singular 2x2"):
         inverse([[1.0, 2.0], [2.0, 4.0]])
+    with pytest.raises(ZeroDivisionError, match="singular 5x5"):
+        inverse([[1.0, 2.0, 0.0, 0.0, 0.0], [2.0, 4.0, 0.0, 0.0, 0.0]] + np.eye(5)[2:].tolist())
+
+
+_entries = st.one_of(
+    st.just(0.0),
+    st.floats(-1e6, 1e6, allow_nan=False, allow_subnormal=False),
+    st.sampled_from([1.0, -1.0, 1370.0, 1e-9, -2.5e-4]),
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.lists(_entries, min_size=5, max_size=5), min_size=5, max_size=5), st.data())
+def test_the_written_out_5x5_inverse_is_the_loop_bit_for_bit(rows, data):
+    """_inverse5 (the body's stiff block) does the loop's operations in its order: the same floats, the
+    same zeros' signs and the same singular matrices. Ties for the pivot, zero columns, exact zeros and
+    the identity added (as W = I - gamma dt J has it) are all drawn."""
+    if data.draw(st.booleans()):
+        rows = [[v + (1.0 if i == j else 0.0) for j, v in enumerate(row)] for i, row in enumerate(rows)]
+    try:
+        want = gauss_jordan(rows)
+    except ZeroDivisionError as exc:
+        with pytest.raises(ZeroDivisionError, match=str(exc).replace("(", r"\(").replace(")", r"\)")):
+            _inverse5(rows)
+        return
+    got = _inverse5(rows)
+    assert [[v.hex() for v in row] for row in got] == [[v.hex() for v in row] for row in want]

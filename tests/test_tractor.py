@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
@@ -153,6 +155,44 @@ def test_solve_spd5_on_the_body_mass_matrix(params):
         M = M + np.triu(M, 1).T
         rhs = np.array([1e4, -2e3, 5e4, 1e3, -3e5])
         assert np.allclose(solve_spd5(m, *rhs), np.linalg.solve(M, rhs), rtol=1e-10)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the body's Jacobian columns
+
+_velocity = st.floats(-20.0, 20.0, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    angles=st.tuples(*[st.floats(-1.2, 1.2, allow_nan=False)] * 3),
+    rates=st.tuples(_velocity, st.floats(-3.0, 3.0), st.floats(-1.0, 1.0), st.floats(-2.0, 2.0), st.floats(-2.0, 2.0)),
+    drivers=st.tuples(st.floats(-80.0, 80.0), st.floats(-80.0, 80.0)),
+    torques=st.tuples(st.floats(-3e4, 3e4), st.floats(-3e4, 3e4)),
+    stiff=st.sampled_from([(5, 6, 7, 10, 11), (10,), (11, 5), (8, 9, 6), (7, 10, 11, 9)]),
+    terrain=st.sampled_from([None, "snow_sweden", "snow_us"]),
+)
+def test_the_bodys_jacobian_columns_are_the_forward_differences_bit_for_bit(
+    angles, rates, drivers, torques, stiff, terrain
+):
+    """Body.stiff_columns (the mass matrix factored once, a driver's column from its own traction alone)
+    gives the floats that perturbing the state and evaluating forces() and derivatives() again gives
+    (the integrator's generic columns): at any state, on the stiff states the body uses and other
+    subsets of its velocities, on three terrains."""
+    from components.integrators import Integrators
+    from components.models import BodyModel
+
+    m = BodyModel(load_parameters(terrain=terrain))
+    m.STIFF_STATES = stiff
+    m.initialize(0.0)
+    m.sprocket_torque_left, m.sprocket_torque_right = torques
+    x = [10.0, -3.0, *angles, *rates, *drivers]
+    f0 = [0.0] * 12
+    m._derivatives(x, f0)
+    gdt = 0.0341
+    want = Integrators._stiff_columns(m, x, gdt, f0, [0.0] * 12)
+    got = m._stiff_columns(list(x), gdt, f0, [0.0] * 12)
+    assert [[v.hex() for v in col] for col in got] == [[v.hex() for v in col] for col in want]
 
 
 # ------------------------------------------------------------------------------------------------------------
