@@ -7,7 +7,6 @@
 from __future__ import annotations
 
 import math
-import operator
 from collections.abc import Callable
 from typing import Any
 
@@ -91,6 +90,40 @@ def _inverse5(a: list[list[float]]) -> tuple[tuple[float, ...], ...]:
                     m[r] = [r0 - f * q0, r1 - f * q1, r2 - f * q2, r3 - f * q3, r4 - f * q4]
     order = sorted(range(5), key=swapped.__getitem__)  # the result's column k is m's column order[k]
     return tuple(tuple([row[j] for j in order]) for row in m)
+
+
+_W_SOLVERS: dict[tuple[tuple[int, ...], int], Callable[[list[float], tuple[float, ...]], None]] = {}
+
+
+def w_solver(stiff: tuple[int, ...], n: int) -> Callable[[list[float], tuple[float, ...]], None]:
+    """The ROS2 step's ``solve(k, coefficients)``: k <- W^-1 k for a model of ``n`` states whose Jacobian
+    has the columns ``stiff``. ``coefficients`` are the stiff block's inverse row by row, then for each
+    other state in order its row of the Jacobian's columns (gamma dt df_i/dx_j); the stiff entries of
+    ``k`` become the inverse times them, each other entry gets its row times those added.
+
+    Generated once per (stiff, n) as straight-line code: each sum written out as ``0.0 + a0 * b0 + ...``,
+    the operations and their order of ``sum(map(operator.mul, row, b))`` on CPython 3.11 (the same bits:
+    tests/test_models.py), at half its cost (the body: 2.6 instead of 5.6 us, twice per step)."""
+    key = (tuple(stiff), n)
+    solver = _W_SOLVERS.get(key)
+    if solver is not None:
+        return solver
+    s = len(stiff)
+    others = [i for i in range(n) if i not in stiff]
+    inv = [f"m{r}_{c}" for r in range(s) for c in range(s)]
+    sub = [f"o{i}_{c}" for i in others for c in range(s)]
+    lines = [
+        "def solve(k, coefficients):",
+        f"    ({', '.join(inv + sub)},) = coefficients" if s else "    pass",
+        *(f"    b{c} = k[{j}]" for c, j in enumerate(stiff)),
+        *(f"    s{r} = " + " + ".join(["0.0", *(f"m{r}_{c} * b{c}" for c in range(s))]) for r in range(s)),
+        *(f"    k[{i}] += " + " + ".join(["0.0", *(f"o{i}_{c} * s{c}" for c in range(s))]) for i in others),
+        *(f"    k[{j}] = s{c}" for c, j in enumerate(stiff)),
+    ]
+    namespace: dict[str, Any] = {}
+    exec(compile("\n".join(lines) + "\n", f"<ROS2 W solve {key}>", "exec"), namespace)
+    solver = _W_SOLVERS[key] = namespace["solve"]
+    return solver
 
 
 class Integrators:
@@ -222,25 +255,19 @@ class Integrators:
             self._jacobian = jac = (self.time, gdt, cols, minv, inputs)
         cols, minv = jac[2], jac[3]
         if self._rows_for is None or self._rows_for[0] is not cols:  # once per Jacobian, not per step
-            self._rows_for = (cols, [(i, [col[i] for col in cols]) for i in range(self.N_STATES) if i not in stiff])
-        other_rows = self._rows_for[1]
-        mul = operator.mul
-
-        def solve(k):  # k <- W^-1 k: the stiff block's inverse, then substitution into the other rows
-            b = [k[i] for i in stiff]
-            ks = [sum(map(mul, row, b)) for row in minv]
-            for i, row in other_rows:
-                k[i] += sum(map(mul, row, ks))
-            for i, v in zip(stiff, ks):
-                k[i] = v
+            others = [i for i in range(self.N_STATES) if i not in stiff]
+            coefficients = (*(v for row in minv for v in row), *(col[i] for i in others for col in cols))
+            self._rows_for = (cols, coefficients)
+        coefficients = self._rows_for[1]
+        solve = w_solver(stiff, self.N_STATES)  # k <- W^-1 k
 
         for step in range(m):
             if step:
                 f(x, k1)
-            solve(k1)
+            solve(k1, coefficients)
             xt[:] = [a + dt * b for a, b in zip(x, k1)]
             f(xt, k2)
             k2[:] = [b - 2.0 * a for a, b in zip(k1, k2)]
-            solve(k2)
+            solve(k2, coefficients)
             x[:] = [a + dt * (1.5 * b + 0.5 * c) for a, b, c in zip(x, k1, k2)]
         self._check_finite()

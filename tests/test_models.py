@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from components import models
 from components.controllers import Follower, LeaderDriver
 from components.errors import InputRangeError, ParameterError
-from components.integrators import _inverse5, gauss_jordan, inverse
+from components.integrators import _inverse5, gauss_jordan, inverse, w_solver
 from components.models import BodyModel
 from components.parameters import load_parameters
 
@@ -497,3 +497,38 @@ def test_the_written_out_5x5_inverse_is_the_loop_bit_for_bit(rows, data):
         return
     got = _inverse5(rows)
     assert [[v.hex() for v in row] for row in got] == [[v.hex() for v in row] for row in want]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.sampled_from([((5, 6, 7, 10, 11), 12), ((0,), 1), ((1, 3), 4), ((), 3), ((0, 1, 2), 3)]),
+    st.data(),
+)
+def test_the_generated_w_solve_is_the_loops_sum_bit_for_bit(shape, data):
+    """The ROS2 step's generated solve against the loop it replaced: each stiff entry the inverse's row
+    times the stiff entries, each other entry plus its row times those, every sum taken from 0.0 left to
+    right (sum() of floats on CPython 3.11). Signed zeros and huge values are drawn."""
+    stiff, n = shape
+    s = len(stiff)
+    value = st.one_of(st.sampled_from([0.0, -0.0, 1.0]), st.floats(-1e200, 1e200, allow_nan=False))
+    k = data.draw(st.lists(value, min_size=n, max_size=n))
+    minv = [data.draw(st.lists(value, min_size=s, max_size=s)) for _ in range(s)]
+    others = [i for i in range(n) if i not in stiff]
+    rows = {i: data.draw(st.lists(value, min_size=s, max_size=s)) for i in others}
+
+    def dot(row, b):
+        total = 0.0
+        for a, v in zip(row, b):
+            total = total + a * v
+        return total
+
+    want = list(k)
+    b = [want[j] for j in stiff]
+    ks = [dot(row, b) for row in minv]
+    for i in others:
+        want[i] += dot(rows[i], ks)
+    for j, v in zip(stiff, ks):
+        want[j] = v
+    got = list(k)
+    w_solver(stiff, n)(got, (*(v for row in minv for v in row), *(v for i in others for v in rows[i])))
+    assert [v.hex() for v in got] == [v.hex() for v in want]
