@@ -285,6 +285,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.add_argument("--fmu-dir", help="project FMUs built here (and read by the workers) instead of fmus/")
     sw.add_argument("--retry-failed", action="store_true", help="also rerun cases that failed or were invalid")
+    sw.add_argument(
+        "--no-share",
+        action="store_true",
+        help="run every case whole; by default cases with the same upstream subsystem (the same leader) have "
+        "it run once and replayed into each, with the same results",
+    )
     sw.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
 

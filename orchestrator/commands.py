@@ -539,6 +539,7 @@ def cmd_sweep(args) -> int:
             scheduler=args.scheduler,
             progress=progress,
             retry_failed=args.retry_failed,
+            share=not args.no_share,
             fmu_dir=args.fmu_dir,
             interrupt=STOP_REQUEST.check,
         )
@@ -561,6 +562,10 @@ def cmd_sweep(args) -> int:
         + f", {len(table.attrs['skipped'])} done before"
         + (f", {len(table.attrs['stale'])} rerun because their FMUs changed" if table.attrs["stale"] else "")
     )
+    ran_rows = table[table["case_id"].isin(table.attrs["ran"])]
+    replayed = ran_rows["replayed"].fillna("").astype(bool).sum() if "replayed" in ran_rows else 0
+    if replayed:
+        print(f"  {replayed} of them replayed an upstream subsystem shared with other cases (column 'replayed')")
     bad = table[table["status"] != STATUS_OK]
     for _, row in bad.head(20).iterrows():
         print(f"  case {row['case']} ({row['case_id']}) {row['status']}: {row['error']}")

@@ -40,6 +40,8 @@ class Experiment:
     tolerance: float | None = None
     source: Path | None = None  # the scenario or SSP it was read from
     description: Any = field(default=None, compare=False, repr=False)  # the Scenario or SspSystem read
+    # components replayed from a recording of their subsystem (orchestrator.upstream; None: every FMU runs)
+    recorded: Any = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         """Every problem of the timing and the master at once, before anything runs (ScenarioError)."""
@@ -122,6 +124,7 @@ def run_experiment(experiment: Experiment, observers: Sequence[Observer] = (), *
         logging_on=logging_on,
         algorithm_options=experiment.algorithm_options,
         context=experiment_record(experiment),
+        recorded=experiment.recorded,
     ) as sim:
         return sim.run(experiment.stop, experiment.start)
 

@@ -23,6 +23,7 @@ from typing import Any
 from .algorithms import ALGORITHMS, NS_PER_S, Algorithm, Profile, to_ns
 from .errors import FmuCallError, OrchestratorError
 from .fmi import Extractions, Instance, make_instance
+from .fmi.recorded import RecordedInstance, Recording
 from .observers import Observer, RunInfo
 from .structure import SystemStructure
 
@@ -82,6 +83,7 @@ class Simulation:
         logging_on: bool = True,
         algorithm_options: Mapping[str, Any] | None = None,
         context: Mapping[str, Any] | None = None,
+        recorded: Recording | None = None,
     ):
         if not isinstance(structure, SystemStructure):
             raise OrchestratorError(
@@ -108,6 +110,7 @@ class Simulation:
         self.observers = tuple(observers)
         self.context = dict(context or {})  # added to the run's record (RunInfo.context)
         self.logging_on = logging_on
+        self.recorded = recorded  # components replayed from it (orchestrator.fmi.recorded)
         self._extractions = Extractions()
         self._instances: dict[str, Instance] = {}
         self._attention = [False]  # shared by the instances: one of them logged an error or ended the run
@@ -127,11 +130,17 @@ class Simulation:
 
     # --- running ---------------------------------------------------------------------------------------
     def _instantiate(self) -> dict[str, Instance]:
+        replayed = set(self.recorded.components) if self.recorded is not None else set()
         for c in self.structure.components:
             info = self.structure.fmus[c.name]
-            inst = make_instance(
-                info, c.name, self._extractions.directory(info), tolerance=c.tolerance, max_step=c.max_step
-            )
+            inst: Instance
+            if c.name in replayed:
+                assert self.recorded is not None
+                inst = RecordedInstance(info, c.name, self.recorded)
+            else:
+                inst = make_instance(
+                    info, c.name, self._extractions.directory(info), tolerance=c.tolerance, max_step=c.max_step
+                )
             inst.attention = self._attention
             inst.instantiate(logging_on=self.logging_on)
             self._instances[c.name] = inst

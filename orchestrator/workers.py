@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from .fmi.extraction import drop_fmu_resource_paths
@@ -35,6 +36,15 @@ def local_cluster(workers: int | None = None, **kwargs):
     drop_fmu_resource_paths()  # the workers start with this process's sys.path
     kwargs.setdefault("silence_logs", logging.ERROR)
     return LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True, **kwargs)
+
+
+@dataclass(frozen=True)
+class Need:
+    """A task others need the result of (:meth:`WorkerPool.as_completed`): ``fn(*args)``, once per ``key``."""
+
+    key: str
+    fn: Callable[..., Any]
+    args: tuple = ()
 
 
 class WorkerPool:
@@ -82,12 +92,20 @@ class WorkerPool:
         return self._client
 
     def as_completed(
-        self, fn: Callable[[Any], Any], tasks: Sequence[T], *, key: Callable[[T], str] | None = None, retries: int = 0
+        self,
+        fn: Callable[..., Any],
+        tasks: Sequence[T],
+        *,
+        key: Callable[[T], str] | None = None,
+        retries: int = 0,
+        needs: Callable[[T], Need | None] | None = None,
     ) -> Iterator[tuple[T, Any, BaseException | None]]:
         """``(task, fn(task), None)`` for each task as it finishes, or ``(task, None, exception)`` where it
         raised or its worker was lost. Leaving the loop early (an exception, Ctrl-C) cancels what is left.
-        ``key`` names each task on the cluster (it must be unique there)."""
-        for i, value, error in self._finished(fn, tasks, key, retries):
+        ``key`` names each task on the cluster (it must be unique there). ``needs(task)``: a :class:`Need`
+        (a task of its own, run once for every task that names its key, on any worker), whose result is then
+        fn's second argument: ``fn(task, result)``."""
+        for i, value, error in self._finished(fn, tasks, key, retries, needs):
             yield tasks[i], value, error
 
     def map(self, fn: Callable[[Any], Any], tasks: Iterable[T]) -> Iterator[Any]:
@@ -102,7 +120,9 @@ class WorkerPool:
                 yield done.pop(following)
                 following += 1
 
-    def _finished(self, fn, tasks: Sequence[T], key, retries: int) -> Iterator[tuple[int, Any, BaseException | None]]:
+    def _finished(
+        self, fn, tasks: Sequence[T], key, retries: int, needs=None
+    ) -> Iterator[tuple[int, Any, BaseException | None]]:
         if not tasks:
             return
         from dask.distributed import wait
@@ -110,9 +130,18 @@ class WorkerPool:
         client = self.client
         token = os.urandom(4).hex()  # the same task of another run on a shared cluster must not share its key
         futures = {}
+        needed: dict[str, Any] = {}  # Need key -> its future
         for i, task in enumerate(tasks):
             name = f"{key(task) if key else f'traverse-task-{i}'}-{token}"
-            fut = client.submit(fn, task, key=name, pure=False, retries=retries)
+            need = needs(task) if needs is not None else None
+            if need is None:
+                fut = client.submit(fn, task, key=name, pure=False, retries=retries)
+            else:
+                if need.key not in needed:
+                    needed[need.key] = client.submit(
+                        need.fn, *need.args, key=f"{need.key}-{token}", pure=False, retries=retries
+                    )
+                fut = client.submit(fn, task, needed[need.key], key=name, pure=False, retries=retries)
             futures[fut.key] = (fut, i)
         try:
             pending = [f for f, _ in futures.values()]
@@ -133,7 +162,7 @@ class WorkerPool:
                     fut.release()
                     yield i, value, error
         finally:
-            for fut, _ in futures.values():
+            for fut in [f for f, _ in futures.values()] + list(needed.values()):
                 if not fut.done():
                     fut.cancel()
 

@@ -279,6 +279,25 @@ def test_metrics_match_the_cases_run_one_by_one(smoke_run):
 
 @pytest.mark.slow
 @pytest.mark.dask
+def test_cases_sharing_their_leader_replay_it_with_the_same_results(smoke_run, client, tmp_path):
+    """The smoke sweep's four cases are two pairs with the same leader (the sled's eta reaches both
+    tractors, the heading gain only the follower): each pair's leader is recorded once and replayed, and
+    every metric is the one of the sweep run with every case whole, to the last bit."""
+    _, table, _ = smoke_run
+    replayed = list(table["replayed"].fillna(""))
+    assert all(replayed[:4]) and not any(replayed[4:]), replayed
+    assert replayed[0] == replayed[2] != replayed[1] == replayed[3]  # cases 0, 2: eta 0.11; 1, 3: eta 0.08
+    assert replayed[0].startswith("leader.engine, leader.clutch_transmission, ")
+    whole = run_sweep(SMOKE, out=tmp_path / "whole", client=client, share=False)
+    assert not whole["replayed"].fillna("").any()
+    metrics = [m.name for m in load_sweep(SMOKE).metrics]
+    for name in metrics:
+        a, b = table[name].tolist(), whole[name].tolist()
+        assert [repr(x) for x in a] == [repr(x) for x in b], name
+
+
+@pytest.mark.slow
+@pytest.mark.dask
 def test_rerun_runs_only_the_missing_cases(smoke_run, client):
     out, first, _ = smoke_run
     again = run_sweep(SMOKE, out=out, client=client)
@@ -397,7 +416,8 @@ variable = "follower.controller.lateral_error"
 
     killer = threading.Thread(target=kill_one_mid_case, daemon=True)
     killer.start()
-    table = run_sweep(sweep, out=tmp_path / "out", client=client)
+    # every case whole (the three share the leader: with sharing the first task running is its recording)
+    table = run_sweep(sweep, out=tmp_path / "out", client=client, share=False)
     killer.join(5)
     assert killed, "no case was seen running"
     assert list(table["status"]) == [STATUS_OK] * 3, list(table["error"])
@@ -407,3 +427,22 @@ variable = "follower.controller.lateral_error"
     assert len((tmp_path / "out" / "results.csv").read_text().splitlines()) == 4
     # |lateral error| starts at |D_lat - (-1)|: the follower starts 1 m right of the leader
     assert list(table["lat"].round(6)) == pytest.approx([table.loc[0, "lat"], 1.0, 2.0], abs=0.2)
+
+
+def test_a_results_table_from_before_the_replayed_column_is_continued_in_its_layout(tmp_path):
+    from orchestrator.sweep.results import ResultsFile
+
+    columns = list(load_sweep(SMOKE).columns)
+    old = [c for c in columns if c != "replayed"]
+    path = tmp_path / "results.csv"
+    path.write_text(",".join(old) + "\n" + ",".join("x" if c == "case_id" else "" for c in old) + "\n")
+    results = ResultsFile(path, columns)
+    assert [r["case_id"] for r in results.existing()] == ["x"]
+    results.append({"case_id": "y", "replayed": "leader.engine from recording 0123"})
+    results.close()
+    rows = list(csv.reader(path.open()))
+    assert rows[0] == old and [len(r) for r in rows] == [len(old)] * 3 and rows[2][0] == "y"
+    # any other difference of the header is still refused
+    path.write_text(",".join(old[:-1]) + "\n")
+    with pytest.raises(SweepError, match="written by a sweep with other columns"):
+        ResultsFile(path, columns).existing()

@@ -27,6 +27,9 @@ class HoldStrategy:
     """
 
     watched: frozenset[Node] = frozenset()
+    # whether what it holds in one place depends on values elsewhere in the system (MidStepHold: a discrete
+    # change anywhere holds every coupling's step), so that no subsystem runs as it would alone
+    system_wide = False
 
     def setup(self, algorithm: Algorithm) -> None:
         pass
@@ -67,6 +70,8 @@ class MidStepHold(HoldStrategy):
     controller command) holds too: the continuous signals jump with it, and a line across a jump
     extrapolates nonsense.
     """
+
+    system_wide = True
 
     def setup(self, algorithm: Algorithm) -> None:
         self.buffers = b = algorithm.buffers

@@ -123,12 +123,15 @@ def case_spec(sweep: Sweep, case: Case, fmu_dir: str | Path | None = None) -> di
     }
 
 
-def run_case(spec: Mapping[str, Any]) -> dict:
+def run_case(spec: Mapping[str, Any], recording: Any = None) -> dict:
     """Run one case: ``{"row": {...}, "timeseries": {...} | None}``. Never raises for a failing case.
 
     The row has ``status`` (``ok``; ``failed``: the simulation or a metric failed; ``invalid``: the case's
     overrides or scenario are invalid; ``error``: any other exception), ``error`` (the reason), each metric,
     wall times, the worker and the hashes of the scenario file and FMUs the case really used.
+    ``recording`` (:mod:`.shared`): the case's upstream subsystem as recorded once for the cases that share
+    it, replayed here if this case's fingerprint of it is the recording's (``replayed`` says which);
+    otherwise, or without one, every component runs.
     """
     from orchestrator.api import load_experiment
     from orchestrator.experiment import run_experiment
@@ -144,6 +147,7 @@ def run_case(spec: Mapping[str, Any]) -> dict:
         "sim_wall_time": math.nan,
         "fmu_hashes": {},
         "scenario_hash": "",
+        "replayed": "",
     }
     row.update({m.name: math.nan for m in metrics})
     series = None
@@ -159,6 +163,10 @@ def run_case(spec: Mapping[str, Any]) -> dict:
         )
         structure = experiment.structure
         row["fmu_hashes"] = structure_fmu_hashes(structure)
+        if recording is not None:
+            from .shared import replay_into
+
+            experiment, row["replayed"] = replay_into(experiment, recording)
         outputs = output_names(structure)
         matched, problems = {}, []
         for m in metrics:

@@ -27,6 +27,10 @@ def _cell(value) -> str:
     return str(value)
 
 
+# columns added to the table since its first layout: a table without them is continued without them
+ADDED_COLUMNS = ("replayed",)
+
+
 class ResultsFile:
     """``results.csv``: a header, then one row per finished case, appended and flushed as cases finish.
 
@@ -53,6 +57,8 @@ class ResultsFile:
             raw = raw[:cut]
         reader = csv.reader(io.StringIO(raw.decode("utf-8"), newline=""))
         header = next(reader, None)
+        if header is not None and header == [c for c in self.columns if c not in ADDED_COLUMNS]:
+            self.columns = header  # a table from before a column was added: appended to in its own layout
         if header != self.columns:
             raise SweepError(
                 f"{self.path}: written by a sweep with other columns ({', '.join(header or [])}); "

@@ -13,9 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..workers import WorkerPool
+from ..workers import Need, WorkerPool
 from .case import _one_line, case_spec, output_names, run_case, structure_fmu_hashes
 from .results import ResultsFile, _cell
+from .shared import plan as plan_sharing
+from .shared import record_task
 from .spec import (
     _LOG,
     DONE_STATUSES,
@@ -103,6 +105,7 @@ def run_sweep(
     retry_failed: bool = False,
     fmu_dir: str | Path | None = None,
     interrupt: Callable[[], None] | None = None,
+    share: bool = True,
 ):
     """Run every case of a sweep that has no result yet; returns the results table (pandas DataFrame).
 
@@ -113,6 +116,9 @@ def run_sweep(
     LocalCluster of ``workers`` processes (default: one per core), closed at the end.
     ``fmu_dir``: where the project FMUs are built (by the client, before any case) and read (by the
     workers: the same path must hold them there); default the project's fmus/.
+    ``share``: cases that share an upstream subsystem (the same leader, when only the follower's
+    parameters change) have it run once and replayed into each, with the same results (:mod:`.shared`; the
+    row's ``replayed`` names it); False runs every case whole.
     ``retry_failed`` runs failed and invalid cases again too. ``interrupt`` is called while waiting for
     cases; what it raises (a signal's RunInterrupted) ends the sweep: the rows of finished cases are kept,
     the cases in flight are cancelled and leave no row (a rerun runs them). The returned table has one row per case of
@@ -210,13 +216,30 @@ def run_sweep(
             progress(SweepProgress(len(fresh), len(todo), len(skipped), failed, time.perf_counter() - t0, row))
 
     by_id = {c.case_id: c for c in todo}
+    specs = {c.case_id: case_spec(sweep, c, fmu_dir) for c in todo}
+    sharing = plan_sharing(sweep, todo, fmu_dir) if share else {}
+    if sharing:
+        _LOG.info(
+            "%d of %d cases share %d upstream subsystem(s), each run once and replayed",
+            len(sharing),
+            len(todo),
+            len({s.fingerprint for s in sharing.values()}),
+        )
+
+    def needs(spec: Mapping[str, Any]) -> Need | None:
+        shared = sharing.get(spec["case_id"])
+        if shared is None:
+            return None
+        return Need(shared.key, record_task, (specs[shared.recorder], shared.members, shared.fingerprint))
+
     try:
         with WorkerPool(workers, scheduler=scheduler, client=client, interrupt=interrupt) as pool:
             for spec, res, exc in pool.as_completed(
                 run_case,
-                [case_spec(sweep, c, fmu_dir) for c in todo],
+                [specs[c.case_id] for c in todo],
                 key=lambda spec: f"traverse-case-{spec['case_id']}",
                 retries=sweep.retries,
+                needs=needs,
             ):
                 case = by_id[spec["case_id"]]
                 if exc is None:

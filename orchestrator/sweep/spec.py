@@ -230,6 +230,7 @@ class Sweep:
                 "fmu_hashes",
                 "overrides",
                 "finished",
+                "replayed",
             )
         )
 
