@@ -55,6 +55,14 @@ def file_sha256(path: str | Path) -> str | None:
         return None
 
 
+def fmu_hash(path: str | Path) -> str:
+    """The build hash of a project FMU (components.fmu.build.built_hash), else the sha256 of the file."""
+    from components.fmu.build import built_hash
+
+    h = built_hash(Path(path))
+    return f"build:{h}" if h else "sha256:" + str(file_sha256(path))
+
+
 def _sha256(p: Path) -> str:
     h = hashlib.sha256()
     with open(p, "rb") as f:

@@ -38,6 +38,7 @@ from typing import Any
 from .experiment import Experiment, run_experiment
 from .fmi.recorded import RECORDED_KINDS, Recording
 from .observers import Observer
+from .run_metadata import fmu_hash
 from .structure import SystemStructure
 
 FINGERPRINT_FORMAT = "traverse-upstream-1"
@@ -103,12 +104,6 @@ def shareable(experiment: Experiment, members: Iterable[str]) -> str:
     return ""
 
 
-def _fmu_identity(path: Path) -> str:
-    from .sweep.case import fmu_hash
-
-    return fmu_hash(path)
-
-
 def fingerprint(experiment: Experiment, members: Iterable[str]) -> str:
     """The hash of everything the run of ``members`` inside ``experiment`` depends on (module docstring)."""
     from .algorithms.graph import coupling_groups, unit_order
@@ -138,7 +133,7 @@ def fingerprint(experiment: Experiment, members: Iterable[str]) -> str:
         fields = {f.name: getattr(c, f.name) for f in dataclasses.fields(c) if f.name not in ("fmu", "location")}
         doc["components"].append(
             {
-                "fmu": _fmu_identity(Path(c.fmu)),
+                "fmu": fmu_hash(Path(c.fmu)),
                 "interface": s.fmus[c.name].interface,
                 **{
                     k: sorted((str(a), repr(b)) for a, b in v.items()) if hasattr(v, "items") else repr(v)
@@ -181,7 +176,7 @@ class _Everything(Observer):
         pass
 
 
-def record(experiment: Experiment, members: Sequence[str], print_: str | None = None) -> Recording:
+def record(experiment: Experiment, members: Sequence[str], known_fingerprint: str | None = None) -> Recording:
     """Run the subsystem ``members`` of ``experiment`` alone and keep every output of it at every
     communication point. Raises what the run raises (the subsystem fails as it would inside the system)."""
     members = tuple(n for n in experiment.structure.names if n in set(members))
@@ -193,7 +188,7 @@ def record(experiment: Experiment, members: Sequence[str], print_: str | None = 
         raise RuntimeError(f"the recording run gave {len(everything.rows)} points, not {points}")
     columns = list(zip(*everything.rows)) if everything.rows else [() for _ in everything.names]
     return Recording(
-        fingerprint=print_ or fingerprint(experiment, members),
+        fingerprint=known_fingerprint or fingerprint(experiment, members),
         components=members,
         start=experiment.start,
         step=experiment.step,

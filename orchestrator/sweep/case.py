@@ -18,7 +18,7 @@ from components.errors import ParameterError, TraverseError
 
 from ..errors import ScenarioError
 from ..observers import Observer
-from ..run_metadata import file_sha256
+from ..run_metadata import fmu_hash
 from .spec import (
     _LOG,
     STATUS_ERROR,
@@ -35,14 +35,6 @@ from .spec import (
 
 # ---------------------------------------------------------------------------------------------------------
 # one case (runs in a worker process)
-
-
-def fmu_hash(path: str | Path) -> str:
-    """The build hash of a project FMU (components.fmu.build.built_hash), else the sha256 of the file."""
-    from components.fmu.build import built_hash
-
-    h = built_hash(Path(path))
-    return f"build:{h}" if h else "sha256:" + str(file_sha256(path))
 
 
 def structure_fmu_hashes(structure) -> dict[str, str]:
