@@ -176,13 +176,19 @@ class _Everything(Observer):
         pass
 
 
-def record(experiment: Experiment, members: Sequence[str], known_fingerprint: str | None = None) -> Recording:
+def record(
+    experiment: Experiment,
+    members: Sequence[str],
+    known_fingerprint: str | None = None,
+    observers: Sequence[Observer] = (),
+) -> Recording:
     """Run the subsystem ``members`` of ``experiment`` alone and keep every output of it at every
-    communication point. Raises what the run raises (the subsystem fails as it would inside the system)."""
+    communication point (``observers`` watch that run too: a deadline). Raises what the run raises (the
+    subsystem fails as it would inside the system)."""
     members = tuple(n for n in experiment.structure.names if n in set(members))
     sub = experiment.replace(structure=restricted(experiment.structure, members), tolerance=None)
     everything = _Everything()
-    run_experiment(sub, [everything])
+    run_experiment(sub, [everything, *observers])
     points = round((experiment.stop - experiment.start) / experiment.step) + 1
     if len(everything.rows) != points:
         raise RuntimeError(f"the recording run gave {len(everything.rows)} points, not {points}")

@@ -159,3 +159,21 @@ def test_a_recording_is_checked_where_it_is_used():
         RecordedSlave(info, "leader.body", Recording(recording.fingerprint, LEADER, 0.0, 0.02, 6, partial))
     with pytest.raises(OrchestratorError, match="other than 7 values"):
         Recording("f" * 64, LEADER, 0.0, 0.02, 7, recording.series)
+
+
+def test_a_recording_that_cannot_be_made_is_none_and_its_cases_run_whole():
+    """record_task never raises: another fingerprint on the worker, the sweep's timeout, a scenario the
+    worker cannot read each give None (the cases then run whole and report their own outcome)."""
+    from orchestrator.sweep import case_spec, load_sweep
+    from orchestrator.sweep.shared import plan, record_task
+
+    sweep = load_sweep(ROOT / "scenarios" / "sweeps" / "smoke.toml")
+    cases = sweep.cases()
+    shared = plan(sweep, cases)
+    first = shared[cases[0].case_id]
+    spec = case_spec(sweep, cases[0])
+    recording = record_task(spec, first.members, first.fingerprint)
+    assert isinstance(recording, Recording) and recording.fingerprint == first.fingerprint
+    assert record_task(spec, first.members, "0" * 64) is None
+    assert record_task({**spec, "timeout": 1e-9}, first.members, first.fingerprint) is None
+    assert record_task({**spec, "scenario": ("absolute", "/no/such/scenario.toml")}, first.members, "0" * 64) is None

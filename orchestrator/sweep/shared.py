@@ -8,9 +8,10 @@ parameters, connections, events, time grid and master), and that can be replayed
 (:func:`record_task`, the subsystem alone on a worker), and each replays it (:func:`replay_into`, called by
 ``run_case``), which gives the floats the whole case gives (``tests/test_upstream.py``).
 
-A recording that fails (the subsystem diverged) is None, and its cases then run whole, failing as they
-would have. A worker re-derives the fingerprint from its own files and replays only when it is the
-recording's: a worker with other files than the client's runs the case whole.
+A recording that fails (the subsystem diverged, or ran past the sweep's ``timeout``) is None, and its
+cases then run whole, failing as they would have. A worker re-derives the fingerprint from its own files
+and replays only when it is the recording's: a worker with other files than the client's runs the case
+whole.
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ def record_task(spec: Mapping[str, Any], members: Sequence[str], expected: str):
     from orchestrator.api import load_experiment
     from orchestrator.upstream import fingerprint, record
 
-    from .case import _resolve_ref
+    from .case import _Deadline, _resolve_ref
 
     try:
         experiment = load_experiment(
@@ -85,7 +86,9 @@ def record_task(spec: Mapping[str, Any], members: Sequence[str], expected: str):
                 "upstream %s: this worker's files give fingerprint %s: its cases run whole", expected[:12], got[:12]
             )
             return None
-        return record(experiment, members, got)
+        # the sweep's timeout holds for the recording too: a leader that hangs must not keep its cases waiting
+        deadline = [_Deadline(spec["timeout"])] if spec.get("timeout") else []
+        return record(experiment, members, got, deadline)
     except Exception as exc:  # noqa: BLE001 - the cases then run whole and report their own failure
         _LOG.info("upstream %s not recorded (%s): its cases run whole", expected[:12], exc)
         return None
