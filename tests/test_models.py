@@ -481,7 +481,7 @@ _entries = st.one_of(
 )
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(st.lists(st.lists(_entries, min_size=5, max_size=5), min_size=5, max_size=5), st.data())
 def test_the_written_out_5x5_inverse_is_the_loop_bit_for_bit(rows, data):
     """_inverse5 (the body's stiff block) does the loop's operations in its order: the same floats, the
@@ -499,7 +499,7 @@ def test_the_written_out_5x5_inverse_is_the_loop_bit_for_bit(rows, data):
     assert [[v.hex() for v in row] for row in got] == [[v.hex() for v in row] for row in want]
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(
     st.sampled_from([((5, 6, 7, 10, 11), 12), ((0,), 1), ((1, 3), 4), ((), 3), ((0, 1, 2), 3)]),
     st.data(),

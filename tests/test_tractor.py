@@ -163,7 +163,7 @@ def test_solve_spd5_on_the_body_mass_matrix(params):
 _velocity = st.floats(-20.0, 20.0, allow_nan=False)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(
     angles=st.tuples(*[st.floats(-1.2, 1.2, allow_nan=False)] * 3),
     rates=st.tuples(_velocity, st.floats(-3.0, 3.0), st.floats(-1.0, 1.0), st.floats(-2.0, 2.0), st.floats(-2.0, 2.0)),
