@@ -77,6 +77,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
+@pytest.mark.slow  # 1.5-2.2 s: the full suite runs it, the inner loop keeps its minute
 def test_the_drawers_write_the_figures_this_process_would(results, tmp_path):
     with FigureDrawers(FIGURES) as drawers:
         assert drawers._drawer is not None
@@ -223,6 +224,7 @@ def test_the_signals_figure_built_ahead_is_the_one_drawn_from_scratch(full_resul
     assert ahead.read_bytes() == fresh.read_bytes() and fresh.stat().st_size > 10_000
 
 
+@pytest.mark.slow  # 1.5-2.2 s: the full suite runs it, the inner loop keeps its minute
 def test_a_figure_built_for_other_results_is_not_used(results, full_results, tmp_path):
     """Other vehicles, or results without a column one of its lines draws: the figure is drawn from scratch,
     the same as without one."""
