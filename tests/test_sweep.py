@@ -288,8 +288,16 @@ def test_cases_sharing_their_leader_replay_it_with_the_same_results(smoke_run, c
     assert all(replayed[:4]) and not any(replayed[4:]), replayed
     assert replayed[0] == replayed[2] != replayed[1] == replayed[3]  # cases 0, 2: eta 0.11; 1, 3: eta 0.08
     assert replayed[0].startswith("leader.engine, leader.clutch_transmission, ")
+    # sweep.json lists the shared parts: two leaders, two cases each
+    out = Path(table.attrs["path"]).parent
+    shared = json.loads((out / "sweep.json").read_text())["shared"]
+    assert sorted(len(g["cases"]) for g in shared) == [2, 2] and all(
+        g["components"][0] == "leader.engine" for g in shared
+    )
+    assert {c for g in shared for c in g["cases"]} == set(table.loc[:3, "case_id"])
     whole = run_sweep(SMOKE, out=tmp_path / "whole", client=client, share=False)
     assert not whole["replayed"].fillna("").any()
+    assert json.loads((tmp_path / "whole" / "sweep.json").read_text())["shared"] == []
     metrics = [m.name for m in load_sweep(SMOKE).metrics]
     for name in metrics:
         a, b = table[name].tolist(), whole[name].tolist()
@@ -446,3 +454,20 @@ def test_a_results_table_from_before_the_replayed_column_is_continued_in_its_lay
     path.write_text(",".join(old[:-1]) + "\n")
     with pytest.raises(SweepError, match="written by a sweep with other columns"):
         ResultsFile(path, columns).existing()
+
+
+def test_the_plan_shares_only_what_two_cases_have_alike():
+    """The smoke sweep: four valid cases in two pairs (the sled's eta reaches the leader); the invalid case
+    is not planned (it cannot be loaded), the case whose steering diverges has a leader of its own."""
+    from orchestrator.sweep.shared import plan
+
+    sweep = load_sweep(SMOKE)
+    cases = sweep.cases()
+    shared = plan(sweep, cases)
+    assert sorted(shared) == sorted(c.case_id for c in cases[:4])
+    by_print: dict[str, list[str]] = {}
+    for case_id, s in shared.items():
+        by_print.setdefault(s.fingerprint, []).append(case_id)
+        assert s.recorder in {c.case_id for c in cases[:4]} and s.members[-1] == "leader.controller"
+    assert sorted(len(v) for v in by_print.values()) == [2, 2]
+    assert all(shared[c].recorder == min(v, key=[x.case_id for x in cases].index) for v in by_print.values() for c in v)

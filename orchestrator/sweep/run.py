@@ -135,6 +135,7 @@ def run_sweep(
     out_dir = Path(out) if out is not None else None
     results = ResultsFile(out_dir / RESULTS_NAME, columns) if out_dir is not None else None
     rows: dict[str, dict] = {}
+    meta: dict[str, Any] = {}
     done_statuses = (STATUS_OK,) if retry_failed else DONE_STATUSES
     if results is not None and out_dir is not None:
         for r in results.existing():
@@ -225,6 +226,13 @@ def run_sweep(
             len(todo),
             len({s.fingerprint for s in sharing.values()}),
         )
+    if out_dir is not None and meta:  # what this run shares, beside the axes (rows say what each replayed)
+        groups: dict[str, dict] = {}
+        for case_id, shared in sharing.items():
+            entry = groups.setdefault(shared.fingerprint, {"components": list(shared.members), "cases": []})
+            entry["cases"].append(case_id)
+        meta["shared"] = [{"fingerprint": fp, **entry} for fp, entry in groups.items()]
+        (out_dir / META_NAME).write_text(json.dumps(meta, indent=1, default=str) + "\n")
 
     def needs(spec: Mapping[str, Any]) -> Need | None:
         shared = sharing.get(spec["case_id"])
