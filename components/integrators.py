@@ -103,7 +103,9 @@ def w_solver(stiff: tuple[int, ...], n: int) -> Callable[[list[float], tuple[flo
 
     Generated once per (stiff, n) as straight-line code: each sum written out as ``0.0 + a0 * b0 + ...``,
     the operations and their order of ``sum(map(operator.mul, row, b))`` on CPython 3.11 (the same bits:
-    tests/test_models.py), at half its cost (the body: 2.6 instead of 5.6 us, twice per step)."""
+    tests/test_models.py), at half its cost (the body: 2.6 instead of 5.6 us, twice per step). Written
+    out, the order also holds on later Pythons, whose ``sum()`` of floats compensates its rounding (3.12)
+    and would give other last bits."""
     key = (tuple(stiff), n)
     solver = _W_SOLVERS.get(key)
     if solver is not None:
