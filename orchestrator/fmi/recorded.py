@@ -56,7 +56,6 @@ class RecordedSlave:
     def __init__(self, info: FmuInfo, component: str, recording: Recording):
         self.component, self.recording = component, recording
         self._series: dict[int, tuple] = {}
-        self._kinds: dict[int, str] = {}
         missing = []
         for v in info.outputs:
             values = recording.series.get(f"{component}.{v.name}")
@@ -64,7 +63,6 @@ class RecordedSlave:
                 missing.append(v.name)
                 continue
             self._series[v.value_reference] = values
-            self._kinds[v.value_reference] = v.kind
         if missing:
             raise OrchestratorError(
                 f"recording {recording.fingerprint[:12]} has no values of {component}'s output(s) {', '.join(missing)}"
