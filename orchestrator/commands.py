@@ -516,6 +516,12 @@ def cmd_sweep(args) -> int:
     def progress(p) -> None:
         if args.quiet or p.total == 0:
             return
+        if p.done == 0 and p.shared:  # before the bar: its first cases wait for the recordings
+            print(
+                f"traverse sweep: {p.shared} of {p.total} cases share {p.recordings} upstream subsystem(s) (the same "
+                f"leader), each run once and replayed (--no-share: every case whole)",
+                file=stream,
+            )
         total = max(p.total, 1)
         width = 30
         filled = int(width * p.done / total)

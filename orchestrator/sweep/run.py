@@ -47,6 +47,8 @@ class SweepProgress:
     failed: int  # of the done ones, status other than ok
     elapsed: float  # wall seconds since the first case was submitted
     row: Mapping[str, Any] | None  # the row just written
+    shared: int = 0  # cases that replay an upstream subsystem recorded once for them (orchestrator.sweep.shared)
+    recordings: int = 0  # the recordings those cases share
 
     @property
     def throughput(self) -> float:
@@ -181,11 +183,29 @@ def run_sweep(
             results.path,
             len(stale),
         )
+    specs = {c.case_id: case_spec(sweep, c, fmu_dir) for c in todo}
+    sharing = plan_sharing(sweep, todo, fmu_dir) if share else {}
+    recordings = len({s.fingerprint for s in sharing.values()})
+    if sharing:
+        _LOG.info(
+            "%d of %d cases share %d upstream subsystem(s), each run once and replayed",
+            len(sharing),
+            len(todo),
+            recordings,
+        )
+    if out_dir is not None and meta:  # what this run shares, beside the axes (rows say what each replayed)
+        groups: dict[str, dict] = {}
+        for case_id, shared in sharing.items():
+            entry = groups.setdefault(shared.fingerprint, {"components": list(shared.members), "cases": []})
+            entry["cases"].append(case_id)
+        meta["shared"] = [{"fingerprint": fp, **entry} for fp, entry in groups.items()]
+        (out_dir / META_NAME).write_text(json.dumps(meta, indent=1, default=str) + "\n")
+
     fresh: dict[str, dict] = {}
     failed = 0
     t0 = time.perf_counter()
     if progress is not None:
-        progress(SweepProgress(0, len(todo), len(skipped), 0, 0.0, None))
+        progress(SweepProgress(0, len(todo), len(skipped), 0, 0.0, None, shared=len(sharing), recordings=recordings))
 
     def record(case: Case, row: dict, series) -> None:
         nonlocal failed
@@ -217,22 +237,6 @@ def run_sweep(
             progress(SweepProgress(len(fresh), len(todo), len(skipped), failed, time.perf_counter() - t0, row))
 
     by_id = {c.case_id: c for c in todo}
-    specs = {c.case_id: case_spec(sweep, c, fmu_dir) for c in todo}
-    sharing = plan_sharing(sweep, todo, fmu_dir) if share else {}
-    if sharing:
-        _LOG.info(
-            "%d of %d cases share %d upstream subsystem(s), each run once and replayed",
-            len(sharing),
-            len(todo),
-            len({s.fingerprint for s in sharing.values()}),
-        )
-    if out_dir is not None and meta:  # what this run shares, beside the axes (rows say what each replayed)
-        groups: dict[str, dict] = {}
-        for case_id, shared in sharing.items():
-            entry = groups.setdefault(shared.fingerprint, {"components": list(shared.members), "cases": []})
-            entry["cases"].append(case_id)
-        meta["shared"] = [{"fingerprint": fp, **entry} for fp, entry in groups.items()]
-        (out_dir / META_NAME).write_text(json.dumps(meta, indent=1, default=str) + "\n")
 
     def needs(spec: Mapping[str, Any]) -> Need | None:
         shared = sharing.get(spec["case_id"])
