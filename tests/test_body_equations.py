@@ -286,6 +286,7 @@ def docstring_classification():
     return {label: kind for label, kind in found}
 
 
+@pytest.mark.slow  # the sympy derivation (3 s) is made for these alone: the full suite runs them
 def test_appendix_discrepancy_list_matches_derivation(db, derivation):
     listed = docstring_classification()
     typos = {k for k, v in listed.items() if v == "typo"}
@@ -303,6 +304,7 @@ def test_appendix_discrepancy_list_matches_derivation(db, derivation):
             assert r.matches, (r.label, r.entry, r.difference)
 
 
+@pytest.mark.slow  # the sympy derivation (3 s) is made for these alone: the full suite runs them
 def test_appendix_typos_are_what_the_docstring_says(db, derivation):
     import sympy as sp
 
@@ -316,6 +318,7 @@ def test_appendix_typos_are_what_the_docstring_says(db, derivation):
     assert sp.expand(diff[("A.18", "B(2,1)")] - coriolis) == 0
 
 
+@pytest.mark.slow  # the sympy derivation (3 s) is made for these alone: the full suite runs them
 def test_appendix_readings(db, derivation):
     S = derivation.symbols
     M = derivation.M_full
@@ -329,6 +332,7 @@ def test_appendix_readings(db, derivation):
     assert derivation.B[2].has(S["x_lat"]) and not derivation.B[2].has(S["l"])
 
 
+@pytest.mark.slow  # the sympy derivation (3 s) is made for these alone: the full suite runs them
 def test_eq29_is_wrong_and_the_stated_corrections_fix_it(db, derivation):
     assert any(e != 0 for e in db.compare_eq29(derivation))
     assert all(e == 0 for e in db.compare_eq29(derivation, corrected=True))
@@ -347,6 +351,7 @@ def test_eq29_is_wrong_and_the_stated_corrections_fix_it(db, derivation):
 # 5. Regeneration is reproducible
 
 
+@pytest.mark.slow  # the sympy derivation (3 s) is made for these alone: the full suite runs them
 def test_generator_reproduces_committed_module(db, derivation, tmp_path):
     out = db.write_module(tmp_path / "body_equations.py", derivation)
     assert out.read_text(encoding="utf-8") == GENERATED.read_text(encoding="utf-8")
