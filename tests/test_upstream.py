@@ -107,11 +107,18 @@ def test_what_reads_a_feedthrough_output_or_feeds_the_subsystem_is_refused(monke
 
 
 def test_a_convoys_prefixes_are_its_upstream_sets():
-    structure = load_experiment(CONVOY, stop=1.0).structure
+    experiment = load_experiment(CONVOY, stop=1.0)
+    structure = experiment.structure
     sets = upstream.upstream_sets(structure)
     vehicles = [n.split(".")[0] for n in structure.names if n.endswith(".body")]
     assert [len(s) for s in sets] == [5 * k for k in range(1, len(vehicles))]
     assert all(a < b for a, b in zip(sets, sets[1:]))  # each tractor follows the one before it
+    # the leader alone may be replayed; with a follower in it, its gear command (which follows its
+    # leader's at once) is read by the next tractor
+    why = [upstream.shareable(experiment, tuple(s)) for s in sets]
+    assert why[0] == "" and all(
+        f"follower{k}.controller.gear_command is read outside" in w for k, w in enumerate(why) if k
+    )
 
 
 def test_fingerprints_tell_the_subsystems_apart():
