@@ -11,8 +11,9 @@ again each time. Here such a part is found, named and replayed:
   connections and events into it, its members' order and coupling groups in the master's plan of the whole
   system, the time grid, the master and its options. Equal fingerprints: the same run, value for value;
 * :func:`shareable`: whether a subsystem can be replayed: every output read outside it has no direct
-  feedthrough (its value at a communication point is its state's, whenever in the step it is read), every
-  member an FMI 2.0 co-simulation FMU;
+  feedthrough between the points (what a sweep reads after the member stepped is then the point's value;
+  initial dependencies do not matter, an exchange reads after it set them), every member an FMI 2.0
+  co-simulation FMU, and a master whose decisions about the part do not depend on the rest;
 * :func:`record`: the subsystem run alone, every output of every member kept at every communication point
   (a :class:`.fmi.recorded.Recording`);
 * :func:`replayed`: the experiment with the subsystem's members replayed from a recording
@@ -20,9 +21,9 @@ again each time. Here such a part is found, named and replayed:
 
 Why a replay gives the same floats: a master steps, reads and sets a component that takes no input from
 the rest in the same order at the same times whatever the rest is (its coupling groups are its own; the
-order of the units keeps the members' places); the values the rest reads from it are those of outputs
-without feedthrough, functions of the member's state at the point. ``tests/test_upstream.py`` checks it bit
-for bit on every master.
+order of the units keeps the members' places); the values the rest reads from it are those the recording holds
+(above). ``tests/test_upstream.py`` checks it bit for bit on every master that allows it, on the paper's
+scenario and on convoy_8's first tractors.
 """
 
 from __future__ import annotations
@@ -95,8 +96,13 @@ def shareable(experiment: Experiment, members: Iterable[str]) -> str:
         odd = [v.name for v in info.outputs if v.kind not in RECORDED_KINDS]
         if odd:
             return f"{name}'s output {odd[0]} is of a type a recording does not hold"
+    # Inside an exchange (a communication point, the initialization) an output is read after every input
+    # it depends on was set there, and none of those is set again in it: the value read for the rest is
+    # the one recorded after it, whatever the dependencies (so the initial ones do not matter). Between
+    # the points, a Gauss-Seidel sweep reads an output after its component stepped, from the inputs the
+    # component held for the step: the recorded value only when the output does not depend on them.
     for comp, var in boundary(structure, inside):
-        if structure.fmus[comp].feedthrough(var) or structure.fmus[comp].feedthrough(var, initial=True):
+        if structure.fmus[comp].feedthrough(var):
             return f"{comp}.{var} is read outside and depends directly on an input"
     for (target, _), cn in structure.connections.items():
         if target in inside and cn.source[0] not in inside:

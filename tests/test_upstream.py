@@ -113,12 +113,23 @@ def test_a_convoys_prefixes_are_its_upstream_sets():
     vehicles = [n.split(".")[0] for n in structure.names if n.endswith(".body")]
     assert [len(s) for s in sets] == [5 * k for k in range(1, len(vehicles))]
     assert all(a < b for a, b in zip(sets, sets[1:]))  # each tractor follows the one before it
-    # the leader alone may be replayed; with a follower in it, its gear command (which follows its
-    # leader's at once) is read by the next tractor
-    why = [upstream.shareable(experiment, tuple(s)) for s in sets]
-    assert why[0] == "" and all(
-        f"follower{k}.controller.gear_command is read outside" in w for k, w in enumerate(why) if k
-    )
+    # every prefix may be replayed: a follower's gear command follows its leader's only at the
+    # initialization (its initial dependencies), which an exchange reads after setting them, as recorded
+    assert [upstream.shareable(experiment, tuple(s)) for s in sets] == [""] * len(sets)
+    info = structure.fmus["follower3.controller"]
+    assert info.feedthrough("gear_command") == () and info.feedthrough("gear_command", initial=True) == ("leader_gear",)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("algorithm", "step", "stop"), [("gauss-seidel-iterative", None, 9.0), ("jacobi", 0.002, 1.0)])
+def test_a_convoys_first_tractors_replayed_give_the_same_bits(algorithm, step, stop):
+    """convoy_8 through the leader's shifts at 3 and 8 s, which every follower's gear command follows:
+    its first seven, four and two tractors replayed, every output of all eight the whole run's bits."""
+    experiment = load_experiment(CONVOY, stop=stop, algorithm=algorithm, step=step)
+    sets = upstream.upstream_sets(experiment.structure)
+    for k in (7, 4, 2):
+        members = tuple(n for n in experiment.structure.names if n in sets[k - 1])
+        _same_floats(experiment, members)
 
 
 def test_fingerprints_tell_the_subsystems_apart():
