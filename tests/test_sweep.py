@@ -437,6 +437,54 @@ variable = "follower.controller.lateral_error"
     assert list(table["lat"].round(6)) == pytest.approx([table.loc[0, "lat"], 1.0, 2.0], abs=0.2)
 
 
+@pytest.mark.slow
+@pytest.mark.dask
+def test_a_worker_killed_while_recording_the_shared_leader_leaves_no_case_behind(client, tmp_path):
+    """The three cases share the leader: its recording is the one task that can run first. SIGKILL its
+    worker mid-recording: the scheduler records it again on a live worker, and every case completes and
+    replays it."""
+    sweep = write(
+        tmp_path / "kill_recording.toml",
+        f"""
+[sweep]
+scenario = "{SCENARIO}"
+[sweep.overrides]
+"simulation.stop" = 20.0
+[[axes]]
+name = "D_LA"
+key = "vehicles.follower.parameters.control.D_LA"
+values = [20.0, 30.0, 40.0]
+[[metrics]]
+name = "lat"
+kind = "max_abs"
+variable = "follower.controller.lateral_error"
+""",
+    )
+    pids = client.run(os.getpid)
+    killed = {}
+
+    def kill_the_recording():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not killed:
+            busy = {w: [str(k) for k in keys] for w, keys in client.processing().items() if keys}
+            recording = [(w, k) for w, keys in busy.items() for k in keys if k.startswith("traverse-upstream-")]
+            if recording:
+                time.sleep(0.3)  # inside it (20 s of the leader alone: about a second of wall time)
+                worker, key = recording[0]
+                killed.update(pid=pids[worker], key=key)
+                os.kill(pids[worker], signal.SIGKILL)
+            time.sleep(0.05)
+
+    killer = threading.Thread(target=kill_the_recording, daemon=True)
+    killer.start()
+    table = run_sweep(sweep, out=tmp_path / "out", client=client)
+    killer.join(5)
+    assert killed, "the recording was not seen running"
+    assert list(table["status"]) == [STATUS_OK] * 3, list(table["error"])
+    assert table["replayed"].fillna("").str.startswith("leader.engine, ").all(), list(table["replayed"])
+    assert not any(w.endswith(f":{killed['pid']}") for w in table["worker"])
+
+
 def test_a_results_table_from_before_the_replayed_column_is_continued_in_its_layout(tmp_path):
     from orchestrator.sweep.results import ResultsFile
 
