@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -92,9 +93,7 @@ def _inverse5(a: list[list[float]]) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple([row[j] for j in order]) for row in m)
 
 
-_W_SOLVERS: dict[tuple[tuple[int, ...], int], Callable[[list[float], tuple[float, ...]], None]] = {}
-
-
+@functools.cache
 def w_solver(stiff: tuple[int, ...], n: int) -> Callable[[list[float], tuple[float, ...]], None]:
     """The ROS2 step's ``solve(k, coefficients)``: k <- W^-1 k for a model of ``n`` states whose Jacobian
     has the columns ``stiff``. ``coefficients`` are the stiff block's inverse row by row, then for each
@@ -106,10 +105,6 @@ def w_solver(stiff: tuple[int, ...], n: int) -> Callable[[list[float], tuple[flo
     tests/test_models.py), at half its cost (the body: 2.6 instead of 5.6 us, twice per step). Written
     out, the order also holds on later Pythons, whose ``sum()`` of floats compensates its rounding (3.12)
     and would give other last bits."""
-    key = (tuple(stiff), n)
-    solver = _W_SOLVERS.get(key)
-    if solver is not None:
-        return solver
     s = len(stiff)
     others = [i for i in range(n) if i not in stiff]
     inv = [f"m{r}_{c}" for r in range(s) for c in range(s)]
@@ -123,9 +118,8 @@ def w_solver(stiff: tuple[int, ...], n: int) -> Callable[[list[float], tuple[flo
         *(f"    k[{j}] = s{c}" for c, j in enumerate(stiff)),
     ]
     namespace: dict[str, Any] = {}
-    exec(compile("\n".join(lines) + "\n", f"<ROS2 W solve {key}>", "exec"), namespace)
-    solver = _W_SOLVERS[key] = namespace["solve"]
-    return solver
+    exec(compile("\n".join(lines) + "\n", f"<ROS2 W solve {(stiff, n)}>", "exec"), namespace)
+    return namespace["solve"]
 
 
 class Integrators:
@@ -259,9 +253,8 @@ class Integrators:
         if self._rows_for is None or self._rows_for[0] is not cols:  # once per Jacobian, not per step
             others = [i for i in range(self.N_STATES) if i not in stiff]
             coefficients = (*(v for row in minv for v in row), *(col[i] for i in others for col in cols))
-            self._rows_for = (cols, coefficients)
-        coefficients = self._rows_for[1]
-        solve = w_solver(stiff, self.N_STATES)  # k <- W^-1 k
+            self._rows_for = (cols, coefficients, w_solver(tuple(stiff), self.N_STATES))
+        _, coefficients, solve = self._rows_for  # solve: k <- W^-1 k
 
         for step in range(m):
             if step:

@@ -198,7 +198,7 @@ def record(
     points = round((experiment.stop - experiment.start) / experiment.step) + 1
     if len(everything.rows) != points:
         raise RuntimeError(f"the recording run gave {len(everything.rows)} points, not {points}")
-    columns = list(zip(*everything.rows)) if everything.rows else [() for _ in everything.names]
+    columns = list(zip(*everything.rows))  # at least one point: checked above
     return Recording(
         fingerprint=known_fingerprint or fingerprint(experiment, members),
         components=members,

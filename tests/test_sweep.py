@@ -388,42 +388,56 @@ variable = "follower.body.speed"
     assert table.loc[0, "vmin"] == run["follower.body.speed"].min()
 
 
-@pytest.mark.slow
-@pytest.mark.dask
-def test_a_killed_workers_case_completes_after_retry(client, tmp_path):
-    sweep = write(
-        tmp_path / "kill.toml",
+def _twenty_second_sweep(path: Path, control: str, values: list[float]) -> Path:
+    """The paper's scenario to 20 s over the follower's ``control`` parameter, the metric its largest
+    lateral error ``lat``."""
+    return write(
+        path,
         f"""
 [sweep]
 scenario = "{SCENARIO}"
 [sweep.overrides]
 "simulation.stop" = 20.0
 [[axes]]
-name = "D_lat"
-key = "vehicles.follower.parameters.control.D_lat"
-values = [-1.0, -2.0, -3.0]
+name = "{control}"
+key = "vehicles.follower.parameters.control.{control}"
+values = {values!r}
 [[metrics]]
 name = "lat"
 kind = "max_abs"
 variable = "follower.controller.lateral_error"
 """,
     )
-    pids = client.run(os.getpid)  # worker address -> pid
-    killed = {}
 
-    def kill_one_mid_case():
+
+def _kill_worker_of(client, chosen):
+    """A thread that SIGKILLs, 0.3 s after it is first seen running, the worker of the first task whose key
+    ``chosen`` accepts; returns the dict it fills with that worker's pid and the task's key, and the thread."""
+    pids = client.run(os.getpid)  # worker address -> pid
+    killed: dict = {}
+
+    def kill():
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not killed:
-            busy = {w: keys for w, keys in client.processing().items() if keys}
-            if busy:
-                time.sleep(0.3)  # inside the case (20 s of simulation: 1.5-3 s of wall time)
-                worker, keys = next(iter(busy.items()))
-                killed.update(pid=pids[worker], key=str(keys[0]))
+            running = [(w, str(k)) for w, keys in client.processing().items() for k in keys if chosen(str(k))]
+            if running:
+                time.sleep(0.3)  # inside the task
+                worker, key = running[0]
+                killed.update(pid=pids[worker], key=key)
                 os.kill(pids[worker], signal.SIGKILL)
             time.sleep(0.05)
 
-    killer = threading.Thread(target=kill_one_mid_case, daemon=True)
+    killer = threading.Thread(target=kill, daemon=True)
     killer.start()
+    return killed, killer
+
+
+@pytest.mark.slow
+@pytest.mark.dask
+def test_a_killed_workers_case_completes_after_retry(client, tmp_path):
+    sweep = _twenty_second_sweep(tmp_path / "kill.toml", "D_lat", [-1.0, -2.0, -3.0])
+    # the first task seen running: a case (20 s of simulation: 1.5-3 s of wall time)
+    killed, killer = _kill_worker_of(client, lambda key: True)
     # every case whole (the three share the leader: with sharing the first task running is its recording)
     table = run_sweep(sweep, out=tmp_path / "out", client=client, share=False)
     killer.join(5)
@@ -443,40 +457,9 @@ def test_a_worker_killed_while_recording_the_shared_leader_leaves_no_case_behind
     """The three cases share the leader: its recording is the one task that can run first. SIGKILL its
     worker mid-recording: the scheduler records it again on a live worker, and every case completes and
     replays it."""
-    sweep = write(
-        tmp_path / "kill_recording.toml",
-        f"""
-[sweep]
-scenario = "{SCENARIO}"
-[sweep.overrides]
-"simulation.stop" = 20.0
-[[axes]]
-name = "D_LA"
-key = "vehicles.follower.parameters.control.D_LA"
-values = [20.0, 30.0, 40.0]
-[[metrics]]
-name = "lat"
-kind = "max_abs"
-variable = "follower.controller.lateral_error"
-""",
-    )
-    pids = client.run(os.getpid)
-    killed = {}
-
-    def kill_the_recording():
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not killed:
-            busy = {w: [str(k) for k in keys] for w, keys in client.processing().items() if keys}
-            recording = [(w, k) for w, keys in busy.items() for k in keys if k.startswith("traverse-upstream-")]
-            if recording:
-                time.sleep(0.3)  # inside it (20 s of the leader alone: about a second of wall time)
-                worker, key = recording[0]
-                killed.update(pid=pids[worker], key=key)
-                os.kill(pids[worker], signal.SIGKILL)
-            time.sleep(0.05)
-
-    killer = threading.Thread(target=kill_the_recording, daemon=True)
-    killer.start()
+    sweep = _twenty_second_sweep(tmp_path / "kill_recording.toml", "D_LA", [20.0, 30.0, 40.0])
+    # the recording (20 s of the leader alone: about a second of wall time)
+    killed, killer = _kill_worker_of(client, lambda key: key.startswith("traverse-upstream-"))
     table = run_sweep(sweep, out=tmp_path / "out", client=client)
     killer.join(5)
     assert killed, "the recording was not seen running"

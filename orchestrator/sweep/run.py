@@ -160,7 +160,6 @@ def run_sweep(
             "explicit": list(sweep.explicit_columns),
             "metrics": [dataclasses.asdict(m) for m in sweep.metrics],
         }
-        (out_dir / META_NAME).write_text(json.dumps(meta, indent=1, default=str) + "\n")
 
     def is_done(case: Case) -> bool:
         r = rows.get(case.case_id)
@@ -193,7 +192,7 @@ def run_sweep(
             len(todo),
             recordings,
         )
-    if out_dir is not None and meta:  # what this run shares, beside the axes (rows say what each replayed)
+    if out_dir is not None and meta:  # with what this run shares (rows say what each replayed)
         groups: dict[str, dict] = {}
         for case_id, shared in sharing.items():
             entry = groups.setdefault(shared.fingerprint, {"components": list(shared.members), "cases": []})
