@@ -105,12 +105,12 @@ def test_results_do_not_depend_on_the_blas_kernel_the_cpu_selects(tmp_path):
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=14))
 def test_the_largest_residual_is_numpys_nan_and_ties_included(r):
-    """The iteration's convergence test on Python lists (orchestrator.algorithms.iterative._largest): the
+    """The iteration's convergence test on Python lists (orchestrator.algorithms.coupling.largest): the
     value and index numpy's abs(r).max() and argmax give, a NaN winning (an iteration with one must never
     pass for converged)."""
-    from orchestrator.algorithms.iterative import _largest
+    from orchestrator.algorithms.coupling import largest
 
-    err, worst = _largest(r)
+    err, worst = largest(r)
     if not r:
         assert (err, worst) == (0.0, 0)
         return

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import dataclasses
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -16,7 +17,7 @@ from .graph import check_algebraic_loops
 from .hold import HoldStrategy, ZeroOrderHold
 from .plan import Buffers, Call, Exchange, GetOp, Node, SetOp, Step, SweepExchange
 from .straight import compile_step
-from .timing import NS_PER_S, PROFILE_EVERY, Counters, Profile, to_ns
+from .timing import NS_PER_S, PROFILE_EVERY, Counters, IterationCounts, Profile, to_ns
 
 _LOG = logging.getLogger("traverse.orchestrator")
 _PHASE_TABLE_LIMIT = 4096  # step-multiple patterns repeating within this many steps get a table lookup
@@ -588,12 +589,7 @@ class Algorithm(abc.ABC):
             total=total_s,
             simulated=(self.n * self.h_ns) / NS_PER_S,
             state=state,
-            iterations=c.iterations,
-            iterated_steps=c.iterated_steps,
-            held_steps=c.held_steps,
-            event_steps=c.event_steps,
-            split_steps=c.split_steps,
-            refined_steps=c.refined_steps,
+            **{f.name: getattr(c, f.name) for f in dataclasses.fields(IterationCounts)},
         )
 
 

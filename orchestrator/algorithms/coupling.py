@@ -190,6 +190,7 @@ class CouplingGroup:
     last_commands: list | None = None
     last_out: list | None = None
     refinements: int = 0  # nested refinements in the current communication step
+    ended: bool = False  # a member asked to end the run within the current communication step
     flips: int = 0  # discrete decisions that differed between evaluations of the last interval iterated
     unit_sets: tuple[tuple[int, ...], ...] = field(init=False)  # the distinct same_unit sets
 
@@ -217,3 +218,17 @@ class SingleUnit:
 
     step: StepCall
     refresh: tuple
+
+
+def largest(r: list[float]) -> tuple[float, int]:
+    """The largest magnitude of ``r`` and its index, as numpy's ``abs(r).max()`` and ``argmax`` give them
+    (a NaN wins: an iteration with one never counts as converged); (0.0, 0) for no residual."""
+    if not r:
+        return 0.0, 0
+    magnitudes = list(map(abs, r))
+    total = sum(magnitudes)
+    if total != total:  # a NaN among them (an infinity alone sums to inf, which equals itself)
+        worst = next(i for i, m in enumerate(magnitudes) if m != m)
+        return math.nan, worst
+    err = max(magnitudes)
+    return err, magnitudes.index(err)

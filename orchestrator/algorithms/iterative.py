@@ -6,13 +6,14 @@ import math
 from time import perf_counter_ns
 from typing import Any
 
-from ..errors import OrchestratorError
+from ..errors import FmuCallError, NonFiniteValueError, OrchestratorError
 from ..structure import SystemStructure
 from .base import NS_PER_S, Algorithm
-from .coupling import MAX_SPLITS, CouplingGroup, IqnIls, IterationError, SingleUnit
+from .coupling import MAX_SPLITS, CouplingGroup, IqnIls, IterationError, SingleUnit, largest
 from .graph import Node, coupling_groups, extrapolated_connections, sampled_components, unit_order
 from .plan import Exchange, SetCall, SetOp, Step
 from .refine import SwitchResolution
+from .trial import TrialFailure, exchange_failure, log_recovered, trial_step
 
 _MAX_FLIPS = 3  # discrete decisions flipping between evaluations of one step before the step is held
 _DIVERGING = 10.0  # a residual this many times the step's best so far: the secant model is dropped
@@ -54,7 +55,10 @@ class JacobiIterative(SwitchResolution, Algorithm):
        time it repeats. A step still not converged after ``max_iterations``
        evaluations is restored and taken as two halves, each iterated the same way, down to 1/16 of the
        base step (a stiff transient: a follower starting off its formation place steers hard at once);
-       only then :class:`IterationError` is raised.
+       only then :class:`IterationError` is raised. An evaluation a member refuses (a doStep returning
+       discard or error, a NaN among the values: :mod:`.trial`) is a guess that went far off, whatever
+       the FMUs' logging: the iteration relaxes from its best guess (after the first: retries the values
+       of t_n); refused at every guess down to the smallest half, the run stops with the FMU's error.
 
     Discrete decisions. FMUs take them at the start of a step from the inputs they hold (a shift and its
     torque deviation, the clutch sticking or slipping), and those are held values here, not the values
@@ -352,6 +356,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
             self._exchange(g.exchange, t, n)
             self.counters.exchange_ns += perf_counter_ns() - t0
         g.refinements = 0
+        g.ended = False
         if new_modes and g.micro:
             # A new gear command or clutch state at t_n. The members take their discrete decisions (a shift
             # and its torque deviation, stick or slip) at the start of a step from the inputs they hold,
@@ -407,6 +412,8 @@ class JacobiIterative(SwitchResolution, Algorithm):
         """Take the group from ``start`` over ``h``: iterated, or, if the iteration fails, as two halves
         (each iterated from scratch; down to 1/16 of the step). With ``refine``, an interval that holds a
         switch is taken again in internal steps (refine.py)."""
+        if g.ended:  # a member asked to end the run earlier in this step (TrialFailure.final)
+            return
         states = self._save(g, t)
         ind0, out0 = g.indicator_values(), g.discrete_values()
         try:
@@ -418,7 +425,12 @@ class JacobiIterative(SwitchResolution, Algorithm):
                     self._log_switches(g, start, h, out0, g.discrete_values())
                 return
             if depth >= MAX_SPLITS:
-                k, err, worst, err0 = failure
+                k, err, worst, err0, failed = failure
+                if failed is not None:  # an FMU refused every guess: its own error, or its request to end
+                    failed.final()
+                    g.ended = True
+                    self._exchange(g.exchange, t1, n + 1)
+                    return
                 raise IterationError(g.names, t, n, k, err, g.source_names[worst], err0)
             # The coupling is too nonlinear over this step (a stiff transient): restore and take it in two
             # halves, whose coupling sources start from the values at this step's start.
@@ -470,7 +482,8 @@ class JacobiIterative(SwitchResolution, Algorithm):
     def _solve(
         self, g: CouplingGroup, states, n: int, start: float, h: float, t1: float, y_n, u, scale, held_step: bool
     ):
-        """Iterate one interval to agreement; None when done, else (evaluations, residual, worst, first)."""
+        """Iterate one interval to agreement; None when done, else (evaluations, residual, worst, first, the
+        TrialFailure if the last evaluation failed)."""
         secant = g.secant
         secant.begin()
         best = None
@@ -481,46 +494,57 @@ class JacobiIterative(SwitchResolution, Algorithm):
         k = 0
         g.flips = 0
         while True:
-            self._evaluate(g, states if k > 0 else None, y_n, u, n, start, h, t1)
-            if held_step:
-                self.counters.held_steps += 1
-                break
-            modes = [src[j] for src, j in g.discrete_out]
-            flipped = modes_prev is not None and modes != modes_prev
-            modes_prev = modes
-            if flipped:
-                # A decision inside the step (stick or slip, taken from held values) differs from the
-                # last evaluation's: the secant pairs so far mix two maps.
-                secant.forget()
-                best = None
-                flips += 1
-                g.flips = flips
-                if flips > _MAX_FLIPS:  # it keeps flipping: no fixed point; hold every input at t_n
-                    held_step = True
+            failed = self._evaluate(g, states if k > 0 else None, y_n, u, n, start, h, t1)
+            if failed is None:
+                if held_step:
+                    self.counters.held_steps += 1
+                    break
+                modes = [src[j] for src, j in g.discrete_out]
+                flipped = modes_prev is not None and modes != modes_prev
+                modes_prev = modes
+                if flipped:
+                    # A decision inside the step (stick or slip, taken from held values) differs from the
+                    # last evaluation's: the secant pairs so far mix two maps.
+                    secant.forget()
+                    best = None
+                    flips += 1
+                    g.flips = flips
+                    if flips > _MAX_FLIPS:  # it keeps flipping: no fixed point; hold every input at t_n
+                        held_step = True
+                        u = y_n
+                        k += 1
+                        continue
+                f = [a / b for a, b in zip(g.values(), scale)]
+                us = [a / b for a, b in zip(u, scale)]
+                r = [a - b for a, b in zip(f, us)]
+                err, worst = largest(r)
+                if err <= self._rtol:
+                    self.counters.iterated_steps += 1
+                    break
+                if err != err:  # a NaN the step handed back: the guess failed, as a refused one
+                    failed = TrialFailure(t1, error=NonFiniteValueError(g.source_names[worst], t1, err, step=n + 1))
+            if failed is not None:  # a member refused the guess (trial.py): a guess that went far off
+                self.counters.failed_evaluations += 1
+                k += 1
+                err0 = math.inf if k == 1 else err0
+                if held_step or k >= self.max_iterations or (best is None and u is y_n):
+                    return k, math.inf, 0, err0, failed
+                log_recovered(g.names, start, h, failed)
+                if best is None:  # the first guess: try the values of t_n, where every member was
+                    secant.forget()
                     u = y_n
-                    k += 1
-                    continue
-            f = [a / b for a, b in zip(g.values(), scale)]
-            us = [a / b for a, b in zip(u, scale)]
-            r = [a - b for a, b in zip(f, us)]
-            err, worst = _largest(r)
-            if err <= self._rtol:
-                self.counters.iterated_steps += 1
-                break
+                else:
+                    backtracks += 1
+                    u = self._backtrack(secant, best, backtracks, scale)
+                continue
             if k == 0:
                 err0 = err
             k += 1
             if k >= self.max_iterations:
-                return k, err, worst, err0
+                return k, err, worst, err0, None
             if best is not None and err > _DIVERGING * best[0]:
-                # The guess went far off (the secant pairs describe another state of the plant, or the
-                # map is too nonlinear for the step taken): forget the pairs and step from the best
-                # guess so far by relaxation, halving the step each time this repeats.
-                _, us_b, f_b, r_b = best
-                secant.forget(r_b, f_b)
                 backtracks += 1
-                relax = self.relaxation * 0.5**backtracks
-                u = [(a + relax * b) * c for a, b, c in zip(us_b, r_b, scale)]
+                u = self._backtrack(secant, best, backtracks, scale)
                 continue
             if best is None or err < best[0]:
                 best = (err, us, f, r)
@@ -529,34 +553,39 @@ class JacobiIterative(SwitchResolution, Algorithm):
         secant.end()
         return None
 
-    def _evaluate(self, g: CouplingGroup, states, y_n, u, n: int, t: float, h: float, t1: float) -> None:
+    def _backtrack(self, secant: IqnIls, best: tuple, backtracks: int, scale: list[float]) -> list[float]:
+        """The guess after one that went far off (the secant pairs describe another state of the plant, or
+        the map is too nonlinear for the step taken) or that a member refused: the pairs forgotten, a step
+        from the best guess so far by relaxation, halved each time this repeats."""
+        _, us_b, f_b, r_b = best
+        secant.forget(r_b, f_b)
+        relax = self.relaxation * 0.5**backtracks
+        return [(a + relax * b) * c for a, b, c in zip(us_b, r_b, scale)]
+
+    def _evaluate(self, g: CouplingGroup, states, y_n, u, n: int, t: float, h: float, t1: float) -> TrialFailure | None:
         """One evaluation of a group's step from ``t`` over ``h``: restore (unless first), hold the coupling
-        inputs at (1 - theta) y_n + theta u, step every member, exchange the group's values at t_n+1."""
+        inputs at (1 - theta) y_n + theta u, step every member, exchange the group's values at t_n+1. None,
+        or what failed (trial.py): every member is stepped even so, the exchange is left out."""
         if states is not None:
             self._restore(g, states, t)
         # every evaluation, u = y_n too: the exchange leaves the held inputs nothing depends on alone (setup)
         theta = self.theta
         self._set_held(g, [(1.0 - theta) * a + theta * b for a, b in zip(y_n, u)], t)
+        counters = self.counters
+        failed = None
         for op in g.steps:
-            self._step(op, t, h, 0)  # 0: a state before this point may be set again
-        t0 = perf_counter_ns()
-        self._exchange(g.exchange, t1, n + 1)
-        self.counters.exchange_ns += perf_counter_ns() - t0
-        self.counters.iterations += 1
-
-
-def _largest(r: list[float]) -> tuple[float, int]:
-    """The largest magnitude of ``r`` and its index, as numpy's ``abs(r).max()`` and ``argmax`` give them
-    (a NaN wins: an iteration with one never counts as converged); (0.0, 0) for no residual."""
-    if not r:
-        return 0.0, 0
-    magnitudes = list(map(abs, r))
-    total = sum(magnitudes)
-    if total != total:  # a NaN among them (an infinity alone sums to inf, which equals itself)
-        worst = next(i for i, m in enumerate(magnitudes) if m != m)
-        return math.nan, worst
-    err = max(magnitudes)
-    return err, magnitudes.index(err)
+            refused = trial_step(counters, op, t, h)
+            if refused is not None and failed is None:
+                failed = refused
+        counters.iterations += 1
+        if failed is None:
+            t0 = perf_counter_ns()
+            try:
+                self._exchange(g.exchange, t1, n + 1)
+            except (FmuCallError, NonFiniteValueError) as exc:
+                failed = exchange_failure(exc, t1)
+            counters.exchange_ns += perf_counter_ns() - t0
+        return failed
 
 
 class GaussSeidelIterative(JacobiIterative):

@@ -33,6 +33,7 @@ class IterationCounts:
     event_steps: int = 0  # group steps begun with a micro-step for a discrete input change
     split_steps: int = 0  # iterated group steps (or halves of them) that did not converge and were halved
     refined_steps: int = 0  # iterated group intervals taken again in internal steps for a switch inside
+    failed_evaluations: int = 0  # evaluations a member refused (a discard, an error, a NaN): trial.py
 
 
 @dataclass

@@ -1,0 +1,202 @@
+"""A trial evaluation a member refuses (orchestrator/algorithms/trial.py), on in-memory slaves (tests/fakes.py).
+
+The system of tests/test_algorithms_fake.py: two integrators coupled both ways, a' = b and b' = a, each an
+explicit Euler step over its held input; iterated to agreement, each step is the implicit Euler step
+a' = (a + h b) / (1 - h^2), b' = (b + h a) / (1 - h^2). A member that refuses some trial evaluations must
+leave that recursion unchanged (the iteration recovers from the refusal), and one that refuses every
+guess must stop the run with its own error, not an IterationError, at the smallest half of the step.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fakes import FakeSlave, fake_info, fake_structure
+
+from orchestrator.algorithms import JacobiIterative
+from orchestrator.algorithms.coupling import MAX_SPLITS
+from orchestrator.errors import FmuCallError, NonFiniteValueError
+
+H = 0.1
+H_NS = 100_000_000
+STEPS = 6
+REFUSED_STEP = 3  # the step whose trials the refusing member turns down
+T_REFUSED = REFUSED_STEP * H_NS / 1e9  # its start, as the master computes it from integer time
+
+
+class Refusing(FakeSlave):
+    """A FakeSlave whose doStep from ``T_REFUSED`` answers ``status`` to its first ``times`` calls
+    of that step (every call: ``times`` None), taking no step; ``nan`` hands back NaN states instead.
+    ``terminates``: a discard reads as a request to end the run (no error logged), as the instances
+    read a pythonfmu slave's failed step when its logging is off."""
+
+    def __init__(self, *args, status: int = 2, times: int | None = 1, nan: bool = False, terminates: bool = False):
+        super().__init__(*args)
+        self.refuse_status, self.times, self.nan, self.terminates = status, times, nan, terminates
+        self.refused = 0
+        self.refused_at: list[float] = []
+        self.held: list[float] = []  # the input held in each doStep of the refused step
+
+    def _do_step(self, component, t, h, no_set_prior) -> int:
+        if abs(t - T_REFUSED) < 1e-12:
+            self.held.append(self.u[0])
+        due = t >= T_REFUSED - 1e-12 and (self.times is None or self.refused < self.times)
+        if not due:
+            return super()._do_step(component, t, h, no_set_prior)
+        self.refused += 1
+        self.refused_at.append(t)
+        self.calls.append("fmi2DoStep")
+        if self.nan:
+            self.x = [math.nan] * self.n
+            return 0
+        self.last_message = f"refused the step from {t!r} s"
+        return self.refuse_status
+
+    def check_step(self, status: int, t: float) -> None:
+        if self.terminates and status == 2:
+            self.ended_at = t
+            return
+        super().check_step(status, t)
+
+
+def run(a_slave=None, steps=STEPS):
+    infos = {"A": fake_info("A"), "B": fake_info("B")}
+    structure = fake_structure(infos, [("A.y0", "B.u0"), ("B.y0", "A.u0")])
+    slaves = {"A": a_slave or FakeSlave(infos["A"], "A", [1.0]), "B": FakeSlave(infos["B"], "B", [0.0])}
+    alg = JacobiIterative(rtol=1e-13)
+    alg.setup(structure, slaves, H_NS, 0, steps * H_NS)
+    alg.initialize()
+    values = [tuple(alg.values(["A.y0", "B.y0"]).values())]
+    for n in range(steps):
+        alg.do_step(n)
+        values.append(tuple(alg.values(["A.y0", "B.y0"]).values()))
+    return values, alg, slaves
+
+
+def implicit_euler(split: int = 0):
+    """The implicit Euler recursion; with ``split``, step REFUSED_STEP taken as the iteration halves a step
+    whose guesses are all refused ``split`` times over: h/2^split twice, then h/2^(split-1), ..., h/2."""
+    a, b = 1.0, 0.0
+    out = [(a, b)]
+    for n in range(STEPS):
+        steps = [H]
+        if n == REFUSED_STEP and split:
+            steps = [H / 2**split] + [H / 2**k for k in range(split, 0, -1)]
+        for h in steps:
+            a, b = (a + h * b) / (1 - h * h), (b + h * a) / (1 - h * h)
+        out.append((a, b))
+    return out
+
+
+def flat(pairs):
+    return [v for pair in pairs for v in pair]
+
+
+def refusing(**kw) -> Refusing:
+    return Refusing(fake_info("A"), "A", [1.0], **kw)
+
+
+@pytest.mark.parametrize(
+    "kind", [{"status": 2}, {"status": 3}, {"status": 2, "terminates": True}, {"nan": True}], ids=str
+)
+@pytest.mark.parametrize("times", [1, 2, 5])
+def test_a_refused_trial_is_a_guess_rejected_and_the_step_goes_on(kind, times, caplog):
+    """Refused once: the retry from the values of t_n converges to the very step. Refused again there, the
+    step is halved (nothing else to fall back on), each half iterated from the values of its start."""
+    slave = refusing(times=times, **kind)
+    with caplog.at_level(logging.WARNING, logger="traverse.orchestrator"):
+        values, alg, slaves = run(slave)
+    split = times - 1  # the full step takes two refusals, each half one more
+    assert flat(values) == pytest.approx(flat(implicit_euler(split)), rel=1e-12, abs=1e-12)
+    assert slave.refused == times and set(slave.refused_at) == {T_REFUSED}
+    assert alg.counters.failed_evaluations == times
+    assert alg.counters.split_steps == split
+    assert slave.ended_at is None  # a refused trial asks nothing of the run, however it reads
+    # said where the run goes on from it: after each refusal but those that halve the step
+    assert caplog.text.count("a trial evaluation failed") == 1 and "group A+B" in caplog.text
+    assert alg.state == "stepping"
+
+
+def test_the_first_refused_guess_is_retried_from_the_values_at_t_n():
+    """An extrapolated first guess refused: the second evaluation holds the coupling input at the value of
+    t_n (where the members were when the step began), not at another extrapolation."""
+    slave = refusing(times=1)
+    run(slave, steps=REFUSED_STEP + 1)
+    exact = implicit_euler()
+    b_prev, b_n = exact[REFUSED_STEP - 1][1], exact[REFUSED_STEP][1]
+    assert slave.held[0] == pytest.approx(2 * b_n - b_prev, rel=1e-12)  # refused: the extrapolation
+    assert slave.held[1] == b_n  # the retry: exactly the value of t_n
+    assert slave.held[-1] == pytest.approx(exact[REFUSED_STEP + 1][1], rel=1e-12)  # converged
+
+
+@pytest.mark.parametrize("status", [2, 3])
+def test_a_member_refusing_every_guess_stops_the_run_with_its_own_error_at_the_smallest_half(status):
+    slave = refusing(status=status, times=None)
+    with pytest.raises(FmuCallError) as err:
+        run(slave)
+    assert err.value.instance == "A" and err.value.call == "fmi2DoStep" and err.value.status == status
+    assert err.value.message == f"refused the step from {T_REFUSED!r} s"
+    assert err.value.time == T_REFUSED
+    # the full step: the extrapolated guess and the values of t_n; each half down to 1/2^MAX_SPLITS: one
+    # evaluation from the values of its start (nothing else to fall back on)
+    assert slave.refused == 2 + MAX_SPLITS
+    # the halves are never taken past the first: it is refused
+    assert set(slave.refused_at) == {T_REFUSED}
+
+
+def test_a_member_asking_every_guess_to_end_the_run_ends_it_within_the_step():
+    slave = refusing(times=None, terminates=True)
+    infos = {"A": slave.info, "B": fake_info("B")}
+    structure = fake_structure(infos, [("A.y0", "B.u0"), ("B.y0", "A.u0")])
+    alg = JacobiIterative(rtol=1e-13)
+    alg.setup(structure, {"A": slave, "B": FakeSlave(infos["B"], "B", [0.0])}, H_NS, 0, STEPS * H_NS)
+    alg.initialize()
+    for n in range(REFUSED_STEP + 1):
+        alg.do_step(n)
+    assert slave.ended_at == T_REFUSED  # what a master without iteration reads from the same answer
+    assert slave.refused == 2 + MAX_SPLITS  # and not one doStep more once it asked
+
+
+def test_nan_values_every_guess_stop_the_run_naming_the_source():
+    slave = refusing(times=None, nan=True)
+    with pytest.raises(NonFiniteValueError) as err:
+        run(slave)
+    assert err.value.variable in ("A.y0", "B.y0") and math.isnan(err.value.value)
+
+
+def test_a_fatal_status_is_never_retried():
+    slave = refusing(status=4, times=1)
+    with pytest.raises(FmuCallError) as err:
+        run(slave)
+    assert err.value.status == 4 and slave.refused == 1
+
+
+@pytest.mark.slow
+def test_the_heavy_sled_at_40_ms_takes_the_same_path_whatever_the_fmus_logging(project_fmu_dir):
+    """The regression: at 40 ms (the error estimate's companion of the shipped 20 ms) the heavy sled's
+    iteration guesses the leader's sprocket torque at 1e123 N m at 20.68 s, and the body refuses the step
+    ("Numerical result out of range"). That once aborted the run with the FMUs' logging on and left a
+    request to end the run behind with it off; now either way the guess is rejected and the run goes on,
+    value for value the same."""
+    from orchestrator.api import load_experiment
+    from orchestrator.experiment import run_experiment
+    from orchestrator.observers import MemoryRecorder
+
+    path = Path(__file__).resolve().parents[1] / "scenarios" / "regimes" / "firm_heavy_sled.toml"
+    exp = load_experiment(path, fmu_dir=project_fmu_dir, step=0.04, output_interval=0.04, stop=21.0)
+    runs = {}
+    for logging_on in (True, False):
+        rec = MemoryRecorder()
+        result = run_experiment(exp, [rec], logging_on=logging_on)
+        runs[logging_on] = (result, rec)
+    (on, rec_on), (off, rec_off) = runs[True], runs[False]
+    assert on.stop_time == off.stop_time == 21.0 and not on.ended_by and not off.ended_by
+    assert on.profile.failed_evaluations == off.profile.failed_evaluations >= 1
+    assert rec_on.columns == rec_off.columns
+    assert np.array_equal(rec_on.time, rec_off.time) and len(rec_on.time) == 526
+    for name in rec_on.columns:
+        assert np.array_equal(rec_on[name], rec_off[name]), name
