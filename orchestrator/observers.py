@@ -118,10 +118,13 @@ class _Recorder(Observer, abc.ABC):
         """Record the values of step ``n`` at time ``t``."""
 
 
-def csv_line(t: float, values: Sequence[Any]) -> str:
+def csv_line(t: float, values: Sequence[Any], text: bool = True) -> str:
     """The row ``t, *values`` as ``csv.writer(f, lineterminator="\n")`` writes it, for values that need no
-    quoting (numbers, hexadecimal text)."""
-    return f"{t!r},{','.join(map(str, values))}\n" if values else f"{t!r}\n"
+    quoting (numbers, hexadecimal text). ``text=False`` promises Python numbers only (the buffers are
+    ctypes arrays): their repr is their str, a third cheaper to call (315 values a row on convoy_8)."""
+    if not values:
+        return f"{t!r}\n"
+    return f"{t!r},{','.join(map(str if text else repr, values))}\n"
 
 
 class CsvRecorder(_Recorder):
@@ -180,7 +183,7 @@ class CsvRecorder(_Recorder):
         for i in self._binaries:
             values[i] = values[i].hex()
         if self._joined:
-            self._file.write(csv_line(t, values))
+            self._file.write(csv_line(t, values, bool(self._binaries)))
         else:
             self._writer.writerow([t] + values)
         self._file.flush()

@@ -121,3 +121,5 @@ def test_a_results_row_is_the_text_csv_writer_writes(t, values):
     out = io.StringIO()
     csv.writer(out, lineterminator="\n").writerow([t, *values])
     assert csv_line(t, values) == out.getvalue()
+    if not any(isinstance(v, str) for v in values):  # numbers only: written by repr, the same text
+        assert csv_line(t, values, text=False) == out.getvalue()

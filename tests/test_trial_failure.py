@@ -187,7 +187,11 @@ def test_the_heavy_sled_at_40_ms_takes_the_same_path_whatever_the_fmus_logging(p
     from orchestrator.observers import MemoryRecorder
 
     path = Path(__file__).resolve().parents[1] / "scenarios" / "regimes" / "firm_heavy_sled.toml"
-    exp = load_experiment(path, fmu_dir=project_fmu_dir, step=0.04, output_interval=0.04, stop=21.0)
+    # 40 evaluations before a halving, as when it was found (at the default 24 that iteration halves first)
+    options = {"max_iterations": 40}
+    exp = load_experiment(
+        path, fmu_dir=project_fmu_dir, step=0.04, output_interval=0.04, stop=21.0, algorithm_options=options
+    )
     runs = {}
     for logging_on in (True, False):
         rec = MemoryRecorder()

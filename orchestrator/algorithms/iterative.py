@@ -52,8 +52,9 @@ class JacobiIterative(SwitchResolution, Algorithm):
        from this step's and the last ``reuse`` steps' evaluations, :class:`.coupling.IqnIls`), or the
        under-relaxed fixed point U + relaxation (F - U) (``"none"``); a guess whose residual is ten times
        the step's best drops the secant pairs and relaxes from the best guess, halving the relaxation each
-       time it repeats. A step still not converged after ``max_iterations``
-       evaluations is restored and taken as two halves, each iterated the same way, down to 1/16 of the
+       time it repeats. A step still not converged after ``max_iterations`` (24: no iteration of the
+       shipped scenarios that converges takes more than 23 at 20 or 40 ms, and one that fails burns them
+       all) evaluations is restored and taken as two halves, each iterated the same way, down to 1/16 of the
        base step (a stiff transient: a follower starting off its formation place steers hard at once);
        only then :class:`IterationError` is raised. An evaluation a member refuses (a doStep returning
        discard or error, a NaN among the values: :mod:`.trial`) is a guess that went far off, whatever
@@ -89,7 +90,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
         self,
         *,
         rtol: float | None = None,
-        max_iterations: int = 40,
+        max_iterations: int = 24,
         theta: float = 1.0,
         predictor: str = "extrapolate",
         acceleration: str = "iqn-ils",
