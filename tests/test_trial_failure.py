@@ -118,6 +118,9 @@ def test_a_refused_trial_is_a_guess_rejected_and_the_step_goes_on(kind, times, c
     assert slave.ended_at is None  # a refused trial asks nothing of the run, however it reads
     # said where the run goes on from it: after each refusal but those that halve the step
     assert caplog.text.count("a trial evaluation failed") == 1 and "group A+B" in caplog.text
+    if not kind.get("nan"):  # what the FMU said comes with it
+        said = "discard" if kind["status"] == 2 else "error"
+        assert f"instance 'A': doStep returned {said}: refused the step from" in caplog.text
     assert alg.state == "stepping"
 
 

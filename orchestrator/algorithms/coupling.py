@@ -184,6 +184,7 @@ class CouplingGroup:
     refresh: tuple  # what a Gauss-Seidel sweep refreshes before the group steps
     secant: IqnIls
     nominal: list[float] = field(init=False)  # per source: its largest magnitude so far (>= 1)
+    scale: list[float] | None = None  # the residuals' scales from nominal (never changed in place)
     last: Any = None  # the sources at t_n-1 and t_n-2 (predictors)
     last2: Any = None
     last_modes: list | None = None

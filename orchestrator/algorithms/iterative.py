@@ -56,10 +56,9 @@ class JacobiIterative(SwitchResolution, Algorithm):
        shipped scenarios that converges takes more than 23 at 20 or 40 ms, and one that fails burns them
        all) evaluations is restored and taken as two halves, each iterated the same way, down to 1/16 of the
        base step (a stiff transient: a follower starting off its formation place steers hard at once);
-       only then :class:`IterationError` is raised. An evaluation a member refuses (a doStep returning
-       discard or error, a NaN among the values: :mod:`.trial`) is a guess that went far off, whatever
-       the FMUs' logging: the iteration relaxes from its best guess (after the first: retries the values
-       of t_n); refused at every guess down to the smallest half, the run stops with the FMU's error.
+       only then :class:`IterationError` is raised. A guess a member refuses (discard or error, a NaN:
+       :mod:`.trial`) went far off, whatever the logging: relaxed from the best guess (after the first:
+       the values of t_n); refused at every guess down to the smallest half, the FMU's error stops the run.
 
     Discrete decisions. FMUs take them at the start of a step from the inputs they hold (a shift and its
     torque deviation, the clutch sticking or slipping), and those are held values here, not the values
@@ -309,8 +308,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
                 self._step(unit.step, t, unit.step.h, 1)
 
     def _communication_point(self, m: int) -> None:
-        # After a step the groups' own exchanges have read and set their values at t_n+1: only the single
-        # components' remain (``_rest``). Point 0 (initialization), an event and the stop take the full one.
+        # The groups' exchanges ran at t_n+1: the rest remains (0, an event and the stop: the full one)
         if self._rest is not None and m != self._next_event and m != self.n_stop and m > 0:
             t0 = perf_counter_ns()
             self._exchange(self._rest, self.time_of(m), m)
@@ -366,14 +364,17 @@ class JacobiIterative(SwitchResolution, Algorithm):
             start, h = self._settle(g, n, t, h)
         y_n = g.values()
         nominal = g.nominal
+        grew = g.scale is None
         for j, v in enumerate(y_n):
             a = abs(v)
             if a > nominal[j]:
                 nominal[j] = a
-        # A source still near zero (the pump torque before any steering) is scaled by a hundredth of the
-        # largest source of its unit, so that its first real values do not read as huge residuals.
-        unit_max = {same: 1e-2 * max([nominal[i] for i in same]) for same in g.unit_sets}
-        scale = [max(nominal[j], unit_max[same]) for j, same in enumerate(g.same_unit)]
+                grew = True
+        if grew:  # else the last step's scales. A source near zero (the pump torque before any steering) is
+            # scaled by a hundredth of its unit's largest, so that its first values do not read as huge residuals
+            unit_max = {same: 1e-2 * max([nominal[i] for i in same]) for same in g.unit_sets}
+            g.scale = [max(nominal[j], unit_max[same]) for j, same in enumerate(g.same_unit)]
+        scale = g.scale
         # A new gear or clutch state: the secant pairs of earlier steps belong to another map. After any
         # discrete change the signals jumped, and a line through their last two values predicts nothing.
         if new_modes:
@@ -555,9 +556,8 @@ class JacobiIterative(SwitchResolution, Algorithm):
         return None
 
     def _backtrack(self, secant: IqnIls, best: tuple, backtracks: int, scale: list[float]) -> list[float]:
-        """The guess after one that went far off (the secant pairs describe another state of the plant, or
-        the map is too nonlinear for the step taken) or that a member refused: the pairs forgotten, a step
-        from the best guess so far by relaxation, halved each time this repeats."""
+        """After a guess far off (the pairs describe another state of the plant, or the map is too nonlinear
+        for the step) or refused: the pairs dropped, a relaxed step from the best guess, halved each time."""
         _, us_b, f_b, r_b = best
         secant.forget(r_b, f_b)
         relax = self.relaxation * 0.5**backtracks
@@ -565,8 +565,8 @@ class JacobiIterative(SwitchResolution, Algorithm):
 
     def _evaluate(self, g: CouplingGroup, states, y_n, u, n: int, t: float, h: float, t1: float) -> TrialFailure | None:
         """One evaluation of a group's step from ``t`` over ``h``: restore (unless first), hold the coupling
-        inputs at (1 - theta) y_n + theta u, step every member, exchange the group's values at t_n+1. None,
-        or what failed (trial.py): every member is stepped even so, the exchange is left out."""
+        inputs at (1 - theta) y_n + theta u, step every member, exchange the group's values at t_n+1: None,
+        or what failed (trial.py; every member stepped even so, no exchange)."""
         if states is not None:
             self._restore(g, states, t)
         # every evaluation, u = y_n too: the exchange leaves the held inputs nothing depends on alone (setup)

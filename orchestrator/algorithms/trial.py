@@ -41,7 +41,9 @@ class TrialFailure:
     def where(self) -> str:
         if self.error is not None:
             return str(self.error)
-        return f"instance '{self.op.instance.name}': doStep returned {'discard' if self.status == 2 else 'error'}"
+        inst = self.op.instance
+        said = f": {inst.last_message}" if getattr(inst, "last_message", "") else ""  # the FMU's own words, if logged
+        return f"instance '{inst.name}': doStep returned {'discard' if self.status == 2 else 'error'}{said}"
 
     def final(self) -> None:
         """The trial failed at every guess and at the smallest split: raise what the FMU said, as a step
