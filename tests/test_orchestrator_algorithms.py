@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.linalg import expm
 
 from orchestrator.algorithms import GaussSeidel, Jacobi, algebraic_loops, gauss_seidel_order
@@ -455,3 +457,23 @@ def test_algorithm_state_machine_is_enforced():
         alg.do_step(0)
     with pytest.raises(OrchestratorError, match="not running"):
         GaussSeidel().terminate()
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.integers(min_value=1, max_value=6), min_size=1, max_size=5),
+    st.lists(st.tuples(st.integers(0, 4), st.integers(0, 5)), max_size=40),
+)
+def test_a_recorders_reader_reads_what_a_subscript_per_value_reads(sizes, picks):
+    """The recorders' reader takes runs of neighbours in one buffer as slices (plan._slices_reader): the
+    same values, in the order asked, whatever the layout (repeats, jumps back, other buffers between)."""
+    import ctypes
+
+    from orchestrator.algorithms.plan import _slices_reader
+
+    buffers = [(ctypes.c_double * n)(*(10.0 * b + j for j in range(n))) for b, n in enumerate(sizes)]
+    refs = [(buffers[b % len(buffers)], j % sizes[b % len(buffers)], "Real") for b, j in picks]
+    # and one layout that is all runs: every buffer whole, in order
+    whole = [(buf, j, "Real") for buf in buffers for j in range(len(buf))]
+    for layout in (refs, whole):
+        assert _slices_reader(layout)() == [values[j] for values, j, _ in layout]

@@ -172,7 +172,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
         units = unit_order(s, groups)
         self._unit_names = units
         sampled = sampled_components(s)
-        self._sent: dict[int, tuple] = {}  # refresh set -> the values it last sent (see _refresh)
+        self._sent: dict[int, list] = {}  # refresh set -> the values it last sent (see _refresh)
         group_set = set(groups)
         advanced: set[str] = set()
         reread: set[str] = set()

@@ -125,11 +125,12 @@ class SetOp:
         self.index = index
         self.reals, self.plains = reals, plains
 
-    def current(self) -> tuple:
-        """The values this set would send now (converted)."""
-        return tuple(src[k] * gain + offset for _, src, k, gain, offset, _ in self.reals) + tuple(
+    def current(self) -> list:
+        """The values this set would send now (converted; list comprehensions: half the cost of tuples
+        made from generators, on a master's every step)."""
+        return [src[k] * gain + offset for _, src, k, gain, offset, _ in self.reals] + [
             src[k] for _, src, k in self.plains
-        )
+        ]
 
     def run(self, t: float, n: int) -> None:
         values = self.values
@@ -397,6 +398,38 @@ class Buffers:
             refs.append((self.out_batch[self.index[comp]][kind].values, j, kind))
         if problems:
             raise StructureError(problems, "list of recorded variables")
-        if all(kind not in ("Boolean", "String", "Binary") for _, _, kind in refs):  # numbers: as they are
-            return lambda: [values[j] for values, j, _ in refs]
-        return lambda: [decode_value(kind, values[j]) for values, j, kind in refs]
+        raw = _slices_reader(refs)
+        decoded = tuple((i, kind) for i, (_, _, kind) in enumerate(refs) if kind in ("Boolean", "String"))
+        if not decoded:  # numbers (and Binary values): as they are
+            return raw
+
+        def read() -> list:
+            values = raw()
+            for i, kind in decoded:
+                values[i] = decode_value(kind, values[i])
+            return values
+
+        return read
+
+
+def _slices_reader(refs: list[tuple[Any, int, str]]):
+    """``[values[j] for values, j, _ in refs]`` read as slices of the buffers, where consecutive names sit
+    side by side in one (all of a component's outputs, as a recorder reads them: 315 a row on convoy_8,
+    a slice a component instead of a subscript a value)."""
+    runs: list[list] = []  # [buffer, start, stop]
+    for values, j, _ in refs:
+        if runs and runs[-1][0] is values and runs[-1][2] == j:
+            runs[-1][2] = j + 1
+        else:
+            runs.append([values, j, j + 1])
+    if len(runs) * 4 > len(refs):  # scattered: one subscript a value is as quick
+        return lambda: [values[j] for values, j, _ in refs]
+    slices = tuple((values, slice(a, b)) for values, a, b in runs)
+
+    def read() -> list:
+        out: list = []
+        for values, part in slices:
+            out += values[part]
+        return out
+
+    return read
