@@ -148,7 +148,7 @@ def parameter_descriptions(path=None) -> dict[str, str]:
 def _read_descriptions(path: Path) -> dict[str, str]:
     from .parameter_ranges import strip_range
 
-    text = open(path, encoding="utf-8").read().splitlines()
+    text = Path(path).read_text(encoding="utf-8").splitlines()
     section, out = None, {}
     block: list[str] = []  # the last comment block of the section: explains the keys below it
     in_block = False

@@ -144,7 +144,8 @@ def test_a_failing_run_keeps_the_completed_steps_and_says_where_it_stopped(tmp_p
     assert main(["run", str(path), "--out", str(out), "--stop", "0.5", "-q", "--no-plots"]) == 1
     err = capsys.readouterr().err
     assert "leader.body" in err and "integrator.method" in err
-    rows = list(csv.reader(open(out / "results.csv")))
+    with open(out / "results.csv") as f:
+        rows = list(csv.reader(f))
     data = [r for r in rows[1:] if not r[0].startswith("#")]
     assert float(data[-1][0]) == pytest.approx(0.18) or float(data[-1][0]) == pytest.approx(0.2)
     assert rows[-1][0].startswith("# run stopped at t = 0.2")

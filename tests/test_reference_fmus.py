@@ -648,7 +648,8 @@ def test_an_ssp_mixing_versions_and_interfaces_runs_and_matches_fmpy(ref, tmp_pa
         "ball": "ModelExchange",
     }
     export_ssp(structure, tmp_path / "again.ssp", stop=3.0, step=0.01)
-    _, again = import_ssp(tmp_path / "again.ssp")
+    again_system, again = import_ssp(tmp_path / "again.ssp")
+    again_system.close()  # the archive's extraction (the structure's descriptions are read already)
     assert {n: again.fmus[n].interface for n in again.names} == {
         n: structure.fmus[n].interface for n in structure.names
     }
@@ -658,7 +659,8 @@ def test_an_ssp_mixing_versions_and_interfaces_runs_and_matches_fmpy(ref, tmp_pa
     tuned = [replace(c, tolerance=1e-9, max_step=0.005) if c.name == "vdp" else c for c in structure.components]
     tuned_structure = build_structure(tuned, list(structure.connections.values()))
     export_ssp(tuned_structure, tmp_path / "tuned.ssp", stop=3.0, step=0.01)
-    _, back = import_ssp(tmp_path / "tuned.ssp")
+    back_system, back = import_ssp(tmp_path / "tuned.ssp")
+    back_system.close()
     assert (back.component("vdp").tolerance, back.component("vdp").max_step) == (1e-9, 0.005)
     assert back.component("ball").tolerance is None
 

@@ -284,7 +284,7 @@ def test_cases_sharing_their_leader_replay_it_with_the_same_results(smoke_run, c
     tractors, the heading gain only the follower): each pair's leader is recorded once and replayed, and
     every metric is the one of the sweep run with every case whole, to the last bit."""
     _, table, _ = smoke_run
-    replayed = list(table["replayed"].fillna(""))
+    replayed = table["replayed"].tolist()
     assert all(replayed[:4]) and not any(replayed[4:]), replayed
     assert replayed[0] == replayed[2] != replayed[1] == replayed[3]  # cases 0, 2: eta 0.11; 1, 3: eta 0.08
     assert replayed[0].startswith("leader.engine, leader.clutch_transmission, ")
@@ -296,7 +296,7 @@ def test_cases_sharing_their_leader_replay_it_with_the_same_results(smoke_run, c
     )
     assert {c for g in shared for c in g["cases"]} == set(table.loc[:3, "case_id"])
     whole = run_sweep(SMOKE, out=tmp_path / "whole", client=client, share=False)
-    assert not whole["replayed"].fillna("").any()
+    assert whole["replayed"].tolist() == [""] * len(whole)  # text, empty: every case ran whole
     assert json.loads((tmp_path / "whole" / "sweep.json").read_text())["shared"] == []
     metrics = [m.name for m in load_sweep(SMOKE).metrics]
     for name in metrics:
@@ -479,7 +479,8 @@ def test_a_results_table_from_before_the_replayed_column_is_continued_in_its_lay
     assert [r["case_id"] for r in results.existing()] == ["x"]
     results.append({"case_id": "y", "replayed": "leader.engine from recording 0123"})
     results.close()
-    rows = list(csv.reader(path.open()))
+    with path.open() as f:
+        rows = list(csv.reader(f))
     assert rows[0] == old and [len(r) for r in rows] == [len(old)] * 3 and rows[2][0] == "y"
     # any other difference of the header is still refused
     path.write_text(",".join(old[:-1]) + "\n")

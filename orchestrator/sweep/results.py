@@ -29,6 +29,16 @@ def _cell(value) -> str:
 
 # columns added to the table since its first layout: a table without them is continued without them
 ADDED_COLUMNS = ("replayed",)
+# text columns, read as text ("" where empty): pandas would make an all-empty one a float column of NaN
+TEXT_COLUMNS = ("error", "replayed")
+
+
+def text_columns(df):
+    """``df`` with its text columns as strings, "" where the table has none; in place, returned."""
+    for c in TEXT_COLUMNS:
+        if c in df.columns:
+            df[c] = df[c].fillna("")
+    return df
 
 
 class ResultsFile:
@@ -94,14 +104,15 @@ def read_results(path: str | Path):
         path = path / RESULTS_NAME
     if not path.exists():
         raise SweepError(f"{path}: results file not found")
-    df = pd.read_csv(path, dtype={"error": str})
+    df = pd.read_csv(path, dtype=dict.fromkeys(TEXT_COLUMNS, str))
     if "case_id" not in df.columns:
         raise SweepError(f"{path}: not a sweep results table (no 'case_id' column)")
     df = df.drop_duplicates("case_id", keep="last")
     if "case" in df.columns:
         df = df.sort_values("case", kind="stable")
-    df["error"] = df["error"].fillna("") if "error" in df.columns else ""
-    return df.reset_index(drop=True)
+    if "error" not in df.columns:
+        df["error"] = ""
+    return text_columns(df).reset_index(drop=True)
 
 
 def read_meta(results_path: str | Path) -> dict:

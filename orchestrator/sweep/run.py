@@ -15,7 +15,7 @@ from typing import Any
 
 from ..workers import Need, WorkerPool
 from .case import _one_line, case_spec, output_names, run_case, structure_fmu_hashes
-from .results import ResultsFile, _cell
+from .results import TEXT_COLUMNS, ResultsFile, _cell, text_columns
 from .shared import plan as plan_sharing
 from .shared import record_task
 from .spec import (
@@ -285,6 +285,4 @@ def _typed_frame(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]):
     for r in rows:
         w.writerow([_cell(r.get(c)) for c in columns])
     buf.seek(0)
-    df = pd.read_csv(buf, dtype={"error": str})
-    df["error"] = df["error"].fillna("")
-    return df
+    return text_columns(pd.read_csv(buf, dtype=dict.fromkeys(TEXT_COLUMNS, str)))
