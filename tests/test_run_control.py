@@ -126,13 +126,15 @@ def test_a_signal_while_the_command_line_starts_is_no_traceback(tmp_path):
 @pytest.mark.slow
 def test_a_second_run_into_the_same_directory_fails_at_once_and_a_killed_runs_lock_is_stale(tmp_path, capsys):
     first = start_run(tmp_path)
-    wait_for(lambda: rows(tmp_path / "results.csv") > 0)
-    t0 = time.monotonic()
-    code = main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q", "--no-plots"])
-    err = capsys.readouterr().err
-    assert code == EXIT_BAD_INPUT and f"process {first.pid}" in err and time.monotonic() - t0 < 5.0
-    first.kill()  # SIGKILL: no handler runs, the lock stays behind
-    first.wait(timeout=30)
+    try:
+        wait_for(lambda: rows(tmp_path / "results.csv") > 0)
+        t0 = time.monotonic()
+        code = main(["run", str(PAPER), "--out", str(tmp_path), "--stop", "0.2", "-q", "--no-plots"])
+        err = capsys.readouterr().err
+        assert code == EXIT_BAD_INPUT and f"process {first.pid}" in err and time.monotonic() - t0 < 5.0
+    finally:
+        first.kill()  # SIGKILL: no handler runs, the lock stays behind (and a failed test leaves no run)
+        first.communicate(timeout=30)  # reaped, its pipes closed
     assert (tmp_path / LOCK_NAME).exists()
     # its simulation's process holds the lock too until it has ended the results (as interrupted)
     status = tmp_path / "results.csv.status.json"
@@ -337,15 +339,15 @@ def test_every_command_that_writes_results_refuses_a_directory_another_run_holds
 def test_a_reader_that_goes_away_is_no_error(tmp_path):
     """`traverse inspect SCENARIO | head -1`: the pipe closes while the command still writes; like a Unix
     tool it ends quietly (exit 0 or 141), not with "error: Broken pipe" (exit 2)."""
-    proc = subprocess.Popen(
+    with subprocess.Popen(
         [sys.executable, "-m", "orchestrator.entry", "inspect", str(PAPER)],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-    )
-    assert proc.stdout is not None and proc.stdout.readline().startswith("component leader.")
-    proc.stdout.close()
-    err = proc.stderr.read() if proc.stderr else ""
-    proc.wait(timeout=60)
+    ) as proc:
+        assert proc.stdout is not None and proc.stdout.readline().startswith("component leader.")
+        proc.stdout.close()
+        err = proc.stderr.read() if proc.stderr else ""
+        proc.wait(timeout=60)
     assert proc.returncode in (0, 141) and "Broken pipe" not in err and "Traceback" not in err, err

@@ -527,3 +527,27 @@ def test_cli_exports_a_scenario_and_runs_ssps(project_fmus, tmp_path, capsys):
     assert main(["run", str(HAND / "ecos_engine_bench"), "--out", str(tmp_path / "r2"), "-q"]) == 0
     assert main(["run", str(HAND / "standard_nested_unsupported"), "--out", str(tmp_path / "r3"), "-q"]) == 2
     assert "nested systems are not supported" in capsys.readouterr().err
+
+
+def test_an_archives_extraction_lives_as_long_as_its_system_and_goes_without_a_warning(examples, tmp_path):
+    """Removed by close() (a second close is nothing), and by the collector for a system nobody closes
+    (an experiment loaded through the API), with no ResourceWarning either way."""
+    import gc
+    import warnings
+
+    s = build_structure([Component("src", examples["example_rpm_source"])], [])
+    archive = export_ssp(s, tmp_path / "one.ssp", stop=0.1, step=1e-3).path
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        system, _ = import_ssp(archive)
+        where = Path(system._workdir.name)
+        assert (where / "SystemStructure.ssd").is_file()
+        system.close()
+        system.close()
+        assert not where.exists()
+        system, _ = import_ssp(archive)
+        where = Path(system._workdir.name)
+        del system
+        gc.collect()
+        assert not where.exists()
+    assert [w for w in caught if issubclass(w.category, ResourceWarning)] == []

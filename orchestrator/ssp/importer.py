@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 import tempfile
+import weakref
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -64,6 +66,20 @@ class SspSystem:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class _Extraction:
+    """Where an SSP archive is unpacked: removed by ``SspSystem.close``, else once the system is collected
+    or at exit. The system's FMUs are read from it for as long as the system lives, so a system nobody
+    closes (an experiment loaded through the API) is the expected case, not a leak to warn about, as
+    ``tempfile.TemporaryDirectory`` does."""
+
+    def __init__(self) -> None:
+        self.name = tempfile.mkdtemp(prefix="traverse_ssp_")
+        self._remove = weakref.finalize(self, shutil.rmtree, self.name, ignore_errors=True)
+
+    def cleanup(self) -> None:
+        self._remove()
 
 
 def _local(tag: str) -> tuple[str, str]:
@@ -237,7 +253,7 @@ def import_ssp(
             raise SspError(
                 [f"{path}: not an SSP (a zip archive with {SSD_NAME}), an SSP directory or an .ssd file"], what="import"
             )
-        workdir = tempfile.TemporaryDirectory(prefix="traverse_ssp_")
+        workdir = _Extraction()
         try:
             _safe_extract(path, Path(workdir.name))
         except BaseException:
