@@ -183,3 +183,14 @@ class FakeSlave:
 
     def terminate(self) -> None:
         self.calls.append("fmi2Terminate")
+
+
+def stepped(alg, structure: SystemStructure, slaves: dict, h_ns: int, steps: int, names=("A.y0", "B.y0")) -> list:
+    """``alg`` set up over ``slaves`` and stepped ``steps`` times: the values of ``names`` at every point."""
+    alg.setup(structure, slaves, h_ns, 0, steps * h_ns)
+    alg.initialize()
+    values = [tuple(alg.values(list(names)).values())]
+    for n in range(steps):
+        alg.do_step(n)
+        values.append(tuple(alg.values(list(names)).values()))
+    return values

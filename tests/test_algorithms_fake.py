@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 
 import pytest
-from fakes import FakeSlave, fake_info, fake_structure
+from fakes import FakeSlave, fake_info, fake_structure, stepped
 
 from orchestrator.algorithms import ALGORITHMS, GaussSeidel, Jacobi, JacobiIterative
 from orchestrator.errors import FmuCallError
@@ -29,12 +29,7 @@ def two_integrators(feedthrough: bool = False):
 
 def run(alg, steps=STEPS, feedthrough=False):
     structure, slaves = two_integrators(feedthrough)
-    alg.setup(structure, slaves, H_NS, 0, steps * H_NS)
-    alg.initialize()
-    values = [tuple(alg.values(["A.y0", "B.y0"]).values())]
-    for n in range(steps):
-        alg.do_step(n)
-        values.append(tuple(alg.values(["A.y0", "B.y0"]).values()))
+    values = stepped(alg, structure, slaves, H_NS, steps)
     alg.terminate()
     return values, slaves
 

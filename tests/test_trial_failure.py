@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fakes import FakeSlave, fake_info, fake_structure
+from fakes import FakeSlave, fake_info, fake_structure, stepped
 
 from orchestrator.algorithms import JacobiIterative
 from orchestrator.algorithms.coupling import MAX_SPLITS
@@ -68,13 +68,7 @@ def run(a_slave=None, steps=STEPS):
     structure = fake_structure(infos, [("A.y0", "B.u0"), ("B.y0", "A.u0")])
     slaves = {"A": a_slave or FakeSlave(infos["A"], "A", [1.0]), "B": FakeSlave(infos["B"], "B", [0.0])}
     alg = JacobiIterative(rtol=1e-13)
-    alg.setup(structure, slaves, H_NS, 0, steps * H_NS)
-    alg.initialize()
-    values = [tuple(alg.values(["A.y0", "B.y0"]).values())]
-    for n in range(steps):
-        alg.do_step(n)
-        values.append(tuple(alg.values(["A.y0", "B.y0"]).values()))
-    return values, alg, slaves
+    return stepped(alg, structure, slaves, H_NS, steps), alg, slaves
 
 
 def implicit_euler(split: int = 0):
