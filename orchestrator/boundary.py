@@ -3,14 +3,17 @@
 :func:`guarded` runs a command (in the ``traverse`` process, or in the simulation process that
 :mod:`orchestrator.supervise` starts for ``traverse run``, so that both report a failure the same way):
 an interruption is 130 / 143 with the results kept, a failed simulation 1, bad input (a ``TraverseError``
-or an unreadable file) 2, a bug 3 with one line (``--debug`` prints the traceback).
+or an unreadable file) 2, a bug 3 with one line (``--debug`` prints the traceback). What a command
+changes of the process's logging for its own run it gives back after it (:func:`logger_levels`).
 """
 
 from __future__ import annotations
 
+import logging
 import sys
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 from components.errors import SimulationError, TraverseError
 
@@ -50,3 +53,18 @@ def guarded(name: str, command: Callable[[], int], *, debug: bool = False) -> in
             file=sys.stderr,
         )
         return EXIT_INTERNAL
+
+
+@contextmanager
+def logger_levels(levels: dict[str, int]) -> Iterator[None]:
+    """The loggers' ``levels`` for one command, given back after it: a command also runs in a caller's
+    process (the API, the tests), where a level left behind would silence the next run's messages."""
+    loggers = {name: logging.getLogger(name) for name in levels}
+    before = {name: logger.level for name, logger in loggers.items()}
+    for name, logger in loggers.items():
+        logger.setLevel(levels[name])
+    try:
+        yield
+    finally:
+        for name, logger in loggers.items():
+            logger.setLevel(before[name])

@@ -12,6 +12,7 @@ from pathlib import Path
 from components.errors import TraverseError
 from orchestrator.api import prepare_system, run_reference_scenario
 
+from .boundary import logger_levels
 from .exit_codes import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, EXIT_SIGINT
 from .interrupt import STOP_REQUEST, RunInterrupted
 from .outputs import OutputDirectory
@@ -393,14 +394,14 @@ def cmd_study_step(args) -> int:
     from orchestrator.study import DEFAULT_ALGORITHMS, DEFAULT_STEPS, check_scenarios, parse_budget, run_step_study
 
     budget = parse_budget(args.budget)
+    levels = {}
     if not args.verbose:  # a diverging run is an expected outcome of the study: its FMU's error log is noise
-        for name in ("traverse.instance", "traverse.fmu"):
-            logging.getLogger(name).setLevel(logging.CRITICAL)
+        levels = {"traverse.instance": logging.CRITICAL, "traverse.fmu": logging.CRITICAL}
         if args.jobs > 1:  # the local cluster's INFO chatter would bury the study's progress lines
             import distributed  # noqa: F401 - its import configures its loggers; quieten them after that
 
-            logging.getLogger("distributed").setLevel(logging.WARNING)
-    with OutputDirectory(args.out, "study.json") as outdir:
+            levels["distributed"] = logging.WARNING
+    with logger_levels(levels), OutputDirectory(args.out, "study.json") as outdir:
         # every scenario's problems at once, before anything runs; bad input leaves the old study as it was
         check_scenarios(
             args.scenarios,

@@ -16,6 +16,7 @@ from typing import Any
 
 from orchestrator.errors import FmuCallError
 from orchestrator.fmi import FmuInfo, Variable
+from orchestrator.fmi.instance import Instance
 from orchestrator.structure import Component, Connection, SystemStructure
 
 
@@ -99,6 +100,7 @@ class _Store:
 
     def restore(self, handle: Any, t: float) -> None:
         self.slave.x, self.slave.u = list(handle[0]), list(handle[1])
+        self.slave.error_logged = self.slave.ended_at = None  # as a real restore: the trial is undone
 
     def free(self, handle: Any) -> None:
         pass
@@ -122,6 +124,9 @@ class FakeSlave:
         self.saves = 0
         self.error_logged: str | None = None
         self.ended_at: float | None = None
+        self.held_messages = None  # an iterated master's (fmi.instance.HeldMessages)
+
+    _log = Instance._log  # what the FMU logs goes the way of a real instance's messages
 
     # the calls a master's loop makes
     def _status(self, call: str, t: float | None = None) -> int:

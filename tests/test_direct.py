@@ -8,6 +8,7 @@ paper scenario the same bytes in its results.
 
 from __future__ import annotations
 
+import logging
 import textwrap
 from pathlib import Path
 
@@ -351,3 +352,30 @@ def test_the_command_line_chooses_the_path_and_the_run_record_says_which(tmp_pat
     assert (tmp_path / "binary" / "results.csv").read_bytes() == (tmp_path / "direct" / "results.csv").read_bytes()
     monkeypatch.setenv(ENVIRONMENT, "cpp")
     assert main(["run", scenario, "--out", str(tmp_path / "bad"), "--stop", "0.4", "--no-plots", "-q"]) == 2
+
+
+@pytest.mark.parametrize("logging_on", [True, False])
+def test_an_error_of_our_fmus_reaches_the_host_once(monkeypatch, caplog, logging_on):
+    """Our skins log an error to the FMU logger and, for the hosts that pass nothing on with logging off, to
+    a Python logger as well. In process with logging on the host forwards the first: the second keeps quiet,
+    or every error would be said twice."""
+    monkeypatch.setenv(ENVIRONMENT, "direct")
+    info = read_fmu(ROOT / "fmus" / "engine.fmu", strict=False)
+    ex = Extractions()
+    inst = make_instance(info, "E", ex.directory(info))
+    try:
+        inst.instantiate(logging_on=logging_on)
+        inst.setup_experiment(0.0)
+        inst.enter_initialization_mode()
+        inst.exit_initialization_mode()
+        inst.set({"throttle": 2.0})
+        with caplog.at_level(logging.DEBUG, logger="traverse"):
+            try:
+                inst.do_step(0.0, 0.02)
+            except FmuCallError:
+                pass  # with logging on: the error; off, the discard reads as a request to end the run
+        said = [r.name for r in caplog.records if "'throttle' = 2.0 is above its declared max 1.0" in r.getMessage()]
+        assert said == (["traverse.instance.E"] if logging_on else ["traverse.fmu.TraverseEngine.E"])
+    finally:
+        inst.free()
+        ex.close()

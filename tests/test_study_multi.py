@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import logging
 import math
 from pathlib import Path
 
@@ -202,6 +203,9 @@ def test_the_problems_of_every_bad_file_of_a_study_come_together(tmp_path, capsy
     for message in expected:
         assert message in err, (message, err)
     assert not (out / "study.json").exists()
+    # the study quietens the FMUs' loggers for its own run only: in a caller's process they are as before
+    # (left at CRITICAL, they once hid every later run's FMU messages in this process)
+    assert logging.getLogger("traverse.instance").level == logging.getLogger("traverse.fmu").level == logging.NOTSET
 
 
 @pytest.mark.slow

@@ -53,7 +53,11 @@ class Refusing(FakeSlave):
         if self.nan:
             self.x = [math.nan] * self.n
             return 0
-        self.last_message = f"refused the step from {t!r} s"
+        message = f"refused the step from {t!r} s"
+        if self.terminates:  # what a pythonfmu slave's discard is with logging off: no message at all
+            self.last_message = message
+        else:  # as our FMUs refuse: an error message, then the status
+            self._log(3, None, message.encode())
         return self.refuse_status
 
     def check_step(self, status: int, t: float) -> None:
@@ -102,7 +106,7 @@ def test_a_refused_trial_is_a_guess_rejected_and_the_step_goes_on(kind, times, c
     """Refused once: the retry from the values of t_n converges to the very step. Refused again there, the
     step is halved (nothing else to fall back on), each half iterated from the values of its start."""
     slave = refusing(times=times, **kind)
-    with caplog.at_level(logging.WARNING, logger="traverse.orchestrator"):
+    with caplog.at_level(logging.DEBUG, logger="traverse"):
         values, alg, slaves = run(slave)
     split = times - 1  # the full step takes two refusals, each half one more
     assert flat(values) == pytest.approx(flat(implicit_euler(split)), rel=1e-12, abs=1e-12)
@@ -110,11 +114,17 @@ def test_a_refused_trial_is_a_guess_rejected_and_the_step_goes_on(kind, times, c
     assert alg.counters.failed_evaluations == times
     assert alg.counters.split_steps == split
     assert slave.ended_at is None  # a refused trial asks nothing of the run, however it reads
-    # said where the run goes on from it: after each refusal but those that halve the step
-    assert caplog.text.count("a trial evaluation failed") == 1 and "group A+B" in caplog.text
+    # said once, at the first refusal the run goes on from (a split's refusals are rejected guesses too)
+    warnings = [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert [r.name for r in warnings] == ["traverse.orchestrator"]
+    assert "a trial evaluation failed" in warnings[0].getMessage() and "group A+B" in warnings[0].getMessage()
     if not kind.get("nan"):  # what the FMU said comes with it
         said = "discard" if kind["status"] == 2 else "error"
-        assert f"instance 'A': doStep returned {said}: refused the step from" in caplog.text
+        assert f"instance 'A': doStep returned {said}: refused the step from" in warnings[0].getMessage()
+    if not kind.get("nan") and not kind.get("terminates"):  # the FMU's own error: a rejected trial's, at DEBUG
+        own = [r for r in caplog.records if r.name == "traverse.instance.A"]
+        assert len(own) == times and all(r.levelno == logging.DEBUG for r in own)
+        assert all("refused the step from" in r.getMessage() and "rejected" in r.getMessage() for r in own)
     assert alg.state == "stepping"
 
 
@@ -131,11 +141,14 @@ def test_the_first_refused_guess_is_retried_from_the_values_at_t_n():
 
 
 @pytest.mark.parametrize("status", [2, 3])
-def test_a_member_refusing_every_guess_stops_the_run_with_its_own_error_at_the_smallest_half(status):
+def test_a_member_refusing_every_guess_stops_the_run_with_its_own_error_at_the_smallest_half(status, caplog):
     slave = refusing(status=status, times=None)
-    with pytest.raises(FmuCallError) as err:
+    with caplog.at_level(logging.DEBUG, logger="traverse"), pytest.raises(FmuCallError) as err:
         run(slave)
     assert err.value.instance == "A" and err.value.call == "fmi2DoStep" and err.value.status == status
+    # the FMU's error said as it gave it once, for the evaluation the run stops at; the others dismissed
+    own = [r.levelno for r in caplog.records if r.name == "traverse.instance.A"]
+    assert own == [logging.DEBUG] * (1 + MAX_SPLITS) + [logging.ERROR]
     assert err.value.message == f"refused the step from {T_REFUSED!r} s"
     assert err.value.time == T_REFUSED
     # the full step: the extrapolated guess and the values of t_n; each half down to 1/2^MAX_SPLITS: one
@@ -173,7 +186,7 @@ def test_a_fatal_status_is_never_retried():
 
 
 @pytest.mark.slow
-def test_the_heavy_sled_at_40_ms_takes_the_same_path_whatever_the_fmus_logging(project_fmu_dir):
+def test_the_heavy_sled_at_40_ms_takes_the_same_path_whatever_the_fmus_logging(project_fmu_dir, caplog):
     """The regression: at 40 ms (the error estimate's companion of the shipped 20 ms) the heavy sled's
     iteration guesses the leader's sprocket torque at 1e123 N m at 20.68 s, and the body refuses the step
     ("Numerical result out of range"). That once aborted the run with the FMUs' logging on and left a
@@ -192,8 +205,16 @@ def test_the_heavy_sled_at_40_ms_takes_the_same_path_whatever_the_fmus_logging(p
     runs = {}
     for logging_on in (True, False):
         rec = MemoryRecorder()
-        result = run_experiment(exp, [rec], logging_on=logging_on)
+        with caplog.at_level(logging.DEBUG, logger="traverse"):
+            result = run_experiment(exp, [rec], logging_on=logging_on)
         runs[logging_on] = (result, rec)
+        if logging_on:  # the run goes on: one warning says why, and the body's refusals are a rejected guess's
+            loud = [r for r in caplog.records if r.levelno >= logging.WARNING]
+            assert [r.name for r in loud] == ["traverse.orchestrator"], [r.getMessage()[:200] for r in loud]
+            assert "instance 'leader.body': doStep returned discard" in loud[0].getMessage()
+            refused = [r for r in caplog.records if "Numerical result out of range" in r.getMessage()]
+            assert sum(r.name == "traverse.instance.leader.body" for r in refused) == result.profile.failed_evaluations
+        caplog.clear()
     (on, rec_on), (off, rec_off) = runs[True], runs[False]
     assert on.stop_time == off.stop_time == 21.0 and not on.ended_by and not off.ended_by
     assert on.profile.failed_evaluations == off.profile.failed_evaluations >= 1

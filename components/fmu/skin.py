@@ -7,7 +7,8 @@ model description pythonfmu 0.7 leaves out: units with UnitDefinitions, min/max,
 and InitialUnknowns with their direct dependencies, and a deterministic GUID (a hash of the sources).
 
 Errors: an exception inside a step or a get/set is logged through the FMU logger (and the instance's
-Python logger ``traverse.fmu.<model>.<instance>``) with the model, time and inputs involved; ``do_step``
+Python logger ``traverse.fmu.<model>.<instance>``, unless the host says it forwards the FMU logger's
+messages: ``log_forwarded``) with the model, time and inputs involved; ``do_step``
 then returns a failed step (fmi2Discard) instead of a silent wrong value. pythonfmu would otherwise turn
 it into a bare "unknown error". No exception is ever raised into pythonfmu: its exception path corrupts
 reference counts and the host crashes later. A failed get returns NaN (Integer 0, Boolean false, String
@@ -49,6 +50,9 @@ class ModelSlave(Fmi2Slave):
     author = "Traverse"
     license = "see the project's repository"
     version = VERSION
+    # Set by a host that passes this slave's FMU logger messages on (Traverse's in-process path with logging
+    # on): each error would otherwise reach it twice, once by each logger.
+    log_forwarded = False
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -138,8 +142,7 @@ class ModelSlave(Fmi2Slave):
             msg = (
                 f"{self.modelName} '{self.instance_name}': fmi2DoStep at t = {current_time!r} s refused: {self._error}"
             )
-            self.logger.error(msg)
-            self.log(msg, Fmi2Status.error)
+            self._error_message(msg)
             return False
         bad = self._input_out_of_range() or self._out_of_range
         if bad:
@@ -147,8 +150,7 @@ class ModelSlave(Fmi2Slave):
                 f"{self.modelName} '{self.instance_name}': fmi2DoStep at t = {current_time!r} s refused: {bad} "
                 f"(the step is not taken: a value outside the declared range would give garbage)"
             )
-            self.logger.error(msg)
-            self.log(msg, Fmi2Status.error)
+            self._error_message(msg)
             return False
         try:
             if not self._running:
@@ -344,7 +346,13 @@ class ModelSlave(Fmi2Slave):
         inputs = ", ".join(f"{v.name}={getattr(self.model, v.name)!r}" for v in self.model.INPUTS)
         where = f"t = {t!r} s" + (f", step {step!r} s" if step is not None else "")
         msg = f"{self.modelName} '{self.instance_name}': {call} failed at {where}: {exc} (inputs: {inputs})"
-        self.logger.error(msg)
+        self._error_message(msg)
+
+    def _error_message(self, msg: str) -> None:
+        """An error-level message to the FMU logger, and to the Python logger unless the host passes the FMU
+        logger's on (``log_forwarded``): pythonfmu forwards nothing with the host's logging off."""
+        if not self.log_forwarded:
+            self.logger.error(msg)
         self.log(msg, Fmi2Status.error)
 
     # --- FMU state -----------------------------------------------------------------------------------

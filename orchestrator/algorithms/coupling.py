@@ -12,6 +12,7 @@ from components.errors import SimulationError
 
 from ..errors import OrchestratorError
 from ..fmi import StateStore, StepCall
+from ..fmi.instance import HeldMessages
 from .plan import SetCall
 
 MAX_SPLITS = 4  # an iterated step that does not converge is halved, down to 1/2^4 of the base step
@@ -167,6 +168,7 @@ class CouplingGroup:
 
     names: tuple[str, ...]
     stores: tuple[StateStore, ...]  # FMU state save/restore per member
+    messages: HeldMessages  # what the members log during the group's iteration (Instance.held_messages)
     steps: tuple[StepCall, ...]
     micro: bool  # every member can take a micro-step (canHandleVariableCommunicationStepSize)
     source_names: tuple[str, ...]  # the coupling sources, "<instance>.<variable>", in slot order

@@ -7,10 +7,12 @@ from time import perf_counter_ns
 from typing import Any
 
 from ..errors import FmuCallError, NonFiniteValueError, OrchestratorError
+from ..fmi.instance import HeldMessages
 from ..structure import SystemStructure
 from .base import NS_PER_S, Algorithm
 from .coupling import MAX_SPLITS, CouplingGroup, IqnIls, IterationError, SingleUnit, largest
 from .graph import Node, coupling_groups, extrapolated_connections, sampled_components, unit_order
+from .members import GroupMembers
 from .plan import Exchange, SetCall, SetOp, Step
 from .refine import SwitchResolution
 from .trial import TrialFailure, exchange_failure, log_recovered, trial_step
@@ -26,7 +28,7 @@ _RTOL_MAX = 1e-3
 __all__ = ["GaussSeidelIterative", "IterationError", "JacobiIterative"]
 
 
-class JacobiIterative(SwitchResolution, Algorithm):
+class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
     """Implicit coupling of tightly coupled groups: each step of a group is repeated until the values
     exchanged across it agree.
 
@@ -263,6 +265,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
             g = CouplingGroup(
                 names=unit,
                 stores=tuple(self.instances[i].state_store() for i in indices),
+                messages=HeldMessages(),
                 steps=tuple(self.instances[i].step_call(self._h[i], i) for i in indices),
                 micro=all(s.fmus[n].can_handle_variable_step for n in unit),
                 source_names=tuple(f"{c}.{v}" for c, v in slots),
@@ -283,6 +286,8 @@ class JacobiIterative(SwitchResolution, Algorithm):
                 refresh=refresh,
                 secant=IqnIls(self.reuse, self.acceleration == "iqn-ils", self.relaxation),
             )
+            for i in indices:
+                self.instances[i].held_messages = g.messages
             self._units.append(g)
             self._groups.append(g)
             advanced.update(unit)
@@ -428,6 +433,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
                 return
             if depth >= MAX_SPLITS:
                 k, err, worst, err0, failed = failure
+                g.messages.say()  # the last evaluation's: what the FMUs said where the run stops
                 if failed is not None:  # an FMU refused every guess: its own error, or its request to end
                     failed.final()
                     g.ended = True
@@ -436,6 +442,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
                 raise IterationError(g.names, t, n, k, err, g.source_names[worst], err0)
             # The coupling is too nonlinear over this step (a stiff transient): restore and take it in two
             # halves, whose coupling sources start from the values at this step's start.
+            g.messages.dismiss()
             self._restore(g, states, t)
             self.counters.split_steps += 1
             g.secant.forget_steps()
@@ -446,48 +453,30 @@ class JacobiIterative(SwitchResolution, Algorithm):
         finally:
             self._free(g, states)
 
-    def _save(self, g: CouplingGroup, t: float) -> list:
-        t0 = perf_counter_ns()
-        states: list = []
+    def _solve(self, g: CouplingGroup, *args):
+        """Iterate one interval to agreement (:meth:`_converge`), the members' messages held meanwhile: None
+        when done, the last evaluation's messages said; else what failed, the caller saying or dismissing
+        them (a step halved, or the run stopped)."""
+        held = g.messages
+        held.active = True
+        failure = None
         try:
-            for store in g.stores:
-                states.append(store.save(t))
-        except BaseException:
-            self._free(g, states)
-            raise
-        self.counters.state_ns += perf_counter_ns() - t0
-        return states
+            failure = self._converge(g, *args)
+            return failure
+        finally:
+            held.active = False
+            if failure is None:  # the evaluation kept, or the one that raised: its messages as the FMUs gave them
+                held.say()
 
-    def _restore(self, g: CouplingGroup, states: list, t: float) -> None:
-        t0 = perf_counter_ns()
-        for store, handle in zip(g.stores, states, strict=True):
-            store.restore(handle, t)
-        self.counters.state_ns += perf_counter_ns() - t0
-
-    def _free(self, g: CouplingGroup, states: list) -> None:
-        t0 = perf_counter_ns()
-        for store, handle in zip(g.stores, states, strict=False):
-            store.free(handle)
-        self.counters.state_ns += perf_counter_ns() - t0
-
-    def _set_held(self, g: CouplingGroup, hold: list, t: float) -> None:
-        """Set the group's coupling inputs to ``hold`` (the sources' values, in slot order)."""
-        t0 = perf_counter_ns()
-        for inst, fn, comp, vrs, count, values, call, items in g.held:
-            for j, p, gain, offset in items:
-                values[j] = hold[p] * gain + offset
-            status = fn(comp, vrs, count, values)
-            if status:
-                inst.check(call, status, t)
-        self.counters.exchange_ns += perf_counter_ns() - t0
-
-    def _solve(
+    def _converge(
         self, g: CouplingGroup, states, n: int, start: float, h: float, t1: float, y_n, u, scale, held_step: bool
     ):
-        """Iterate one interval to agreement; None when done, else (evaluations, residual, worst, first, the
+        """:meth:`_solve`'s iteration: None when done, else (evaluations, residual, worst, first, the
         TrialFailure if the last evaluation failed)."""
         secant = g.secant
+        messages = g.messages
         secant.begin()
+        refused0 = self.counters.failed_evaluations
         best = None
         backtracks = 0
         modes_prev = None
@@ -496,6 +485,8 @@ class JacobiIterative(SwitchResolution, Algorithm):
         k = 0
         g.flips = 0
         while True:
+            if messages.messages:  # said about the last guess, which was rejected
+                messages.dismiss()
             failed = self._evaluate(g, states if k > 0 else None, y_n, u, n, start, h, t1)
             if failed is None:
                 if held_step:
@@ -531,7 +522,7 @@ class JacobiIterative(SwitchResolution, Algorithm):
                 err0 = math.inf if k == 1 else err0
                 if held_step or k >= self.max_iterations or (best is None and u is y_n):
                     return k, math.inf, 0, err0, failed
-                log_recovered(g.names, start, h, failed)
+                log_recovered(g.names, start, h, failed, first=self.counters.failed_evaluations == refused0 + 1)
                 if best is None:  # the first guess: try the values of t_n, where every member was
                     secant.forget()
                     u = y_n

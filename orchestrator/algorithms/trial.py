@@ -77,13 +77,18 @@ def exchange_failure(exc: Exception, t: float) -> TrialFailure:
     raise exc
 
 
-def log_recovered(group: tuple[str, ...], start: float, h: float, failure: TrialFailure) -> None:
-    """Say why a run goes on after an FMU logged an error: that evaluation was a trial, and was rejected."""
-    _LOG.warning(
+def log_recovered(group: tuple[str, ...], start: float, h: float, failure: TrialFailure, *, first: bool) -> None:
+    """Say why a run goes on after an FMU refused a trial: that evaluation was a trial, and was rejected. A
+    warning for the ``first`` of an interval's iteration; its later ones at DEBUG (a wild guess is often
+    backed off from over many evaluations, and one line says what happened). What the FMU itself logged
+    during a rejected trial is said at DEBUG too (``fmi.instance.HeldMessages``)."""
+    _LOG.log(
+        logging.WARNING if first else logging.DEBUG,
         "group %s, step from t = %r s over %r s: a trial evaluation failed (%s); the guess is rejected and the "
-        "step iterated on from a better one",
+        "step iterated on from a better one%s",
         "+".join(group),
         start,
         h,
         failure.where,
+        " (what the FMUs said about rejected guesses: at DEBUG, --verbose)" if first else "",
     )

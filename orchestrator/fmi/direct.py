@@ -94,6 +94,8 @@ class Slave:
     def adopt(self, obj: Any) -> None:
         self.obj = obj
         self.queue = obj._get_log_queue()
+        if self.logging_on and hasattr(obj, "log_forwarded"):  # a Traverse skin: its Python logger would repeat it
+            obj.log_forwarded = True
 
     def flush(self) -> None:
         """Forward the slave's queued messages to the host's logger, as the bridge does after each call."""

@@ -167,6 +167,41 @@ class FmuState:
         self.handle = handle
 
 
+class HeldMessages:
+    """What the FMUs of an iterated coupling group log while their master evaluates trials of a step.
+
+    A trial evaluation steps the members under a guess of the coupling values, and the master rejects most
+    guesses and restores the members' states: what an FMU said about a rejected guess (a refused step, a
+    value out of range under a wild torque) describes nothing the run keeps. So, while ``active``, the
+    members' messages wait here; the master says them at the FMU's own level for the evaluation it keeps
+    (``say``), and at DEBUG, marked as a rejected trial's, for the others (``dismiss``). Shared by a group's
+    instances (``Instance.held_messages``); what each message updates at once (``last_message``, ``error_logged``) is
+    not held back."""
+
+    __slots__ = ("active", "messages")
+
+    def __init__(self) -> None:
+        self.active = False
+        self.messages: list[tuple[logging.Logger, int, str, str]] = []  # logger, level, category, text
+
+    def say(self) -> None:
+        """Log the held messages as the FMUs gave them, and hold no more."""
+        for logger, level, category, text in self.messages:
+            logger.log(level, "[%s] %s", category, text)
+        self.messages.clear()
+
+    def dismiss(self) -> None:
+        """Log the held messages at DEBUG, as what the FMUs said about a rejected trial evaluation."""
+        for logger, level, category, text in self.messages:
+            logger.debug(
+                "[%s] %s (in a trial evaluation the master rejected: was %s)",
+                category,
+                text,
+                logging.getLevelName(level),
+            )
+        self.messages.clear()
+
+
 _V = TypeVar("_V")
 
 
@@ -230,6 +265,7 @@ class Instance:
         self._callbacks = None
         self._environment = next(_ENVIRONMENT_IDS)
         self.freed = False
+        self.held_messages: HeldMessages | None = None  # set by an iterated master for the members of a group
 
     error_logged = _RaisesAttention[str]()
     ended_at = _RaisesAttention[float]()
@@ -294,12 +330,13 @@ class Instance:
         self.last_message = text
         if status >= 3:  # fmi2Error, fmi2Fatal
             self.error_logged = text
-        self.logger.log(
-            _LOG_LEVELS[status] if 0 <= status < len(_LOG_LEVELS) else logging.ERROR,
-            "[%s] %s",
-            category.decode("utf-8", "replace") if category else status_name(status),
-            text,
-        )
+        level = _LOG_LEVELS[status] if 0 <= status < len(_LOG_LEVELS) else logging.ERROR
+        kind = category.decode("utf-8", "replace") if category else status_name(status)
+        held = self.held_messages
+        if held is not None and held.active:
+            held.messages.append((self.logger, level, kind, text))
+        else:
+            self.logger.log(level, "[%s] %s", kind, text)
 
     # --- lifecycle -----------------------------------------------------------------------------------
     def instantiate(self, *, visible: bool = False, logging_on: bool = True) -> None:
