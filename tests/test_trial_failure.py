@@ -186,12 +186,15 @@ def test_a_fatal_status_is_never_retried():
 
 
 @pytest.mark.slow
-def test_the_heavy_sled_at_40_ms_takes_the_same_path_whatever_the_fmus_logging(project_fmu_dir, caplog):
-    """The regression: at 40 ms (the error estimate's companion of the shipped 20 ms) the heavy sled's
-    iteration guesses the leader's sprocket torque at 1e123 N m at 20.68 s, and the body refuses the step
-    ("Numerical result out of range"). That once aborted the run with the FMUs' logging on and left a
-    request to end the run behind with it off; now either way the guess is rejected and the run goes on,
-    value for value the same."""
+def test_the_heavy_sled_at_40_ms_backs_off_a_wild_guess_whatever_the_fmus_logging(project_fmu_dir, caplog):
+    """The regression, twice over. At 40 ms (the error estimate's companion of the shipped 20 ms) the heavy
+    sled's iteration at 20.68 s takes a secant step 4e6 times the sources' scales away (a residual of 4e19
+    of them), which also breaks the leader's clutch away. That flip used to drop the best guess, so the
+    iteration went on from the wild one, to 1e120 and a sprocket torque of 1e123 N m that the body
+    refused ("Numerical result out of range"): with the FMUs' logging on that once aborted the run, with
+    it off it left a request to end the run behind, and when refusals were mended it still cost 24
+    refused evaluations, 48 error lines, and a halved step. Now the guess gone far off is backed off from
+    the best one: nothing is refused, nothing is said, and logging on or off, value for value the same."""
     from orchestrator.api import load_experiment
     from orchestrator.experiment import run_experiment
     from orchestrator.observers import MemoryRecorder
@@ -208,16 +211,14 @@ def test_the_heavy_sled_at_40_ms_takes_the_same_path_whatever_the_fmus_logging(p
         with caplog.at_level(logging.DEBUG, logger="traverse"):
             result = run_experiment(exp, [rec], logging_on=logging_on)
         runs[logging_on] = (result, rec)
-        if logging_on:  # the run goes on: one warning says why, and the body's refusals are a rejected guess's
-            loud = [r for r in caplog.records if r.levelno >= logging.WARNING]
-            assert [r.name for r in loud] == ["traverse.orchestrator"], [r.getMessage()[:200] for r in loud]
-            assert "instance 'leader.body': doStep returned discard" in loud[0].getMessage()
-            refused = [r for r in caplog.records if "Numerical result out of range" in r.getMessage()]
-            assert sum(r.name == "traverse.instance.leader.body" for r in refused) == result.profile.failed_evaluations
+        if logging_on:
+            loud = [r.getMessage()[:200] for r in caplog.records if r.levelno >= logging.WARNING]
+            assert loud == []
+            assert not any("out of range" in r.getMessage() for r in caplog.records)
         caplog.clear()
     (on, rec_on), (off, rec_off) = runs[True], runs[False]
     assert on.stop_time == off.stop_time == 21.0 and not on.ended_by and not off.ended_by
-    assert on.profile.failed_evaluations == off.profile.failed_evaluations >= 1
+    assert on.profile.failed_evaluations == off.profile.failed_evaluations == 0
     assert rec_on.columns == rec_off.columns
     assert np.array_equal(rec_on.time, rec_off.time) and len(rec_on.time) == 526
     for name in rec_on.columns:

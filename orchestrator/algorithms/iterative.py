@@ -19,6 +19,9 @@ from .trial import TrialFailure, exchange_failure, log_recovered, trial_step
 
 _MAX_FLIPS = 3  # discrete decisions flipping between evaluations of one step before the step is held
 _DIVERGING = 10.0  # a residual this many times the step's best so far: the secant model is dropped
+# A residual this many times a source's largest magnitude so far describes no state of the plant: the guess
+# went far off, as one refused (trial.py), whatever decision it flipped
+_FAR_OFF = 1e3
 # Default tolerance of an iterated step: what the iteration leaves is an input error of up to rtol per step,
 # whose effect on the states does not shrink with h; proportional to h it stays below the coupling's own
 # O(h) error, so the scheme still converges (1e-3 at 20 ms, 5e-5 at 1 ms).
@@ -72,7 +75,8 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
     of the step is taken in internal steps of ``switch_step`` doubling from the second on (if every member
     declares canHandleVariableCommunicationStepSize; otherwise that step is taken once with every input
     held at t_n). A decision that differs between two evaluations of a step (the clutch breaking away
-    under one guess and not the next) restarts the secant model; after three such flips the step is
+    under one guess and not the next) restarts the secant model (from the best guess where this one went
+    far off: a residual 1e3 times the sources' scales); after three such flips the step is
     taken once with every input held at t_n. A step that holds a switch (a member's switch indicator fell
     through zero, a decision flipped, a discrete output changed inside it) is taken again from its saved
     state in internal steps of ``switch_step`` (default 1 ms; 0: off) until the switch, so that it lands
@@ -495,11 +499,18 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
                 modes = [src[j] for src, j in g.discrete_out]
                 flipped = modes_prev is not None and modes != modes_prev
                 modes_prev = modes
+                f = [a / b for a, b in zip(g.values(), scale)]
+                us = [a / b for a, b in zip(u, scale)]
+                r = [a - b for a, b in zip(f, us)]
+                err, worst = largest(r)
                 if flipped:
                     # A decision inside the step (stick or slip, taken from held values) differs from the
-                    # last evaluation's: the secant pairs so far mix two maps.
+                    # last evaluation's: the secant pairs so far mix two maps. The best guess is kept where
+                    # this one went far off: a wild secant step that also broke the clutch away must not be
+                    # what the iteration goes on from (the heavy sled's wandered to 1e120 from there).
                     secant.forget()
-                    best = None
+                    if not err > _FAR_OFF:
+                        best = None
                     flips += 1
                     g.flips = flips
                     if flips > _MAX_FLIPS:  # it keeps flipping: no fixed point; hold every input at t_n
@@ -507,10 +518,6 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
                         u = y_n
                         k += 1
                         continue
-                f = [a / b for a, b in zip(g.values(), scale)]
-                us = [a / b for a, b in zip(u, scale)]
-                r = [a - b for a, b in zip(f, us)]
-                err, worst = largest(r)
                 if err <= self._rtol:
                     self.counters.iterated_steps += 1
                     break
