@@ -361,19 +361,20 @@ def test_no_estimate_writes_none(tmp_path):
 
 @pytest.mark.slow
 def test_a_companion_that_diverges_leaves_the_run_with_an_estimate_marked_short(tmp_path, capsys):
-    """Swedish snow at 40 ms: its companion at 80 ms does not converge at 14.6 s (the same on every CPU: the
+    """Swedish snow at 60 ms: its companion at 120 ms does not converge at 20.52 s (the same on every CPU: the
     coupling's least squares are scalar Python, tests/test_coupling_numerics.py). The run is fine; the
-    estimate covers it up to there, and says so."""
+    estimate covers it up to there, and says so. (At 40 ms the 80 ms companion stopped at 14.6 s until an
+    iteration kept its best guess through a flipped decision that went far off: it converges now.)"""
     out = tmp_path / "out"
-    argv = ["run", str(SWEDEN), "--out", str(out), "--stop", "16", "--step", "0.04", "--output-interval", "0.04"]
+    argv = ["run", str(SWEDEN), "--out", str(out), "--stop", "24", "--step", "0.06", "--output-interval", "0.06"]
     code = main([*argv, "-q", "--no-plots"])
     err = capsys.readouterr().err
     status = json.loads((out / "results.csv.status.json").read_text())
     est = status["error_estimate"]
     assert code == 0 and status["completed"] is True
     assert est["complete"] is False and re.search("did not converge|diverged", est["companion_error"])
-    assert 10.0 < est["until"] < 16.0
-    assert f"the error estimate covers the run only to {est['until']:g} s of 16 s" in err
+    assert est["until"] == pytest.approx(20.52, abs=1e-9)  # the last point both runs reached
+    assert f"the error estimate covers the run only to {est['until']:g} s of 24 s" in err
     assert (out / "results.csv.estimate.csv").read_text().splitlines()[-1].startswith("# estimate ends at t = ")
 
 
