@@ -469,7 +469,7 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
             return failure
         finally:
             held.active = False
-            if failure is None:  # the evaluation kept, or the one that raised: its messages as the FMUs gave them
+            if failure is None and held.messages:  # the evaluation kept, or the one that raised: as the FMUs gave them
                 held.say()
 
     def _converge(
