@@ -9,9 +9,11 @@ guess must stop the run with its own error, not an IterationError, at the smalle
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import pytest
@@ -20,6 +22,7 @@ from fakes import FakeSlave, fake_info, fake_structure, stepped
 from orchestrator.algorithms import JacobiIterative
 from orchestrator.algorithms.coupling import MAX_SPLITS
 from orchestrator.errors import FmuCallError, NonFiniteValueError
+from orchestrator.fmi import Variable
 
 H = 0.1
 H_NS = 100_000_000
@@ -183,6 +186,66 @@ def test_a_fatal_status_is_never_retried():
     with pytest.raises(FmuCallError) as err:
         run(slave)
     assert err.value.status == 4 and slave.refused == 1
+
+
+class Flipping(FakeSlave):
+    """A FakeSlave with an Integer output ``mode`` (0), whose second evaluation of the step from
+    ``T_REFUSED`` answers a wild ``y0`` (1e6, where the states are of order one) with ``mode`` 1: a guess
+    gone far off that also flipped a decision, as the heavy sled's clutch broke away under a wild torque."""
+
+    MODE_VR = 2
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.evaluations = 0
+        self.wild = False
+
+    def _do_step(self, component, t, h, no_set_prior) -> int:
+        self.wild = False
+        if abs(t - T_REFUSED) < 1e-12:
+            self.evaluations += 1
+            self.wild = self.evaluations == 2
+        return super()._do_step(component, t, h, no_set_prior)
+
+    def _get(self, component, vrs, n, values) -> int:
+        status = super()._get(component, [vr for vr in vrs if vr != self.MODE_VR], n, values)
+        for j, vr in enumerate(vrs):
+            if vr == self.MODE_VR:
+                values[j] = int(self.wild)
+            elif self.wild:
+                values[j] = 1e6
+        return status
+
+
+class Recording(FakeSlave):
+    """A FakeSlave that keeps the input it holds in each doStep of the step from ``T_REFUSED``."""
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.held: list[float] = []
+
+    def _do_step(self, component, t, h, no_set_prior) -> int:
+        if abs(t - T_REFUSED) < 1e-12:
+            self.held.append(self.u[0])
+        return super()._do_step(component, t, h, no_set_prior)
+
+
+def test_a_guess_gone_far_off_that_flips_a_decision_is_backed_off_from_the_best_guess():
+    """After the flipped evaluation whose residual is 1e6 of the scales, the next guess is relaxed from the
+    step's best guess (the first), not taken from the wild answer: the held input stays of order one."""
+    a_info = fake_info("A")
+    mode = Variable("mode", Flipping.MODE_VR, "Integer", "output", "discrete", None, None, None)
+    a_info = dataclasses.replace(a_info, variables=MappingProxyType({**a_info.variables, "mode": mode}))
+    infos = {"A": a_info, "B": fake_info("B")}
+    structure = fake_structure(infos, [("A.y0", "B.u0"), ("B.y0", "A.u0")])
+    a, b = Flipping(a_info, "A", [1.0]), Recording(infos["B"], "B", [0.0])
+    alg = JacobiIterative(rtol=1e-13, switch_step=0.0)
+    values = stepped(alg, structure, {"A": a, "B": b}, H_NS, STEPS)
+    assert a.evaluations >= 3 and alg.counters.failed_evaluations == 0
+    after_wild = b.held[2]  # B holds the guess of A.y0: the third evaluation's follows the wild second
+    exact = implicit_euler()
+    assert abs(after_wild - exact[REFUSED_STEP + 1][0]) < 0.5, b.held[:4]
+    assert flat(values) == pytest.approx(flat(exact), rel=1e-9, abs=1e-9)
 
 
 @pytest.mark.slow
