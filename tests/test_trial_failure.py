@@ -208,12 +208,12 @@ class Flipping(FakeSlave):
         return super()._do_step(component, t, h, no_set_prior)
 
     def _get(self, component, vrs, n, values) -> int:
-        status = super()._get(component, [vr for vr in vrs if vr != self.MODE_VR], n, values)
-        for j, vr in enumerate(vrs):
-            if vr == self.MODE_VR:
-                values[j] = int(self.wild)
-            elif self.wild:
-                values[j] = 1e6
+        reals = [vr for vr in vrs if vr != self.MODE_VR]
+        got = [0.0] * len(reals)
+        status = super()._get(component, reals, len(reals), got)
+        answers = iter(got)
+        for j, vr in enumerate(vrs):  # each value where its reference asked, whatever the order
+            values[j] = int(self.wild) if vr == self.MODE_VR else 1e6 if self.wild else next(answers)
         return status
 
 

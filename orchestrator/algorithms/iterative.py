@@ -480,7 +480,7 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
         secant = g.secant
         messages = g.messages
         secant.begin()
-        refused0 = self.counters.failed_evaluations
+        refused = 0  # trial evaluations a member refused in this interval
         best = None
         backtracks = 0
         modes_prev = None
@@ -529,7 +529,8 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
                 err0 = math.inf if k == 1 else err0
                 if held_step or k >= self.max_iterations or (best is None and u is y_n):
                     return k, math.inf, 0, err0, failed
-                log_recovered(g.names, start, h, failed, first=self.counters.failed_evaluations == refused0 + 1)
+                refused += 1
+                log_recovered(g.names, start, h, failed, first=refused == 1)
                 if best is None:  # the first guess: try the values of t_n, where every member was
                     secant.forget()
                     u = y_n

@@ -33,8 +33,11 @@ ADDED_COLUMNS = ("replayed",)
 TEXT_COLUMNS = ("error", "replayed")
 
 
-def text_columns(df):
-    """``df`` with its text columns as strings, "" where the table has none; in place, returned."""
+def read_table(source):
+    """A results table (a path or an open text buffer) with its text columns as strings, "" where empty."""
+    import pandas as pd
+
+    df = pd.read_csv(source, dtype=dict.fromkeys(TEXT_COLUMNS, str))
     for c in TEXT_COLUMNS:
         if c in df.columns:
             df[c] = df[c].fillna("")
@@ -97,14 +100,13 @@ class ResultsFile:
 
 def read_results(path: str | Path):
     """A results table (``results.csv``, or its directory) as a DataFrame: the last row of each case."""
-    import pandas as pd
 
     path = Path(path)
     if path.is_dir():
         path = path / RESULTS_NAME
     if not path.exists():
         raise SweepError(f"{path}: results file not found")
-    df = pd.read_csv(path, dtype=dict.fromkeys(TEXT_COLUMNS, str))
+    df = read_table(path)
     if "case_id" not in df.columns:
         raise SweepError(f"{path}: not a sweep results table (no 'case_id' column)")
     df = df.drop_duplicates("case_id", keep="last")
@@ -112,7 +114,7 @@ def read_results(path: str | Path):
         df = df.sort_values("case", kind="stable")
     if "error" not in df.columns:
         df["error"] = ""
-    return text_columns(df).reset_index(drop=True)
+    return df.reset_index(drop=True)
 
 
 def read_meta(results_path: str | Path) -> dict:

@@ -15,7 +15,7 @@ from typing import Any
 
 from ..workers import Need, WorkerPool
 from .case import _one_line, case_spec, output_names, run_case, structure_fmu_hashes
-from .results import TEXT_COLUMNS, ResultsFile, _cell, text_columns
+from .results import ResultsFile, _cell, read_table
 from .shared import plan as plan_sharing
 from .shared import record_task
 from .spec import (
@@ -277,7 +277,6 @@ def run_sweep(
 
 def _typed_frame(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]):
     """Rows (fresh dicts and strings read back from the CSV alike) -> a DataFrame typed as read_csv would."""
-    import pandas as pd
 
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -285,4 +284,4 @@ def _typed_frame(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]):
     for r in rows:
         w.writerow([_cell(r.get(c)) for c in columns])
     buf.seek(0)
-    return text_columns(pd.read_csv(buf, dtype=dict.fromkeys(TEXT_COLUMNS, str)))
+    return read_table(buf)
