@@ -9,6 +9,7 @@ difference decided whether it converged (it did on one machine and diverged at 3
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -117,3 +118,38 @@ def test_the_largest_residual_is_numpys_nan_and_ties_included(r):
     a = np.abs(np.array(r, dtype=float))
     want = float(a.max())
     assert (err == want or (np.isnan(err) and np.isnan(want))) and worst == int(np.argmax(a))
+
+
+@st.composite
+def _units_and_steps(draw):
+    n = draw(st.integers(1, 12))
+    unit = draw(st.lists(st.integers(0, 3), min_size=n, max_size=n))  # each source's unit, by number
+    same_unit = [tuple(i for i in range(n) if unit[i] == unit[j]) for j in range(n)]
+    value = st.floats(allow_nan=True, allow_infinity=False, width=64) | st.sampled_from([0.0, -0.0, 1.0, -1.0])
+    steps = draw(st.lists(st.lists(value, min_size=n, max_size=n), min_size=1, max_size=8))
+    return same_unit, steps
+
+
+@settings(max_examples=200, deadline=None)
+@given(_units_and_steps())
+def test_the_residual_scales_are_each_sources_largest_magnitude_floored_by_its_units(case):
+    """ResidualScales.update over a run of steps against the definition, one source at a time: a source's
+    scale is the largest of 1 and its magnitudes so far (a NaN counting as none) and a hundredth of the
+    largest such of the sources with its unit; the same floats, and a new list only when one grew."""
+    from orchestrator.algorithms.coupling import ResidualScales
+
+    same_unit, steps = case
+    scales = ResidualScales(same_unit)
+    seen: list[list[float]] = [[1.0] for _ in same_unit]
+    last = None
+    for y in steps:
+        before = [max(s) for s in seen]
+        for j, v in enumerate(y):
+            if not math.isnan(v):
+                seen[j].append(abs(v))
+        now = [max(s) for s in seen]
+        want = [max(now[j], 1e-2 * max(now[i] for i in same)) for j, same in enumerate(same_unit)]
+        got = scales.update(y)
+        assert [repr(v) for v in got] == [repr(v) for v in want]
+        assert (got is not last) == (last is None or now != before)
+        last = got

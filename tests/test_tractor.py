@@ -236,6 +236,42 @@ def test_body_is_mirror_symmetric(params):
         assert np.allclose(d2, expect, rtol=1e-9, atol=1e-9)
 
 
+_FORCES = ("slip_left", "slip_right", "F_L", "F_R", "R_L", "R_R", "R_lF", "R_lR", "R_SDx", "R_SDy")
+
+
+def _forces_of(params, s) -> list[str]:
+    """The forces of state ``s`` from a body that has evaluated nothing before, as the bits of their reprs."""
+    fresh = Body(params)
+    fresh.forces(list(s))
+    return [repr(getattr(fresh, name)) for name in _FORCES]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-3.0, 3.0), min_size=12, max_size=12),
+    st.lists(st.booleans(), min_size=9, max_size=9),
+    st.lists(st.integers(0, 2), min_size=1, max_size=6),
+)
+def test_the_forces_kept_for_a_state_are_those_of_that_state_to_the_bit(state, zeros, order):
+    """Body.forces keeps what it evaluated for the bits of s[3:12]: asked again for a state it saw just
+    before, for another (also one that differs only in the sign of a zero velocity: the lateral forces'
+    signs of zero follow it), or for one whose position alone moved, it holds what a body that evaluated
+    nothing before gives for that state."""
+    params = load_parameters()
+    a, b = list(state), list(state)
+    for i, zero in enumerate(zeros):  # where zeros says: 0.0 in a, -0.0 in b
+        if zero:
+            a[3 + i], b[3 + i] = 0.0, -0.0
+    moved = list(a)
+    moved[0] += 5.0  # X, Y and the heading enter no force
+    moved[2] -= 0.5
+    states = (a, b, moved)
+    body = Body(params)
+    for k in order:
+        body.forces(list(states[k]))
+        assert [repr(getattr(body, name)) for name in _FORCES] == _forces_of(params, states[k])
+
+
 # ------------------------------------------------------------------------------------------------------------
 # straight-line steady state
 

@@ -162,6 +162,34 @@ class IqnIls:
             self.history_w = ([self.new_w] + self.history_w)[: self.reuse]
 
 
+class ResidualScales:
+    """The scales a group's residuals are measured in, per coupling source: its largest magnitude so far
+    (at least 1 in SI units), and at least a hundredth of the largest among the sources with its unit (a
+    source near zero, the pump torque before any steering, would otherwise read its first values as huge
+    residuals). ``update`` is asked at every group step; the scales are made again only when a magnitude
+    grew (a new list: the old one may still be held), which on a convoy that speeds up is most steps, so it
+    is written with map."""
+
+    __slots__ = ("nominal", "scale", "unit_sets", "unit_set_of")
+
+    def __init__(self, same_unit: Sequence[tuple[int, ...]]):
+        self.unit_sets = tuple(set(same_unit))  # the distinct sets of sources with one unit
+        self.unit_set_of = tuple(self.unit_sets.index(same) for same in same_unit)  # per source: its set
+        self.nominal = [1.0] * len(same_unit)
+        self.scale: list[float] | None = None
+
+    def update(self, y: Sequence[float]) -> list[float]:
+        """The scales for a step whose sources start at ``y`` (a NaN raises no magnitude)."""
+        nominal = self.nominal
+        magnitudes = list(map(abs, y))
+        if self.scale is not None and not any(map(operator.gt, magnitudes, nominal)):
+            return self.scale
+        nominal[:] = map(max, nominal, magnitudes)  # max(n, a) is n unless a > n: as the comparison above
+        unit_max = [1e-2 * max([nominal[i] for i in same]) for same in self.unit_sets]
+        self.scale = scale = list(map(max, nominal, map(unit_max.__getitem__, self.unit_set_of)))
+        return scale
+
+
 @dataclass
 class CouplingGroup:
     """One iterated coupling group, compiled at setup, with what it remembers between steps."""
@@ -185,8 +213,7 @@ class CouplingGroup:
     exchange: tuple  # the group's exchange at t_n+1 (compiled)
     refresh: tuple  # what a Gauss-Seidel sweep refreshes before the group steps
     secant: IqnIls
-    nominal: list[float] = field(init=False)  # per source: its largest magnitude so far (>= 1)
-    scale: list[float] | None = None  # the residuals' scales from nominal (never changed in place)
+    scales: ResidualScales = field(init=False)  # the residuals' scales, from the sources' magnitudes
     last: Any = None  # the sources at t_n-1 and t_n-2 (predictors)
     last2: Any = None
     last_modes: list | None = None
@@ -195,11 +222,9 @@ class CouplingGroup:
     refinements: int = 0  # nested refinements in the current communication step
     ended: bool = False  # a member asked to end the run within the current communication step
     flips: int = 0  # discrete decisions that differed between evaluations of the last interval iterated
-    unit_sets: tuple[tuple[int, ...], ...] = field(init=False)  # the distinct same_unit sets
 
     def __post_init__(self) -> None:
-        self.unit_sets = tuple(set(self.same_unit))
-        self.nominal = [1.0] * len(self.sources)
+        self.scales = ResidualScales(self.same_unit)
 
     def values(self) -> list[float]:
         return [src[k] for src, k in self.sources]

@@ -372,18 +372,7 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
             # iteration in micro-steps (refine.py); the iteration then covers the rest of the step.
             start, h = self._settle(g, n, t, h)
         y_n = g.values()
-        nominal = g.nominal
-        grew = g.scale is None
-        for j, v in enumerate(y_n):
-            a = abs(v)
-            if a > nominal[j]:
-                nominal[j] = a
-                grew = True
-        if grew:  # else the last step's scales. A source near zero (the pump torque before any steering) is
-            # scaled by a hundredth of its unit's largest, so that its first values do not read as huge residuals
-            unit_max = {same: 1e-2 * max([nominal[i] for i in same]) for same in g.unit_sets}
-            g.scale = [max(nominal[j], unit_max[same]) for j, same in enumerate(g.same_unit)]
-        scale = g.scale
+        scale = g.scales.update(y_n)
         # A new gear or clutch state: the secant pairs of earlier steps belong to another map. After any
         # discrete change the signals jumped, and a line through their last two values predicts nothing.
         if new_modes:
