@@ -23,14 +23,11 @@ sprocket_speed_left/right [rad/s], slip_left/right [1], sinkage [m], traction_fo
 from __future__ import annotations
 
 import math
-import struct
 import types
 
 from . import body_equations as eq
 from .errors import ParameterError
 from .terramechanics import Terramechanics
-
-_STATE_BITS = struct.Struct("9d").pack
 
 STATE_NAMES = (
     "x",
@@ -138,7 +135,7 @@ class Body:
         self.F_L = self.F_R = self.R_L = self.R_R = 0.0
         self.R_lF = self.R_lR = 0.0
         self.R_SDx = self.R_SDy = 0.0
-        self._forces_of = b""  # the bits of s[3:12] the attributes above were evaluated for
+        self._forces_of: list[float] | None = None  # the s[3:12] the attributes above were evaluated for
 
     def forces(self, s) -> None:
         """Evaluate every terrain force for state ``s`` (12 values) and keep them as attributes.
@@ -146,9 +143,12 @@ class Body:
         The forces depend on s[3:12] alone (the positions X, Y and the heading enter no force), and the same
         state is asked for again and again: the first ROS2 stage of a step reads the state whose outputs
         the step before read, and the Jacobian's columns start from that stage's. So the attributes are
-        kept for the bits of s[3:12] they were evaluated for (bits, not ==: -0.0 == 0.0, and a lateral
-        force's sign of zero follows its velocity's)."""
-        key = _STATE_BITS(*s[3:12])
+        kept for the s[3:12] they were evaluated for, unless one of its values is zero: == is the same
+        bits for every other float, but -0.0 == 0.0, and a lateral force's sign of zero follows its
+        velocity's."""
+        key = s[3:12]
+        if type(key) is not list:  # a numpy array's slice is a view, and its == an array
+            key = list(key)
         if key == self._forces_of:
             return
         t = self.terrain
@@ -167,7 +167,8 @@ class Body:
         self.R_lR = t.lateral_force(vy - thd * self.x_lat, mu)
         v3x, v3y = self._sled_velocity(s[3], s[4], vx, vy, thd, s[8], s[9])
         self.R_SDx, self.R_SDy = t.sled_resistance(v3x, v3y)
-        self._forces_of = key  # only once all are set: a force that raised leaves nothing kept
+        # only once all are set (a force that raised leaves nothing kept); a zero's sign is not compared
+        self._forces_of = None if 0.0 in key else key
 
     def derivatives(self, s, tau_L: float, tau_R: float, out, offset: int = 0) -> None:
         """Write ds/dt for state ``s`` into ``out[offset:offset+12]``; call ``forces(s)`` first."""

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import logging
 import math
-import operator
 import uuid
 from collections.abc import Callable
 from xml.etree.ElementTree import Element, SubElement
@@ -68,13 +67,6 @@ class ModelSlave(Fmi2Slave):
             for v in self.model.OUTPUTS
             if v.type == "Real" or v.min is not None or v.max is not None
         ]
-        # the same check as one C-level pass over each bound, for a step where all is well (every step but one)
-        names = [name for name, _, _ in self._checked_outputs]
-        self._checked_values = (
-            operator.itemgetter(*names) if len(names) > 1 else (lambda out, n=tuple(names): [out[k] for k in n])
-        )
-        self._checked_lows = [lo for _, lo, _ in self._checked_outputs]
-        self._checked_highs = [hi for _, _, hi in self._checked_outputs]
         self.modelName = type(self).__name__
         self.description = self.model.description
         self.guid = uuid.uuid5(GUID_NAMESPACE, f"{self.modelName}:{self.source_hash}")
@@ -180,9 +172,6 @@ class ModelSlave(Fmi2Slave):
         an accepted one; restoring a state clears this. Integrating from an accepted state outside the
         range is what gives garbage, so that step is refused, naming the value."""
         out = self.model.outputs()  # computed once per step: the host's gets read the same values
-        values = self._checked_values(out)
-        if all(map(operator.le, self._checked_lows, values)) and all(map(operator.le, values, self._checked_highs)):
-            return ""  # (a NaN fails both comparisons, as below)
         for name, lo, hi in self._checked_outputs:
             value = out[name]
             if not lo <= value <= hi:  # also false for NaN

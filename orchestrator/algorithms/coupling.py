@@ -167,8 +167,7 @@ class ResidualScales:
     (at least 1 in SI units), and at least a hundredth of the largest among the sources with its unit (a
     source near zero, the pump torque before any steering, would otherwise read its first values as huge
     residuals). ``update`` is asked at every group step; the scales are made again only when a magnitude
-    grew (a new list: the old one may still be held), which on a convoy that speeds up is most steps, so it
-    is written with map."""
+    grew (a new list: the old one may still be held)."""
 
     __slots__ = ("nominal", "scale", "unit_sets", "unit_set_of")
 
@@ -181,12 +180,16 @@ class ResidualScales:
     def update(self, y: Sequence[float]) -> list[float]:
         """The scales for a step whose sources start at ``y`` (a NaN raises no magnitude)."""
         nominal = self.nominal
-        magnitudes = list(map(abs, y))
-        if self.scale is not None and not any(map(operator.gt, magnitudes, nominal)):
-            return self.scale
-        nominal[:] = map(max, nominal, magnitudes)  # max(n, a) is n unless a > n: as the comparison above
+        grew = self.scale is None
+        for j, v in enumerate(y):  # a loop: on Python 3.11 quicker than map with operator.gt over 12 values
+            a = abs(v)
+            if a > nominal[j]:
+                nominal[j] = a
+                grew = True
+        if not grew:
+            return self.scale  # type: ignore[return-value]  # grew is True while it is None
         unit_max = [1e-2 * max([nominal[i] for i in same]) for same in self.unit_sets]
-        self.scale = scale = list(map(max, nominal, map(unit_max.__getitem__, self.unit_set_of)))
+        self.scale = scale = [max(nominal[j], unit_max[k]) for j, k in enumerate(self.unit_set_of)]
         return scale
 
 
