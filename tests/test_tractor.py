@@ -253,10 +253,10 @@ def _forces_of(params, s) -> list[str]:
     st.lists(st.integers(0, 2), min_size=1, max_size=6),
 )
 def test_the_forces_kept_for_a_state_are_those_of_that_state_to_the_bit(state, zeros, order):
-    """Body.forces keeps what it evaluated for the bits of s[3:12]: asked again for a state it saw just
-    before, for another (also one that differs only in the sign of a zero velocity: the lateral forces'
-    signs of zero follow it), or for one whose position alone moved, it holds what a body that evaluated
-    nothing before gives for that state."""
+    """Body.forces keeps what it evaluated for s[3:12] (unless a value there is zero): asked again for a
+    state it saw just before, for another (also one that differs only in the sign of a zero velocity,
+    which == does not see and the lateral forces' and slips' signs of zero follow), or for one whose
+    position alone moved, it holds to the bit what a body that evaluated nothing before gives."""
     params = load_parameters()
     a, b = list(state), list(state)
     for i, zero in enumerate(zeros):  # where zeros says: 0.0 in a, -0.0 in b
