@@ -472,9 +472,7 @@ class BodyModel(ComponentModel):
         }
 
     def _derivatives(self, x, dx):
-        b = self.body
-        b.forces(x)
-        b.derivatives(x, self.sprocket_torque_left, self.sprocket_torque_right, dx)
+        self.body.rates(x, self.sprocket_torque_left, self.sprocket_torque_right, dx)
 
     def _stiff_columns(self, x, gdt, f0, work):
         if not self.body.VELOCITY_STATES.issuperset(self.STIFF_STATES):  # a subclass's other choice

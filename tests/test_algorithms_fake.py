@@ -176,7 +176,10 @@ def test_the_sampled_profile_scales_to_every_call_and_sees_a_sample_every_fifth_
     profile scales the timed calls to all of them. A slave that works 1 ms on every fifth step (like a
     controller sampling) must come out at its true total, which a period sharing a factor with 5 would
     miss by up to five times. (1 ms of work, so that the fakes' own microseconds, slower under load, stay
-    small beside it.)"""
+    small beside it.) The band is that of the fault, not of a quiet machine: a period sharing a factor
+    with 5 times every busy step or none (5 or 0 times the truth), while on a loaded machine a preemption
+    lands inside the 10 timed busy steps more or less often than inside the 120 untimed ones (0.59 of the truth
+    was seen in a CI rehearsal run beside other work)."""
     import time as _time
 
     from orchestrator.algorithms.base import PROFILE_EVERY, Counters
@@ -212,5 +215,5 @@ def test_the_sampled_profile_scales_to_every_call_and_sees_a_sample_every_fifth_
     profile = alg.profile(1.0)
     assert profile.do_step_calls == {"A": steps, "B": steps}
     assert spent[0] >= (steps // 5) * 1e-3
-    assert profile.do_step["B"] == pytest.approx(spent[0], rel=0.4)
+    assert 0.4 * spent[0] < profile.do_step["B"] < 2.5 * spent[0]
     assert profile.do_step["A"] < 0.25 * spent[0]

@@ -272,6 +272,39 @@ def test_the_forces_kept_for_a_state_are_those_of_that_state_to_the_bit(state, z
         assert [repr(getattr(body, name)) for name in _FORCES] == _forces_of(params, states[k])
 
 
+_NONZERO = st.floats(-3.0, 3.0).filter(lambda v: v != 0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(_NONZERO, min_size=12, max_size=12),
+    st.lists(st.lists(_NONZERO, min_size=12, max_size=12), max_size=2),
+    st.lists(st.tuples(st.integers(0, 5), st.floats(-4e4, 4e4), st.floats(-4e4, 4e4)), max_size=8),
+)
+def test_the_rates_kept_for_a_state_are_forces_then_derivatives_to_the_bit(state, others, asks):
+    """Body.rates, asked for states in any order with any sprocket torques (an iterated step asks again
+    for its first stage's state with other torques), writes what forces() then derivatives() of a body
+    that evaluated nothing before write, to the bit: also for the same state turned (the heading enters
+    eqs. 16-17, though no force) and for two that differ only in the sign of a zero yaw rate."""
+    params = load_parameters()
+    turned = list(state)
+    turned[2] += 0.5
+    plus, minus = list(state), list(state)
+    plus[7], minus[7] = 0.0, -0.0
+    states = [state, turned, plus, minus, *others]
+    body = Body(params)
+    every_pair = [(i, 1e4, 2e4) for i in (0, 1, 0, 2, 3, 2, 0)]  # each state right after each other kind
+    for k, tau_L, tau_R in every_pair + asks:
+        s = states[k % len(states)]
+        got = [0.0] * 12
+        body.rates(list(s), tau_L, tau_R, got)
+        fresh = Body(params)
+        want = [0.0] * 12
+        fresh.forces(list(s))
+        fresh.derivatives(list(s), tau_L, tau_R, want)
+        assert [repr(v) for v in got] == [repr(v) for v in want], (k, s)
+
+
 # ------------------------------------------------------------------------------------------------------------
 # straight-line steady state
 
