@@ -136,7 +136,7 @@ class Body:
         self.R_lF = self.R_lR = 0.0
         self.R_SDx = self.R_SDy = 0.0
         self._forces_of: list[float] | None = None  # the s[3:12] the attributes above were evaluated for
-        self._rates_kept: list[tuple] = []  # rates(): (s[2:12], rows 0-9, F_L, F_R), the latest first
+        self._rates_kept: tuple | None = None  # rates(): (s[2:12], rows 0-9, F_L, F_R) of the last state
 
     def forces(self, s) -> None:
         """Evaluate every terrain force for state ``s`` (12 values) and keep them as attributes.
@@ -213,28 +213,23 @@ class Body:
     def rates(self, s, tau_L: float, tau_R: float, out) -> None:
         """``forces(s)`` then ``derivatives(s, tau_L, tau_R, out)`` (12 values), the same floats, with what
         does not depend on the sprocket torques (every row but the drivers' A.22-A.23, and the tractions they
-        read) kept for the s[2:12] of the last two states asked, under forces()' rule for zeros. A master
-        iterating a step restores its state and steps again with other torques: each evaluation's first
-        stage asks for the state the first evaluation's did, its second stage for another. On a kept state
-        the force attributes are left as they were: every reader of them evaluates its own state first."""
+        read) kept for the s[2:12] of the last state asked, under forces()' rule for zeros. For the state a
+        step starts from (``Integrators._first_stage``): a master iterating a step restores that state and
+        steps again with other torques. On a kept state the force attributes are left as they were: every
+        reader of them evaluates its own state first."""
         key = s[2:12]
         if type(key) is not list:  # as in forces()
             key = list(key)
         kept = self._rates_kept
-        for i, entry in enumerate(kept):
-            if entry[0] == key:
-                _, rows, F_L, F_R = entry
-                out[:10] = rows
-                out[10] = (tau_L - F_L * self.r - self.zeta * s[10]) / self.J_S  # A.22, as derivatives()
-                out[11] = (tau_R - F_R * self.r - self.zeta * s[11]) / self.J_S  # A.23
-                if i:
-                    kept.reverse()
-                return
+        if kept is not None and kept[0] == key:
+            _, rows, F_L, F_R = kept
+            out[:10] = rows
+            out[10] = (tau_L - F_L * self.r - self.zeta * s[10]) / self.J_S  # A.22, as derivatives()
+            out[11] = (tau_R - F_R * self.r - self.zeta * s[11]) / self.J_S  # A.23
+            return
         self.forces(s)
         self.derivatives(s, tau_L, tau_R, out)
-        if 0.0 not in key:
-            kept.insert(0, (key, out[:10], self.F_L, self.F_R))
-            del kept[2:]
+        self._rates_kept = None if 0.0 in key else (key, out[:10], self.F_L, self.F_R)
 
     # States whose columns stiff_columns makes: the mass matrix and the heading's cos and sin do not depend
     # on them (X, Y, theta, phi, psi are the positions).

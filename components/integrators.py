@@ -175,6 +175,12 @@ class Integrators:
                 x[i] += dt / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
         self._check_finite()
 
+    def _first_stage(self, x, dx) -> None:
+        """The derivatives at the state a step starts from, into ``dx``: ``_derivatives``. A model may keep
+        what does not depend on its inputs there (the body): a master iterating a communication step
+        restores the state and takes the step again with other inputs."""
+        self._derivatives(x, dx)
+
     def _check_finite(self) -> None:
         if math.isfinite(sum(self.states)):  # one sum: finite unless a state is not (or all overflow)
             return
@@ -231,7 +237,7 @@ class Integrators:
         f = self._derivatives
         stiff = self.STIFF_STATES
         gdt = _ROS2_GAMMA * dt
-        f(x, k1)
+        self._first_stage(x, k1)
         # W is kept for jacobian_interval of simulated time (a W-method stays of order 2 with any W; the
         # stiff modes change with the slips, slowly), so communication steps do not pay for a Jacobian
         # each. It is part of the model's state: a restored state steps again with the same W.

@@ -472,6 +472,11 @@ class BodyModel(ComponentModel):
         }
 
     def _derivatives(self, x, dx):
+        b = self.body
+        b.forces(x)
+        b.derivatives(x, self.sprocket_torque_left, self.sprocket_torque_right, dx)
+
+    def _first_stage(self, x, dx):
         self.body.rates(x, self.sprocket_torque_left, self.sprocket_torque_right, dx)
 
     def _stiff_columns(self, x, gdt, f0, work):

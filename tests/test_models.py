@@ -69,14 +69,20 @@ def engine(max_step=None, speed=200.0, throttle=0.8, tau_c=1400.0, tau_p=60.0):
 
 
 def count_derivative_calls(m):
+    """Every evaluation of the model's derivatives, a step's first stage (``_first_stage``) included."""
+    from components.integrators import Integrators
+
     calls = []
-    original = m._derivatives
+    for name in ("_derivatives", "_first_stage"):
+        if name == "_first_stage" and type(m)._first_stage is Integrators._first_stage:
+            continue  # the default calls _derivatives, counted already
+        original = getattr(m, name)
 
-    def counted(x, dx):
-        calls.append(1)
-        original(x, dx)
+        def counted(x, dx, original=original):
+            calls.append(1)
+            original(x, dx)
 
-    m._derivatives = counted
+        setattr(m, name, counted)
     return calls
 
 

@@ -282,8 +282,8 @@ _NONZERO = st.floats(-3.0, 3.0).filter(lambda v: v != 0.0)
     st.lists(st.tuples(st.integers(0, 5), st.floats(-4e4, 4e4), st.floats(-4e4, 4e4)), max_size=8),
 )
 def test_the_rates_kept_for_a_state_are_forces_then_derivatives_to_the_bit(state, others, asks):
-    """Body.rates, asked for states in any order with any sprocket torques (an iterated step asks again
-    for its first stage's state with other torques), writes what forces() then derivatives() of a body
+    """Body.rates, asked for states in any order with any sprocket torques (an iterated step starts again
+    from the same state with other torques), writes what forces() then derivatives() of a body
     that evaluated nothing before write, to the bit: also for the same state turned (the heading enters
     eqs. 16-17, though no force) and for two that differ only in the sign of a zero yaw rate."""
     params = load_parameters()
