@@ -175,19 +175,19 @@ class ResidualScales:
         self.unit_sets = tuple(set(same_unit))  # the distinct sets of sources with one unit
         self.unit_set_of = tuple(self.unit_sets.index(same) for same in same_unit)  # per source: its set
         self.nominal = [1.0] * len(same_unit)
-        self.scale: list[float] | None = None
+        self.scale: list[float] = []  # none yet: made at the first update
 
     def update(self, y: Sequence[float]) -> list[float]:
         """The scales for a step whose sources start at ``y`` (a NaN raises no magnitude)."""
         nominal = self.nominal
-        grew = self.scale is None
+        grew = not self.scale
         for j, v in enumerate(y):  # a loop: on Python 3.11 quicker than map with operator.gt over 12 values
             a = abs(v)
             if a > nominal[j]:
                 nominal[j] = a
                 grew = True
         if not grew:
-            return self.scale  # type: ignore[return-value]  # grew is True while it is None
+            return self.scale
         unit_max = [1e-2 * max([nominal[i] for i in same]) for same in self.unit_sets]
         self.scale = scale = [max(nominal[j], unit_max[k]) for j, k in enumerate(self.unit_set_of)]
         return scale

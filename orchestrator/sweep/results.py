@@ -100,7 +100,6 @@ class ResultsFile:
 
 def read_results(path: str | Path):
     """A results table (``results.csv``, or its directory) as a DataFrame: the last row of each case."""
-
     path = Path(path)
     if path.is_dir():
         path = path / RESULTS_NAME

@@ -277,7 +277,6 @@ def run_sweep(
 
 def _typed_frame(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]):
     """Rows (fresh dicts and strings read back from the CSV alike) -> a DataFrame typed as read_csv would."""
-
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(columns)
