@@ -105,12 +105,14 @@ class _SampledController(ComponentModel):
             self.held = self._compute_outputs()
 
     def _discrete_state(self):
-        return {"ctl": self.ctl.get_state(), "k_next": self.k_next, "held": self.held}
+        held = self.held  # the outputs dict the controller hands out: a copy, as the contract asks
+        return {"ctl": self.ctl.get_state(), "k_next": self.k_next, "held": None if held is None else dict(held)}
 
     def _set_discrete_state(self, state):
         self.ctl.set_state(state["ctl"])
         self.k_next = int(state["k_next"])
-        self.held = state["held"]
+        held = state["held"]
+        self.held = None if held is None else dict(held)
 
 
 def _driver_tables(params) -> tuple[str, str]:

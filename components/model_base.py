@@ -29,11 +29,13 @@ from __future__ import annotations
 
 import abc
 import math
+import operator
+from collections.abc import Callable
 from typing import Any
 
 from .errors import InputRangeError, ParameterError
 from .integrators import Integrators
-from .model_variables import Var, _param_var, _plain_copy, flatten, parameter_descriptions, unflatten, used_parameters
+from .model_variables import Var, _param_var, flatten, parameter_descriptions, unflatten, used_parameters
 from .parameter_ranges import parameter_ranges
 from .parameters import load_parameters
 
@@ -115,6 +117,11 @@ class ComponentModel(Integrators, abc.ABC):
         self._parameter_snapshot: dict | None = None  # see get_state
         for v in self.INPUTS:
             setattr(self, v.name, v.start)
+        self._input_names = names = tuple(v.name for v in self.INPUTS)
+        # the inputs' values as one tuple (a saved state's "inputs"): a C call, a quarter of a dict's cost
+        self._input_values: Callable[[Any], tuple] = (
+            operator.attrgetter(*names) if len(names) > 1 else (lambda m: tuple(getattr(m, n) for n in names))
+        )
         self.time = 0.0
         self.initialized = False
         self._out: dict[str, Any] | None = None
@@ -209,10 +216,13 @@ class ComponentModel(Integrators, abc.ABC):
 
     # --- state ---------------------------------------------------------------------------------------
     def _discrete_state(self) -> dict:
+        """The discrete state (subclass), in containers made for this call holding plain values: a saved
+        state keeps what this returns as it is."""
         return {}
 
     def _set_discrete_state(self, state: dict) -> None:
-        pass
+        """Take the discrete state from what ``_discrete_state`` gave (or its JSON round trip), keeping none of
+        its containers: a master restores the same saved state again and again."""
 
     def get_state(self) -> dict:
         """Everything, as plain values that share nothing mutable with the model.
@@ -225,10 +235,10 @@ class ComponentModel(Integrators, abc.ABC):
         return {
             "time": self.time,
             "x": list(self.states),
-            "inputs": {v.name: getattr(self, v.name) for v in self.INPUTS},
+            "inputs": self._input_values(self),  # in INPUTS order
             "parameters": self._parameter_snapshot,
             "initialized": self.initialized,
-            "discrete": _plain_copy(self._discrete_state()),
+            "discrete": self._discrete_state(),  # new containers (its contract): no copy
             "jacobian": getattr(self, "_jacobian", None),  # nested tuples: shared, never changed in place
         }
 
@@ -245,9 +255,11 @@ class ComponentModel(Integrators, abc.ABC):
         self.initialized = state["initialized"]
         self.time = float(state["time"])
         self.states[:] = [float(v) for v in state["x"]]
-        for name, value in state["inputs"].items():
+        inputs = state["inputs"]
+        # a dict of names: the form states had before the tuple (one serialised then would set names here)
+        for name, value in inputs.items() if isinstance(inputs, dict) else zip(self._input_names, inputs, strict=True):
             setattr(self, name, value)
-        self._set_discrete_state(_plain_copy(state["discrete"]))
+        self._set_discrete_state(state["discrete"])  # which keeps none of its containers (its contract)
         jac = state.get("jacobian")
         if jac is not None and not isinstance(jac, tuple):  # deserialised: lists again
             jac = (float(jac[0]), float(jac[1]), tuple(map(tuple, jac[2])), tuple(map(tuple, jac[3])), tuple(jac[4]))

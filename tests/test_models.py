@@ -380,6 +380,34 @@ def test_state_is_json_and_restores_into_a_new_model(cls):
     assert json.dumps(m.get_state()) == json.dumps(other.get_state())
 
 
+@pytest.mark.parametrize("cls", MODEL_CLASSES, ids=lambda c: c.__name__)
+def test_a_saved_state_shares_nothing_with_the_model_and_restores_alike_again_and_again(cls):
+    """What an iterated master does with a state: save it once, step on, restore it, step on, restore it
+    again. The state is kept without a copy of what get_state returns, so stepping must not change it."""
+    m = cls()
+    m.initialize(0.0)
+    h = 0.05 if cls.name == "controller" else 1e-3
+
+    def drive(k0: int, k1: int) -> None:
+        for k in range(k0, k1):
+            for v in cls.INPUTS:
+                if v.type == "Real":
+                    m.set_input(v.name, (v.start or 0.0) + 0.01 * k + (3.0 if "speed" in v.name else 0.0))
+            m.do_step(k * h, h)
+
+    drive(0, 40)
+    state = m.get_state()
+    when_saved = json.dumps(state)
+    after = []
+    for _ in range(3):
+        m.set_state(state)
+        drive(40, 60)
+        assert json.dumps(state) == when_saved  # nothing the model did after the restore reached the state
+        after.append(json.dumps(m.get_state()))
+    assert after[0] == after[1] == after[2]
+    assert after[0] != when_saved  # the model moved: the check above could have failed
+
+
 # ------------------------------------------------------------------------------------------------------
 # sampled controllers: t_k = k Ts with integer k
 

@@ -46,6 +46,7 @@ from .instance import _CTYPES, FmuState, Instance, StateStore, ValueBatch
 MODES = ("direct", "binary")
 ENVIRONMENT = "TRAVERSE_PYTHON_FMUS"  # read at each instantiation, so that worker processes inherit it
 _FATAL, _DISCARD = 4, 2
+_GET_STATE, _SET_STATE = "[_get_fmu_state] PyObject_CallMethod", "[_set_fmu_state] PyObject_CallMethod"
 
 
 def python_fmus_mode() -> str:
@@ -260,18 +261,37 @@ class DirectStateStore(StateStore):
         instance._require(instance.info.can_get_and_set_state, "canGetAndSetFMUstate")
         self.instance = instance
         self.component = instance.component
-        self._get = _guarded("[_get_fmu_state] PyObject_CallMethod", lambda s, out: out.append(s.obj._get_fmu_state()))
-        self._set = _guarded("[_set_fmu_state] PyObject_CallMethod", lambda s, state: s.obj._set_fmu_state(state))
 
+    # _guarded written out in both (an iterated master saves every member's state at every step)
     def save(self, t: float) -> Any:
-        out: list[Any] = []
-        status = self._get(self.component, out)
-        if status:
-            self.instance.check("fmi2GetFMUstate", status, t)
-        return out[0]
+        slave = self.component
+        if slave.dead is not None:
+            status = slave.refused(_GET_STATE)
+        else:
+            try:
+                state = slave.obj._get_fmu_state()
+            except Exception as exc:  # noqa: BLE001 - the bridge's fatal
+                status = slave.fail(_GET_STATE, exc)
+            else:
+                if slave.queue:
+                    slave.flush()
+                return state
+        self.instance.check("fmi2GetFMUstate", status, t)
+        raise AssertionError("unreachable: a failed fmi2GetFMUstate raises")  # pragma: no cover
 
     def restore(self, handle: Any, t: float) -> None:
-        status = self._set(self.component, handle)
+        slave = self.component
+        status = 0
+        if slave.dead is not None:
+            status = slave.refused(_SET_STATE)
+        else:
+            try:
+                slave.obj._set_fmu_state(handle)
+            except Exception as exc:  # noqa: BLE001
+                status = slave.fail(_SET_STATE, exc)
+            else:
+                if slave.queue:
+                    slave.flush()
         if status:
             self.instance.check("fmi2SetFMUstate", status, t)
         self.instance.error_logged = None
