@@ -37,6 +37,8 @@ from fmpy.fmi2 import (
 )
 from fmpy.logging import addLoggerProxy
 from fmpy.validation import validate_fmu
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from components import models
@@ -1365,3 +1367,35 @@ def test_interface_table_agrees_with_the_model_description(fmus, key):
     for u in fmu.md.outputs:
         deps = ", ".join(f"`{d.name}`" for d in u.dependencies) or "none"
         assert f"| `{u.variable.name}` | {deps} |" in text
+
+
+_VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, -0.0, 1.0, -1.0]))
+_BOUND = st.one_of(st.none(), st.floats(allow_nan=False, allow_infinity=True), st.sampled_from([0.0, -0.0, 1.0]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(_BOUND, _BOUND, _VALUES), max_size=6), st.sampled_from(["speed", "lambda", "a.b"]))
+def test_the_generated_range_checks_pass_exactly_where_the_loops_find_nothing(rows, odd_name):
+    """The skin checks its inputs and outputs at every step with one generated expression
+    (skin._all_within) and runs its loops only to name what failed: both must agree on every value,
+    NaN, infinities and signed zeros included, with a bound missing on either side, and for names that are
+    keywords or no identifiers at all."""
+    from types import SimpleNamespace
+
+    from components.fmu.skin import _all_within
+
+    names = [f"v{i}" for i in range(len(rows))]
+    if rows:
+        names[0] = odd_name
+    values = {n: v for n, (_, _, v) in zip(names, rows)}
+    inputs = [(n, lo, hi) for n, (lo, hi, _) in zip(names, rows) if lo is not None or hi is not None]
+    outputs = [
+        (n, -math.inf if lo is None else lo, math.inf if hi is None else hi) for n, (lo, hi, _) in zip(names, rows)
+    ]
+    inputs_ok = not any(
+        (lo is not None and values[n] < lo) or (hi is not None and values[n] > hi) for n, lo, hi in inputs
+    )
+    outputs_ok = all(lo <= values[n] <= hi for n, lo, hi in outputs)
+    model = SimpleNamespace(**values)
+    assert _all_within(inputs, "inputs")(model) is inputs_ok
+    assert _all_within(outputs, "outputs")(values) is outputs_ok

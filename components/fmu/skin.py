@@ -18,10 +18,12 @@ doStep refuses to run and repeats the message.
 
 from __future__ import annotations
 
+import keyword
 import logging
 import math
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import Any
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
@@ -40,6 +42,33 @@ _CONVERT = {"Real": float, "Integer": int, "Boolean": bool, "String": str}  # wh
 _BASE_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 # Filled in by the build (components/fmu/build.py writes it into the script as SOURCE_HASH).
 GUID_NAMESPACE = uuid.UUID("6f1f2c1e-3a4b-4d5e-9f60-7a8b9c0d1e2f")
+
+
+def _all_within(bounds: Sequence[tuple[str, float | None, float | None]], kind: str) -> Callable[[object], bool]:
+    """One generated expression for a range check done at every step, true where the loops below would find
+    nothing: ``kind`` "outputs" reads ``out[name]`` of a dict and needs ``lo <= value <= hi`` (false for a
+    NaN), "inputs" reads ``m.<name>`` and needs neither ``value < lo`` nor ``value > hi`` where declared (a
+    NaN passes, as in those loops). Straight-line code: no loop, no tuple unpacking per value."""
+    terms: list[str] = []
+    namespace: dict[str, Any] = {}
+    for i, (name, lo, hi) in enumerate(bounds):
+        namespace[f"lo{i}"], namespace[f"hi{i}"] = lo, hi
+        if kind == "outputs":
+            terms.append(f"lo{i} <= v[{name!r}] <= hi{i}")
+            continue
+        plain = name.isidentifier() and not keyword.iskeyword(name)
+        value = f"v.{name}" if plain else f"getattr(v, {name!r})"
+        if lo is not None:
+            terms.append(f"{value} < lo{i}")
+        if hi is not None:
+            terms.append(f"{value} > hi{i}")
+    if kind == "outputs":
+        body = " and ".join(terms) or "True"
+    else:
+        body = f"not ({' or '.join(terms)})" if terms else "True"
+    code = compile(f"def within(v):\n    return {body}\n", f"<range check of {len(bounds)} {kind}>", "exec")
+    exec(code, namespace)
+    return namespace["within"]
 
 
 class ModelSlave(Fmi2Slave):
@@ -67,6 +96,8 @@ class ModelSlave(Fmi2Slave):
             for v in self.model.OUTPUTS
             if v.type == "Real" or v.min is not None or v.max is not None
         ]
+        self._inputs_within = _all_within(self._bounded, "inputs")
+        self._outputs_within = _all_within(self._checked_outputs, "outputs")
         self.modelName = type(self).__name__
         self.description = self.model.description
         self.guid = uuid.uuid5(GUID_NAMESPACE, f"{self.modelName}:{self.source_hash}")
@@ -172,6 +203,8 @@ class ModelSlave(Fmi2Slave):
         an accepted one; restoring a state clears this. Integrating from an accepted state outside the
         range is what gives garbage, so that step is refused, naming the value."""
         out = self.model.outputs()  # computed once per step: the host's gets read the same values
+        if self._outputs_within(out):
+            return ""
         for name, lo, hi in self._checked_outputs:
             value = out[name]
             if not lo <= value <= hi:  # also false for NaN
@@ -181,6 +214,8 @@ class ModelSlave(Fmi2Slave):
     def _input_out_of_range(self) -> str:
         """'input 'throttle' = 2.0 is above its declared max 1.0' for the first input outside its declared
         FMI min/max, else ''."""
+        if self._inputs_within(self.model):
+            return ""
         for name, lo, hi in self._bounded:
             value = getattr(self.model, name)
             if lo is not None and value < lo:

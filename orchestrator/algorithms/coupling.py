@@ -180,16 +180,28 @@ class ResidualScales:
     def update(self, y: Sequence[float]) -> list[float]:
         """The scales for a step whose sources start at ``y`` (a NaN raises no magnitude)."""
         nominal = self.nominal
-        grew = not self.scale
+        grown = None  # the unit sets of the sources whose magnitude grew
         for j, v in enumerate(y):  # a loop: on Python 3.11 quicker than map with operator.gt over 12 values
             a = abs(v)
             if a > nominal[j]:
                 nominal[j] = a
-                grew = True
-        if not grew:
+                if grown is None:
+                    grown = {self.unit_set_of[j]}
+                else:
+                    grown.add(self.unit_set_of[j])
+        if not self.scale:
+            grown = set(range(len(self.unit_sets)))
+            self.scale = [0.0] * len(nominal)
+        elif grown is None:
             return self.scale
-        unit_max = [1e-2 * max([nominal[i] for i in same]) for same in self.unit_sets]
-        self.scale = scale = [max(nominal[j], unit_max[k]) for j, k in enumerate(self.unit_set_of)]
+        # While the plant speeds up some magnitude grows at most steps, mostly one unit's: only its sources'
+        # scales are made again, into a copy (the list handed out before may still be held).
+        self.scale = scale = list(self.scale)
+        for k in grown:
+            same = self.unit_sets[k]
+            floor = 1e-2 * max([nominal[i] for i in same])
+            for i in same:
+                scale[i] = max(nominal[i], floor)
         return scale
 
 
