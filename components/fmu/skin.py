@@ -21,6 +21,7 @@ from __future__ import annotations
 import keyword
 import logging
 import math
+import operator
 import uuid
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -314,21 +315,27 @@ class ModelSlave(Fmi2Slave):
             return None
         return names if uniform == causality else None
 
-    def bound_get(self, kind: str, vrs) -> Callable[[], list]:
-        """``get_<kind>(vrs)`` as a function of no arguments: the same values, the same failures."""
+    def bound_get(self, kind: str, vrs) -> Callable[[], Sequence]:
+        """``get_<kind>(vrs)`` as a function of no arguments for a host that puts the values into a ctypes
+        array, which converts them as the bridge converts get_<kind>'s (Real and Integer): the values as
+        the model computed them, picked in one C call, without get_<kind>'s float() or int() of each; the
+        same failures."""
         convert = _CONVERT[kind]
         vrs = list(vrs)
         names = self._all_of(1, kind, vrs)
         if names is None:
             return lambda: self._get(kind, vrs, convert)
         model = self.model
+        only = names[0]
+        pick: Callable[[dict], Sequence] = (
+            operator.itemgetter(*names) if len(names) > 1 else (lambda computed: (computed[only],))
+        )
 
-        def get() -> list:
+        def get() -> Sequence:
             try:
                 if not model.initialized:
                     model.initialize(self._start_time)
-                computed = model.outputs()
-                return [convert(computed[n]) for n in names]
+                return pick(model.outputs())
             except Exception as exc:
                 self._fail(f"fmi2Get{kind}", exc)
                 return [_BAD[kind]] * len(names)
@@ -342,10 +349,18 @@ class ModelSlave(Fmi2Slave):
         if names is None:
             return lambda values: self._set(kind, vrs, values)
         model = self.model
+        if all(n.isidentifier() and not keyword.iskeyword(n) for n in names):
+            # one generated assignment, the inputs unpacked from the values: no setattr call per value
+            namespace: dict[str, Any] = {"m": model, "fail": lambda exc: self._fail(f"fmi2Set{kind}", exc)}
+            targets = "".join(f"m.{n}, " for n in names)
+            code = f"def set_(values):\n    try:\n        {targets}= values\n        m._out = None\n"
+            code += "    except Exception as exc:\n        fail(exc)\n"
+            exec(compile(code, f"<set of {len(names)} inputs>", "exec"), namespace)
+            return namespace["set_"]
 
         def set_(values: list) -> None:
             try:
-                for name, value in zip(names, values):
+                for name, value in zip(names, values, strict=True):
                     setattr(model, name, value)
                 model._out = None
             except Exception as exc:
