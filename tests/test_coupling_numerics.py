@@ -153,3 +153,31 @@ def test_the_residual_scales_are_each_sources_largest_magnitude_floored_by_its_u
         assert [repr(v) for v in got] == [repr(v) for v in want]
         assert (got is not last) == (last is None or now != before)
         last = got
+
+
+_FINITE = st.floats(allow_nan=False, allow_infinity=False) | st.sampled_from([0.0, -0.0, 1.0, -1.0])
+
+
+@settings(max_examples=300, deadline=None)
+@given(_FINITE, _FINITE, _FINITE)
+def test_equal_sources_convert_to_the_same_float_so_a_refresh_compares_the_sources(x, gain, offset):
+    """A Gauss-Seidel refresh skips a set whose sources equal those it sent last (SetOp.current): that
+    holds only if x * gain + offset of two equal sources is the same float, both zeros included, which
+    an offset of -0.0 breaks (+0.0 + -0.0 is +0.0, -0.0 + -0.0 is -0.0); such a set compares the
+    set is sent every time instead."""
+    from types import SimpleNamespace
+
+    from orchestrator.algorithms.plan import PlainLink, RealLink, SetOp
+
+    y = -x if x == 0.0 else x  # every float equal to x: itself, and the other zero
+    if math.copysign(1.0, offset) > 0:
+        assert repr(x * gain + offset) == repr(y * gain + offset)
+    batch = SimpleNamespace(instance=None, fn=None, component=None, vrs=[0, 1], n=2, values=[0.0, 0.0], call="")
+    source = [x, 7]
+    op = SetOp(batch, 0, (RealLink(0, source, 0, gain, offset, None),), (PlainLink(1, source, 1),))
+    before = op.current()
+    source[0] = y
+    sent_again = op.current() != before
+    converted_differ = repr(x * gain + offset) != repr(y * gain + offset)
+    assert not converted_differ or sent_again  # never skipped where the set would send another float
+    assert op.reads or math.copysign(1.0, offset) < 0  # the sources are compared wherever they can be

@@ -18,12 +18,14 @@ doStep refuses to run and repeats the message.
 
 from __future__ import annotations
 
+import functools
 import keyword
 import logging
 import math
 import operator
 import uuid
 from collections.abc import Callable, Sequence
+from types import CodeType
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
 
@@ -67,9 +69,14 @@ def _all_within(bounds: Sequence[tuple[str, float | None, float | None]], kind: 
         body = " and ".join(terms) or "True"
     else:
         body = f"not ({' or '.join(terms)})" if terms else "True"
-    code = compile(f"def within(v):\n    return {body}\n", f"<range check of {len(bounds)} {kind}>", "exec")
-    exec(code, namespace)
+    exec(_compiled(f"def within(v):\n    return {body}\n", f"<range check of {len(bounds)} {kind}>"), namespace)
     return namespace["within"]
+
+
+@functools.lru_cache(maxsize=256)
+def _compiled(source: str, filename: str) -> CodeType:
+    """The code of a generated function, compiled once per process: a convoy's tractors are built alike."""
+    return compile(source, filename, "exec")
 
 
 class ModelSlave(Fmi2Slave):
@@ -355,7 +362,7 @@ class ModelSlave(Fmi2Slave):
             targets = "".join(f"m.{n}, " for n in names)
             code = f"def set_(values):\n    try:\n        {targets}= values\n        m._out = None\n"
             code += "    except Exception as exc:\n        fail(exc)\n"
-            exec(compile(code, f"<set of {len(names)} inputs>", "exec"), namespace)
+            exec(_compiled(code, f"<set of {len(names)} inputs>"), namespace)
             return namespace["set_"]
 
         def set_(values: list) -> None:

@@ -11,6 +11,7 @@ calls them.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -117,20 +118,28 @@ class GetOp:
 class SetOp:
     """A batched write of inputs from the buffers of their sources."""
 
-    __slots__ = ("instance", "fn", "component", "vrs", "n", "values", "index", "call", "reals", "plains")
+    __slots__ = ("instance", "fn", "component", "vrs", "n", "values", "index", "call", "reals", "plains", "reads")
 
     def __init__(self, batch: ValueBatch, index: int, reals: tuple[RealLink, ...], plains: tuple[PlainLink, ...]):
         self.instance, self.fn, self.component = batch.instance, batch.fn, batch.component
         self.vrs, self.n, self.values, self.call = batch.vrs, batch.n, batch.values, batch.call
         self.index = index
         self.reals, self.plains = reals, plains
+        self.reads = tuple((r.source, r.slot) for r in reals) + tuple((p.source, p.slot) for p in plains)
+        # Equal sources send the same floats: x * gain + offset of two equal x is one float (0.0 and -0.0
+        # too, since +0.0 + -0.0 is +0.0), unless the offset is -0.0 or the conversion is not finite.
+        if not all(
+            math.isfinite(r.gain) and math.isfinite(r.offset) and math.copysign(1.0, r.offset) > 0 for r in reals
+        ):
+            self.reads = ()
 
     def current(self) -> list:
-        """The values this set would send now (converted; list comprehensions: half the cost of tuples
-        made from generators, on a master's every step)."""
-        return [src[k] * gain + offset for _, src, k, gain, offset, _ in self.reals] + [
-            src[k] for _, src, k in self.plains
-        ]
+        """What tells whether this set would send what it sent last (equal lists: the same floats): its
+        sources' values before conversion; where a conversion does not allow that (above), a list equal to
+        none, so that it is sent every time (== of converted values would not see a zero's sign)."""
+        if self.reads:
+            return [src[k] for src, k in self.reads]
+        return [float("nan")]  # a new NaN each time: a list's == takes one object as equal to itself
 
     def run(self, t: float, n: int) -> None:
         values = self.values
