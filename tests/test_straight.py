@@ -181,3 +181,59 @@ def test_a_recorder_is_called_at_its_interval_even_when_changed_after_constructi
     rec = MemoryRecorder(interval=4)
     rec.interval = 6
     assert rec.every == 6
+
+
+def _loop_group_calls(alg) -> None:
+    """An iterated master's groups back on the loops the generated functions write out."""
+
+    def exchange(g):
+        return lambda t1, m: alg._exchange(g.exchange, t1, m)
+
+    def held(g):
+        def set_held(hold, t):
+            for inst, fn, comp, vrs, count, values, call, items in g.held:
+                for j, p, gain, offset in items:
+                    values[j] = hold[p] * gain + offset
+                status = fn(comp, vrs, count, values)
+                if status:
+                    inst.check(call, status, t)
+
+        return set_held
+
+    for g in alg._groups:
+        g.run_exchange, g.run_held = exchange(g), held(g)
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi-iterative", "gauss-seidel-iterative"])
+@pytest.mark.parametrize("fault", [None, "nan", "get"])
+def test_an_iterated_groups_generated_exchange_and_held_inputs_are_the_loops(algorithm, fault):
+    """After every evaluation an iterated master runs its group's exchange, and before it sets the guess
+    as the held inputs, each as one generated function (straight.compile_exchange, compile_held): the same
+    calls with the same values to the bit as the loops over the compiled operations, and the same error
+    where a NaN crosses a connection or a read fails."""
+    faults = {None: None, "nan": _nan_at("B", 7), "get": _fail_get_of("A", 7)}
+    outcomes = []
+    for loop in (False, True):
+        structure, slaves = chain()
+        # a conversion inside the group too: the held inputs and the group's exchange convert as well
+        conversions = MappingProxyType({**structure.conversions, ("A", "u0"): (1.5, 0.25)})
+        alg = ALGORITHMS[algorithm]()
+        alg.setup(replace(structure, conversions=conversions), slaves, H_NS, 0, STEPS * H_NS)
+        alg.initialize()
+        assert alg._groups and all(g.run_exchange.source and g.run_held.source for g in alg._groups)
+        if loop:
+            _loop_group_calls(alg)
+        read = alg.reader(NAMES)
+        values = [read()]
+        error = None
+        try:
+            for n in range(STEPS):
+                if faults[fault] is not None:
+                    faults[fault](n, slaves)
+                alg.do_step(n)
+                values.append(read())
+        except (FmuCallError, NonFiniteValueError) as exc:
+            error = (type(exc), str(exc), getattr(exc, "step", None), alg.n)
+        outcomes.append((values, {name: s.calls for name, s in slaves.items()}, error, alg.counters.iterations))
+    assert outcomes[0] == outcomes[1]
+    assert (outcomes[0][2] is None) == (fault is None)

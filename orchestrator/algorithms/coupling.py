@@ -226,6 +226,8 @@ class CouplingGroup:
     discrete_kinds: tuple[str, ...]  # their kinds, "Integer" | "Boolean" (the buffers hold Booleans as ints)
     indicators: tuple[tuple[Any, int], ...]  # the members' switch indicators (Real outputs)
     exchange: tuple  # the group's exchange at t_n+1 (compiled)
+    run_exchange: Any  # the same as one generated function (straight.compile_exchange): after each evaluation
+    run_held: Any  # ``held`` set from a guess, as one generated function (straight.compile_held)
     refresh: tuple  # what a Gauss-Seidel sweep refreshes before the group steps
     secant: IqnIls
     scales: ResidualScales = field(init=False)  # the residuals' scales, from the sources' magnitudes

@@ -15,6 +15,7 @@ from .graph import Node, coupling_groups, extrapolated_connections, sampled_comp
 from .members import GroupMembers
 from .plan import Exchange, SetCall, SetOp, Step
 from .refine import SwitchResolution
+from .straight import compile_exchange, compile_held
 from .trial import TrialFailure, exchange_failure, log_recovered, trial_step
 
 _MAX_FLIPS = 3  # discrete decisions flipping between evaluations of one step before the step is held
@@ -266,6 +267,7 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
             )
             outputs = tuple(node for n in unit for node in b.all_outputs(n))
             discrete = [x for x in outputs if s.variable(*x).kind in ("Integer", "Boolean")]
+            ops = self._compile_exchange(Exchange(inputs, outputs + tuple(x for x in ext_outputs if x[0] not in fixed)))
             g = CouplingGroup(
                 names=unit,
                 stores=tuple(self.instances[i].state_store() for i in indices),
@@ -276,6 +278,7 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
                 sources=tuple(b.source(x) for x in slots),
                 same_unit=tuple(tuple(i for i, w in enumerate(src_units) if w == u) for u in src_units),
                 held=tuple(held),
+                run_held=compile_held(held),
                 modes_in=tuple(b.source(x) for x in modes_src),
                 commands_in=tuple(b.source(x) for x in commands_src),
                 discrete_out=tuple(b.source(x) for x in discrete),
@@ -284,9 +287,8 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
                 indicators=tuple(
                     b.source((m, o)) for m in unit for o in s.component(m).switch_indicators if (m, o) in b.out_pos
                 ),
-                exchange=self._compile_exchange(
-                    Exchange(inputs, outputs + tuple(x for x in ext_outputs if x[0] not in fixed))
-                ),
+                exchange=ops,
+                run_exchange=compile_exchange(ops),
                 refresh=refresh,
                 secant=IqnIls(self.reuse, self.acceleration == "iqn-ils", self.relaxation),
             )
@@ -570,7 +572,7 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
         if failed is None:
             t0 = perf_counter_ns()
             try:
-                self._exchange(g.exchange, t1, n + 1)
+                g.run_exchange(t1, n + 1)
             except (FmuCallError, NonFiniteValueError) as exc:
                 failed = exchange_failure(exc, t1)
             counters.exchange_ns += perf_counter_ns() - t0

@@ -43,10 +43,5 @@ class GroupMembers:
     def _set_held(self, g: CouplingGroup, hold: list, t: float) -> None:
         """Set the group's coupling inputs to ``hold`` (the sources' values, in slot order)."""
         t0 = perf_counter_ns()
-        for inst, fn, comp, vrs, count, values, call, items in g.held:
-            for j, p, gain, offset in items:
-                values[j] = hold[p] * gain + offset
-            status = fn(comp, vrs, count, values)
-            if status:
-                inst.check(call, status, t)
+        g.run_held(hold, t)  # g.held written out (straight.compile_held)
         self.counters.exchange_ns += perf_counter_ns() - t0

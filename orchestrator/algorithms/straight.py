@@ -5,7 +5,9 @@ The base class runs a step by looping over its compiled program (:class:`~orches
 hold strategy's op), one method call per operation. At Python's speed that dispatch is a third of a master's
 own cost on C FMUs (``benchmarks/bench_master.py``). :func:`compile_step` writes the same operations out as
 the source of one function, with every call, buffer, value reference array, gain and offset bound as a
-closure variable, and compiles it once per due pattern at setup.
+closure variable, and compiles it once per due pattern at setup. An iterated master, whose steps keep the
+loop, has the two things it does at every evaluation of a group written out the same way: the group's
+exchange (:func:`compile_exchange`) and the guess set as its held inputs (:func:`compile_held`).
 
 The generated step does exactly what the loop does for a step the sampled profile does not time, in the
 same order, with the same values and errors: each status checked through its instance when it is not OK,
@@ -86,6 +88,43 @@ class _Source:
         self.emit(f"if s: {self.bind('i', item.instance)}.check_step(s, t)")
 
 
+def _function(src: _Source, signature: str, filename: str) -> Any:
+    """``def <signature>:`` with ``src``'s lines as its body, every bound object a closure variable; its
+    text as ``.source``, for reading and for the tests."""
+    name = signature.split("(")[0]
+    head = [f"def make({', '.join(src.bound)}):", f"    def {signature}:"]
+    text = "\n".join([*head, *(src.lines or ["        pass"]), f"    return {name}"])
+    namespace: dict[str, Any] = {}
+    exec(compile(text, filename, "exec"), namespace)  # noqa: S102 - our own text, names bound
+    function = namespace["make"](**src.bound)
+    function.source = text
+    return function
+
+
+def compile_exchange(ops: Sequence[Any]) -> Callable[[float, int], None]:
+    """``exchange(t1, m)``: the exchange ``ops`` at time t1 of point m, as ``Algorithm._exchange`` runs them
+    (the same calls, values, checks and errors in the same order), written out as one function: what an
+    iterated master runs after every evaluation of a group."""
+    src = _Source()
+    src.exchange(ops, "t1")
+    return _function(src, "exchange(t1, m)", "<traverse generated exchange>")
+
+
+def compile_held(held: Sequence[Any]) -> Callable[[Sequence[float], float], None]:
+    """``set_held(hold, t)``: an iterated group's coupling inputs set from the guess ``hold`` at ``t``, per
+    :class:`~.plan.SetCall` (input j = hold[p] * gain + offset for each item, then the call, its status
+    checked through its instance when it is not OK), as one generated function."""
+    src = _Source()
+    for call in held:
+        values = src.bind("v", call.values)
+        for j, p, gain, offset in call.items:
+            src.emit(f"{values}[{j}] = hold[{p}] * {src.bind('g', gain)} + {src.bind('o', offset)}")
+        fn, c, vrs = (src.bind(p, v) for p, v in (("f", call.fn), ("c", call.component), ("r", call.vrs)))
+        src.emit(f"s = {fn}({c}, {vrs}, {call.n}, {values})")
+        src.emit(f"if s: {src.bind('i', call.instance)}.check({call.call!r}, s, t)")
+    return _function(src, "set_held(hold, t)", "<traverse generated held inputs>")
+
+
 def compile_step(program: Sequence[Any], exchange: Sequence[Any], owner: Any) -> Callable:
     """``step(n, t, t1)``: the step ``program`` from t = t_n, then ``owner.n = n + 1`` (the algorithm is at
     point n + 1 from there on, as in its loop: an error of the point's exchange belongs to it), then the
@@ -93,6 +132,7 @@ def compile_step(program: Sequence[Any], exchange: Sequence[Any], owner: Any) ->
     time. It counts nothing: its caller counts the steps it completed (``Algorithm.advance_to``)."""
     src = _Source()
     src.bound.update(owner=owner)
+    src.emit("m = n + 1")
     for item in program:
         if type(item) is SweepExchange:
             src.exchange(item.ops, "t1")
@@ -100,11 +140,4 @@ def compile_step(program: Sequence[Any], exchange: Sequence[Any], owner: Any) ->
             src.step_call(item)
     src.emit("owner.n = m")
     src.exchange(exchange, "t1")
-    names = ", ".join(src.bound)
-    head = [f"def make({names}):", "    def step(n, t, t1):", "        m = n + 1"]
-    text = "\n".join([*head, *src.lines, "    return step"])
-    namespace: dict[str, Any] = {}
-    exec(compile(text, "<traverse generated step>", "exec"), namespace)  # noqa: S102 - our own text, names bound
-    step = namespace["make"](**src.bound)
-    step.source = text  # for reading and for the tests
-    return step
+    return _function(src, "step(n, t, t1)", "<traverse generated step>")
