@@ -21,7 +21,9 @@ failure the counters lack the calls of the step that failed.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
+from types import CodeType
 from typing import Any
 
 from ..errors import NonFiniteValueError
@@ -88,6 +90,12 @@ class _Source:
         self.emit(f"if s: {self.bind('i', item.instance)}.check_step(s, t)")
 
 
+@functools.lru_cache(maxsize=256)
+def _compiled(text: str, filename: str) -> CodeType:
+    """Compiled once per text: a convoy's tractors give their groups the same one, only what it binds differs."""
+    return compile(text, filename, "exec")
+
+
 def _function(src: _Source, signature: str, filename: str) -> Any:
     """``def <signature>:`` with ``src``'s lines as its body, every bound object a closure variable; its
     text as ``.source``, for reading and for the tests."""
@@ -95,7 +103,7 @@ def _function(src: _Source, signature: str, filename: str) -> Any:
     head = [f"def make({', '.join(src.bound)}):", f"    def {signature}:"]
     text = "\n".join([*head, *(src.lines or ["        pass"]), f"    return {name}"])
     namespace: dict[str, Any] = {}
-    exec(compile(text, filename, "exec"), namespace)  # noqa: S102 - our own text, names bound
+    exec(_compiled(text, filename), namespace)  # noqa: S102 - our own text, names bound
     function = namespace["make"](**src.bound)
     function.source = text
     return function
