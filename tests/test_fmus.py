@@ -1046,7 +1046,7 @@ def test_fmu_state_round_trips_bit_for_bit(fmus, key):
     assert other.fmu.serializeFMUstate(other.fmu.getFMUstate()) == end_blob
 
     # the discrete state changes inside the window, so the round trip carries it
-    start, end = json.loads(blob)["model"], json.loads(end_blob)["model"]
+    start, end = json.loads(blob), json.loads(end_blob)
     if key == "clutch_transmission":
         assert start["discrete"]["ct"] != end["discrete"]["ct"]
         assert {r["gear"] for r in first} == {9, 10} and {r["locked"] for r in first} == {True, False}

@@ -415,19 +415,18 @@ class ModelSlave(Fmi2Slave):
     # --- FMU state -----------------------------------------------------------------------------------
     def _get_fmu_state(self):
         # The model's state shares nothing mutable with the model (ComponentModel.get_state) and holds only
-        # plain values, which is what serialisation stores.
-        return {
-            "model": self.model.get_state(),
-            "running": self._running,
-            "start": self._start_time,
-            "out_of_range": self._out_of_range,  # belongs to the state: restoring one restores it
-        }
+        # plain values, which is what serialisation stores. The skin's own three go into the same dict
+        # (one dict made per save, not two); the model ignores them on restore.
+        state = self.model.get_state()
+        state["skin"] = (self._running, self._start_time, self._out_of_range)  # out_of_range: a restore restores it
+        return state
 
     def _set_fmu_state(self, state):
-        self.model.set_state(state["model"])  # copies what it keeps
-        self._running = bool(state["running"])
-        self._start_time = float(state["start"])
-        self._out_of_range = str(state.get("out_of_range", ""))
+        self.model.set_state(state)  # copies what it keeps
+        running, start, out_of_range = state["skin"]
+        self._running = bool(running)
+        self._start_time = float(start)
+        self._out_of_range = str(out_of_range)
 
     # --- model description ----------------------------------------------------------------------------
     def to_xml(self, model_options=None) -> Element:

@@ -117,8 +117,9 @@ class SwitchResolution:
     def _switch_inside(self, g: CouplingGroup, ind0: list[float], out0: list) -> bool:
         """After an accepted interval: does it hold a switch it did not resolve?"""
         ind1 = g.indicator_values()
-        if any(a > 0.0 >= b for a, b in zip(ind0, ind1, strict=True)):
-            return True
+        for a, b in zip(ind0, ind1, strict=True):  # a loop: any() over a generator costs more for one or two
+            if a > 0.0 >= b:
+                return True
         # a decision that differed between the evaluations (a switch under one guess of the end values
         # and not under the next: its condition is met inside the interval), or a switch the FMU took in
         # the interval that no indicator had due at its start
