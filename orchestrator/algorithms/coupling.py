@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -14,6 +14,7 @@ from ..errors import OrchestratorError
 from ..fmi import StateStore, StepCall
 from ..fmi.instance import HeldMessages
 from .plan import SetCall
+from .straight import compile_reader
 
 MAX_SPLITS = 4  # an iterated step that does not converge is halved, down to 1/2^4 of the base step
 
@@ -240,17 +241,16 @@ class CouplingGroup:
     ended: bool = False  # a member asked to end the run within the current communication step
     flips: int = 0  # discrete decisions that differed between evaluations of the last interval iterated
 
+    # what it reads of its buffers several times a step, each one generated list display
+    values: Callable[[], list[float]] = field(init=False)  # the coupling sources, in slot order
+    discrete_values: Callable[[], list] = field(init=False)  # the discrete outputs
+    indicator_values: Callable[[], list[float]] = field(init=False)  # the switch indicators, as floats
+
     def __post_init__(self) -> None:
         self.scales = ResidualScales(self.same_unit)
-
-    def values(self) -> list[float]:
-        return [src[k] for src, k in self.sources]
-
-    def discrete_values(self) -> list:
-        return [src[k] for src, k in self.discrete_out]
-
-    def indicator_values(self) -> list[float]:
-        return [float(src[k]) for src, k in self.indicators]
+        self.values = compile_reader(self.sources)
+        self.discrete_values = compile_reader(self.discrete_out)
+        self.indicator_values = compile_reader(self.indicators, "float")
 
     def restore_sources(self, y: list[float]) -> None:
         for (src, k), v in zip(self.sources, y, strict=True):

@@ -351,7 +351,7 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
         d_modes = [src[j] for src, j in g.modes_in]
         d_commands = [src[j] for src, j in g.commands_in]
         d_out = g.discrete_values()
-        h = self.time_of(n + 1) - t
+        h = t1 - t  # t1 is time_of(n + 1)
         start = t
         new_modes = g.last_modes is not None and (d_modes != g.last_modes or d_out != g.last_out)
         new_commands = g.last_commands is not None and d_commands != g.last_commands

@@ -118,6 +118,15 @@ def compile_exchange(ops: Sequence[Any]) -> Callable[[float, int], None]:
     return _function(src, "exchange(t1, m)", "<traverse generated exchange>")
 
 
+def compile_reader(pairs: Sequence[tuple[Any, int]], convert: str = "") -> Callable[[], list]:
+    """``read()``: ``[buffer[slot] for buffer, slot in pairs]`` (each through the builtin ``convert``, if
+    named), as one list display: what an iterated master reads of a group several times a step."""
+    src = _Source()
+    items = (f"{src.bind('b', buffer)}[{slot}]" for buffer, slot in pairs)
+    src.emit(f"return [{', '.join(f'{convert}({i})' if convert else i for i in items)}]")
+    return _function(src, "read()", "<traverse generated reader>")
+
+
 def compile_held(held: Sequence[Any]) -> Callable[[Sequence[float], float], None]:
     """``set_held(hold, t)``: an iterated group's coupling inputs set from the guess ``hold`` at ``t``, per
     :class:`~.plan.SetCall` (input j = hold[p] * gain + offset for each item, then the call, its status
