@@ -256,7 +256,7 @@ class ComponentModel(Integrators, abc.ABC):
         self.time = float(state["time"])
         self.states[:] = [float(v) for v in state["x"]]
         inputs = state["inputs"]
-        # a dict of names: the form states had before the tuple (one serialised then would set names here)
+        # a dict (name: value) is how states held the inputs before this tuple: zip would take its keys
         for name, value in inputs.items() if isinstance(inputs, dict) else zip(self._input_names, inputs, strict=True):
             setattr(self, name, value)
         self._set_discrete_state(state["discrete"])  # which keeps none of its containers (its contract)

@@ -245,12 +245,16 @@ class CouplingGroup:
     values: Callable[[], list[float]] = field(init=False)  # the coupling sources, in slot order
     discrete_values: Callable[[], list] = field(init=False)  # the discrete outputs
     indicator_values: Callable[[], list[float]] = field(init=False)  # the switch indicators, as floats
+    modes_in_values: Callable[[], list] = field(init=False)  # the sources of modes_in
+    commands_in_values: Callable[[], list] = field(init=False)  # the sources of commands_in
 
     def __post_init__(self) -> None:
         self.scales = ResidualScales(self.same_unit)
         self.values = compile_reader(self.sources)
         self.discrete_values = compile_reader(self.discrete_out)
         self.indicator_values = compile_reader(self.indicators, "float")
+        self.modes_in_values = compile_reader(self.modes_in)
+        self.commands_in_values = compile_reader(self.commands_in)
 
     def restore_sources(self, y: list[float]) -> None:
         for (src, k), v in zip(self.sources, y, strict=True):

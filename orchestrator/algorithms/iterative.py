@@ -348,8 +348,8 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
         super()._events_at(m)
 
     def _iterate(self, g: CouplingGroup, n: int, t: float, t1: float) -> None:
-        d_modes = [src[j] for src, j in g.modes_in]
-        d_commands = [src[j] for src, j in g.commands_in]
+        d_modes = g.modes_in_values()
+        d_commands = g.commands_in_values()
         d_out = g.discrete_values()
         h = t1 - t  # t1 is time_of(n + 1)
         start = t
@@ -487,7 +487,7 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
                 if held_step:
                     self.counters.held_steps += 1
                     break
-                modes = [src[j] for src, j in g.discrete_out]
+                modes = g.discrete_values()
                 flipped = modes_prev is not None and modes != modes_prev
                 modes_prev = modes
                 f = [a / b for a, b in zip(g.values(), scale)]
