@@ -180,4 +180,4 @@ def test_equal_sources_convert_to_the_same_float_so_a_refresh_compares_the_sourc
     sent_again = op.current() != before
     converted_differ = repr(x * gain + offset) != repr(y * gain + offset)
     assert not converted_differ or sent_again  # never skipped where the set would send another float
-    assert op.reads or math.copysign(1.0, offset) < 0  # the sources are compared wherever they can be
+    assert (op.reads is not None) == (math.copysign(1.0, offset) > 0)  # the sources compared wherever they can be

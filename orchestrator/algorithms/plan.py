@@ -125,19 +125,20 @@ class SetOp:
         self.vrs, self.n, self.values, self.call = batch.vrs, batch.n, batch.values, batch.call
         self.index = index
         self.reals, self.plains = reals, plains
-        self.reads = tuple((r.source, r.slot) for r in reals) + tuple((p.source, p.slot) for p in plains)
         # Equal sources send the same floats: x * gain + offset of two equal x is one float (0.0 and -0.0
-        # too, since +0.0 + -0.0 is +0.0), unless the offset is -0.0 or the conversion is not finite.
-        if not all(
+        # too, since +0.0 + -0.0 is +0.0), unless the offset is -0.0 or the conversion is not finite (None).
+        exact = all(
             math.isfinite(r.gain) and math.isfinite(r.offset) and math.copysign(1.0, r.offset) > 0 for r in reals
-        ):
-            self.reads = ()
+        )
+        self.reads: tuple | None = (
+            tuple((r.source, r.slot) for r in reals) + tuple((p.source, p.slot) for p in plains) if exact else None
+        )
 
     def current(self) -> list:
         """What tells whether this set would send what it sent last (equal lists: the same floats): its
         sources' values before conversion; where a conversion does not allow that (above), a list equal to
         none, so that it is sent every time (== of converted values would not see a zero's sign)."""
-        if self.reads:
+        if self.reads is not None:
             return [src[k] for src, k in self.reads]
         return [float("nan")]  # a new NaN each time: a list's == takes one object as equal to itself
 
