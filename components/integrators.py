@@ -21,7 +21,7 @@ def inverse(a: list[list[float]]) -> tuple[tuple[float, ...], ...]:
     pivoting (row swaps, undone on the columns at the end).
 
     Written out rather than taken from numpy so that the FMUs need only the standard library. For the
-    body's 5x5 stiff block (:func:`_inverse5`) it costs about 13 us against numpy's 15 us (array
+    body's 5x5 stiff block (:func:`_inverse5`, generated) it costs about a third of numpy's 15 us (array
     conversion included), once per Jacobian: about 4,000 times in the paper's 60 s run. Agrees with LAPACK
     to a few ulps times the condition number (tests/test_models.py). Raises ZeroDivisionError for a
     singular matrix."""
@@ -67,59 +67,121 @@ def gauss_jordan(a: list[list[float]]) -> tuple[tuple[float, ...], ...]:
     return tuple(map(tuple, out))
 
 
-def _inverse5(a: list[list[float]]) -> tuple[tuple[float, ...], ...]:
-    """:func:`inverse` of a 5x5 matrix, the same operations in the same order (so the same bits:
-    tests/test_models.py) with the rows' elimination written out: 13 us instead of 27 (the body's stiff
-    block, once per Jacobian)."""
-    m = [list(row) for row in a]
-    swapped = [0, 1, 2, 3, 4]
+def _inverse5_text() -> str:
+    """The source of :func:`_inverse5`: :func:`gauss_jordan` for n = 5 written out on 25 local floats, the
+    pivot search and the row swaps as branches; the same operations in the same order."""
+    m = [[f"m{r}{j}" for j in range(5)] for r in range(5)]
+    unpack = ", ".join("(" + ", ".join(row) + ")" for row in m)
+    lines = ["def _inverse5(a):", f"    ({unpack}) = a", "    s0, s1, s2, s3, s4 = 0, 1, 2, 3, 4"]
     for c in range(5):
-        _pivot(m, swapped, c)
-        pivot = m[c]
-        scale = 1.0 / pivot[c]
-        pivot[c] = 1.0
-        q0, q1, q2, q3, q4 = pivot
-        q0, q1, q2, q3, q4 = q0 * scale, q1 * scale, q2 * scale, q3 * scale, q4 * scale
-        m[c] = [q0, q1, q2, q3, q4]
+        lines += [f"    p = {c}", f"    big = abs({m[c][c]})"]
+        for r in range(c + 1, 5):
+            lines += [f"    v = abs({m[r][c]})", "    if v > big:", f"        p = {r}", "        big = v"]
+        lines += ["    if big == 0.0:", f"        raise ZeroDivisionError('singular 5x5 matrix (column {c})')"]
+        for r in range(c + 1, 5):
+            lines += [
+                f"    {'if' if r == c + 1 else 'elif'} p == {r}:",
+                f"        {', '.join(m[c] + m[r])} = {', '.join(m[r] + m[c])}",
+                f"        s{c}, s{r} = s{r}, s{c}",
+            ]
+        # the pivot row times 1 / pivot, its own entry first set to 1.0 (1.0 * scale is scale, bit for bit)
+        lines += [f"    scale = 1.0 / {m[c][c]}", f"    {m[c][c]} = scale"]
+        lines += [f"    {m[c][j]} = {m[c][j]} * scale" for j in range(5) if j != c]
         for r in range(5):
-            if r != c:
-                row = m[r]
-                f = row[c]
-                if f != 0.0:
-                    row[c] = 0.0
-                    r0, r1, r2, r3, r4 = row
-                    m[r] = [r0 - f * q0, r1 - f * q1, r2 - f * q2, r3 - f * q3, r4 - f * q4]
-    order = sorted(range(5), key=swapped.__getitem__)  # the result's column k is m's column order[k]
-    return tuple(tuple([row[j] for j in order]) for row in m)
+            if r == c:
+                continue
+            lines += [f"    f = {m[r][c]}", "    if f != 0.0:"]
+            lines += [f"        {m[r][j]} = {m[r][j]} - f * {m[c][j]}" for j in range(5) if j != c]
+            lines += [f"        {m[r][c]} = 0.0 - f * {m[c][c]}"]  # the entry set to 0.0, then reduced
+    # column k of the result is column j of m where row j was swapped in from row k
+    lines += ["    order = [0, 0, 0, 0, 0]", *(f"    order[s{j}] = {j}" for j in range(5))]
+    lines += ["    o0, o1, o2, o3, o4 = order"]
+    for r in range(5):
+        lines += [f"    r{r} = ({', '.join(m[r])})"]
+    rows = ", ".join(f"(r{r}[o0], r{r}[o1], r{r}[o2], r{r}[o3], r{r}[o4])" for r in range(5))
+    lines += [f"    return ({rows})"]
+    return "\n".join(lines) + "\n"
+
+
+def _make_inverse5() -> Callable[[list[list[float]]], tuple[tuple[float, ...], ...]]:
+    namespace: dict[str, Any] = {}
+    exec(compile(_inverse5_text(), "<5x5 Gauss-Jordan>", "exec"), namespace)
+    function = namespace["_inverse5"]
+    function.__doc__ = (
+        ":func:`inverse` of a 5x5 matrix (the body's stiff block, once per Jacobian), the same operations in "
+        "the same order as :func:`gauss_jordan` (so the same bits: tests/test_models.py), generated as "
+        "straight-line code on local floats: no lists, no calls. About a third of the loops' cost."
+    )
+    return function
+
+
+_inverse5 = _make_inverse5()
+
+
+def _w_solve_lines(stiff: tuple[int, ...], n: int, v: list[str]) -> list[str]:
+    """Lines computing k <- W^-1 k on the local floats named ``v`` (k's entries): the stiff entries become
+    the stiff block's inverse times them, each other entry gets its row times those added. Each sum is
+    written out as ``0.0 + a0 * b0 + ...``, the operations and their order of ``sum(map(operator.mul, row,
+    b))`` on CPython 3.11 (the same bits: tests/test_models.py). Written out, the order also holds on later
+    Pythons, whose ``sum()`` of floats compensates its rounding (3.12) and would give other last bits."""
+    s = len(stiff)
+    others = [i for i in range(n) if i not in stiff]
+    stiff_sums = [" + ".join(["0.0", *(f"m{r}_{c} * {v[j]}" for c, j in enumerate(stiff))]) for r in range(s)]
+    other_sums = {i: " + ".join(["0.0", *(f"o{i}_{c} * s{c}" for c in range(s))]) for i in others}
+    return [
+        *(f"    s{r} = {total}" for r, total in enumerate(stiff_sums)),
+        *(f"    {v[i]} = {v[i]} + ({other_sums[i]})" for i in others),  # k[i] += the sum
+        *(f"    {v[j]} = s{c}" for c, j in enumerate(stiff)),
+    ]
 
 
 @functools.cache
-def w_solver(stiff: tuple[int, ...], n: int) -> Callable[[list[float], tuple[float, ...]], None]:
-    """The ROS2 step's ``solve(k, coefficients)``: k <- W^-1 k for a model of ``n`` states whose Jacobian
-    has the columns ``stiff``. ``coefficients`` are the stiff block's inverse row by row, then for each
-    other state in order its row of the Jacobian's columns (gamma dt df_i/dx_j); the stiff entries of
-    ``k`` become the inverse times them, each other entry gets its row times those added.
+def ros2_stages(stiff: tuple[int, ...], n: int) -> tuple[Callable[..., None], Callable[..., None]]:
+    """The two halves of a ROS2 sub-step around its second derivative evaluation, for a model of ``n``
+    states whose Jacobian has the columns ``stiff``, generated once per (stiff, n) as straight-line code on
+    local floats (no lists built per entry, no zip):
 
-    Generated once per (stiff, n) as straight-line code: each sum written out as ``0.0 + a0 * b0 + ...``,
-    the operations and their order of ``sum(map(operator.mul, row, b))`` on CPython 3.11 (the same bits:
-    tests/test_models.py), at half its cost (the body: 2.6 instead of 5.6 us, twice per step). Written
-    out, the order also holds on later Pythons, whose ``sum()`` of floats compensates its rounding (3.12)
-    and would give other last bits."""
+    - ``first(k1, coefficients, x, dt, xt)``: k1 <- W^-1 k1, then xt <- x + dt k1;
+    - ``second(k1, k2, coefficients, x, dt)``: k2 <- W^-1 (k2 - 2 k1), then x <- x + dt (3/2 k1 + 1/2 k2).
+
+    ``coefficients`` are the stiff block's inverse row by row, then for each other state in order its row
+    of the Jacobian's columns (gamma dt df_i/dx_j). Each entry is the same expression as the loops' (the
+    same bits: tests/test_models.py)."""
     s = len(stiff)
     others = [i for i in range(n) if i not in stiff]
-    inv = [f"m{r}_{c}" for r in range(s) for c in range(s)]
-    sub = [f"o{i}_{c}" for i in others for c in range(s)]
+    names = [f"m{r}_{c}" for r in range(s) for c in range(s)] + [f"o{i}_{c}" for i in others for c in range(s)]
+    unpack = [f"    ({', '.join(names)},) = coefficients"] if s else []
+    a = [f"a{i}" for i in range(n)]
+    b = [f"b{i}" for i in range(n)]
+    x = [f"x{i}" for i in range(n)]
+
+    def listed(names: list[str]) -> str:
+        return "[" + ", ".join(names) + "]"
+
+    def unpacked(names: list[str], source: str) -> str:
+        return f"    ({', '.join(names)},) = {source}"
+
     lines = [
-        "def solve(k, coefficients):",
-        f"    ({', '.join(inv + sub)},) = coefficients" if s else "    pass",
-        *(f"    b{c} = k[{j}]" for c, j in enumerate(stiff)),
-        *(f"    s{r} = " + " + ".join(["0.0", *(f"m{r}_{c} * b{c}" for c in range(s))]) for r in range(s)),
-        *(f"    k[{i}] += " + " + ".join(["0.0", *(f"o{i}_{c} * s{c}" for c in range(s))]) for i in others),
-        *(f"    k[{j}] = s{c}" for c, j in enumerate(stiff)),
+        "def first(k1, coefficients, x, dt, xt):",
+        *unpack,
+        unpacked(a, "k1"),
+        *_w_solve_lines(stiff, n, a),
+        f"    k1[:] = {listed(a)}",
+        unpacked(x, "x"),
+        f"    xt[:] = {listed([f'x{i} + dt * a{i}' for i in range(n)])}",
+        "def second(k1, k2, coefficients, x, dt):",
+        *unpack,
+        unpacked(a, "k1"),
+        unpacked(b, "k2"),
+        *(f"    b{i} = b{i} - 2.0 * a{i}" for i in range(n)),
+        *_w_solve_lines(stiff, n, b),
+        f"    k2[:] = {listed(b)}",
+        unpacked(x, "x"),
+        f"    x[:] = {listed([f'x{i} + dt * (1.5 * a{i} + 0.5 * b{i})' for i in range(n)])}",
     ]
     namespace: dict[str, Any] = {}
-    exec(compile("\n".join(lines) + "\n", f"<ROS2 W solve {(stiff, n)}>", "exec"), namespace)
-    return namespace["solve"]
+    exec(compile("\n".join(lines) + "\n", f"<ROS2 stages {(stiff, n)}>", "exec"), namespace)
+    return namespace["first"], namespace["second"]
 
 
 class Integrators:
@@ -259,16 +321,13 @@ class Integrators:
         if self._rows_for is None or self._rows_for[0] is not cols:  # once per Jacobian, not per step
             others = [i for i in range(self.N_STATES) if i not in stiff]
             coefficients = (*(v for row in minv for v in row), *(col[i] for i in others for col in cols))
-            self._rows_for = (cols, coefficients, w_solver(tuple(stiff), self.N_STATES))
-        _, coefficients, solve = self._rows_for  # solve: k <- W^-1 k
+            self._rows_for = (cols, coefficients, ros2_stages(tuple(stiff), self.N_STATES))
+        _, coefficients, (first, second) = self._rows_for
 
         for step in range(m):
             if step:
                 f(x, k1)
-            solve(k1, coefficients)
-            xt[:] = [a + dt * b for a, b in zip(x, k1)]
+            first(k1, coefficients, x, dt, xt)  # k1 <- W^-1 k1, xt <- x + dt k1
             f(xt, k2)
-            k2[:] = [b - 2.0 * a for a, b in zip(k1, k2)]
-            solve(k2, coefficients)
-            x[:] = [a + dt * (1.5 * b + 0.5 * c) for a, b, c in zip(x, k1, k2)]
+            second(k1, k2, coefficients, x, dt)  # k2 <- W^-1 (k2 - 2 k1), x <- x + dt (3/2 k1 + 1/2 k2)
         self._check_finite()

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from components import models
 from components.controllers import Follower, LeaderDriver
 from components.errors import InputRangeError, ParameterError
-from components.integrators import _inverse5, gauss_jordan, inverse, w_solver
+from components.integrators import _inverse5, gauss_jordan, inverse, ros2_stages
 from components.models import BodyModel
 from components.parameters import load_parameters
 
@@ -509,7 +509,7 @@ def test_plain_python_inverse_agrees_with_lapack():
 
 
 _entries = st.one_of(
-    st.just(0.0),
+    st.sampled_from([0.0, -0.0]),
     st.floats(-1e6, 1e6, allow_nan=False, allow_subnormal=False),
     st.sampled_from([1.0, -1.0, 1370.0, 1e-9, -2.5e-4]),
 )
@@ -518,9 +518,9 @@ _entries = st.one_of(
 @settings(max_examples=150, deadline=None)
 @given(st.lists(st.lists(_entries, min_size=5, max_size=5), min_size=5, max_size=5), st.data())
 def test_the_written_out_5x5_inverse_is_the_loop_bit_for_bit(rows, data):
-    """_inverse5 (the body's stiff block) does the loop's operations in its order: the same floats, the
-    same zeros' signs and the same singular matrices. Ties for the pivot, zero columns, exact zeros and
-    the identity added (as W = I - gamma dt J has it) are all drawn."""
+    """_inverse5 (the body's stiff block, generated straight-line code) does the loop's operations in its
+    order: the same floats, the same zeros' signs and the same singular matrices. Ties for the pivot, zero
+    columns, exact zeros of both signs and the identity added (as W = I - gamma dt J has it) are drawn."""
     if data.draw(st.booleans()):
         rows = [[v + (1.0 if i == j else 0.0) for j, v in enumerate(row)] for i, row in enumerate(rows)]
     try:
@@ -538,14 +538,18 @@ def test_the_written_out_5x5_inverse_is_the_loop_bit_for_bit(rows, data):
     st.sampled_from([((5, 6, 7, 10, 11), 12), ((0,), 1), ((1, 3), 4), ((), 3), ((0, 1, 2), 3)]),
     st.data(),
 )
-def test_the_generated_w_solve_is_the_loops_sum_bit_for_bit(shape, data):
-    """The ROS2 step's generated solve against the loop it replaced: each stiff entry the inverse's row
-    times the stiff entries, each other entry plus its row times those, every sum taken from 0.0 left to
-    right (sum() of floats on CPython 3.11). Signed zeros and huge values are drawn."""
+def test_the_generated_ros2_stages_are_the_loops_bit_for_bit(shape, data):
+    """The ROS2 sub-step's generated halves against the loops they replaced: W^-1 k (each stiff entry the
+    inverse's row times the stiff entries, each other entry plus its row times those, every sum taken from
+    0.0 left to right as sum() of floats does on CPython 3.11), then the stage state x + dt k1, and the
+    second stage's k2 - 2 k1, its solve and the update x + dt (3/2 k1 + 1/2 k2). Signed zeros and huge
+    values are drawn."""
     stiff, n = shape
     s = len(stiff)
     value = st.one_of(st.sampled_from([0.0, -0.0, 1.0]), st.floats(-1e200, 1e200, allow_nan=False))
-    k = data.draw(st.lists(value, min_size=n, max_size=n))
+    vector = st.lists(value, min_size=n, max_size=n)
+    k1, k2, x = data.draw(vector), data.draw(vector), data.draw(vector)
+    dt = data.draw(st.sampled_from([0.02, 0.01, 1e-6, 0.0]))
     minv = [data.draw(st.lists(value, min_size=s, max_size=s)) for _ in range(s)]
     others = [i for i in range(n) if i not in stiff]
     rows = {i: data.draw(st.lists(value, min_size=s, max_size=s)) for i in others}
@@ -556,13 +560,26 @@ def test_the_generated_w_solve_is_the_loops_sum_bit_for_bit(shape, data):
             total = total + a * v
         return total
 
-    want = list(k)
-    b = [want[j] for j in stiff]
-    ks = [dot(row, b) for row in minv]
-    for i in others:
-        want[i] += dot(rows[i], ks)
-    for j, v in zip(stiff, ks):
-        want[j] = v
-    got = list(k)
-    w_solver(stiff, n)(got, (*(v for row in minv for v in row), *(v for i in others for v in rows[i])))
-    assert [v.hex() for v in got] == [v.hex() for v in want]
+    def solve(k):
+        b = [k[j] for j in stiff]
+        ks = [dot(row, b) for row in minv]
+        for i in others:
+            k[i] += dot(rows[i], ks)
+        for j, v in zip(stiff, ks):
+            k[j] = v
+
+    want1, want2, want_x = list(k1), list(k2), list(x)
+    solve(want1)
+    want_xt = [a + dt * b for a, b in zip(want_x, want1)]
+    want2 = [b - 2.0 * a for a, b in zip(want1, want2)]
+    solve(want2)
+    want_x = [a + dt * (1.5 * b + 0.5 * c) for a, b, c in zip(want_x, want1, want2)]
+
+    first, second = ros2_stages(stiff, n)
+    coefficients = (*(v for row in minv for v in row), *(v for i in others for v in rows[i]))
+    got1, got2, got_x, got_xt = list(k1), list(k2), list(x), [0.0] * n
+    first(got1, coefficients, got_x, dt, got_xt)
+    assert got_x == x  # the first half leaves the state alone
+    second(got1, got2, coefficients, got_x, dt)
+    for got, want in ((got1, want1), (got_xt, want_xt), (got2, want2), (got_x, want_x)):
+        assert [v.hex() for v in got] == [v.hex() for v in want]
