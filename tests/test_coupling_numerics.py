@@ -181,3 +181,27 @@ def test_equal_sources_convert_to_the_same_float_so_a_refresh_compares_the_sourc
     converted_differ = repr(x * gain + offset) != repr(y * gain + offset)
     assert not converted_differ or sent_again  # never skipped where the set would send another float
     assert (op.reads is not None) == (math.copysign(1.0, offset) > 0)  # the sources compared wherever they can be
+
+
+_finite_or_not = st.one_of(
+    st.sampled_from([0.0, -0.0, 1.0, math.inf, -math.inf, math.nan]), st.floats(-1e300, 1e300, allow_nan=False)
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 14), st.data())
+def test_a_groups_generated_residual_is_the_comprehensions_it_replaced(n, data):
+    """An iterated group's residual (``CouplingGroup.residual``, straight.compile_residual): f = source /
+    scale, us = u / scale and r = f - us, the same floats as the three comprehensions the master ran
+    (signed zeros, infinities, NaN and scales of both signs drawn), its sources read from several buffers."""
+    from orchestrator.algorithms.straight import compile_residual
+
+    buffers = [data.draw(st.lists(_finite_or_not, min_size=3, max_size=3)) for _ in range(2)]
+    pairs = [(buffers[data.draw(st.integers(0, 1))], data.draw(st.integers(0, 2))) for _ in range(n)]
+    u = data.draw(st.lists(_finite_or_not, min_size=n, max_size=n))
+    scale = data.draw(st.lists(st.one_of(st.floats(1.0, 1e6), st.floats(-1e6, -1.0)), min_size=n, max_size=n))
+    f = [a / b for a, b in zip([buffer[k] for buffer, k in pairs], scale)]
+    us = [a / b for a, b in zip(u, scale)]
+    r = [a - b for a, b in zip(f, us)]
+    got = compile_residual(pairs)(u, scale)
+    assert [[v.hex() for v in x] for x in got] == [[v.hex() for v in x] for x in (f, us, r)]

@@ -14,7 +14,7 @@ from ..errors import OrchestratorError
 from ..fmi import StateStore, StepCall
 from ..fmi.instance import HeldMessages
 from .plan import SetCall
-from .straight import compile_reader
+from .straight import compile_reader, compile_residual
 
 MAX_SPLITS = 4  # an iterated step that does not converge is halved, down to 1/2^4 of the base step
 
@@ -243,6 +243,7 @@ class CouplingGroup:
 
     # what it reads of its buffers several times a step, each one generated list display
     values: Callable[[], list[float]] = field(init=False)  # the coupling sources, in slot order
+    residual: Callable[..., tuple] = field(init=False)  # (f, us, r) from a guess and the scales (straight.py)
     discrete_values: Callable[[], list] = field(init=False)  # the discrete outputs
     indicator_values: Callable[[], list[float]] = field(init=False)  # the switch indicators, as floats
     modes_in_values: Callable[[], list] = field(init=False)  # the sources of modes_in
@@ -251,6 +252,7 @@ class CouplingGroup:
     def __post_init__(self) -> None:
         self.scales = ResidualScales(self.same_unit)
         self.values = compile_reader(self.sources)
+        self.residual = compile_residual(self.sources)
         self.discrete_values = compile_reader(self.discrete_out)
         self.indicator_values = compile_reader(self.indicators, "float")
         self.modes_in_values = compile_reader(self.modes_in)

@@ -490,9 +490,7 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
                 modes = g.discrete_values()
                 flipped = modes_prev is not None and modes != modes_prev
                 modes_prev = modes
-                f = [a / b for a, b in zip(g.values(), scale)]
-                us = [a / b for a, b in zip(u, scale)]
-                r = [a - b for a, b in zip(f, us)]
+                f, us, r = g.residual(u, scale)  # f = F(u) / scale, us = u / scale, r = f - us
                 err, worst = largest(r)
                 if flipped:
                     # A decision inside the step (stick or slip, taken from held values) differs from the

@@ -127,6 +127,24 @@ def compile_reader(pairs: Sequence[tuple[Any, int]], convert: str = "") -> Calla
     return _function(src, "read()", "<traverse generated reader>")
 
 
+def compile_residual(pairs: Sequence[tuple[Any, int]]) -> Callable[[Sequence[float], Sequence[float]], tuple]:
+    """``residual(u, scale)``: ``(f, us, r)`` of an iterated group's evaluation from its guess ``u``, each
+    a list in slot order: the sources' answer ``f = buffer[slot] / scale``, the guess ``us = u / scale``
+    and ``r = f - us``, the same expressions as the comprehensions they replace, in one function."""
+    src = _Source()
+    n = len(pairs)
+    if n:
+        src.emit(f"({', '.join(f'u{i}' for i in range(n))},) = u")
+        src.emit(f"({', '.join(f's{i}' for i in range(n))},) = scale")
+    for i, (buffer, slot) in enumerate(pairs):
+        src.emit(f"f{i} = {src.bind('b', buffer)}[{slot}] / s{i}")
+        src.emit(f"g{i} = u{i} / s{i}")
+    f, us = (", ".join(f"{p}{i}" for i in range(n)) for p in ("f", "g"))
+    r = ", ".join(f"f{i} - g{i}" for i in range(n))
+    src.emit(f"return [{f}], [{us}], [{r}]")
+    return _function(src, "residual(u, scale)", "<traverse generated residual>")
+
+
 def compile_held(held: Sequence[Any]) -> Callable[[Sequence[float], float], None]:
     """``set_held(hold, t)``: an iterated group's coupling inputs set from the guess ``hold`` at ``t``, per
     :class:`~.plan.SetCall` (input j = hold[p] * gain + offset for each item, then the call, its status
