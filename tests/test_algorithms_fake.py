@@ -178,8 +178,8 @@ def test_the_sampled_profile_scales_to_every_call_and_sees_a_sample_every_fifth_
     miss by up to five times. (1 ms of work, so that the fakes' own microseconds, slower under load, stay
     small beside it.) The band is that of the fault, not of a quiet machine: a period sharing a factor
     with 5 times every busy step or none (5 or 0 times the truth), while on a loaded machine a preemption
-    lands inside the 10 timed busy steps more or less often than inside the 120 untimed ones (0.59 of the truth
-    was seen in a CI rehearsal run beside other work)."""
+    lands inside the timed busy steps more or less often than inside the untimed ones (0.59 of the truth was
+    seen with 10 timed busy steps in a CI rehearsal run beside other work, and a failure beside callgrind)."""
     import time as _time
 
     from orchestrator.algorithms.base import PROFILE_EVERY, Counters
@@ -206,7 +206,7 @@ def test_the_sampled_profile_scales_to_every_call_and_sees_a_sample_every_fifth_
         return status
 
     busy._do_step = sampling_step
-    steps = 10 * 5 * PROFILE_EVERY
+    steps = 40 * 5 * PROFILE_EVERY  # 40 timed busy steps: a preemption or two moves the estimate less
     alg = Jacobi()
     alg.setup(structure, slaves, H_NS, 0, steps * H_NS)
     alg.initialize()
