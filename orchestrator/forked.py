@@ -16,6 +16,7 @@ from collections.abc import Callable
 from multiprocessing.connection import Connection, Pipe
 
 from .interrupt import STOP_REQUEST
+from .row_writer import forget_in_helper
 
 
 def quiet_child(tmp: str | None = None) -> None:
@@ -46,6 +47,7 @@ def fork_helper(body: Callable[[Connection, int], None], *, duplex: bool = False
     if pid == 0:
         try:
             mine.close()
+            forget_in_helper()  # the run's CSV rows are its parent's to send (row_writer.py)
             body(theirs, parent)
         except BaseException:  # noqa: BLE001 - whatever it was, the parent sees a helper without an answer
             pass

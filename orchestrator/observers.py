@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import abc
 import csv
+import io
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -20,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .errors import OrchestratorError
+from .row_writer import sender_for
 
 
 @dataclass(frozen=True)
@@ -147,6 +149,7 @@ class CsvRecorder(_Recorder):
         self.status_path = status_path(self.path)
         self._file: Any = None  # the open CSV file and its csv.writer, while the run lasts
         self._writer: Any = None
+        self._remote: Any = None  # the supervisor's writer (row_writer.RemoteRows), when it writes the rows
         self.rows = 0
         self._run: dict = {}
         self._ended_by: tuple[str, ...] = ()
@@ -166,10 +169,18 @@ class CsvRecorder(_Recorder):
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.status_path.exists():
             self.status_path.unlink()  # a sidecar from an earlier run would describe the wrong file
-        self._file = open(self.path, "w", newline="", encoding="utf-8")
-        self._writer = csv.writer(self._file, lineterminator="\n")
-        self._writer.writerow(["time"] + self.columns)
-        self._file.flush()
+        header = io.StringIO()
+        csv.writer(header, lineterminator="\n").writerow(["time"] + self.columns)
+        # Under supervision the supervisor writes the rows (orchestrator/row_writer.py), this process sends them
+        self._remote = sender_for(self.path)
+        if self._remote is not None and self._remote.header(header.getvalue()):
+            self._file = None
+        else:
+            self._remote = None
+            self._file = open(self.path, "w", newline="", encoding="utf-8")
+            self._file.write(header.getvalue())
+            self._file.flush()
+        self._writer = None if self._file is None else csv.writer(self._file, lineterminator="\n")
         self.rows = 0
         self._ended_by = ()
         self._status(
@@ -182,6 +193,16 @@ class CsvRecorder(_Recorder):
             values[i] = int(values[i])
         for i in self._binaries:
             values[i] = values[i].hex()
+        if self._remote is not None:
+            text = bool(self._binaries) if self._joined else None
+            if self._remote.row(t, values, text, self.rows):
+                self._last = n
+                self.rows += 1
+                return
+            self._take_over()  # the supervisor is gone: this row and those it had not written, here
+            self._last = n
+            self.rows += 1
+            return
         if self._joined:
             self._file.write(csv_line(t, values, bool(self._binaries)))
         else:
@@ -189,6 +210,24 @@ class CsvRecorder(_Recorder):
         self._file.flush()
         self._last = n
         self.rows += 1
+
+    def _take_over(self) -> None:
+        """The supervisor that wrote the rows is gone: the file, with every row sent, written here on."""
+        assert self._remote is not None
+        self._file = self._remote.take_over()
+        self._writer = csv.writer(self._file, lineterminator="\n")
+        self._remote = None
+
+    def _finish(self, text: str) -> None:
+        """The file's last ``text`` (a marker, or nothing) and the file closed, by whichever process writes it."""
+        if self._remote is not None:
+            if self._remote.end(text):
+                self._remote = None
+                return
+            self._take_over()
+        if self._file is not None and not self._file.closed:
+            self._file.write(text)
+            self._file.close()
 
     def _status(
         self,
@@ -224,19 +263,19 @@ class CsvRecorder(_Recorder):
 
     def on_end(self, n: int, t: float) -> None:
         super().on_end(n, t)
+        text = ""
         if self._ended_by:
             who = ", ".join(f"'{name}'" for name in self._ended_by)
-            self._file.write(f"# run ended at t = {t!r} s (step {n}): instance {who} requested termination\n")
-        self._file.close()
+            text = f"# run ended at t = {t!r} s (step {n}): instance {who} requested termination\n"
+        self._finish(text)
         self._status(True, n, t, None)
 
     def on_failure(self, n: int, t: float, error: BaseException) -> None:
         self.completed = False
         reason = _reason(error)
         signal_name = getattr(error, "signal_name", None)  # orchestrator.interrupt.RunInterrupted
-        if self._file is not None and not self._file.closed:
-            self._file.write(failure_marker(n, t, reason, signal_name) + "\n")
-            self._file.close()
+        if self._remote is not None or (self._file is not None and not self._file.closed):
+            self._finish(failure_marker(n, t, reason, signal_name) + "\n")
         self._status(False, n, t, reason, signal_name)
 
 

@@ -42,7 +42,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
-from multiprocessing.connection import Connection, Pipe
+from multiprocessing.connection import Connection, Pipe, wait
 from pathlib import Path
 
 from components.errors import SimulationError
@@ -59,6 +59,7 @@ from .exit_codes import (
 )
 from .interrupt import PROGRESS, STOP_REQUEST, RunInterrupted, RunTimedOut
 from .observers import mark_abandoned
+from .row_writer import RowPipe, RowWriter, install, take_over_if_sent
 
 GRACE = 3.0  # seconds a stopped child gets to reach its next communication point before it is killed
 _POLL = 0.05
@@ -106,13 +107,22 @@ def _orphan_watch(supervisor: int, csv_path: Path, progress: mmap.mmap) -> None:
         f"the supervising process died and the simulation did not reach its next communication point within "
         f"{GRACE:g} s (a call into an FMU that does not return?)"
     )
+    take_over_if_sent(csv_path)  # the rows the supervisor had not written yet, into the file first
     if mark_abandoned(csv_path, n, t if n >= 0 else None, reason, "SIGHUP") is not None:
         os._exit(EXIT_FAILED)  # still running: hung (a run that has ended, drawing its plots, goes on)
 
 
 def _child(
-    work: Callable[[], int], name: str, debug: bool, conn: Connection, progress: mmap.mmap, tmp: str, csv_path: Path
+    work: Callable[[], int],
+    name: str,
+    debug: bool,
+    conn: Connection,
+    progress: mmap.mmap,
+    tmp: str,
+    csv_path: Path,
+    rows: RowPipe,
 ) -> int:
+    install(rows.sender())  # the CSV's rows go to the supervisor, which writes them (row_writer.py)
     try:
         os.setpgid(0, 0)  # the terminal's Ctrl-C goes to the supervisor only; it passes it on once
     except OSError:
@@ -150,6 +160,7 @@ def run_supervised(
     PROGRESS.pack_into(progress, 0, -1, float("nan"))
     tmp = tempfile.mkdtemp(prefix="traverse_run_")
     reader, writer = Pipe(duplex=False)
+    rows = RowPipe(csv_path)
     sys.stdout.flush()
     sys.stderr.flush()
     pid = os.fork()
@@ -157,7 +168,7 @@ def run_supervised(
         code = EXIT_FAILED
         try:
             reader.close()
-            code = _child(work, name, debug, writer, progress, tmp, csv_path)
+            code = _child(work, name, debug, writer, progress, tmp, csv_path, rows)
         finally:
             try:
                 sys.stdout.flush()
@@ -166,14 +177,16 @@ def run_supervised(
             finally:
                 os._exit(code)
     writer.close()
+    row_writer = rows.writer()
     try:
         if started is not None:
             started(pid)
-        watch = _Watch(pid, reader, timeout)
+        watch = _Watch(pid, reader, timeout, row_writer)
         status = watch.wait()
         killed_for = watch.killed_for
         n, t = PROGRESS.unpack_from(progress, 0)  # the last communication point it reached
     finally:
+        row_writer.finish()  # every row the simulation sent, before any marker
         reader.close()
         progress.close()
         shutil.rmtree(tmp, ignore_errors=True)
@@ -224,8 +237,8 @@ class _Watch:
     """The supervisor's side while the child runs: its output passed on, signals and the time limit
     enforced. ``killed_for`` says why the child was killed (a signal number, "timeout"; None: it was not)."""
 
-    def __init__(self, pid: int, reader: Connection, timeout: float | None):
-        self.pid, self.reader, self.timeout = pid, reader, timeout
+    def __init__(self, pid: int, reader: Connection, timeout: float | None, rows: RowWriter | None = None):
+        self.pid, self.reader, self.timeout, self.rows = pid, reader, timeout, rows
         self.killed_for: int | str | None = None
 
     def wait(self) -> int:
@@ -239,14 +252,14 @@ class _Watch:
         while True:
             try:
                 if open_pipe:
-                    open_pipe = _relay(self.reader)
+                    open_pipe = _relay(self.reader, self.rows)
                 else:  # the child closed its end as it exits: look again soon (it took 50 ms a run)
                     time.sleep(nap)
                     nap = min(2.0 * nap, _POLL)
                 done, status = os.waitpid(self.pid, os.WNOHANG)
                 if done:
                     while open_pipe:
-                        open_pipe = _relay(self.reader)
+                        open_pipe = _relay(self.reader, self.rows)
                     return status
                 now = time.monotonic()
                 signum = STOP_REQUEST.signum
@@ -270,10 +283,14 @@ class _Watch:
             os.kill(self.pid, signal.SIGKILL)
 
 
-def _relay(reader: Connection) -> bool:
-    """Write what the child sent (waiting up to _POLL seconds for it); False once the child closed the pipe."""
+def _relay(reader: Connection, rows: RowWriter | None = None) -> bool:
+    """Write what the child sent, its output and its CSV rows (waiting up to _POLL seconds for either);
+    False once the child closed its output's pipe."""
     try:
-        if reader.poll(_POLL):
+        ready = wait([reader] if rows is None else [reader, rows.fd], _POLL)
+        if rows is not None:
+            rows.pump()
+        if reader in ready:
             while True:
                 tag, text = reader.recv()
                 (sys.stdout if tag == "out" else sys.stderr).write(text)
