@@ -131,7 +131,9 @@ def csv_line(t: float, values: Sequence[Any], text: bool = True) -> str:
 
 class CsvRecorder(_Recorder):
     """Rows ``time, <instance>.<variable>, ...`` every ``interval`` base steps (and at the end), flushed
-    as written. Booleans are written 0/1, Binary values (FMI 3.0) as hexadecimal digits.
+    as written; in a supervised run's process sent to the supervisor, which writes them
+    (:mod:`orchestrator.row_writer`: the same text). Booleans are written 0/1, Binary values (FMI 3.0) as
+    hexadecimal digits.
 
     The sidecar ``<path>.status.json`` says how the run ended: ``{"completed": true, "stopped_at": t,
     ...}``; after a failure the CSV keeps every row written, then a line ``# run stopped at t = ... s (step

@@ -92,9 +92,25 @@ class RowWriter:
         self._file: int | None = None
         self._serial = -1
         self._eof = False
+        self.failed = False  # a write failed: the pipes closed, the rows left to the run's process
 
     def pump(self) -> None:
-        """Read what the pipe holds and write its complete frames."""
+        """Read what the pipe holds and write its complete frames. If this process cannot write (a full
+        disk), it stops reading: the run's next send fails, and it writes (or fails) itself."""
+        if self.failed:
+            return
+        try:
+            self._pump()
+        except Exception:  # noqa: BLE001 - whatever it was, the rows stay with the run's process
+            self.failed = True
+            self._close()
+            for fd in (self.fd, self.ack_fd):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def _pump(self) -> None:
         while not self._eof:
             try:
                 chunk = os.read(self.fd, 1 << 20)
@@ -111,6 +127,8 @@ class RowWriter:
         finish sending is left out: it never was a row)."""
         self.pump()
         self._close()
+        if self.failed:
+            return
         for fd in (self.fd, self.ack_fd):
             try:
                 os.close(fd)
@@ -155,8 +173,11 @@ class RowWriter:
 
     def _close(self) -> None:
         if self._file is not None:
-            os.close(self._file)
-            self._file = None
+            fd, self._file = self._file, None
+            try:
+                os.close(fd)
+            except OSError:
+                pass
 
 
 class RemoteRows:

@@ -12,6 +12,9 @@ reaches only this supervisor) and waits for it:
   here (so the progress bar, messages and logging look as they do in one process); at every communication
   point it publishes the step and time reached (:class:`orchestrator.interrupt.StopOnRequest`) into
   shared memory;
+* the CSV's rows come back through a pipe of their own and are written here (:mod:`orchestrator.row_writer`:
+  their text is a few per cent of the child's work, and this process is idle), in batches every ``_POLL``
+  seconds, each run's CSV closed before the child goes on;
 * a signal received here is passed on to the child, which stops at its next communication point; if it
   does not within ``GRACE`` seconds (a call that does not return), or on a second Ctrl-C, it is killed,
   with its process group (the error estimate's companion run, :mod:`orchestrator.companion`);
@@ -42,7 +45,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
-from multiprocessing.connection import Connection, Pipe, wait
+from multiprocessing.connection import Connection, Pipe
 from pathlib import Path
 
 from components.errors import SimulationError
@@ -256,6 +259,8 @@ class _Watch:
                 else:  # the child closed its end as it exits: look again soon (it took 50 ms a run)
                     time.sleep(nap)
                     nap = min(2.0 * nap, _POLL)
+                    if self.rows is not None:  # a child still running waits for its CSV's end written
+                        self.rows.pump()
                 done, status = os.waitpid(self.pid, os.WNOHANG)
                 if done:
                     while open_pipe:
@@ -287,10 +292,12 @@ def _relay(reader: Connection, rows: RowWriter | None = None) -> bool:
     """Write what the child sent, its output and its CSV rows (waiting up to _POLL seconds for either);
     False once the child closed its output's pipe."""
     try:
-        ready = wait([reader] if rows is None else [reader, rows.fd], _POLL)
+        # The rows are written in batches, every _POLL at the latest: woken by each row, the supervisor spent
+        # 0.75 ms a row of convoy_8 (twice its text) and the simulation its wake-ups
+        ready = reader.poll(_POLL)
         if rows is not None:
             rows.pump()
-        if reader in ready:
+        if ready:
             while True:
                 tag, text = reader.recv()
                 (sys.stdout if tag == "out" else sys.stderr).write(text)

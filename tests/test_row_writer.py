@@ -121,3 +121,25 @@ def test_a_supervisor_gone_before_it_wrote_the_header_leaves_the_run_to_write_it
     assert not sender.row(*_rows(2)[1], False, 1)
     sender.take_over().close()
     assert path.read_text() == "time,a,b,c\n" + "".join(csv_line(t, v, False) for t, v in _rows(2))
+
+
+def test_a_supervisor_that_cannot_write_leaves_the_rows_to_the_run(tmp_path):
+    """A write the supervisor cannot make (a full disk; here a file it may not write) closes its pipes: the
+    run's next send fails and it writes every row itself, or fails with the error itself. The run never
+    hears "written" for a row that is not."""
+    path = tmp_path / "results.csv"
+    sender, writer = _pair(path)
+    sender.header("time,a,b,c\n")
+    writer.pump()
+    os.close(writer._file)
+    writer._file = os.open(path, os.O_RDONLY)  # its next write fails (EBADF)
+    rows = _rows(5)
+    for i, (t, v) in enumerate(rows[:3]):
+        assert sender.row(t, v, False, i)
+    writer.pump()
+    assert writer.failed
+    assert not sender.row(*rows[3], False, 3)  # nobody reads any more
+    f = sender.take_over()
+    f.write(csv_line(*rows[4], False))
+    f.close()
+    assert path.read_text() == "time,a,b,c\n" + "".join(csv_line(t, v, False) for t, v in rows)
