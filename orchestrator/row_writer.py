@@ -39,6 +39,7 @@ from typing import Any
 _FRAME = struct.Struct("<cI")
 _SERIAL = struct.Struct("<q")  # the last frame the supervisor wrote (shared memory)
 _F_SETPIPE_SZ = 1031  # Linux: a pipe of 1 MB holds about 300 rows of 315 values (the default 64 kB: 20)
+_ENOUGH = 1 << 19
 
 
 def row_text(t: float, values: list, text: bool | None) -> str:
@@ -59,19 +60,27 @@ class RowPipe:
         self.csv_path = Path(csv_path)
         self.rows_r, self.rows_w = os.pipe()
         self.ack_r, self.ack_w = os.pipe()
+        # Rows are written in batches (supervise._POLL apart): a pipe that cannot hold a batch would stall the
+        # run until the next one, so with a smaller pipe the run writes its rows itself
+        self.capacity = 0
         try:
             import fcntl
 
-            fcntl.fcntl(self.rows_w, _F_SETPIPE_SZ, 1 << 20)
-        except (ImportError, OSError):  # another system, or a lower limit: the default buffer then
+            self.capacity = fcntl.fcntl(self.rows_w, _F_SETPIPE_SZ, 1 << 20)
+        except (ImportError, OSError):  # another system, or a lower limit
             pass
         self.written = mmap.mmap(-1, _SERIAL.size)
         _SERIAL.pack_into(self.written, 0, -1)
 
-    def sender(self) -> RemoteRows:
-        """In the run's process (after the fork): its ends; the supervisor's closed."""
+    def sender(self) -> RemoteRows | None:
+        """In the run's process (after the fork): its ends, the supervisor's closed; None where the pipe is
+        too small (the run writes its rows itself)."""
         os.close(self.rows_r)
         os.close(self.ack_w)
+        if self.capacity < _ENOUGH:
+            os.close(self.rows_w)
+            os.close(self.ack_r)
+            return None
         return RemoteRows(self.csv_path, self.rows_w, self.ack_r, self.written)
 
     def writer(self) -> RowWriter:
@@ -188,6 +197,7 @@ class RemoteRows:
         self.csv_path, self.fd, self.ack_fd, self.written = csv_path, rows_fd, ack_fd, written
         self.broken = False
         self.ended = False  # the file's end written and closed by the supervisor
+        self._header = b""  # the current file's header line
         self._serial = -1
         self._kept: collections.deque = collections.deque()  # (serial, kind, payload, row index)
 
@@ -196,7 +206,8 @@ class RemoteRows:
 
     def header(self, text: str) -> bool:
         self.ended = False
-        return self._send(b"H", text.encode("utf-8"), -1)
+        self._header = text.encode("utf-8")
+        return self._send(b"H", self._header, -1)
 
     def row(self, t: float, values: list, text: bool | None, index: int) -> bool:
         return self._send(b"R", pickle.dumps((t, values, text), pickle.HIGHEST_PROTOCOL), index)
@@ -241,17 +252,16 @@ class RemoteRows:
         frames = list(self._kept)
         self._kept.clear()
         headers = [i for i, f in enumerate(frames) if f[1] == b"H"]
-        if headers:
-            frames = frames[headers[-1] :]
+        if headers or not self.csv_path.exists():
+            frames = frames[headers[-1] :] if headers else [(-1, b"H", self._header, -1), *frames]
             f = open(self.csv_path, "w", newline="", encoding="utf-8")
         else:
-            f = open(self.csv_path, "r+", newline="", encoding="utf-8")
-            lines = f.read().split("\n")
-            complete = lines[:-1]  # what follows the last newline was cut mid-row
-            done = sum(1 for line in complete[1:] if not line.startswith("#"))
-            f.seek(0)
-            f.truncate(sum(len(line) + 1 for line in complete))
-            f.seek(0, os.SEEK_END)
+            with open(self.csv_path, "rb+") as raw:  # bytes: a column's name may not be ASCII
+                data = raw.read()
+                end = data.rfind(b"\n") + 1  # what follows the last newline was cut mid-row
+                raw.truncate(end)
+            done = sum(1 for line in data[:end].split(b"\n")[1:-1] if not line.startswith(b"#"))
+            f = open(self.csv_path, "a", newline="", encoding="utf-8")
             frames = [fr for fr in frames if fr[1] != b"R" or fr[3] >= done]
         for _, kind, payload, _ in frames:
             if kind == b"R":

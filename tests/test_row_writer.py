@@ -8,6 +8,7 @@ import math
 import mmap
 import os
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -86,14 +87,16 @@ def test_a_run_that_dies_leaves_every_row_it_sent_and_no_half_frame(tmp_path):
     assert lines[1:] == [csv_line(t, v, False).rstrip("\n") for t, v in _rows(50)]
 
 
-def test_a_supervisor_that_dies_leaves_its_rows_to_the_run_none_lost_none_twice(tmp_path):
+@pytest.mark.parametrize("header", ["time,a,b,c\n", "time,schlitten_ü.a,b,c\n"])
+def test_a_supervisor_that_dies_leaves_its_rows_to_the_run_none_lost_none_twice(tmp_path, header):
     """The supervisor wrote some rows, was killed in the middle of the next one (a row cut short in the
     file) and never read the rest: the run's next send fails, it takes the file over, cuts the partial row
-    and writes the missing ones from what it kept, then goes on itself."""
+    (counted in bytes: a column's name may not be ASCII) and writes the missing ones from what it kept,
+    then goes on itself."""
     path = tmp_path / "results.csv"
     sender, writer = _pair(path)
     rows = _rows(40)
-    sender.header("time,a,b,c\n")
+    sender.header(header)
     for i, (t, v) in enumerate(rows[:25]):
         sender.row(t, v, False, i)
         if i == 9:
@@ -108,7 +111,20 @@ def test_a_supervisor_that_dies_leaves_its_rows_to_the_run_none_lost_none_twice(
     for t, v in rows[26:]:
         f.write(csv_line(t, v, False))
     f.close()
-    assert path.read_text() == "time,a,b,c\n" + "".join(csv_line(t, v, False) for t, v in rows)
+    assert path.read_text(encoding="utf-8") == header + "".join(csv_line(t, v, False) for t, v in rows)
+
+
+def test_a_csv_removed_under_a_dead_supervisor_is_written_again_from_its_header(tmp_path):
+    path = tmp_path / "results.csv"
+    sender, writer = _pair(path)
+    sender.header("time,a,b,c\n")
+    sender.row(*_rows(1)[0], False, 0)
+    writer.pump()
+    os.close(writer.fd)
+    path.unlink()
+    assert not sender.row(*_rows(2)[1], False, 1)
+    sender.take_over().close()
+    assert path.read_text() == "time,a,b,c\n" + csv_line(*_rows(2)[1], False)
 
 
 def test_a_supervisor_gone_before_it_wrote_the_header_leaves_the_run_to_write_it(tmp_path):
