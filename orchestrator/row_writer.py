@@ -145,6 +145,7 @@ class RowWriter:
                 pass
 
     def _apply(self) -> None:
+        """Write the complete frames, then say which was the last written (never one not yet on disk)."""
         buffer, pending = self._buffer, []
         at = 0
         while len(buffer) - at >= _FRAME.size:
@@ -153,18 +154,16 @@ class RowWriter:
                 break
             payload = bytes(buffer[at + _FRAME.size : at + _FRAME.size + size])
             at += _FRAME.size + size
-            self._serial += 1
             if kind == b"R":
                 pending.append(row_text(*pickle.loads(payload)))
                 continue
-            self._write(pending)
+            self._write(pending)  # the rows before this frame, and said written
             pending = []
             if kind == b"H":
                 self._close()
                 self._file = os.open(self.csv_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-                self._write([payload.decode("utf-8")])
-            elif kind == b"E":
-                self._write([payload.decode("utf-8")])
+            self._write([payload.decode("utf-8")])
+            if kind == b"E":
                 self._close()
                 try:
                     os.write(self.ack_fd, b"1")
@@ -174,10 +173,15 @@ class RowWriter:
         del buffer[:at]
 
     def _write(self, texts: list[str]) -> None:
-        if texts and self._file is not None:
+        """The frames' texts written, then the count of frames written published (the run's process forgets
+        a frame only once it is on disk)."""
+        if not texts:
+            return
+        if self._file is not None:
             data = "".join(texts).encode("utf-8")
             while data:  # one write in practice: whole rows, never one cut by this process
                 data = data[os.write(self._file, data) :]
+        self._serial += len(texts)
         _SERIAL.pack_into(self.written, 0, self._serial)
 
     def _close(self) -> None:
