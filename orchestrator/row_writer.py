@@ -42,6 +42,14 @@ _F_SETPIPE_SZ = 1031  # Linux: a pipe of 1 MB holds about 300 rows of 315 values
 _ENOUGH = 1 << 19
 
 
+def _close_all(*fds: int) -> None:
+    for fd in fds:
+        try:
+            os.close(fd)
+        except OSError:  # closed already
+            pass
+
+
 def row_text(t: float, values: list, text: bool | None) -> str:
     """A row as the recorder writes it: ``csv_line`` (``text`` its flag), or the csv module's quoting."""
     from .observers import csv_line
@@ -113,11 +121,7 @@ class RowWriter:
         except Exception:  # noqa: BLE001 - whatever it was, the rows stay with the run's process
             self.failed = True
             self._close()
-            for fd in (self.fd, self.ack_fd):
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+            _close_all(self.fd, self.ack_fd)
 
     def _pump(self) -> None:
         while not self._eof:
@@ -136,13 +140,8 @@ class RowWriter:
         finish sending is left out: it never was a row)."""
         self.pump()
         self._close()
-        if self.failed:
-            return
-        for fd in (self.fd, self.ack_fd):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        if not self.failed:  # closed already if it did
+            _close_all(self.fd, self.ack_fd)
 
     def _apply(self) -> None:
         """Write the complete frames, then say which was the last written (never one not yet on disk)."""
@@ -187,10 +186,7 @@ class RowWriter:
     def _close(self) -> None:
         if self._file is not None:
             fd, self._file = self._file, None
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+            _close_all(fd)
 
 
 class RemoteRows:
@@ -279,11 +275,7 @@ class RemoteRows:
 
     def close_in_helper(self) -> None:
         """A helper forked from the run's process holds no end of these pipes."""
-        for fd in (self.fd, self.ack_fd):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        _close_all(self.fd, self.ack_fd)
 
 
 _SENDER: RemoteRows | None = None  # set in a supervised run's process (supervise._child)
