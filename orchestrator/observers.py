@@ -196,20 +196,14 @@ class CsvRecorder(_Recorder):
         for i in self._binaries:
             values[i] = values[i].hex()
         if self._remote is not None:
-            text = bool(self._binaries) if self._joined else None
-            if self._remote.row(t, values, text, self.rows):
-                self._last = n
-                self.rows += 1
-                return
-            self._take_over()  # the supervisor is gone: this row and those it had not written, here
-            self._last = n
-            self.rows += 1
-            return
-        if self._joined:
-            self._file.write(csv_line(t, values, bool(self._binaries)))
+            if not self._remote.row(t, values, bool(self._binaries) if self._joined else None, self.rows):
+                self._take_over()  # the supervisor is gone: this row and those it had not written, here
         else:
-            self._writer.writerow([t] + values)
-        self._file.flush()
+            if self._joined:
+                self._file.write(csv_line(t, values, bool(self._binaries)))
+            else:
+                self._writer.writerow([t] + values)
+            self._file.flush()
         self._last = n
         self.rows += 1
 
