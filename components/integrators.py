@@ -103,10 +103,15 @@ def _inverse5_text() -> str:
     return "\n".join(lines) + "\n"
 
 
-def _make_inverse5() -> Callable[[list[list[float]]], tuple[tuple[float, ...], ...]]:
+def _generated(text: str, filename: str) -> dict[str, Any]:
+    """The functions the generated source ``text`` defines, by name."""
     namespace: dict[str, Any] = {}
-    exec(compile(_inverse5_text(), "<5x5 Gauss-Jordan>", "exec"), namespace)
-    function = namespace["_inverse5"]
+    exec(compile(text, filename, "exec"), namespace)  # noqa: S102 - our own text
+    return namespace
+
+
+def _make_inverse5() -> Callable[[list[list[float]]], tuple[tuple[float, ...], ...]]:
+    function = _generated(_inverse5_text(), "<5x5 Gauss-Jordan>")["_inverse5"]
     function.__doc__ = (
         ":func:`inverse` of a 5x5 matrix (the body's stiff block, once per Jacobian), the same operations in "
         "the same order as :func:`gauss_jordan` (so the same bits: tests/test_models.py), generated as "
@@ -179,8 +184,7 @@ def ros2_stages(stiff: tuple[int, ...], n: int) -> tuple[Callable[..., None], Ca
         unpacked(x, "x"),
         f"    x[:] = {listed([f'x{i} + dt * (1.5 * a{i} + 0.5 * b{i})' for i in range(n)])}",
     ]
-    namespace: dict[str, Any] = {}
-    exec(compile("\n".join(lines) + "\n", f"<ROS2 stages {(stiff, n)}>", "exec"), namespace)
+    namespace = _generated("\n".join(lines) + "\n", f"<ROS2 stages {(stiff, n)}>")
     return namespace["first"], namespace["second"]
 
 

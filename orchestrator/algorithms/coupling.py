@@ -14,7 +14,7 @@ from ..errors import OrchestratorError
 from ..fmi import StateStore, StepCall
 from ..fmi.instance import HeldMessages
 from .plan import SetCall
-from .straight import compile_reader, compile_residual
+from .straight import compile_exchange, compile_held, compile_reader, compile_residual
 
 MAX_SPLITS = 4  # an iterated step that does not converge is halved, down to 1/2^4 of the base step
 
@@ -227,8 +227,6 @@ class CouplingGroup:
     discrete_kinds: tuple[str, ...]  # their kinds, "Integer" | "Boolean" (the buffers hold Booleans as ints)
     indicators: tuple[tuple[Any, int], ...]  # the members' switch indicators (Real outputs)
     exchange: tuple  # the group's exchange at t_n+1 (compiled)
-    run_exchange: Any  # the same as one generated function (straight.compile_exchange): after each evaluation
-    run_held: Any  # ``held`` set from a guess, as one generated function (straight.compile_held)
     refresh: tuple  # what a Gauss-Seidel sweep refreshes before the group steps
     secant: IqnIls
     scales: ResidualScales = field(init=False)  # the residuals' scales, from the sources' magnitudes
@@ -241,6 +239,10 @@ class CouplingGroup:
     ended: bool = False  # a member asked to end the run within the current communication step
     flips: int = 0  # discrete decisions that differed between evaluations of the last interval iterated
 
+    # what it does at every evaluation, as generated functions (straight.py): the exchange after it, and
+    # ``held`` set from a guess before it
+    run_exchange: Callable[[float, int], None] = field(init=False)
+    run_held: Callable[[Sequence[float], float], None] = field(init=False)
     # what it reads of its buffers several times a step, each one generated list display
     values: Callable[[], list[float]] = field(init=False)  # the coupling sources, in slot order
     residual: Callable[..., tuple] = field(init=False)  # (f, us, r) from a guess and the scales (straight.py)
@@ -251,6 +253,8 @@ class CouplingGroup:
 
     def __post_init__(self) -> None:
         self.scales = ResidualScales(self.same_unit)
+        self.run_exchange = compile_exchange(self.exchange)
+        self.run_held = compile_held(self.held)
         self.values = compile_reader(self.sources)
         self.residual = compile_residual(self.sources)
         self.discrete_values = compile_reader(self.discrete_out)

@@ -15,7 +15,6 @@ from .graph import Node, coupling_groups, extrapolated_connections, sampled_comp
 from .members import GroupMembers
 from .plan import Exchange, SetCall, SetOp, Step
 from .refine import SwitchResolution
-from .straight import compile_exchange, compile_held
 from .trial import TrialFailure, exchange_failure, log_recovered, trial_step
 
 _MAX_FLIPS = 3  # discrete decisions flipping between evaluations of one step before the step is held
@@ -267,7 +266,6 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
             )
             outputs = tuple(node for n in unit for node in b.all_outputs(n))
             discrete = [x for x in outputs if s.variable(*x).kind in ("Integer", "Boolean")]
-            ops = self._compile_exchange(Exchange(inputs, outputs + tuple(x for x in ext_outputs if x[0] not in fixed)))
             g = CouplingGroup(
                 names=unit,
                 stores=tuple(self.instances[i].state_store() for i in indices),
@@ -278,7 +276,6 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
                 sources=tuple(b.source(x) for x in slots),
                 same_unit=tuple(tuple(i for i, w in enumerate(src_units) if w == u) for u in src_units),
                 held=tuple(held),
-                run_held=compile_held(held),
                 modes_in=tuple(b.source(x) for x in modes_src),
                 commands_in=tuple(b.source(x) for x in commands_src),
                 discrete_out=tuple(b.source(x) for x in discrete),
@@ -287,8 +284,9 @@ class JacobiIterative(SwitchResolution, GroupMembers, Algorithm):
                 indicators=tuple(
                     b.source((m, o)) for m in unit for o in s.component(m).switch_indicators if (m, o) in b.out_pos
                 ),
-                exchange=ops,
-                run_exchange=compile_exchange(ops),
+                exchange=self._compile_exchange(
+                    Exchange(inputs, outputs + tuple(x for x in ext_outputs if x[0] not in fixed))
+                ),
                 refresh=refresh,
                 secant=IqnIls(self.reuse, self.acceleration == "iqn-ils", self.relaxation),
             )
