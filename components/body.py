@@ -242,10 +242,10 @@ class Body:
         evaluating both again would give (tests/test_tractor.py), at about half the cost.
 
         What does not depend on the perturbed velocity is made once: the mass matrix and its Cholesky
-        factor (functions of phi and psi), cos and sin of the heading, and for a driver speed every
-        force but that track's traction (its slip is the only force that driver's speed enters). The
-        body's force attributes are left as the last full :meth:`forces` set them; every reader of them
-        evaluates the forces of its own state first."""
+        factor (functions of phi and psi), cos and sin of the heading; for a driver speed every force but
+        that track's traction (its slip is the only force that driver's speed enters), for the lateral speed
+        every force but the lateral ones and the sled's. The body's force attributes are left as the last
+        full :meth:`forces` set them; every reader of them evaluates the forces of its own state first."""
         th, phi, psi = s[2], s[3], s[4]
         c, sn = math.cos(th), math.sin(th)
         factor = cholesky5(self._mass_matrix(phi, psi))
@@ -253,45 +253,55 @@ class Body:
         r, zeta, J_S = self.r, self.zeta, self.J_S
         self.forces(s)
         base = (self.F_L, self.F_R, self.R_L, self.R_R, self.R_lF, self.R_lR, self.R_SDx, self.R_SDy)
+        g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11 = f0
         x = list(s)
-        columns = []
+        columns: list[tuple[float, ...]] = []
         for j in stiff:
             xj = x[j]
             d = 1e-7 * (1.0 + abs(xj))
             x[j] = xj + d
+            vx, vy, thd = x[5], x[6], x[7]
             if j == 10:  # the left slip alone, as forces() computes it
-                F_L = t.traction(t.slip(x[10], x[5] - 0.5 * self.b * x[7]))
+                F_L = t.traction(t.slip(x[10], vx - 0.5 * self.b * thd))
                 F_R, R_L, R_R, R_lF, R_lR, R_SDx, R_SDy = base[1:]
             elif j == 11:
-                F_R = t.traction(t.slip(x[11], x[5] + 0.5 * self.b * x[7]))
+                F_R = t.traction(t.slip(x[11], vx + 0.5 * self.b * thd))
                 F_L, R_L, R_R, R_lF, R_lR, R_SDx, R_SDy = base[0], *base[2:]
+            elif j == 6:  # the lateral speed enters the lateral forces and the sled's alone, as in forces()
+                F_L, F_R, R_L, R_R = base[:4]
+                mu = t.lateral_coefficient(math.sqrt(vx * vx + vy * vy), thd)
+                R_lF = t.lateral_force(vy + thd * self.x_lat, mu)
+                R_lR = t.lateral_force(vy - thd * self.x_lat, mu)
+                R_SDx, R_SDy = t.sled_resistance(*self._sled_velocity(s[3], s[4], vx, vy, thd, x[8], x[9]))
             else:
                 self.forces(x)
                 F_L, F_R, R_L, R_R = self.F_L, self.F_R, self.R_L, self.R_R
                 R_lF, R_lR, R_SDx, R_SDy = self.R_lF, self.R_lR, self.R_SDx, self.R_SDy
-            vx, vy, thd = x[5], x[6], x[7]
-            B = self._force_vector(
-                phi, psi, vx, vy, thd, x[8], x[9], F_L, F_R, R_L, R_R, R_lF, R_lR, R_lF, R_lR, R_SDx, R_SDy
+            a0, a1, a2, a3, a4 = solve_cholesky5(
+                factor,
+                *self._force_vector(
+                    phi, psi, vx, vy, thd, x[8], x[9], F_L, F_R, R_L, R_R, R_lF, R_lR, R_lF, R_lR, R_SDx, R_SDy
+                ),
             )
-            a0, a1, a2, a3, a4 = solve_cholesky5(factor, *B)
-            # the rows of derivatives(), the same expressions
-            f = (
-                vx * c - vy * sn,
-                vy * c + vx * sn,
-                thd,
-                x[8],
-                x[9],
-                a0,
-                a1,
-                a2,
-                a3,
-                a4,
-                (tau_L - F_L * r - zeta * x[10]) / J_S,
-                (tau_R - F_R * r - zeta * x[11]) / J_S,
+            scale = gdt / d
+            # (f - f0) * scale row by row, f as derivatives() writes it at the perturbed state
+            columns.append(
+                (
+                    (vx * c - vy * sn - g0) * scale,
+                    (vy * c + vx * sn - g1) * scale,
+                    (thd - g2) * scale,
+                    (x[8] - g3) * scale,
+                    (x[9] - g4) * scale,
+                    (a0 - g5) * scale,
+                    (a1 - g6) * scale,
+                    (a2 - g7) * scale,
+                    (a3 - g8) * scale,
+                    (a4 - g9) * scale,
+                    ((tau_L - F_L * r - zeta * x[10]) / J_S - g10) * scale,
+                    ((tau_R - F_R * r - zeta * x[11]) / J_S - g11) * scale,
+                )
             )
             x[j] = xj
-            scale = gdt / d
-            columns.append(tuple([(a - b) * scale for a, b in zip(f, f0)]))
         return columns
 
     def sled_position(self, s) -> tuple[float, float]:
