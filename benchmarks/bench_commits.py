@@ -4,7 +4,8 @@ Each side runs in its own fresh interpreter on its own tree (the other commit is
 temporary git worktree, its FMUs built there), the two alternating ``--repeats`` times so that the
 machine's load falls on both alike. Printed: per side the medians of the step loop's wall time
 (``RunResult.wall_time``: instantiation, initialization and stepping) and of the whole run's CPU time,
-and the ratios this checkout / the other. Use it for "no slower than before" claims:
+and the ratios this checkout / the other, with a yardstick of how fast the machine ran Python meanwhile
+(a fixed loop before each pair). Use it for "no slower than before" claims:
 
     python benchmarks/bench_commits.py --base 83f7715 [--repeats 5] [--stop 60] [--scenario ...]
 
@@ -57,6 +58,17 @@ def _whole(tree: Path, scenario: str, stop: float, extra: list[str]) -> dict[str
     return {"loop_wall": wall, "cpu": cpu}
 
 
+def _yardstick() -> float:
+    """Seconds of a fixed pure-Python loop (10^7 additions): how fast this machine runs Python right now.
+    The VM here has spells of several times its usual speed; absolute targets (5x real time) are only
+    judged in a spell where this takes its usual time, ratios in any."""
+    t0 = time.perf_counter()
+    total = 0
+    for i in range(10_000_000):
+        total += i
+    return time.perf_counter() - t0
+
+
 def _run(tree: Path, scenario: str, stop: float) -> dict[str, float]:
     env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONHASHSEED": "0"}
     out = subprocess.run(
@@ -106,7 +118,9 @@ def main() -> None:
                 )
                 _bytecode(tree, not args.no_bytecode)
             runs: dict[str, list[dict[str, float]]] = {"base": [], "this": []}
+            yardsticks = []
             for _ in range(args.repeats):
+                yardsticks.append(_yardstick())
                 if args.whole:
                     runs["base"].append(_whole(base, args.scenario, args.stop, []))
                     runs["this"].append(_whole(ROOT, args.scenario, args.stop, extra))
@@ -123,12 +137,18 @@ def main() -> None:
     )
     for side, label in (("base", args.base), ("this", "this checkout")):
         wall = med[side]["loop_wall"]
+        walls = [r["loop_wall"] for r in runs[side]]
         print(
-            f"  {label:>14}: {what} {wall:.2f} s wall ({args.stop / wall:.1f}x real time), {med[side]['cpu']:.2f} s CPU"
+            f"  {label:>14}: {what} {wall:.2f} s wall ({args.stop / wall:.1f}x real time; runs {min(walls):.2f}-"
+            f"{max(walls):.2f} s), {med[side]['cpu']:.2f} s CPU"
         )
     print(
         f"  this / base: {what} {med['this']['loop_wall'] / med['base']['loop_wall']:.3f}, "
         f"CPU {med['this']['cpu'] / med['base']['cpu']:.3f}"
+    )
+    print(
+        f"  yardstick (10^7 pure-Python additions before each pair): median {statistics.median(yardsticks):.2f} s, "
+        f"{min(yardsticks):.2f}-{max(yardsticks):.2f} s (about 0.7 s at this machine's usual speed)"
     )
 
 
