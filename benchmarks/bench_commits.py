@@ -58,14 +58,16 @@ def _whole(tree: Path, scenario: str, stop: float, extra: list[str]) -> dict[str
     return {"loop_wall": wall, "cpu": cpu}
 
 
+_YARDSTICK = compile("total = 0\nfor i in range(10_000_000):\n    total += i\n", "<yardstick>", "exec")
+
+
 def _yardstick() -> float:
-    """Seconds of a fixed pure-Python loop (10^7 additions): how fast this machine runs Python right now.
-    The VM here has spells of several times its usual speed; absolute targets (5x real time) are only
-    judged in a spell where this takes its usual time, ratios in any."""
+    """Seconds of a fixed pure-Python loop (10^7 additions to a module-level name, as the README's figures
+    of this machine were taken: 0.68 s at its usual speed): how fast this machine runs Python right now.
+    The VM here has spells several times slower than usual; absolute targets (5x real time) are judged
+    only in a spell where this takes its usual time, ratios in any."""
     t0 = time.perf_counter()
-    total = 0
-    for i in range(10_000_000):
-        total += i
+    exec(_YARDSTICK, {})
     return time.perf_counter() - t0
 
 
