@@ -272,7 +272,7 @@ class Body:
                 mu = t.lateral_coefficient(math.sqrt(vx * vx + vy * vy), thd)
                 R_lF = t.lateral_force(vy + thd * self.x_lat, mu)
                 R_lR = t.lateral_force(vy - thd * self.x_lat, mu)
-                R_SDx, R_SDy = t.sled_resistance(*self._sled_velocity(s[3], s[4], vx, vy, thd, x[8], x[9]))
+                R_SDx, R_SDy = t.sled_resistance(*self._sled_velocity(phi, psi, vx, vy, thd, x[8], x[9]))
             else:
                 self.forces(x)
                 F_L, F_R, R_L, R_R = self.F_L, self.F_R, self.R_L, self.R_R
