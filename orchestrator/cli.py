@@ -59,6 +59,17 @@ def _positive_seconds(text: str) -> float:
     return value
 
 
+def _open_fraction(text: str) -> float:
+    """An argparse type: a number strictly between 0 and 1 (a tolerance relative to a scale)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number between 0 and 1, got {text!r}") from None
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number between 0 and 1, got {text}")
+    return value
+
+
 def _positive_fraction(text: str) -> float:
     """An argparse type: a finite number above 0 (a fraction of the error budget)."""
     try:
@@ -120,6 +131,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="time between CSV rows [s], a multiple of the step (default: the scenario's)",
     )
     r.add_argument("--algorithm", choices=tuple(ALGORITHMS), help="master algorithm (default: the scenario's)")
+    r.add_argument(
+        "--rtol",
+        type=_open_fraction,
+        help="an iterated master's tolerance: each coupling source within this fraction of its scale (its "
+        "largest magnitude so far; default 5e-2 times the step in s, at most 1e-3). Finer removes the hose "
+        "pressure's jitter from point to point, at a price (1e-5: about twice the evaluations)",
+    )
     r.add_argument("--no-plots", action="store_true", help="write the CSV only (no plots, no replay)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.add_argument(

@@ -68,6 +68,26 @@ def test_run_writes_results_plots_and_a_completed_status(short_run):
     assert (run["output_interval"], run["sample_time"], run["algorithm"]) == (0.02, 0.1, "gauss-seidel-iterative")
 
 
+def test_rtol_is_the_iterated_masters_tolerance_and_refused_where_nothing_iterates(tmp_path, capsys):
+    """``--rtol`` becomes the master's option (the run's record holds the options the master was made
+    with), and is bad input before anything runs for a master that does not iterate or a value outside
+    (0, 1)."""
+    out = tmp_path / "fine"
+    argv = ["run", str(PAPER), "--stop", "0.2", "-q", "--no-plots", "--no-estimate"]
+    assert main([*argv, "--out", str(out), "--rtol", "1e-5"]) == 0
+    run = json.loads((out / "results.csv.status.json").read_text())["run"]
+    assert run["algorithm_options"] == {"rtol": 1e-5}
+    zoh = tmp_path / "zoh"
+    assert main([*argv, "--out", str(zoh), "--rtol", "1e-5", "--algorithm", "jacobi"]) == 2
+    err = capsys.readouterr().err
+    assert "--rtol" in err and "jacobi does not iterate" in err and "Traceback" not in err
+    assert not (zoh / "results.csv").exists()
+    for value in ("1", "0", "-1e-3", "nan", "fine"):
+        assert main([*argv, "--out", str(tmp_path / "bad"), f"--rtol={value}"]) == 2
+        assert "argument --rtol: expected a number between 0 and 1" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
 def test_the_reference_writes_a_status_file_with_its_record(short_reference):
     code, out = short_reference
     assert code == 0
