@@ -39,7 +39,7 @@ from typing import Any
 _FRAME = struct.Struct("<cI")
 _SERIAL = struct.Struct("<q")  # the last frame the supervisor wrote (shared memory)
 _F_SETPIPE_SZ = 1031  # Linux: a pipe of 1 MB holds about 300 rows of 315 values (the default 64 kB: 20)
-_ENOUGH = 1 << 19
+_ENOUGH = 1 << 19  # the least pipe the run sends through: half a MB holds a batch of convoy_8 rows (about 150)
 
 
 def _close_all(*fds: int) -> None:
