@@ -134,9 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--rtol",
         type=_open_fraction,
-        help="an iterated master's tolerance: each coupling source within this fraction of its scale (its "
-        "largest magnitude so far; default 5e-2 times the step in s, at most 1e-3). Finer removes the hose "
-        "pressure's jitter from point to point, at a price (1e-5: about twice the evaluations)",
+        help="an iterated master's tolerance (its option rtol): each coupling source within this fraction of "
+        "its scale (its largest magnitude so far; default 5e-2 times the step in s, at most 1e-3). Finer removes "
+        "the hose pressure's jitter from point to point, at a price (1e-5: about twice the evaluations)",
     )
     r.add_argument("--no-plots", action="store_true", help="write the CSV only (no plots, no replay)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

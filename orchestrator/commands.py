@@ -66,11 +66,6 @@ def cmd_run(args) -> int:
             tolerance=args.tolerance,
             algorithm_options=None if args.rtol is None else {"rtol": args.rtol},
         )
-        if args.rtol is not None and not experiment.algorithm.endswith("-iterative"):
-            raise TraverseError(
-                f"--rtol is an iterated master's tolerance, and {experiment.algorithm} does not iterate: "
-                "use it with --algorithm gauss-seidel-iterative or jacobi-iterative"
-            )
         if args.no_estimate and experiment.tolerance is not None:
             where = "--tolerance" if args.tolerance is not None else f"{experiment.source}: simulation.tolerance"
             raise TraverseError(f"{where} asks for the error estimate that --no-estimate turns off")

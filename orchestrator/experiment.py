@@ -45,7 +45,7 @@ class Experiment:
 
     def __post_init__(self) -> None:
         """Every problem of the timing and the master at once, before anything runs (ScenarioError)."""
-        from .algorithms import ALGORITHMS
+        from .algorithms import ALGORITHMS, option_problems
         from .algorithms.base import to_ns
 
         problems = Problems()
@@ -84,6 +84,9 @@ class Experiment:
             problems.add(f"tolerance {self.tolerance!r}: expected a positive fraction of the error budget")
         if self.algorithm not in ALGORITHMS:
             problems.unknown("simulation.algorithm", self.algorithm, ALGORITHMS, what="master")
+        else:
+            for problem in option_problems(self.algorithm, self.algorithm_options):
+                problems.add(problem)
         problems.raise_if_any(ScenarioError, self.source or "experiment")
 
     @property

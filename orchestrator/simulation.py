@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from time import perf_counter
 from typing import Any
 
-from .algorithms import ALGORITHMS, NS_PER_S, Algorithm, Profile, to_ns
+from .algorithms import ALGORITHMS, NS_PER_S, Algorithm, Profile, option_problems, to_ns
 from .errors import FmuCallError, OrchestratorError
 from .fmi import Extractions, Instance, make_instance
 from .fmi.recorded import RecordedInstance, Recording
@@ -100,13 +100,9 @@ class Simulation:
         self.step_size = self.step_size_ns / NS_PER_S
         self.algorithm_name = algorithm
         self.algorithm_options = dict(algorithm_options or {})
-        try:  # bad options fail here, before any FMU is loaded
-            ALGORITHMS[algorithm](**self.algorithm_options)
-        except TypeError as exc:
-            raise OrchestratorError(
-                f"Simulation: algorithm {algorithm!r} does not take the options "
-                f"{sorted(self.algorithm_options)} ({exc})"
-            ) from None
+        problems = option_problems(algorithm, self.algorithm_options)  # before any FMU is loaded
+        if problems:
+            raise OrchestratorError("Simulation: " + "; ".join(problems))
         self.observers = tuple(observers)
         self.context = dict(context or {})  # added to the run's record (RunInfo.context)
         self.logging_on = logging_on

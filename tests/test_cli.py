@@ -80,7 +80,8 @@ def test_rtol_is_the_iterated_masters_tolerance_and_refused_where_nothing_iterat
     zoh = tmp_path / "zoh"
     assert main([*argv, "--out", str(zoh), "--rtol", "1e-5", "--algorithm", "jacobi"]) == 2
     err = capsys.readouterr().err
-    assert "--rtol" in err and "jacobi does not iterate" in err and "Traceback" not in err
+    assert "master option 'rtol': the master jacobi does not take it" in err and "Traceback" not in err
+    assert "gauss-seidel-iterative take it" in err and not (zoh.exists() and any(zoh.iterdir()))
     assert not (zoh / "results.csv").exists()
     for value in ("1", "0", "-1e-3", "nan", "fine"):
         assert main([*argv, "--out", str(tmp_path / "bad"), f"--rtol={value}"]) == 2

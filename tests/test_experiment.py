@@ -12,6 +12,7 @@ import pytest
 from components.fmu.build import DEFAULT_FMU_DIR, build_all
 from components.parameters import load_parameters
 from orchestrator.api import load_experiment, run_scenario
+from orchestrator.errors import ScenarioError
 from orchestrator.experiment import run_experiment
 from orchestrator.observers import MemoryRecorder
 
@@ -47,6 +48,25 @@ def test_an_ssp_system_loads_into_the_same_experiment():
     assert exp.stop == 0.5 and exp.sample_time is None and exp.source == BENCH
     # the bench's own annotation: 1 ms steps, a row every 20 ms
     assert (exp.step, exp.output_interval, exp.recording_interval) == (0.001, 0.02, 20)
+
+
+def test_a_masters_options_are_checked_with_the_experiment_every_problem_at_once():
+    """The API, sweeps, the study and the command line share the check, before anything runs: an option
+    the master does not take names the closest it does and the masters that take it, and the values its
+    class refuses come in the same error."""
+    with pytest.raises(ScenarioError) as caught:
+        load_experiment(SCENARIO, stop=1.0, algorithm_options={"rtl": 1e-5, "theta": 0.2, "reuse": -1})
+    problems = caught.value.problems
+    assert len(problems) == 2 and str(SCENARIO) in str(caught.value)
+    assert problems[0].startswith("master option 'rtl': the master gauss-seidel-iterative does not take it")
+    assert "did you mean 'rtol'?" in problems[0]
+    assert "theta 0.2: expected a number in [0.5, 1]" in problems[1] and "reuse -1" in problems[1]
+    with pytest.raises(ScenarioError, match="jacobi does not take it .it takes none.; jacobi-iterative and"):
+        load_experiment(SCENARIO, stop=1.0, algorithm="jacobi", algorithm_options={"max_iterations": 3})
+    exp = load_experiment(SCENARIO, stop=1.0, algorithm_options={"rtol": 1e-5, "predictor": "hold"})
+    assert dict(exp.algorithm_options) == {"rtol": 1e-5, "predictor": "hold"}
+    with pytest.raises(ScenarioError, match="predictor 'cubic'"):  # replace() validates again
+        exp.replace(algorithm_options={"predictor": "cubic"})
 
 
 @pytest.mark.slow

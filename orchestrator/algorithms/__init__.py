@@ -6,7 +6,7 @@
 * :mod:`.hold`: what an input holds over a step (zero-order, mid-step);
 * :mod:`.fixed_step`: Jacobi and Gauss-Seidel with either hold;
 * :mod:`.coupling` and :mod:`.iterative`: the iterated masters (coupling groups, IQN-ILS);
-* :mod:`.registry`: the master names.
+* :mod:`.registry`: the master names and the check of their options.
 """
 
 from .base import NS_PER_S, Algorithm, Counters, Profile, to_ns
@@ -25,7 +25,7 @@ from .graph import (
 )
 from .iterative import GaussSeidelIterative, JacobiIterative
 from .plan import Exchange, Step
-from .registry import ALGORITHMS
+from .registry import ALGORITHMS, option_problems, options_of
 
 __all__ = [
     "ALGORITHMS",
@@ -49,6 +49,8 @@ __all__ = [
     "extrapolated_connections",
     "feedthrough_graph",
     "gauss_seidel_order",
+    "option_problems",
+    "options_of",
     "sampled_components",
     "to_ns",
     "unit_order",
