@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from .errors import OrchestratorError
-from .row_writer import sender_for
+from .row_writer import csv_line, sender_for
 
 
 @dataclass(frozen=True)
@@ -118,15 +118,6 @@ class _Recorder(Observer, abc.ABC):
     @abc.abstractmethod
     def _row(self, n: int, t: float) -> None:
         """Record the values of step ``n`` at time ``t``."""
-
-
-def csv_line(t: float, values: Sequence[Any], text: bool = True) -> str:
-    """The row ``t, *values`` as ``csv.writer(f, lineterminator="\n")`` writes it, for values that need no
-    quoting (numbers, hexadecimal text). ``text=False`` promises Python numbers only (the buffers are
-    ctypes arrays): their repr is their str, a third cheaper to call (315 values a row on convoy_8)."""
-    if not values:
-        return f"{t!r}\n"
-    return f"{t!r},{','.join(map(str if text else repr, values))}\n"
 
 
 class CsvRecorder(_Recorder):

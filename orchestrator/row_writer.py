@@ -18,7 +18,7 @@ The guarantee that every row of a run that fails is kept holds whichever process
 
 Frames on the pipe: a kind byte, the payload's length (4 bytes) and the payload: ``H`` the header line
 (the file is truncated to it: a run at a finer step writes the same CSV again), ``R`` a pickled
-``(t, values, text)`` (:func:`~orchestrator.observers.csv_line`'s arguments; ``text`` None: a row the csv
+``(t, values, text)`` (:func:`csv_line`'s arguments; ``text`` None: a row the csv
 module quotes), ``E`` the text that ends the file (possibly empty), after which the file is closed and the
 supervisor answers with one byte on a second pipe: the run's process goes on (its status file, the
 figures read the CSV) only once the CSV is complete.
@@ -33,6 +33,7 @@ import mmap
 import os
 import pickle
 import struct
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -50,10 +51,17 @@ def _close_all(*fds: int) -> None:
             pass
 
 
-def row_text(t: float, values: list, text: bool | None) -> str:
-    """A row as the recorder writes it: ``csv_line`` (``text`` its flag), or the csv module's quoting."""
-    from .observers import csv_line
+def csv_line(t: float, values: Sequence[Any], text: bool = True) -> str:
+    """The row ``t, *values`` as ``csv.writer(f, lineterminator="\n")`` writes it, for values that need no
+    quoting (numbers, hexadecimal text). ``text=False`` promises Python numbers only (the buffers are
+    ctypes arrays): their repr is their str, a third cheaper to call (315 values a row on convoy_8)."""
+    if not values:
+        return f"{t!r}\n"
+    return f"{t!r},{','.join(map(str if text else repr, values))}\n"
 
+
+def row_text(t: float, values: list, text: bool | None) -> str:
+    """A row as the recorder writes it: :func:`csv_line` (``text`` its flag), or the csv module's quoting."""
     if text is not None:
         return csv_line(t, values, text)
     out = io.StringIO()
