@@ -224,13 +224,20 @@ class RemoteRows:
         """The file's last text, then wait until the supervisor closed it. False: it is gone (take over)."""
         if not self._send(b"E", text.encode("utf-8"), -1):
             return False
+        return self._answered()
+
+    def _answered(self) -> bool:
+        """The supervisor's answer to the end just sent. Without one it is gone, but the end may be on disk
+        all the same (it died between writing it and answering): the count it publishes after each write
+        says so, and the run must not end the file a second time."""
         try:
             answered = os.read(self.ack_fd, 1)
         except OSError:
             answered = b""
         if not answered:
             self.broken = True
-            return False
+            if _SERIAL.unpack_from(self.written, 0)[0] < self._serial:
+                return False
         self._kept.clear()
         self.ended = True
         return True

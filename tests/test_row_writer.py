@@ -7,6 +7,8 @@ import csv
 import math
 import mmap
 import os
+import threading
+import time
 
 import pytest
 from hypothesis import given, settings
@@ -71,6 +73,43 @@ def test_the_end_waits_for_the_supervisors_answer(tmp_path):
     writer.pump()
     assert os.read(sender.ack_fd, 1) == b"1"
     assert path.read_text() == "time,x\n0.0,1.0\n"
+
+
+def test_a_supervisor_that_dies_before_answering_the_end_leaves_it_written_once(tmp_path):
+    """Killed between writing the end and answering: the run sees no answer, but the count the supervisor
+    published says the end is on disk, so the run does not end the file again (the recorder would write
+    its marker a second time after taking over)."""
+    path = tmp_path / "results.csv"
+    sender, writer = _pair(path)
+    sender.header("time,x\n")
+    sender.row(0.0, [1.0], False, 0)
+    answer, writer.ack_fd = writer.ack_fd, os.open(os.devnull, os.O_RDONLY)  # its answer cannot be written
+
+    def supervisor():
+        time.sleep(0.05)  # the run waits for the answer meanwhile
+        writer.pump()  # writes the end, publishes the count, fails to answer
+        os.close(answer)  # and dies: the run's read ends
+
+    dying = threading.Thread(target=supervisor)
+    dying.start()
+    assert sender.end("# run interrupted by SIGTERM\n") and sender.ended and sender.broken
+    dying.join()
+    os.close(writer.ack_fd)
+    assert path.read_text() == "time,x\n0.0,1.0\n# run interrupted by SIGTERM\n"
+
+
+def test_a_supervisor_that_dies_before_writing_the_end_leaves_it_to_the_run(tmp_path):
+    path = tmp_path / "results.csv"
+    sender, writer = _pair(path)
+    sender.header("time,x\n")
+    sender.row(0.0, [1.0], False, 0)
+    writer.pump()
+    os.close(writer.ack_fd)  # killed before it read the end
+    assert not sender.end("# run interrupted by SIGTERM\n") and not sender.ended
+    f = sender.take_over()
+    f.write("# run interrupted by SIGTERM\n")  # as the recorder's _finish does then
+    f.close()
+    assert path.read_text() == "time,x\n0.0,1.0\n# run interrupted by SIGTERM\n"
 
 
 def test_a_run_that_dies_leaves_every_row_it_sent_and_no_half_frame(tmp_path):
