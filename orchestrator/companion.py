@@ -2,7 +2,9 @@
 in a forked process of its own so that it runs on the other core while the run itself goes on.
 
 It costs the run no wall time on an idle two-core machine (it has half the steps, so it is done first) and
-about half again its CPU time. The companion is a helper, never the result: it records only the
+about half again its CPU time. It runs at a lower priority (:data:`NICE`): the run's own process is what the
+wall time waits for, and the companion shares the other core with the supervisor, which writes the CSV's
+rows. The companion is a helper, never the result: it records only the
 estimate's columns into memory, writes nothing, prints nothing (its FMUs' logging is off; a companion that
 diverges is a finding of the estimate, not an error of the run), and sends what it recorded back through
 a pipe. :meth:`CompanionRun.cancel` kills it when the run fails or is interrupted; a supervised run killed
@@ -30,6 +32,20 @@ from .estimate import EstimatePlan, Series
 from .forked import fork_helper, kill_and_reap, quiet_child, reap
 from .interrupt import STOP_REQUEST
 from .observers import Observer
+
+# The companion's niceness above the run's. At the same priority the run's process waited on the run queue for
+# 1.6-6.7 s of convoy_8's 30-37 s (in /proc/PID/schedstat): the supervisor's rows and the companion often
+# shared its core. At +5 it waited 0.6-1.5 s and the whole run took 0.82 of the time (alternating, medians of
+# 3), the companion still done before the loop. +5, not more: a machine busy with other work still gives the
+# companion a quarter of a core's share, where +10 would leave it a tenth and the run waiting at its end.
+NICE = 5
+
+
+def _behind_the_run() -> None:
+    try:
+        os.nice(NICE)
+    except OSError:  # not allowed here: at the run's priority, as before
+        pass
 
 
 @dataclass(frozen=True)
@@ -84,6 +100,7 @@ class CompanionRun:
 
         def companion(writer: Connection, parent: int) -> None:
             quiet_child(tmp)
+            _behind_the_run()
             if os.getppid() != parent:  # it died already
                 os._exit(1)
             writer.send(_record(self.plan, parent=parent))

@@ -410,6 +410,23 @@ def test_a_cancelled_companion_is_killed_and_reaped(paper):
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="the companion runs in a forked process")
+def test_the_companion_runs_behind_the_run_at_a_lower_priority(paper):
+    """The run's process is what the wall time waits for: the companion yields to it (and to the supervisor
+    writing the rows) where they share a core."""
+    from orchestrator.companion import NICE
+
+    companion = CompanionRun(plan_estimate(paper.replace(stop=60.0))).start()
+    try:
+        pid = companion.pid
+        assert pid is not None
+        ours = os.getpriority(os.PRIO_PROCESS, 0)
+        assert wait_until(lambda: os.getpriority(os.PRIO_PROCESS, pid) == min(19, ours + NICE), 5.0)
+    finally:
+        companion.cancel()
+    assert NICE > 0
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="the companion runs in a forked process")
 def test_a_companion_still_running_when_the_timeout_runs_out_is_given_up_and_killed(paper):
     from orchestrator.companion import CompanionLost
     from orchestrator.interrupt import STOP_REQUEST
