@@ -34,10 +34,11 @@ from .interrupt import STOP_REQUEST
 from .observers import Observer
 
 # The companion's niceness above the run's. At the same priority the run's process waited on the run queue for
-# 1.6-6.7 s of convoy_8's 30-37 s (in /proc/PID/schedstat): the supervisor's rows and the companion often
-# shared its core. At +5 it waited 0.6-1.5 s and the whole run took 0.82 of the time (alternating, medians of
-# 3), the companion still done before the loop. +5, not more: a machine busy with other work still gives the
-# companion a quarter of a core's share, where +10 would leave it a tenth and the run waiting at its end.
+# 1.6-6.7 s of convoy_8's 30-37 s (/proc/PID/schedstat, in a slow spell of this VM): the supervisor's rows and
+# the companion often shared its core. At +5 it waited 0.6-1.5 s, the companion still done before the loop;
+# the whole run 0.82 (3 alternating pairs) and 0.967 (bench_commits.py, 5 pairs). +5, not more: a machine busy
+# with other work still gives the companion a quarter of a core's share, where +10 would leave it a tenth
+# and the run waiting for it at its end.
 NICE = 5
 
 
