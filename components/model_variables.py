@@ -9,7 +9,6 @@ file its ``_build_physics`` reads (:func:`used_parameters`), flattened to ``"sec
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,18 +16,10 @@ from typing import Any
 
 from .errors import ParameterError
 from .file_cache import FileCache
+from .parameters import plain_copy
 from .units import PARAMETER_UNITS
 
 VERSION = "0.1.0"
-
-
-def _plain_copy(value):
-    """A copy of nested dicts and lists of plain values (what copy.deepcopy does here, at a fraction of its cost)."""
-    if isinstance(value, dict):
-        return {k: _plain_copy(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain_copy(v) for v in value]
-    return value
 
 
 @dataclass(frozen=True)
@@ -99,7 +90,7 @@ def flatten(params: dict, keys: list[tuple[str, str]]) -> dict[str, Any]:
 
 def unflatten(flat: dict[str, Any], base: dict) -> dict:
     """Nested parameters: ``base`` (deep-copied) with every flat value written back."""
-    params = copy.deepcopy(base)
+    params = plain_copy(base)
     lists: dict[tuple[str, str], dict[int, Any]] = {}
     for name, value in flat.items():
         section, _, key = name.partition(".")

@@ -22,7 +22,6 @@ from .model_variables import (
     VERSION,
     Var,
     _param_var,
-    _plain_copy,
     _real_in,
     _real_out,
     flatten,
@@ -50,7 +49,6 @@ __all__ = [
     "used_parameters",
     "_SampledController",
     "_param_var",
-    "_plain_copy",
     "_real_in",
     "_real_out",
 ]

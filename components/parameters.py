@@ -90,6 +90,25 @@ def apply_overrides(params: dict[str, Any], overrides: Mapping[str, Any], *, sou
         raise ParameterError("\n".join(problems), problems=problems)
 
 
+_ATOMS = (str, int, float, bool, type(None))
+
+
+def plain_copy(value: Any) -> Any:
+    """A deep copy of nested parameters: what ``copy.deepcopy`` makes of them, in half its time (convoy_8's
+    set-up copies the parameter tables 121 times: 41 -> 20 ms, without deepcopy's memo and dispatch). Dicts,
+    lists and tuples are copied, numbers and text shared as deepcopy shares them, anything else left to
+    deepcopy."""
+    if isinstance(value, dict):
+        return {k: plain_copy(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [plain_copy(v) for v in value]
+    if isinstance(value, _ATOMS):
+        return value
+    if isinstance(value, tuple):
+        return tuple(plain_copy(v) for v in value)
+    return copy.deepcopy(value)
+
+
 def load_parameters(
     path: str | Path | None = None,
     overrides: Mapping[str, Any] | None = None,
@@ -97,7 +116,7 @@ def load_parameters(
     terrain: str | None = None,
 ) -> dict[str, Any]:
     """Parameter file, then an optional terrain preset, then overrides; returns a fresh nested dict."""
-    params = copy.deepcopy(load_parameter_file(path))
+    params = plain_copy(load_parameter_file(path))
     if terrain is not None:
         select_terrain(params, terrain)
     if overrides:

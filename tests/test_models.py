@@ -116,6 +116,44 @@ def test_list_parameters_are_one_based_and_written_back_in_place():
     assert p["transmission"]["gear_ratios"][2] == ratios[2] and "initial" not in back  # base untouched
 
 
+_leaf = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(allow_nan=False), st.text(max_size=4))
+_nested = st.recursive(
+    _leaf,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4),
+        st.tuples(inner, inner),
+        st.dictionaries(st.text(max_size=4), inner, max_size=4),
+        st.builds(np.array, st.lists(st.floats(allow_nan=False), max_size=3)),
+    ),
+    max_leaves=20,
+)
+
+
+def _containers(value):
+    """Every mutable container inside ``value`` (dicts, lists, arrays), itself included."""
+    if isinstance(value, dict):
+        yield value
+        for v in value.values():
+            yield from _containers(v)
+    elif isinstance(value, (list, tuple)):
+        if isinstance(value, list):
+            yield value
+        for v in value:
+            yield from _containers(v)
+    elif isinstance(value, np.ndarray):
+        yield value
+
+
+@settings(max_examples=200, deadline=None)
+@given(_nested)
+def test_the_parameters_copy_is_deepcopys_and_shares_no_container(value):
+    from components.parameters import plain_copy
+
+    copied, deep = plain_copy(value), copy.deepcopy(value)
+    assert repr(copied) == repr(deep)  # the same types and values, arrays included
+    assert not {id(c) for c in _containers(copied)} & {id(c) for c in _containers(value)}
+
+
 def test_unknown_parameter_is_rejected():
     with pytest.raises(ParameterError, match="no parameter 'engine.J_x'"):
         models.EngineModel().set_parameter("engine.J_x", 1.0)
