@@ -94,6 +94,12 @@ def cmd_run(args) -> int:
         )
 
 
+def _seconds(wall: float) -> str:
+    """A wall time as people read it: tenths from a second on, two significant digits below (a short run's
+    0.033 s is not "0.0 s")."""
+    return f"{wall:.1f}" if wall >= 0.95 else f"{wall:.2g}"
+
+
 def _run_into(experiment, out: Path, args, outdir, budget) -> int:
     from orchestrator.figures import FigureDrawers
     from orchestrator.plots import FIGURES, vehicles_of_instances
@@ -149,7 +155,7 @@ def _simulate_and_report(experiment, out: Path, args, outdir, budget, drawers) -
     print(
         f"wrote {csv_path}: {experiment.description.path.name}, {ran.algorithm}, step {ran.step:g} s, "
         f"{ran.stop - ran.start:g} s "
-        f"simulated in {result.wall_time:.1f} s wall ({result.real_time_factor:.1f}x real time)"
+        f"simulated in {_seconds(result.wall_time)} s wall ({result.real_time_factor:.1f}x real time)"
     )
     busiest = sorted(prof.do_step.items(), key=lambda kv: -kv[1])
     print(
@@ -476,7 +482,7 @@ def cmd_reference(args) -> int:
         )
         print(
             f"wrote {csv_path} ({len(result.time)} rows, {len(result.columns)} signals) "
-            f"in {result.wall_time:.1f} s wall, {stop / result.wall_time:.1f}x real time; "
+            f"in {_seconds(result.wall_time)} s wall, {stop / result.wall_time:.1f}x real time; "
             f"{result.stats['clutch_events']} clutch events, {result.stats['shifts']} shifts"
         )
         if not args.no_plots:  # the way points from waypoints.json beside the CSV

@@ -6,6 +6,7 @@ import csv
 import hashlib
 import json
 import math
+import re
 import shutil
 from pathlib import Path
 
@@ -66,6 +67,18 @@ def test_run_writes_results_plots_and_a_completed_status(short_run):
     assert {c["sha256"] for c in run["components"].values()} == {sha(c["fmu"]) for c in run["components"].values()}
     assert len(run["components"]) == 10 and all(len(c["sha256"]) == 64 for c in run["components"].values())
     assert (run["output_interval"], run["sample_time"], run["algorithm"]) == (0.02, 0.1, "gauss-seidel-iterative")
+
+
+def test_the_summary_line_says_a_short_runs_wall_time_as_it_is(tmp_path, capsys):
+    """The wall time and the real-time factor it prints agree with the span simulated: a run shorter
+    than a second is not said to take "0.0 s"."""
+    argv = ["run", str(PAPER), "--stop", "0.2", "-q", "--no-plots", "--no-estimate", "--out", str(tmp_path / "o")]
+    assert main(argv) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("wrote "))
+    found = re.search(r"0.2 s simulated in ([0-9.e-]+) s wall \(([0-9.]+)x real time\)", line)
+    assert found, line
+    wall, factor = float(found[1]), float(found[2])
+    assert wall > 0 and 0.2 / wall == pytest.approx(factor, rel=0.1)
 
 
 def test_rtol_is_the_iterated_masters_tolerance_and_refused_where_nothing_iterates(tmp_path, capsys):
