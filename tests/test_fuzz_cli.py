@@ -190,6 +190,36 @@ def test_a_damaged_results_file_given_to_plot_is_exit_2_without_a_traceback(tmp_
     assert code in (0, 2) and "Traceback" not in err, err
 
 
+SWEEP_TABLES = [
+    b"",
+    b"case_id\n",
+    b"case_id,status,error,payload\nabc,ok,,1\nabc,failed,boom,2\n",
+    b'case_id,a\n1,2,3,4\n"x\n',
+    b"\xff\xfe\x00garbage",
+]
+
+
+@pytest.mark.slow
+@FUZZ
+@given(
+    table=st.one_of(st.sampled_from(SWEEP_TABLES), st.binary(max_size=200)),
+    meta=st.one_of(
+        st.none(), st.sampled_from([b"{}", b"[1]", b"{bad", b'{"axes": 3}', b"\xff"]), st.binary(max_size=40)
+    ),
+)
+@example(table=b"\xff\xfe\x00garbage", meta=None)  # once an internal error (UnicodeDecodeError)
+@example(table=b"", meta=None)  # once an internal error (pandas' EmptyDataError)
+@example(table=b"case_id,a\n1,2\n", meta=b"{bad")  # once an internal error (JSONDecodeError)
+def test_a_damaged_sweep_table_given_to_plot_sweep_is_exit_2_without_a_traceback(tmp_path_factory, capsys, table, meta):
+    work = tmp_path_factory.mktemp("plot_sweep")
+    (work / "results.csv").write_bytes(table)
+    if meta is not None:
+        (work / "sweep.json").write_bytes(meta)
+    code = main(["plot-sweep", str(work), "--out", str(work / "plot.png")])
+    err = capsys.readouterr().err
+    assert code in (0, 2) and "Traceback" not in err and "internal error" not in err, err
+
+
 @pytest.mark.parametrize("workers", ["0", "-1", "x", "1.5"])
 def test_odd_worker_counts_are_bad_input_not_a_hang(workers, capsys):
     code = main(["sweep", str(ROOT / "scenarios" / "sweeps" / "payload_stability.toml"), "--workers", workers])

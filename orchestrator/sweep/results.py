@@ -11,6 +11,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
+from components.problems import opened, read_text
+
 from .spec import _LOG, META_NAME, RESULTS_NAME, SweepError, _canonical
 
 # ---------------------------------------------------------------------------------------------------------
@@ -105,7 +107,15 @@ def read_results(path: str | Path):
         path = path / RESULTS_NAME
     if not path.exists():
         raise SweepError(f"{path}: results file not found")
-    df = read_table(path)
+    import pandas as pd
+
+    try:
+        with opened(path, SweepError, "sweep results table") as f:
+            df = read_table(f)
+    except pd.errors.EmptyDataError:
+        raise SweepError(f"{path}: empty, so not a sweep results table") from None
+    except pd.errors.ParserError as exc:
+        raise SweepError(f"{path}: not a sweep results table ({' '.join(str(exc).split())})") from None
     if "case_id" not in df.columns:
         raise SweepError(f"{path}: not a sweep results table (no 'case_id' column)")
     df = df.drop_duplicates("case_id", keep="last")
@@ -120,4 +130,12 @@ def read_meta(results_path: str | Path) -> dict:
     """The ``sweep.json`` beside a results table (axes, metrics), or {} without one."""
     p = Path(results_path)
     p = (p if p.is_dir() else p.parent) / META_NAME
-    return json.loads(p.read_text()) if p.exists() else {}
+    if not p.exists():
+        return {}
+    try:
+        meta = json.loads(read_text(p, SweepError, "sweep description"))
+    except json.JSONDecodeError as exc:
+        raise SweepError(f"{p}: not the sweep's description (not JSON: {exc})") from None
+    if not isinstance(meta, dict):
+        raise SweepError(f"{p}: not the sweep's description (expected a JSON object)")
+    return meta
