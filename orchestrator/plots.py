@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from components.errors import TraverseError
-from components.problems import Problems, opened
+from components.problems import Problems, opened, read_text
 
 # Fig. 15's quantities: (axis label, column of a vehicle "<vehicle>.<this>", factor from the SI value)
 SIGNAL_PANELS = (
@@ -193,17 +193,57 @@ def draw_figure(
         raise TraverseError(f"{csv_path}: a vehicle's path needs x, y and heading; missing {', '.join(missing)}")
     if len(col["time"]) == 0:
         raise TraverseError(f"{csv_path}: no rows to plot")
+    _check_drawable(csv_path, col)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     if kind == "paths":
         if waypoints is None:
             wp_file = Path(csv_path).with_name("waypoints.json")
-            waypoints = json.loads(wp_file.read_text()) if wp_file.exists() else {}
+            waypoints = read_waypoints(wp_file) if wp_file.exists() else {}
         fig = _paths_figure(plt, col, names, waypoints, colors)
     elif kind == "signals":
         fig = (prepared.fill(col) if prepared is not None else None) or _signals_figure(plt, col, names, colors)
     else:
         raise ValueError(f"no figure {kind!r}: one of {', '.join(FIGURES)}")
     return save_tight(fig, out_dir / f"{kind}.png")
+
+
+# Beyond this a figure's axes cannot span the values: matplotlib's margins and ticks overflow to inf
+_LARGEST_DRAWN = 1e300
+
+
+def _check_drawable(csv_path, col: dict[str, np.ndarray]) -> None:
+    """Every column a figure can draw, or a TraverseError naming each that it cannot (all at once): finite
+    values beyond what an axis spans. (Non-finite ones are left out of the lines, as matplotlib does.)"""
+    problems = Problems()
+    for name, values in col.items():
+        finite = np.abs(values[np.isfinite(values)])
+        if finite.size and finite.max() > _LARGEST_DRAWN:
+            problems.add(f"{name} reaches {finite.max():.3g}, beyond what a figure's axis can span")
+    problems.raise_if_any(TraverseError, csv_path)
+
+
+def read_waypoints(path: Path) -> dict[str, list[list[float]]]:
+    """``waypoints.json`` (what ``traverse reference`` writes beside its CSV): each vehicle's way points as
+    [X, Y] pairs of finite numbers [m]; anything else is a TraverseError naming the file and every entry
+    that is wrong."""
+    try:
+        data = json.loads(read_text(path, TraverseError, "way points file"))
+    except json.JSONDecodeError as exc:
+        raise TraverseError(f"{path}: not a way points file (not JSON: {exc})") from None
+    if not isinstance(data, dict):
+        raise TraverseError(f"{path}: not a way points file (expected an object of vehicle: [[X, Y], ...])")
+    problems = Problems()
+    for vehicle, points in data.items():
+        ok = isinstance(points, list) and all(
+            isinstance(p, list)
+            and len(p) == 2
+            and all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in p)
+            for p in points
+        )
+        if not ok:
+            problems.add(f"{vehicle}: expected a list of [X, Y] pairs of finite numbers (m), got {points!r:.60}")
+    problems.raise_if_any(TraverseError, path)
+    return data
 
 
 def save_tight(fig: Any, path: Path, dpi: int = 120) -> Path:

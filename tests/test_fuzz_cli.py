@@ -174,6 +174,8 @@ BAD_CSVS = [
     b"time,a.body.x\n0,one\n",
     b"\xff\xfe\x00garbage",
     b"time,leader.body.x,leader.body.y\n0,nan,1\n",
+    # once an internal error: matplotlib's axis limits overflow to inf
+    b"time,leader.body.x,leader.body.y,leader.body.heading\n0,1e308,1,0\n0.1,-1e308,1,0\n",
 ]
 
 

@@ -123,3 +123,49 @@ def test_a_results_row_is_the_text_csv_writer_writes(t, values):
     assert csv_line(t, values) == out.getvalue()
     if not any(isinstance(v, str) for v in values):  # numbers only: written by repr, the same text
         assert csv_line(t, values, text=False) == out.getvalue()
+
+
+_PATH_HEADER = "time,leader.body.x,leader.body.y,leader.body.heading\n"
+
+
+def test_values_no_axis_can_span_are_bad_input_naming_each_column(tmp_path):
+    """matplotlib's limits overflow to inf beyond about 1e300 ("Axis limits cannot be NaN or Inf", once an
+    internal error of ``traverse plot``): every such column is named, the others drawn as usual."""
+    from components.errors import TraverseError
+    from orchestrator.plots import draw_figure
+
+    path = tmp_path / "results.csv"
+    path.write_text(_PATH_HEADER + "0,1e308,1,0\n0.1,-1e308,-1e301,0\n")
+    with pytest.raises(TraverseError) as caught:
+        draw_figure("paths", path, tmp_path)
+    assert caught.value.problems == [
+        "leader.body.x reaches 1e+308, beyond what a figure's axis can span",
+        "leader.body.y reaches 1e+301, beyond what a figure's axis can span",
+    ]
+    path.write_text(_PATH_HEADER + "0,0,1,0\n0.1,5,nan,0\n0.2,1e6,2,0\n")  # a NaN left out of the line
+    assert draw_figure("paths", path, tmp_path).stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("{bad", "not a way points file (not JSON"),
+        ("[[1, 2]]", "expected an object of vehicle"),
+        ('{"leader": [[1, 2], [3]], "f": 3}', "leader: expected a list of [X, Y] pairs"),
+        ('{"leader": [[1, NaN]]}', "leader: expected a list of [X, Y] pairs"),
+        ('{"leader": [[1, true]]}', "leader: expected a list of [X, Y] pairs"),
+    ],
+)
+def test_a_damaged_waypoints_file_is_bad_input_naming_it(tmp_path, text, expected):
+    from components.errors import TraverseError
+    from orchestrator.plots import draw_figure, read_waypoints
+
+    path = tmp_path / "results.csv"
+    path.write_text(_PATH_HEADER + "0,0,0,0\n0.1,1,0,0\n")
+    (tmp_path / "waypoints.json").write_text(text)
+    with pytest.raises(TraverseError, match=str(tmp_path / "waypoints.json")) as caught:
+        draw_figure("paths", path, tmp_path)
+    assert expected in str(caught.value)
+    (tmp_path / "waypoints.json").write_text('{"leader": [[1.5, 2], [3, -4.0]]}')
+    assert read_waypoints(tmp_path / "waypoints.json") == {"leader": [[1.5, 2], [3, -4.0]]}
+    assert draw_figure("paths", path, tmp_path).stat().st_size > 0
