@@ -38,8 +38,8 @@ def guarded(name: str, command: Callable[[], int], *, debug: bool = False) -> in
         sys.stderr.close()
         return EXIT_SIGPIPE
     except OSError as exc:  # a file or directory that is not there, not readable, not writable
-        where = exc.filename if exc.filename is not None else "a file"
-        print(f"{name}: error: {where}: {exc.strerror or exc}", file=sys.stderr)
+        where = f"{exc.filename}: " if exc.filename is not None else ""  # a socket's or a timeout's has none
+        print(f"{name}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:  # a second Ctrl-C: abort at once
         print(f"{name}: aborted", file=sys.stderr)

@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
+from .errors import OrchestratorError
 from .fmi.extraction import drop_fmu_resource_paths
 
 T = TypeVar("T")
@@ -83,7 +84,14 @@ class WorkerPool:
             from dask.distributed import Client
 
             if self.scheduler is not None:
-                self._own_client = self._client = Client(self.scheduler)
+                try:
+                    self._own_client = self._client = Client(self.scheduler)
+                except (OSError, ValueError, TypeError) as exc:  # not there, not answering, not an address
+                    raise OrchestratorError(
+                        f"--scheduler {self.scheduler!r}: no Dask scheduler to use there "
+                        f"({' '.join(str(exc).split()) or type(exc).__name__}); expected the address of a "
+                        "running one, such as tcp://host:8786"
+                    ) from None
             else:
                 self._own_cluster = local_cluster(self.workers)
                 self._own_client = self._client = Client(self._own_cluster)

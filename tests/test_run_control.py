@@ -184,6 +184,28 @@ def test_an_internal_error_is_one_line_and_exit_3_and_debug_shows_the_traceback(
     assert "Traceback (most recent call last)" in capsys.readouterr().err
 
 
+def test_an_os_error_says_its_file_or_only_what_it_is(monkeypatch, capsys):
+    """A file's error names the file; a socket's or a timeout's (no file) is said as it is, without the
+    "a file:" it once had in front."""
+    import orchestrator.cli as cli
+
+    def timed_out(args):
+        raise TimeoutError("Timed out trying to connect to tcp://127.0.0.1:1 after 30 s")
+
+    def unreadable(args):
+        raise PermissionError(13, "Permission denied", "/somewhere/results.csv")
+
+    monkeypatch.setattr(cli, "cmd_build", timed_out)
+    assert main(["build"]) == EXIT_BAD_INPUT
+    assert (
+        capsys.readouterr().err
+        == "traverse build: error: Timed out trying to connect to tcp://127.0.0.1:1 after 30 s\n"
+    )
+    monkeypatch.setattr(cli, "cmd_build", unreadable)
+    assert main(["build"]) == EXIT_BAD_INPUT
+    assert capsys.readouterr().err == "traverse build: error: /somewhere/results.csv: Permission denied\n"
+
+
 def test_bad_option_values_are_exit_2_without_a_traceback(capsys):
     assert main(["run", str(PAPER), "--stop", "soon"]) == EXIT_BAD_INPUT
     assert main(["no-such-command"]) == EXIT_BAD_INPUT

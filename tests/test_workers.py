@@ -74,3 +74,19 @@ def test_study_step_with_two_jobs_prints_its_progress_without_the_clusters_chatt
     assert "recommended: gauss-seidel-iterative" in out.stdout
     assert "gauss-seidel-iterative" in out.stderr  # the progress lines
     assert "INFO" not in out.stderr and "distributed" not in out.stderr, out.stderr
+
+
+@pytest.mark.parametrize("address", ["garbage:::x", "", "tcp://"])
+def test_a_scheduler_address_that_is_none_is_bad_input_naming_it(address, capsys, tmp_path):
+    """Once an internal error (dask's ValueError); an address nothing answers at takes dask's 30 s connect
+    timeout and is the same error (an OSError)."""
+    from orchestrator.cli import main
+    from orchestrator.errors import OrchestratorError
+
+    with WorkerPool(2, scheduler=address) as p, pytest.raises(OrchestratorError, match="--scheduler") as caught:
+        _ = p.client
+    assert "expected the address of a running one" in str(caught.value)
+    sweep = os.path.join(os.path.dirname(__file__), "..", "scenarios", "sweeps", "smoke.toml")
+    assert main(["sweep", sweep, "--scheduler", address, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert f"--scheduler {address!r}" in err and "internal error" not in err
