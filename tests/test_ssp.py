@@ -111,6 +111,19 @@ def exported(tmp_path_factory):
     return scenario, structure, result
 
 
+def test_an_archive_path_that_cannot_be_written_is_named_as_given(tmp_path):
+    """Once the error named the temporary file beside it ("x.ssp.part: Is a directory"); nothing is left."""
+    with pytest.raises(SspError, match="a directory; expected the path of the archive to write"):
+        export_scenario(SCENARIO, tmp_path, overrides=OVERRIDES)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    target = blocker / "lf.ssp"  # under a file: no directory can be made there
+    with pytest.raises(SspError) as caught:
+        export_scenario(SCENARIO, target, overrides=OVERRIDES)
+    assert caught.value.problems[0].startswith(f"{target}: cannot be written (")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+
+
 def test_export_is_valid_against_the_ssp_schemas(exported, tmp_path):
     _, _, result = exported
     assert validate_ssp(result.path) == []

@@ -330,14 +330,23 @@ def export_ssp(
     if problems:
         raise SspError(problems, what="export")
     members = {SSD_NAME: etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True), **members}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".part")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for member, content in members.items():
-            zi = zipfile.ZipInfo(member, date_time=(1980, 1, 1, 0, 0, 0))
-            zi.compress_type = zipfile.ZIP_DEFLATED
-            zf.writestr(zi, content if isinstance(content, bytes) else Path(content).read_bytes())
-    tmp.replace(out)
+    if out.is_dir():
+        raise SspError([f"{out}: a directory; expected the path of the archive to write (.ssp)"], what="export")
+    tmp = out.with_name(out.name + ".part")  # the archive appears whole or not at all
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            for member, content in members.items():
+                zi = zipfile.ZipInfo(member, date_time=(1980, 1, 1, 0, 0, 0))
+                zi.compress_type = zipfile.ZIP_DEFLATED
+                zf.writestr(zi, content if isinstance(content, bytes) else Path(content).read_bytes())
+        tmp.replace(out)
+    except OSError as exc:  # the user's path named, not the temporary one beside it
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise SspError([f"{out}: cannot be written ({exc.strerror or exc})"], what="export") from None
     for w in warnings:
         _LOG.warning("%s: %s", out, w)
     return SspExport(path=out, elements=dict(elements), warnings=tuple(warnings))
