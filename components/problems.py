@@ -57,6 +57,20 @@ def read_toml(path: str | Path, error: type[TraverseError], what: str) -> dict[s
         raise error(f"{path}: not valid TOML ({exc})") from None
 
 
+def read_json_object(path: str | Path, error: type[TraverseError], what: str, shape: str = "") -> dict[str, Any]:
+    """The JSON object in the file at ``path``, or ``error`` naming the file and what is wrong with it (see
+    :func:`read_text`; not JSON; JSON but not an object: ``shape`` says what is expected instead)."""
+    import json
+
+    try:
+        data = json.loads(read_text(path, error, what))
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: not a {what} (not JSON: {exc})") from None
+    if not isinstance(data, dict):
+        raise error(f"{path}: not a {what} (expected {shape or 'a JSON object'})")
+    return data
+
+
 class Problems(list[str]):
     """The problems of one input, in the order found, each naming where it is (a list of messages)."""
 

@@ -7,7 +7,6 @@ followers are read from ``waypoints.json`` next to the CSV when present.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from array import array
 from collections.abc import Callable, Iterable, Sequence
@@ -17,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from components.errors import TraverseError
-from components.problems import Problems, opened, read_text
+from components.problems import Problems, opened, read_json_object
 
 # Fig. 15's quantities: (axis label, column of a vehicle "<vehicle>.<this>", factor from the SI value)
 SIGNAL_PANELS = (
@@ -226,12 +225,7 @@ def read_waypoints(path: Path) -> dict[str, list[list[float]]]:
     """``waypoints.json`` (what ``traverse reference`` writes beside its CSV): each vehicle's way points as
     [X, Y] pairs of finite numbers [m]; anything else is a TraverseError naming the file and every entry
     that is wrong."""
-    try:
-        data = json.loads(read_text(path, TraverseError, "way points file"))
-    except json.JSONDecodeError as exc:
-        raise TraverseError(f"{path}: not a way points file (not JSON: {exc})") from None
-    if not isinstance(data, dict):
-        raise TraverseError(f"{path}: not a way points file (expected an object of vehicle: [[X, Y], ...])")
+    data = read_json_object(path, TraverseError, "way points file", "an object of vehicle: [[X, Y], ...]")
     problems = Problems()
     for vehicle, points in data.items():
         ok = isinstance(points, list) and all(

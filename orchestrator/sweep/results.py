@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
-from components.problems import opened, read_text
+from components.problems import opened, read_json_object
 
 from .spec import _LOG, META_NAME, RESULTS_NAME, SweepError, _canonical
 
@@ -130,12 +129,4 @@ def read_meta(results_path: str | Path) -> dict:
     """The ``sweep.json`` beside a results table (axes, metrics), or {} without one."""
     p = Path(results_path)
     p = (p if p.is_dir() else p.parent) / META_NAME
-    if not p.exists():
-        return {}
-    try:
-        meta = json.loads(read_text(p, SweepError, "sweep description"))
-    except json.JSONDecodeError as exc:
-        raise SweepError(f"{p}: not the sweep's description (not JSON: {exc})") from None
-    if not isinstance(meta, dict):
-        raise SweepError(f"{p}: not the sweep's description (expected a JSON object)")
-    return meta
+    return read_json_object(p, SweepError, "sweep description") if p.exists() else {}
