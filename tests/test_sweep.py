@@ -488,6 +488,33 @@ def test_a_results_table_from_before_the_replayed_column_is_continued_in_its_lay
         ResultsFile(path, columns).existing()
 
 
+@pytest.mark.parametrize(
+    "content",
+    [b"\xff\xfe\x00garbage", b"\xff\xfe\x00garbage\nmore\n", b"no newline at all", b"a,b\n1,2\npartial"],
+)
+def test_a_file_in_the_way_that_is_no_results_table_is_refused_and_left_as_it_is(tmp_path, content):
+    """Once its "incomplete last line" was cut before the header was read: a file without a newline lost
+    everything, and one not UTF-8 was an internal error."""
+    from orchestrator.sweep.results import ResultsFile
+
+    path = tmp_path / "results.csv"
+    path.write_bytes(content)
+    with pytest.raises(SweepError, match="not a sweep results table|written by a sweep with other columns"):
+        ResultsFile(path, list(load_sweep(SMOKE).columns)).existing()
+    assert path.read_bytes() == content
+
+
+def test_a_torn_last_row_is_cut_even_inside_a_character(tmp_path):
+    from orchestrator.sweep.results import ResultsFile
+
+    columns = list(load_sweep(SMOKE).columns)
+    path = tmp_path / "results.csv"
+    whole = (",".join(columns) + "\n" + ",".join("x" if c == "case_id" else "" for c in columns) + "\n").encode()
+    path.write_bytes(whole + "y,schlitten ü".encode()[:-1])  # killed in the middle of the row's last character
+    assert [r["case_id"] for r in ResultsFile(path, columns).existing()] == ["x"]
+    assert path.read_bytes() == whole
+
+
 def test_the_plan_shares_only_what_two_cases_have_alike():
     """The smoke sweep: four valid cases in two pairs (the sled's eta reaches the leader); the invalid case
     is not planned (it cannot be loaded), the case whose steering diverges has a leader of its own."""

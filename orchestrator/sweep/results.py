@@ -63,22 +63,37 @@ class ResultsFile:
         if not self.path.exists() or self.path.stat().st_size == 0:
             return []
         raw = self.path.read_bytes()
-        if not raw.endswith(b"\n"):
-            cut = raw.rfind(b"\n") + 1
-            _LOG.warning("%s: dropping an incomplete last line (%d bytes)", self.path, len(raw) - cut)
-            with open(self.path, "r+b") as fh:
-                fh.truncate(cut)
-            raw = raw[:cut]
-        reader = csv.reader(io.StringIO(raw.decode("utf-8"), newline=""))
-        header = next(reader, None)
-        if header is not None and header == [c for c in self.columns if c not in ADDED_COLUMNS]:
+        # The header first, and the file left as it is unless it is this sweep's table: only a table of
+        # ours may lose a torn last line (a file that is no results table at all once lost everything).
+        first, newline, _ = raw.partition(b"\n")
+        try:
+            header = next(csv.reader([first.decode("utf-8")])) if newline else None
+        except UnicodeDecodeError:
+            header = None
+        if header is None:
+            raise SweepError(
+                f"{self.path}: not a sweep results table (no first line naming its columns); use another --out "
+                f"directory or remove the file"
+            )
+        if header == [c for c in self.columns if c not in ADDED_COLUMNS]:
             self.columns = header  # a table from before a column was added: appended to in its own layout
         if header != self.columns:
             raise SweepError(
-                f"{self.path}: written by a sweep with other columns ({', '.join(header or [])}); "
+                f"{self.path}: written by a sweep with other columns ({', '.join(header)}); "
                 f"this sweep writes {', '.join(self.columns)}. Use another --out directory or "
                 f"remove the file"
             )
+        cut = raw.rfind(b"\n") + 1  # a torn last line may end inside a character: decoded without it
+        try:
+            text = raw[:cut].decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise SweepError(f"{self.path}: not UTF-8 text (byte {exc.start}), so not a sweep results table") from None
+        if cut < len(raw):
+            _LOG.warning("%s: dropping an incomplete last line (%d bytes)", self.path, len(raw) - cut)
+            with open(self.path, "r+b") as fh:
+                fh.truncate(cut)
+        reader = csv.reader(io.StringIO(text, newline=""))
+        next(reader)  # the header, read above
         return [dict(zip(header, r)) for r in reader if len(r) == len(header)]
 
     def append(self, row: Mapping[str, Any]) -> None:
