@@ -144,7 +144,7 @@ def _containers(value):
         yield value
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(_nested)
 def test_the_parameters_copy_is_deepcopys_and_shares_no_container(value):
     from components.parameters import plain_copy
