@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from orchestrator.sweep import (
     STATUS_FAILED,
@@ -502,6 +504,28 @@ def test_a_file_in_the_way_that_is_no_results_table_is_refused_and_left_as_it_is
     with pytest.raises(SweepError, match="not a sweep results table|written by a sweep with other columns"):
         ResultsFile(path, list(load_sweep(SMOKE).columns)).existing()
     assert path.read_bytes() == content
+
+
+@settings(max_examples=60, deadline=None)
+@given(head=st.booleans(), tail=st.binary(max_size=120))
+def test_any_file_in_the_way_is_read_as_this_sweeps_rows_or_refused_untouched(tmp_path_factory, head, tail):
+    """Whatever bytes the results file holds: the rows of this sweep's table (a torn last line cut, the only
+    change ever made to the file), or a SweepError with the file as it was."""
+    from orchestrator.sweep.results import ResultsFile
+
+    columns = list(load_sweep(SMOKE).columns)
+    path = tmp_path_factory.mktemp("in_the_way") / "results.csv"
+    content = ((",".join(columns) + "\n").encode() if head else b"") + tail
+    path.write_bytes(content)
+    try:
+        rows = ResultsFile(path, columns).existing()
+    except SweepError:
+        assert path.read_bytes() == content
+        return
+    after = path.read_bytes()
+    cut = content.startswith(after) and after.endswith(b"\n") and b"\n" not in content[len(after) :]
+    assert after == content or cut
+    assert all(set(r) == set(columns) for r in rows)
 
 
 def test_a_torn_last_row_is_cut_even_inside_a_character(tmp_path):
