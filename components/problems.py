@@ -8,6 +8,8 @@ them, so one run of a command lists every mistake, not the first one.
 from __future__ import annotations
 
 import difflib
+import os
+import stat
 import tomllib
 from collections.abc import Callable, Collection, Iterable, Iterator
 from contextlib import contextmanager
@@ -30,6 +32,8 @@ def opened(path: str | Path, error: type[TraverseError], what: str, *, newline: 
     (``what`` names the kind of file: "scenario file")."""
     try:
         with open(path, encoding="utf-8", newline=newline) as f:
+            if stat.S_ISCHR(os.fstat(f.fileno()).st_mode):  # /dev/zero would be read until memory ran out
+                raise error(f"{path}: a device, not a {what}")
             yield f
     except FileNotFoundError:
         raise error(f"{path}: {what} not found") from None
@@ -41,11 +45,17 @@ def opened(path: str | Path, error: type[TraverseError], what: str, *, newline: 
         raise error(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
 
 
+MAX_TEXT = 64 << 20  # characters of a text input (a scenario, a sweep, a parameter file: kilobytes in practice)
+
+
 def read_text(path: str | Path, error: type[TraverseError], what: str) -> str:
     """The UTF-8 text of the file at ``path``, or ``error`` naming the file and what is wrong with it (see
     :func:`opened`)."""
     with opened(path, error, what) as f:
-        return f.read()
+        text = f.read(MAX_TEXT + 1)
+    if len(text) > MAX_TEXT:
+        raise error(f"{path}: larger than {MAX_TEXT >> 20} MiB, so not a {what}")
+    return text
 
 
 def read_toml(path: str | Path, error: type[TraverseError], what: str) -> dict[str, Any]:

@@ -87,6 +87,8 @@ def _fields(line: str) -> list[str]:
 
 def _lines(path: Path) -> tuple[list[str], bool]:
     """The lines of ``path`` and whether its last one is whole (ends with a newline, as the recorder writes)."""
+    if path.is_char_device():  # /dev/zero would be read until memory ran out
+        raise ResultsCsvError(f"{path}: a device, not a results CSV")
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:

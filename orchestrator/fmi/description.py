@@ -270,6 +270,8 @@ def read_fmu(path: str | Path, *, strict: bool = True) -> FmuInfo:
         raise FmuLoadError(path, "no such file")
     if path.is_dir():
         raise FmuLoadError(path, "is a directory, not an FMU file")
+    if not path.is_file():  # zipfile would read /dev/zero until memory ran out
+        raise FmuLoadError(path, "is a device or a pipe, not an FMU file")
     # Expanding a scenario reads each FMU once per instance and check, strictly and leniently; the
     # description is immutable, and one parse serves both (a strict read is a lenient one without problems).
     info = DESCRIPTIONS.get(path, _read_fmu)
