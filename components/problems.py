@@ -25,6 +25,18 @@ def close_match(word: str, options: Iterable[str], cutoff: float = 0.6) -> str:
     return f" (did you mean {hint[0]!r}?)" if hint else ""
 
 
+def repeated(names: Iterable[str]) -> list[str]:
+    """The names that appear more than once, each once, in the order they first appear (a table's header with
+    two columns of one name is ambiguous: which one is meant?)."""
+    seen: set[str] = set()
+    twice: dict[str, None] = {}
+    for name in names:
+        if name in seen:
+            twice[name] = None
+        seen.add(name)
+    return list(twice)
+
+
 @contextmanager
 def opened(path: str | Path, error: type[TraverseError], what: str, *, newline: str | None = None) -> Iterator[TextIO]:
     """The file at ``path`` open as UTF-8 text, for reading it in pieces; what goes wrong opening or reading it

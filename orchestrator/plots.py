@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from components.errors import TraverseError
-from components.problems import Problems, opened, read_json_object
+from components.problems import Problems, opened, read_json_object, repeated
 
 # Fig. 15's quantities: (axis label, column of a vehicle "<vehicle>.<this>", factor from the SI value)
 SIGNAL_PANELS = (
@@ -77,6 +77,8 @@ def _read_rows(path: Path, reader, choose, problems: Problems) -> dict[str, np.n
         header: list[str] = next((r for r in reader if not skipped(r)), [])
         if not header or header[0] != "time":
             raise TraverseError(f"{path}: not a results file (the first column must be 'time')")
+        if twice := repeated(header):
+            raise TraverseError(f"{path}: the column(s) {', '.join(twice)} named more than once: which is meant?")
         columns = ResultColumns(header, choose)
         for r in reader:
             if skipped(r):

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from components.errors import TraverseError
+from components.problems import repeated
 
 
 class ResultsCsvError(TraverseError, ValueError):
@@ -42,6 +43,8 @@ def read_columns(path: Path, choose: Callable[[tuple[str, ...]], Sequence[str]])
     header = tuple(_fields(lines[0]))
     if header[0] != "time":
         raise ResultsCsvError(f"{path}: not a results file (its first line must name the columns, 'time' first)")
+    if twice := repeated(header):
+        raise ResultsCsvError(f"{path}: the column(s) {', '.join(twice)} named more than once: which is meant?")
     wanted = list(choose(header))
     missing = [n for n in wanted if n not in header]
     if missing:

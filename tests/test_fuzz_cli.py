@@ -174,6 +174,7 @@ BAD_CSVS = [
     b"time,a.body.x\n0,one\n",
     b"\xff\xfe\x00garbage",
     b"time,leader.body.x,leader.body.y\n0,nan,1\n",
+    b"time,a.body.x,a.body.y,a.body.heading,a.body.x\n0,1,1,0,2\n",  # once drawn from the first of the two
     # once an internal error: matplotlib's axis limits overflow to inf
     b"time,leader.body.x,leader.body.y,leader.body.heading\n0,1e308,1,0\n0.1,-1e308,1,0\n",
 ]

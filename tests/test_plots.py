@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 
 import numpy as np
 import pytest
@@ -169,3 +170,19 @@ def test_a_damaged_waypoints_file_is_bad_input_naming_it(tmp_path, text, expecte
     (tmp_path / "waypoints.json").write_text('{"leader": [[1.5, 2], [3, -4.0]]}')
     assert read_waypoints(tmp_path / "waypoints.json") == {"leader": [[1.5, 2], [3, -4.0]]}
     assert draw_figure("paths", path, tmp_path).stat().st_size > 0
+
+
+def test_a_column_named_twice_is_bad_input_for_the_figures_and_the_replay(tmp_path):
+    """Both readers took the first of the two silently; which one a figure showed was a guess."""
+    from components.errors import TraverseError
+    from orchestrator.replay_csv import ResultsCsvError, read_columns
+
+    path = tmp_path / "results.csv"
+    path.write_text(_PATH_HEADER.rstrip("\n") + ",leader.body.x,a,a\n0,0,0,0,5,1,2\n")
+    expected = "the column(s) leader.body.x, a named more than once"
+    with pytest.raises(TraverseError, match=re.escape(expected)):
+        read_results(path)
+    with pytest.raises(ResultsCsvError, match=re.escape(expected)):
+        read_columns(path, lambda header: ["leader.body.y"])
+    path.write_text(_PATH_HEADER + "0,0,0,0\n")
+    assert list(read_results(path)) == ["time", "leader.body.x", "leader.body.y", "leader.body.heading"]
