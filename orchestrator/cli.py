@@ -10,9 +10,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import math
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from .boundary import guarded
 from .commands import (
@@ -48,39 +49,25 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _positive_seconds(text: str) -> float:
-    """An argparse type: a finite number of seconds above 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}") from None
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text}")
-    return value
+def _float_in(ok: Callable[[float], bool], expected: str) -> Callable[[str], float]:
+    """An argparse type: a number for which ``ok`` holds, else "expected <expected>, got <text>"."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text}")
+        return value
+
+    return parse
 
 
-def _open_fraction(text: str) -> float:
-    """An argparse type: a number strictly between 0 and 1 (a tolerance relative to a scale)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number between 0 and 1, got {text!r}") from None
-    if not 0 < value < 1:
-        raise argparse.ArgumentTypeError(f"expected a number between 0 and 1, got {text}")
-    return value
-
-
-def _positive_fraction(text: str) -> float:
-    """An argparse type: a finite number above 0 (a fraction of the error budget)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected a number > 0 (a fraction of the error budget), got {text!r}"
-        ) from None
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a number > 0 (a fraction of the error budget), got {text}")
-    return value
+_positive_seconds = _float_in(lambda v: 0 < v < math.inf, "a number of seconds > 0")
+# a tolerance relative to a scale
+_open_fraction = _float_in(lambda v: 0 < v < 1, "a number between 0 and 1")
+_positive_fraction = _float_in(lambda v: 0 < v < math.inf, "a number > 0 (a fraction of the error budget)")
 
 
 @contextlib.contextmanager
