@@ -11,6 +11,7 @@ calls them.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -174,6 +175,11 @@ def schedule(
     as all of them are ready; only when none is complete (FMUs feeding each other without an algebraic
     loop) does a call take the ready part of one, a read before a write, since reading the outputs that
     are ready is what unblocks the others.
+
+    Each variable counts its unmet needs, each key its blocked variables, and the keys completed by a call
+    wait in a heap for their turn, so nothing is rescanned: convoy_8's largest exchange (557 variables) is
+    ordered in 7 ms instead of 22, a 32-tractor convoy's (2261) in 34 ms instead of 360. The calls are those
+    of the rescan that defined them, in its order (``tests/test_schedule.py``, hypothesis).
     """
     s = structure
     gets, sets = set(ex.outputs), set(ex.inputs)
@@ -190,39 +196,76 @@ def schedule(
             groups.setdefault((node[0], direction, kind), []).append((direction, node))
     pos = {n: i for i, n in enumerate(names)}
     keys = sorted(groups, key=lambda k: (pos[k[0]], k[1], ALL_CALL_TYPES.index(k[2])))
+    reads_first = sorted(keys, key=lambda k: k[1] != "get")
+    # what is left of each key, in its order (a dict: removal keeps the order)
+    remaining = {key: dict.fromkeys(nodes) for key, nodes in groups.items()}
+    key_of = {x: key for key, nodes in groups.items() for x in nodes}
+    dependents: dict[tuple[str, Node], list[tuple[str, Node]]] = {x: [] for x in needs}
+    waiting = dict.fromkeys(needs, 0)  # how many needs of variables not yet called name it
+    for x, ps in needs.items():
+        for p in ps:
+            dependents[p].append(x)
+            waiting[p] += 1
+    unmet = {x: len(ps) for x, ps in needs.items()}
+    blocked = {key: sum(1 for x in nodes if unmet[x]) for key, nodes in groups.items()}
+    index = {key: i for i, key in enumerate(keys)}
+    read_order = {key: i for i, key in enumerate(reads_first)}
+    n_ready = {key: len(nodes) - blocked[key] for key, nodes in groups.items()}
+    some_ready = {key for key, n in n_ready.items() if n}
+    # The rescan's passes over the keys in order, each calling every key complete when its turn comes: a
+    # key completed by a call goes to this pass if it comes after the key called, else to the next one.
+    this_pass = [i for i, key in enumerate(keys) if not blocked[key]]
+    next_pass: list[int] = []
+    at = -1  # the key of the last call; -1 before a pass
     done: set = set()
-    remaining = {key: list(nodes) for key, nodes in groups.items()}
+    left = len(needs)
     calls: list[Call] = []
 
     def emit(key, nodes):
+        nonlocal left
         calls.append(Call(key[0], key[1], key[2], [node[1][1] for node in nodes]))
         done.update(nodes)
-        remaining[key] = [x for x in remaining[key] if x not in done]
+        left -= len(nodes)
+        n_ready[key] -= len(nodes)
+        if not n_ready[key]:
+            some_ready.discard(key)
+        for x in nodes:
+            del remaining[key][x]
+            for p in needs[x]:
+                waiting[p] -= 1
+            for d in dependents[x]:
+                unmet[d] -= 1
+                if not unmet[d]:
+                    k = key_of[d]
+                    blocked[k] -= 1
+                    n_ready[k] += 1
+                    some_ready.add(k)
+                    if not blocked[k]:
+                        heapq.heappush(this_pass if index[k] > at else next_pass, index[k])
 
-    def unblocks(part, pending):
-        after = done | set(part)
-        return any(set(needs[x]) & set(part) and all(p in after for p in needs[x]) for x in pending)
+    def unblocks(part):
+        """Whether calling ``part`` makes some variable not yet called ready that needs one of them."""
+        after = set(part)
+        return any(
+            d not in done and all(p in done or p in after for p in needs[d]) for x in part for d in dependents[x]
+        )
 
-    while any(remaining.values()):
-        progressed = False
-        for key in keys:
-            left = remaining[key]
-            if left and all(p in done for x in left for p in needs[x]):
-                emit(key, list(left))
-                progressed = True
-        if progressed:
+    while left:
+        if this_pass:
+            at = heapq.heappop(this_pass)
+            emit(keys[at], list(remaining[keys[at]]))
             continue
+        if next_pass:
+            this_pass, next_pass = next_pass, []
+            continue
+        at = -1
         # Nothing complete: a partial call, a read before a write. Preferably one that completes what
         # a pending call waits for; else one of what is waited for; else any: a value not waited for
         # goes later, with the rest of its call (fewer calls).
-        pending = [x for key in keys for x in remaining[key]]
-        waited = {p for x in pending for p in needs[x]}
         for rule in ("unblocks", "waited", "any"):
-            for key in sorted(keys, key=lambda k: k[1] != "get"):
-                ready = [
-                    x for x in remaining[key] if all(p in done for p in needs[x]) and (rule == "any" or x in waited)
-                ]
-                if ready and (rule != "unblocks" or unblocks(ready, pending)):
+            for key in sorted(some_ready, key=read_order.__getitem__):
+                ready = [x for x in remaining[key] if not unmet[x] and (rule == "any" or waiting[x])]
+                if ready and (rule != "unblocks" or unblocks(ready)):
                     emit(key, ready)
                     break
             else:
