@@ -135,7 +135,7 @@ class Simulation:
                 inst = RecordedInstance(info, c.name, self.recorded)
             else:
                 inst = make_instance(
-                    info, c.name, self._extractions.directory(info), tolerance=c.tolerance, max_step=c.max_step
+                    info, c.name, self._extractions.for_instance(info), tolerance=c.tolerance, max_step=c.max_step
                 )
             inst.attention = self._attention
             inst.instantiate(logging_on=self.logging_on)

@@ -379,3 +379,60 @@ def test_an_error_of_our_fmus_reaches_the_host_once(monkeypatch, caplog, logging
     finally:
         inst.free()
         ex.close()
+
+
+def _unpacked(folder: Path) -> set[str]:
+    return {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_an_fmu_called_directly_is_unpacked_without_binaries_and_one_called_through_them_with_its_own(
+    fmus, tmp_path, monkeypatch
+):
+    import zipfile
+
+    from orchestrator.fmi.description import current_platform
+
+    path = fmus["example_gain"]
+    with zipfile.ZipFile(path) as zf:
+        archived = set(zf.namelist())
+    own = f"binaries/{current_platform()}/"
+    assert any(n.startswith(own) for n in archived)
+    for mode, kind in (("direct", DirectInstance), ("binary", Instance)):
+        monkeypatch.setenv(ENVIRONMENT, mode)
+        info = read_fmu(path, strict=False)
+        ex = Extractions()
+        try:
+            folder = ex.for_instance(info)
+            files = _unpacked(folder)
+            assert type(make_instance(info, "I", folder)) is kind
+            assert {n for n in archived if not n.startswith("binaries/")} <= files
+            assert {n for n in files if n.startswith("binaries/")} == (
+                set() if mode == "direct" else {n for n in archived if n.startswith(own)}
+            )
+            # asked for later, the binaries join the folder the instances already use
+            assert ex.directory(info) == folder
+            assert {n for n in _unpacked(folder) if n.startswith("binaries/")} == {
+                n for n in archived if n.startswith(own)
+            }
+            inst = Instance(info, "B", folder)
+            inst.instantiate()
+            inst.free()
+        finally:
+            ex.close()
+        assert not folder.exists()
+
+    # made by pythonfmu by its name, but without the slave module its binary would load: through the binary
+    monkeypatch.setenv(ENVIRONMENT, "direct")
+    odd = tmp_path / "odd.fmu"
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(odd, "w") as dst:
+        for item in src.infolist():
+            if item.filename != "resources/slavemodule.txt":
+                dst.writestr(item, src.read(item.filename))
+    info = read_fmu(odd, strict=False)
+    ex = Extractions()
+    try:
+        folder = ex.for_instance(info)
+        assert any(n.startswith(own) for n in _unpacked(folder))
+        assert type(make_instance(info, "I", folder)) is Instance
+    finally:
+        ex.close()
