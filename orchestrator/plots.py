@@ -243,10 +243,15 @@ def read_waypoints(path: Path) -> dict[str, list[list[float]]]:
 
 
 def save_tight(fig: Any, path: Path, dpi: int = 120) -> Path:
-    """``fig`` laid out by tight_layout, written to ``path`` and closed."""
+    """``fig`` laid out by tight_layout (left of a figure legend, which :func:`_legend` puts at the right
+    edge), written to ``path`` and closed."""
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    if fig.legends:
+        width = max(legend.get_window_extent().width for legend in fig.legends) / fig.bbox.width
+        fig.tight_layout(rect=(0.0, 0.0, 1.0 - width, 1.0))
+    else:
+        fig.tight_layout()
     # tight_layout leaves a placeholder layout engine behind, and for a figure with an engine savefig draws
     # the whole figure once more before the drawing it saves (a third of signals.png's time); the layout
     # is final here, and the picture the same to the byte
@@ -257,6 +262,40 @@ def save_tight(fig: Any, path: Path, dpi: int = 120) -> Path:
 
 
 _STYLES = ["-", ":", "--", "-."]
+
+# Up to this many vehicles the legend sits inside a panel, as in the paper's figures; more would cover the
+# panel and overflow onto the next ones, so they are listed beside the panels, the figure widened for them.
+_LEGEND_INSIDE = 10
+_LEGEND_ROWS = 40  # entries per column beside the panels
+_LEGEND_COLUMN_WIDTH = 1.5  # inches
+
+# A signal panel spans at least this fraction of its values' magnitude (and at least this much in its unit
+# near zero): a signal that holds still, as in a straight run's steady state, varies by round-off (1e-12
+# of its value), which autoscaling would stretch over the whole panel as if it were motion.
+_STILL = 1e-3
+
+
+def _legend(fig: Any, ax: Any, n_vehicles: int, handles: list | None = None) -> None:
+    """The legend of ``ax``'s lines (or ``handles``): in the panel for a few vehicles, else beside it."""
+    if n_vehicles <= _LEGEND_INSIDE:
+        ax.legend(handles=handles) if handles is not None else ax.legend()
+        return
+    handles = handles if handles is not None else ax.get_legend_handles_labels()[0]
+    columns = math.ceil(len(handles) / _LEGEND_ROWS)
+    fig.set_figwidth(fig.get_figwidth() + columns * _LEGEND_COLUMN_WIDTH)
+    fig.legend(handles=handles, loc="center right", ncols=columns, fontsize="small", frameon=False)
+
+
+def _still_lines_still(ax: Any) -> None:
+    """Widen ``ax``'s y-limits to :data:`_STILL` of its values' magnitude where they span less (the
+    view's limits are fixed then: call after the lines have their data)."""
+    lo, hi = ax.dataLim.intervaly
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return
+    need = _STILL * max(1.0, abs(lo), abs(hi))
+    if hi - lo < need:
+        middle = (lo + hi) / 2
+        ax.set_ylim(middle - 0.55 * need, middle + 0.55 * need)
 
 
 def _paths_figure(plt, col: dict[str, np.ndarray], names: list[str], waypoints: dict, colors: list[str]):
@@ -276,13 +315,22 @@ def _paths_figure(plt, col: dict[str, np.ndarray], names: list[str], waypoints: 
             wps = pts[keep][1:].tolist()  # the first entry is the own start position
         if wps:
             w = np.asarray(wps)
-            ax.plot(w[:, 0], w[:, 1], "o", mfc="none", color=c, markersize=5, label=f"{v} way points")
+            label = f"{v} way points" if len(names) <= _LEGEND_INSIDE else None  # else one entry for all
+            ax.plot(w[:, 0], w[:, 1], "o", mfc="none", color=c, markersize=5, label=label)
             ax.plot(w[-1, 0], w[-1, 1], "x", color=c, markersize=9)
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
-    ax.legend()
+    handles = None
+    if len(names) > _LEGEND_INSIDE:
+        from matplotlib.lines import Line2D
+
+        handles = ax.get_legend_handles_labels()[0]
+        if any(line.get_marker() == "o" for line in ax.get_lines()):
+            mark = Line2D([], [], linestyle="none", marker="o", mfc="none", color="black", label="way points")
+            handles.append(mark)
+    _legend(fig, ax, len(names), handles)
     ax.set_title("Paths (paper Fig. 14)")
     return fig
 
@@ -314,7 +362,9 @@ def _signals_figure(plt, col: dict[str, np.ndarray], names: list[str], colors: l
         return thinned(t, col[name] * scale, _SIGNAL_BUCKETS) if name in col else None
 
     fig, axes, _ = _signal_panels(plt, names, colors, points)
-    axes[0, 0].legend()  # after the lines: its "best" place depends on them
+    for ax in axes.flat:
+        _still_lines_still(ax)
+    _legend(fig, axes[0, 0], len(names))  # after the lines: its "best" place depends on them
     return fig
 
 
@@ -344,6 +394,7 @@ class PreparedSignals:
         for ax in self._axes.flat:
             ax.relim()
             ax.autoscale_view()
-        self._axes[0, 0].legend()
+            _still_lines_still(ax)
+        _legend(self._fig, self._axes[0, 0], len(self.names))
         fig, self._fig = self._fig, None
         return fig

@@ -326,3 +326,98 @@ def test_the_drawer_predicts_whether_it_may_leave_the_idle_class(who):
     assert answer[0] == answer[1], f"predicted {answer[0]}, the kernel answered {answer[1]}"
     if who == "nobody":
         assert answer == "00"  # an unprivileged drawer stays at nice 10, in the normal class
+
+
+def _results_of(path: Path, vehicles: int, columns_of, seconds: float = 12.0) -> dict[str, np.ndarray]:
+    """Results columns of ``vehicles`` tractors (``columns_of(k, t)``), written to ``path`` and read back."""
+    t = np.arange(0.0, seconds, 0.02)
+    names, columns = [], []
+    for k in range(vehicles):
+        for name, values in columns_of(k, t):
+            names.append(f"{'leader' if k == 0 else f'follower{k}'}.{name}")
+            columns.append(values)
+    rows = np.column_stack([t, *columns])
+    lines = [",".join(["time", *names])] + [",".join(repr(float(v)) for v in row) for row in rows]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return read_results(path, _plotted)
+
+
+def test_a_signal_holding_still_is_drawn_still_ahead_and_from_scratch(tmp_path):
+    """A straight run's steady state varies by round-off (1e-12 of a value, 1e-28 near zero): the panel
+    shows a flat line, not that noise stretched over its height; a signal that moves fills its panel."""
+    import matplotlib.pyplot as plt
+
+    from orchestrator.plots import _signals_figure
+
+    still = {"body.speed": 3.018, "body.yaw_rate": 0.0, "engine.speed_rpm": 2201.7, "body.drawbar_angle": 0.0}
+
+    def columns_of(k, t):
+        noise = np.sin(37.0 * t + k)
+        return (
+            *_on_a_curve(k, t),
+            *((sig, value + (1e-12 * value if value else 1e-28) * noise) for sig, value in still.items()),
+            ("body.slip_left", 0.014 + 0.002 * np.sin(t)),
+            ("body.slip_right", 0.014 + 0.002 * np.cos(t)),
+        )
+
+    col = _results_of(tmp_path / "results.csv", 2, columns_of)
+    names = vehicles_of(col)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for fig in (PreparedSignals(names, (0.0, 12.0)).fill(col), _signals_figure(plt, col, names, colors)):
+        for ax, (_, sig, scale) in zip(fig.axes, SIGNAL_PANELS):
+            lo, hi = ax.get_ylim()
+            values = np.concatenate([col[f"{v}.{sig}"] * scale for v in names])
+            share = (values.max() - values.min()) / (hi - lo)  # of the panel's height the line covers
+            if sig in still:
+                assert share < 1e-6, (sig, lo, hi)
+                assert lo < values.min() and values.max() < hi
+                magnitude = max(1.0, abs(still[sig] * scale))
+                assert 1e-3 * magnitude <= hi - lo < 1e-2 * magnitude  # a flat line, its value readable
+            else:
+                assert share > 0.8, (sig, lo, hi)
+        plt.close(fig)
+    ahead = save_tight(PreparedSignals(names, (0.0, 12.0)).fill(col), tmp_path / "ahead.png")
+    fresh = draw_figure("signals", tmp_path / "results.csv", tmp_path / "fresh")
+    assert ahead.read_bytes() == fresh.read_bytes()
+
+
+def _overlap(a, b) -> bool:
+    return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
+
+
+@pytest.mark.parametrize("vehicles", [10, 12, 45])
+def test_a_convoy_too_long_for_a_panel_is_listed_beside_the_panels(vehicles, tmp_path):
+    """Up to ten vehicles the legend is in a panel (as the paper's); more are listed beside the panels,
+    every one of them, the legend overlapping no panel and inside the picture."""
+    import matplotlib.pyplot as plt
+
+    from orchestrator.plots import _paths_figure, _signals_figure
+
+    def columns_of(k, t):
+        return (
+            *_on_a_curve(k, t),
+            *((sig, (k + 1) * np.sin(t * (j + 1)) + j) for j, (_, sig, _) in enumerate(SIGNAL_PANELS)),
+        )
+
+    col = _results_of(tmp_path / "results.csv", vehicles, columns_of, seconds=4.0)
+    names = vehicles_of(col)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    waypoints = {"leader": [[50.0, 10.0], [60.0, 40.0]]}
+    for kind, fig in (
+        ("signals", _signals_figure(plt, col, names, colors)),
+        ("paths", _paths_figure(plt, col, names, waypoints, colors)),
+    ):
+        save_tight(fig, tmp_path / f"{kind}.png")
+        inside = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+        legends = inside + list(fig.legends)
+        assert len(legends) == 1
+        labels = [text.get_text() for text in legends[0].get_texts()]
+        if vehicles <= 10:
+            assert inside and inside[0].axes is fig.axes[0]
+            assert [label for label in labels if not label.endswith(" way points")] == names
+        else:
+            assert fig.legends and not inside
+            assert labels == names + (["way points"] if kind == "paths" else [])
+            box = fig.legends[0].get_window_extent()
+            assert not any(_overlap(box, ax.get_window_extent()) for ax in fig.axes), kind
+            assert 0 <= box.x0 and box.x1 <= fig.bbox.width and 0 <= box.y0 and box.y1 <= fig.bbox.height

@@ -20,7 +20,7 @@ from browser import Visit, chromium, launch, open_replay, screenshot
 from components.body import Body
 from components.parameters import load_parameters
 from orchestrator.cli import main
-from orchestrator.plots import read_results
+from orchestrator.plots import SIGNAL_PANELS, read_results, vehicles_of
 from orchestrator.replay import load_replay
 
 pytestmark = pytest.mark.slow
@@ -219,6 +219,18 @@ def test_eight_tractors_each_drawn_in_a_colour_of_its_own(tmp_path, browser):
         assert len(state["vehicles"]) == 8 and len({v["color"] for v in state["vehicles"]}) == 8
         assert visit.page.locator("#legend div").count() == 8
         assert all(v["selected"] for v in state["vehicles"][1:])  # seven followers, each with its way point
+        # the first second is the trim's straight steady state: every signal holds still but for
+        # round-off, and each panel draws it flat (not that noise over its height), its ends told apart
+        col = read_results(out / "results.csv")
+        panels = visit.page.evaluate("replay.panels()")
+        assert [p["label"] for p in panels] == [label for label, _, _ in SIGNAL_PANELS]
+        for panel, (_, sig, scale) in zip(panels, SIGNAL_PANELS):
+            values = np.concatenate([col[f"{v}.{sig}"] * scale for v in vehicles_of(col)])
+            lo, hi = panel["range"]
+            assert lo < values.min() and values.max() < hi
+            assert (values.max() - values.min()) / (hi - lo) < 1e-6, panel
+            assert 1e-3 * max(1.0, abs(values.mean())) <= hi - lo < 1e-2 * max(1.0, abs(values.mean()))
+            assert panel["ends"][0] != panel["ends"][1]
         assert visit.errors == [] and visit.other_requests() == []
 
 
