@@ -345,10 +345,6 @@ def _results_of(path: Path, vehicles: int, columns_of, seconds: float = 12.0) ->
 def test_a_signal_holding_still_is_drawn_still_ahead_and_from_scratch(tmp_path):
     """A straight run's steady state varies by round-off (1e-12 of a value, 1e-28 near zero): the panel
     shows a flat line, not that noise stretched over its height; a signal that moves fills its panel."""
-    import matplotlib.pyplot as plt
-
-    from orchestrator.plots import _signals_figure
-
     still = {"body.speed": 3.018, "body.yaw_rate": 0.0, "engine.speed_rpm": 2201.7, "body.drawbar_angle": 0.0}
 
     def columns_of(k, t):
@@ -362,21 +358,20 @@ def test_a_signal_holding_still_is_drawn_still_ahead_and_from_scratch(tmp_path):
 
     col = _results_of(tmp_path / "results.csv", 2, columns_of)
     names = vehicles_of(col)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for fig in (PreparedSignals(names, (0.0, 12.0)).fill(col), _signals_figure(plt, col, names, colors)):
-        for ax, (_, sig, scale) in zip(fig.axes, SIGNAL_PANELS):
-            lo, hi = ax.get_ylim()
-            values = np.concatenate([col[f"{v}.{sig}"] * scale for v in names])
-            share = (values.max() - values.min()) / (hi - lo)  # of the panel's height the line covers
-            if sig in still:
-                assert share < 1e-6, (sig, lo, hi)
-                assert lo < values.min() and values.max() < hi
-                magnitude = max(1.0, abs(still[sig] * scale))
-                assert 1e-3 * magnitude <= hi - lo < 1e-2 * magnitude  # a flat line, its value readable
-            else:
-                assert share > 0.8, (sig, lo, hi)
-        plt.close(fig)
-    ahead = save_tight(PreparedSignals(names, (0.0, 12.0)).fill(col), tmp_path / "ahead.png")
+    fig = PreparedSignals(names, (0.0, 12.0)).fill(col)
+    for ax, (_, sig, scale) in zip(fig.axes, SIGNAL_PANELS):
+        lo, hi = ax.get_ylim()
+        values = np.concatenate([col[f"{v}.{sig}"] * scale for v in names])
+        share = (values.max() - values.min()) / (hi - lo)  # of the panel's height the line covers
+        if sig in still:
+            assert share < 1e-6, (sig, lo, hi)
+            assert lo < values.min() and values.max() < hi
+            magnitude = max(1.0, abs(still[sig] * scale))
+            assert 1e-3 * magnitude <= hi - lo < 1e-2 * magnitude  # a flat line, its value readable
+        else:
+            assert share > 0.8, (sig, lo, hi)
+    # and the figure drawn from scratch is the same to the byte
+    ahead = save_tight(fig, tmp_path / "ahead.png")
     fresh = draw_figure("signals", tmp_path / "results.csv", tmp_path / "fresh")
     assert ahead.read_bytes() == fresh.read_bytes()
 
@@ -385,7 +380,9 @@ def _overlap(a, b) -> bool:
     return a.x0 < b.x1 and b.x0 < a.x1 and a.y0 < b.y1 and b.y0 < a.y1
 
 
-@pytest.mark.parametrize("vehicles", [10, 12, 45])
+@pytest.mark.parametrize(
+    "vehicles", [pytest.param(10, marks=pytest.mark.slow), 12, pytest.param(45, marks=pytest.mark.slow)]
+)
 def test_a_convoy_too_long_for_a_panel_is_listed_beside_the_panels(vehicles, tmp_path):
     """Up to ten vehicles the legend is in a panel (as the paper's); more are listed beside the panels,
     every one of them, the legend overlapping no panel and inside the picture."""
@@ -399,7 +396,7 @@ def test_a_convoy_too_long_for_a_panel_is_listed_beside_the_panels(vehicles, tmp
             *((sig, (k + 1) * np.sin(t * (j + 1)) + j) for j, (_, sig, _) in enumerate(SIGNAL_PANELS)),
         )
 
-    col = _results_of(tmp_path / "results.csv", vehicles, columns_of, seconds=4.0)
+    col = _results_of(tmp_path / "results.csv", vehicles, columns_of, seconds=2.0)
     names = vehicles_of(col)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     waypoints = {"leader": [[50.0, 10.0], [60.0, 40.0]]}

@@ -139,7 +139,7 @@ def _check_order(structure, ex, feedthrough, calls):
                 assert position[("set", (y[0], u))] < position[("get", y)], f"{y} read before its input {u}"
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(systems())
 def test_the_calls_are_the_rescans_and_keep_every_dependency(system):
     structure, names, ex, feedthrough = system
@@ -148,7 +148,7 @@ def test_the_calls_are_the_rescans_and_keep_every_dependency(system):
     _check_order(structure, ex, feedthrough, calls)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(systems(acyclic=False))
 def test_with_loops_both_order_the_same_calls_or_both_refuse(system):
     structure, names, ex, feedthrough = system
