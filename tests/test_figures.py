@@ -40,11 +40,12 @@ def _on_a_curve(k: int, t: np.ndarray):
     )
 
 
-def _write_results(path: Path, columns_of) -> Path:
-    """A results file of two tractors over 12 s: ``columns_of(k, t)`` gives vehicle k's (column, values)."""
-    t = np.arange(0.0, 12.0, 0.02)
+def _write_results(path: Path, columns_of, vehicles=("leader", "follower"), seconds: float = 12.0) -> Path:
+    """A results file of tractors (two by default) over 12 s: ``columns_of(k, t)`` gives vehicle k's
+    (column, values)."""
+    t = np.arange(0.0, seconds, 0.02)
     names, columns = [], []
-    for k, v in enumerate(("leader", "follower")):
+    for k, v in enumerate(vehicles):
         for name, values in columns_of(k, t):
             names.append(f"{v}.{name}")
             columns.append(values)
@@ -330,16 +331,8 @@ def test_the_drawer_predicts_whether_it_may_leave_the_idle_class(who):
 
 def _results_of(path: Path, vehicles: int, columns_of, seconds: float = 12.0) -> dict[str, np.ndarray]:
     """Results columns of ``vehicles`` tractors (``columns_of(k, t)``), written to ``path`` and read back."""
-    t = np.arange(0.0, seconds, 0.02)
-    names, columns = [], []
-    for k in range(vehicles):
-        for name, values in columns_of(k, t):
-            names.append(f"{'leader' if k == 0 else f'follower{k}'}.{name}")
-            columns.append(values)
-    rows = np.column_stack([t, *columns])
-    lines = [",".join(["time", *names])] + [",".join(repr(float(v)) for v in row) for row in rows]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return read_results(path, _plotted)
+    names = ["leader", *(f"follower{k}" for k in range(1, vehicles))]
+    return read_results(_write_results(path, columns_of, names, seconds), _plotted)
 
 
 def test_a_signal_holding_still_is_drawn_still_ahead_and_from_scratch(tmp_path):
