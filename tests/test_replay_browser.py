@@ -231,6 +231,7 @@ def test_eight_tractors_each_drawn_in_a_colour_of_its_own(tmp_path, browser):
             assert (values.max() - values.min()) / (hi - lo) < 1e-6, panel
             assert 1e-3 * max(1.0, abs(values.mean())) <= hi - lo < 1e-2 * max(1.0, abs(values.mean()))
             assert panel["ends"][0] != panel["ends"][1]
+            assert 2 + panel["labelWidth"] < panel["left"]  # the labels left of the plot, not over it
         assert visit.errors == [] and visit.other_requests() == []
 
 
