@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from .plots import still_limits
 from .sweep import RESERVED_COLUMNS, STATUS_OK, SweepError, read_meta, read_results
 
 
@@ -84,7 +85,14 @@ def plot_sweep(
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)
         ax.legend()
+        # a metric the same in every case but for round-off is drawn flat, not as that noise magnified
+        limits = still_limits(*ax.dataLim.intervaly)
+        if limits is not None:
+            ax.set_ylim(*limits)
     else:
+        known = good[metric].to_numpy(dtype=float)
+        known = known[np.isfinite(known)]
+        still = still_limits(known.min(), known.max()) if known.size else None
         grid = good.groupby([y, x])[metric].max().unstack(x)
         xs = sorted(df[x].dropna().unique())
         ys = sorted(df[y].dropna().unique())
@@ -108,7 +116,8 @@ def plot_sweep(
                             ha="center",
                             va="center",
                             fontsize=8,
-                            color="black" if v > mid else "white",
+                            # on a still map every cell is the colour map's middle: one text colour
+                            color="white" if still is not None or v <= mid else "black",
                         )
             pos_x = {v: j for j, v in enumerate(xs)}
             pos_y = {v: i for i, v in enumerate(ys)}
@@ -129,6 +138,8 @@ def plot_sweep(
                 label=f"not ok ({len(bad)}): " + ", ".join(sorted(bad["status"].unique())),
             )
             ax.legend(loc="upper right", fontsize=8)
+        if still is not None:  # nor does its round-off spread over the whole colour map
+            im.set_clim(*still)
         fig.colorbar(im, ax=ax, label=metric)
         ax.set_xlabel(x)
         ax.set_ylabel(y)

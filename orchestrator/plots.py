@@ -286,16 +286,24 @@ def _legend(fig: Any, ax: Any, n_vehicles: int, handles: list | None = None) -> 
     fig.legend(handles=handles, loc="center right", ncols=columns, fontsize="small", frameon=False)
 
 
-def _still_lines_still(ax: Any) -> None:
-    """Widen ``ax``'s y-limits to :data:`_STILL` of its values' magnitude where they span less (the
-    view's limits are fixed then: call after the lines have their data)."""
-    lo, hi = ax.dataLim.intervaly
+def still_limits(lo: float, hi: float) -> tuple[float, float] | None:
+    """Limits spanning :data:`_STILL` of the magnitude of values from ``lo`` to ``hi``, centred on them,
+    where they span less (None: they span enough, or are not finite)."""
     if not (math.isfinite(lo) and math.isfinite(hi)):
-        return
+        return None
     need = _STILL * max(1.0, abs(lo), abs(hi))
-    if hi - lo < need:
-        middle = (lo + hi) / 2
-        ax.set_ylim(middle - 0.55 * need, middle + 0.55 * need)
+    if hi - lo >= need:
+        return None
+    middle = (lo + hi) / 2
+    return middle - 0.55 * need, middle + 0.55 * need
+
+
+def _still_lines_still(ax: Any) -> None:
+    """Widen ``ax``'s y-limits by :func:`still_limits` (the view's limits are fixed then: call after the
+    lines have their data)."""
+    limits = still_limits(*ax.dataLim.intervaly)
+    if limits is not None:
+        ax.set_ylim(*limits)
 
 
 def _paths_figure(plt, col: dict[str, np.ndarray], names: list[str], waypoints: dict, colors: list[str]):

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -186,3 +189,48 @@ def test_a_column_named_twice_is_bad_input_for_the_figures_and_the_replay(tmp_pa
         read_columns(path, lambda header: ["leader.body.y"])
     path.write_text(_PATH_HEADER + "0,0,0,0\n")
     assert list(read_results(path)) == ["time", "leader.body.x", "leader.body.y", "leader.body.heading"]
+
+
+def _sweep(tmp_path: Path, metric) -> Path:
+    """A sweep's results table over Kp (4 values) x eta (3 values), ``metric(kp, eta)`` its metric 'm'."""
+    rows = ["case_id,status,error,Kp,eta,m"]
+    for i, kp in enumerate((1.0, 2.0, 3.0, 4.0)):
+        for j, eta in enumerate((0.08, 0.1, 0.12)):
+            rows.append(f"c{i}{j},ok,,{kp!r},{eta!r},{metric(kp, eta)!r}")
+    (tmp_path / "results.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+    meta = {"name": "s", "axes": ["Kp", "eta"], "metrics": [{"name": "m"}]}
+    (tmp_path / "sweep.json").write_text(json.dumps(meta), encoding="utf-8")
+    return tmp_path
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_a_sweep_metric_the_same_in_every_case_is_drawn_the_same(tmp_path, monkeypatch, moving):
+    """A metric that differs between cases only by round-off (1e-12 of it) is a flat line and one colour
+    of the map, not that noise stretched over the axis or the colour map; one that moves fills them."""
+    import matplotlib.pyplot as plt
+
+    from orchestrator.plot_sweep import plot_sweep
+
+    def metric(kp, eta):
+        return 3.0 + (0.5 * kp - 40 * eta if moving else 1e-12 * math.sin(7 * kp + 100 * eta))
+
+    work = _sweep(tmp_path, metric)
+    kept = []
+    monkeypatch.setattr(plt, "close", kept.append)  # the figures, to look at after they are written
+    plot_sweep(work, metric="m", x="Kp", out=tmp_path / "line.png")
+    plot_sweep(work, metric="m", x="Kp", y="eta", out=tmp_path / "map.png")
+    line_figure, map_figure = kept
+    values = np.array([metric(kp, eta) for kp in (1.0, 2.0, 3.0, 4.0) for eta in (0.08, 0.1, 0.12)])
+    lo, hi = line_figure.axes[0].get_ylim()
+    (image,) = map_figure.axes[0].get_images()
+    c_lo, c_hi = image.get_clim()
+    texts = {t.get_color() for t in map_figure.axes[0].texts}
+    if moving:
+        line = [max(metric(kp, eta) for eta in (0.08, 0.1, 0.12)) for kp in (1.0, 2.0, 3.0, 4.0)]
+        assert (max(line) - min(line)) / (hi - lo) > 0.8
+        assert (c_lo, c_hi) == (values.min(), values.max()) and texts == {"black", "white"}
+    else:
+        assert lo < values.min() and values.max() < hi and (values.max() - values.min()) / (hi - lo) < 1e-6
+        assert 3e-3 <= hi - lo < 3e-2  # a flat line, its value readable
+        assert c_lo < values.min() and values.max() < c_hi and (values.max() - values.min()) / (c_hi - c_lo) < 1e-6
+        assert texts == {"white"}
