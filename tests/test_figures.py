@@ -411,3 +411,16 @@ def test_a_convoy_too_long_for_a_panel_is_listed_beside_the_panels(vehicles, tmp
             box = fig.legends[0].get_window_extent()
             assert not any(_overlap(box, ax.get_window_extent()) for ax in fig.axes), kind
             assert 0 <= box.x0 and box.x1 <= fig.bbox.width and 0 <= box.y0 and box.y1 <= fig.bbox.height
+
+
+@pytest.mark.slow  # two figures of 12 vehicles
+def test_a_long_convoys_signals_figure_built_ahead_is_the_one_drawn_from_scratch(tmp_path):
+    def columns_of(k, t):
+        return (
+            *_on_a_curve(k, t),
+            *((sig, (k + 1) * np.sin(t * (j + 1)) + j) for j, (_, sig, _) in enumerate(SIGNAL_PANELS)),
+        )
+
+    col = _results_of(tmp_path / "results.csv", 12, columns_of, seconds=2.0)
+    ahead = save_tight(PreparedSignals(vehicles_of(col), (0.0, 2.0)).fill(col), tmp_path / "ahead.png")
+    assert ahead.read_bytes() == draw_figure("signals", tmp_path / "results.csv", tmp_path / "fresh").read_bytes()
