@@ -237,3 +237,25 @@ def test_an_iterated_groups_generated_exchange_and_held_inputs_are_the_loops(alg
         outcomes.append((values, {name: s.calls for name, s in slaves.items()}, error, alg.counters.iterations))
     assert outcomes[0] == outcomes[1]
     assert (outcomes[0][2] is None) == (fault is None)
+
+
+@pytest.mark.parametrize("every", [4, 7])
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_outputs_read_only_for_observers_are_those_of_the_point_observed(algorithm, every):
+    """C's output feeds nothing, so the steps defer reading it to the first observer: at the points
+    observed, and where advance_to stops between them, it is the loop's value of that point."""
+    loop_values, _, _ = by_do_step(algorithm)
+    alg, _ = _start(algorithm, 1)
+    assert alg._defers
+    read = alg.reader(NAMES)
+    seen = {}
+
+    def after_point(m: int, t: float) -> bool:
+        seen[m] = read()
+        return False
+
+    assert alg.advance_to(45, after_point, every=every) == 45  # 45: no multiple of either
+    assert read() == loop_values[45]
+    assert alg.advance_to(STEPS, after_point, every=every) == STEPS
+    assert seen == {m: loop_values[m] for m in range(every, STEPS + 1, every)}
+    assert read() == loop_values[STEPS]

@@ -16,7 +16,7 @@ from ..structure import SystemStructure
 from .graph import check_algebraic_loops
 from .hold import HoldStrategy, ZeroOrderHold
 from .plan import Buffers, Call, Exchange, GetOp, Node, SetOp, Step, SweepExchange
-from .straight import compile_step
+from .straight import compile_step, count_generated
 from .timing import NS_PER_S, PROFILE_EVERY, Counters, IterationCounts, Profile, to_ns
 
 _LOG = logging.getLogger("traverse.orchestrator")
@@ -396,35 +396,39 @@ class Algorithm(abc.ABC):
         start, h_ns, ns_per_s, profile_every = self.start_ns, self.h_ns, NS_PER_S, PROFILE_EVERY
         look = attention if attention is not None else [False]
         t1 = (start + n * h_ns) / ns_per_s
-        completed = [0] * period  # generated steps completed, per phase (counted at the end)
+        first, looped = n, []  # the steps the loop ran itself: the others were generated (counted at the end)
+        generated = False  # the last step was, so the point's deferred outputs are not read yet
         try:
-            while n < n_end:
-                t, t1 = t1, (start + (n + 1) * h_ns) / ns_per_s
-                if straight is not None and n % profile_every and n not in loop_only:
-                    r = n % period
-                    straight[r](n, t, t1)  # sets self.n = n + 1 before the point's exchange
-                    completed[r] += 1
-                    if defers:
-                        self._stale = True
-                    n += 1
-                else:
+            if straight is None:
+                while n < n_end:
                     one_step(n)
                     n += 1
-                if (not n % every or look[0]) and after_point(n, t1):
-                    break
+                    if (not n % every or look[0]) and after_point(n, (start + n * h_ns) / ns_per_s):
+                        break
+            else:
+                # nothing here but what every step needs: this is a tenth of the master's own cost on C FMUs
+                while n < n_end:
+                    t, t1 = t1, (start + (n + 1) * h_ns) / ns_per_s
+                    if n % profile_every and n not in loop_only:
+                        straight[n % period](n, t, t1)  # sets self.n = n + 1 before the point's exchange
+                        generated = True
+                    else:
+                        looped.append(n)
+                        one_step(n)
+                        generated = False
+                    n += 1
+                    if not n % every or look[0]:
+                        if generated and defers:
+                            self._stale = True
+                        if after_point(n, t1):
+                            break
         finally:
-            self._count_generated(completed)
+            if generated and defers:
+                self._stale = True
+            if straight is not None:
+                count_generated(self.counters, self._straight_calls, first, n, looped)
         self._phase = "stepping"
         return n
-
-    def _count_generated(self, completed: list[int]) -> None:
-        c = self.counters
-        for r, k in enumerate(completed):
-            if k:
-                c.steps += k
-                for i in self._straight_calls[r]:
-                    c.step_calls[i] += k
-                    c.untimed_calls[i] += k
 
     def _one_step(self, n: int) -> None:
         counters = self.counters

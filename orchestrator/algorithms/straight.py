@@ -14,9 +14,9 @@ same order, with the same values and errors: each status checked through its ins
 each value crossing a connection checked finite before it is converted (target = source * gain + offset,
 the same two roundings), each partial read copied into its buffer. An operation it does not know is
 called through its own ``run``. Timed steps, shortened last steps, steps whose point applies events and
-the final point keep the loop (``Algorithm.advance_to``). The doSteps are counted per completed step, by
-phase (eight list increments a step were a third of what traverse adds to the bare calls): after a
-failure the counters lack the calls of the step that failed.
+the final point keep the loop (``Algorithm.advance_to``). The doSteps are counted once a run of steps
+ends, per phase, from the steps it completed (:func:`count_generated`): after a failure the counters lack
+the calls of the step that failed.
 """
 
 from __future__ import annotations
@@ -158,6 +158,27 @@ def compile_held(held: Sequence[Any]) -> Callable[[Sequence[float], float], None
         src.emit(f"s = {fn}({c}, {vrs}, {call.n}, {values})")
         src.emit(f"if s: {src.bind('i', call.instance)}.check({call.call!r}, s, t)")
     return _function(src, "set_held(hold, t)", "<traverse generated held inputs>")
+
+
+def count_generated(counters: Any, calls: Sequence[Sequence[int]], first: int, end: int, looped: list[int]) -> None:
+    """Count the generated steps of steps ``first`` .. ``end`` - 1 (all but those ``looped``, which counted
+    themselves) in ``counters``: each phase r = n % len(calls) with its doSteps ``calls[r]``. Counted at the
+    end of a run of steps: eight list increments a step were a third of what traverse adds to the calls."""
+    period = len(calls)
+    completed = [0] * period
+    for r in range(period):  # how many of the steps are of phase r
+        k0 = first + (r - first) % period
+        if k0 < end:
+            completed[r] = (end - 1 - k0) // period + 1
+    for k in looped:
+        if k < end:
+            completed[k % period] -= 1
+    for r, k in enumerate(completed):
+        if k:
+            counters.steps += k
+            for i in calls[r]:
+                counters.step_calls[i] += k
+                counters.untimed_calls[i] += k
 
 
 def compile_step(program: Sequence[Any], exchange: Sequence[Any], owner: Any) -> Callable:
