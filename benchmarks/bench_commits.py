@@ -9,6 +9,11 @@ and the ratios this checkout / the other, with a yardstick of how fast the machi
 
     python benchmarks/bench_commits.py --base 83f7715 [--repeats 5] [--stop 60] [--scenario ...]
 
+``--setup`` times the whole ``traverse validate`` process instead: everything a run does before its first
+step (start-up, the scenario, the trims, FMU loading, instantiation, the masters' set-up, initialization).
+``--convoy N`` (with ``--setup``) validates a convoy of N tractors, each following the one ahead, made from
+``scenarios/convoy_8.toml``'s leader, for the set-up's growth with the system.
+
 ``--whole`` times the whole ``traverse run`` process instead (start-up, FMU loading, the loop, CSV, the
 plots and the replay page: what a user waits for), its wall and CPU time; ``--this-args`` are extra
 ``traverse run`` options for this checkout only (``--this-args=--no-estimate`` against a commit from
@@ -47,15 +52,32 @@ print(json.dumps({"loop_wall": result.wall_time, "cpu": time.process_time() - cp
 """
 
 
-def _whole(tree: Path, scenario: str, stop: float, extra: list[str]) -> dict[str, float]:
+def _whole(tree: Path, scenario: str, stop: float, extra: list[str], command: str = "run") -> dict[str, float]:
     env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONHASHSEED": "0"}
     with tempfile.TemporaryDirectory(prefix="traverse_whole_") as out:
-        command = [sys.executable, "-m", "orchestrator.entry", "run", scenario, "--out", out, "--stop", str(stop), "-q"]
+        if command == "run":
+            argv = ["run", scenario, "--out", out, "--stop", str(stop), "-q", *extra]
+        else:
+            argv = ["validate", scenario, "--stop", str(stop)]
         t0, usage0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
-        subprocess.run([*command, *extra], cwd=tree, env=env, capture_output=True, check=True)
+        command = [sys.executable, "-m", "orchestrator.entry", *argv]
+        subprocess.run(command, cwd=tree, env=env, capture_output=True, check=True)
         wall, usage = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (usage.ru_utime - usage0.ru_utime) + (usage.ru_stime - usage0.ru_stime)
     return {"loop_wall": wall, "cpu": cpu}
+
+
+def convoy(tractors: int, path: Path) -> Path:
+    """A scenario of ``tractors`` tractors in column, each following the one ahead, 50 m behind and 1 m to
+    the right of it (convoy_8's formation), written to ``path``."""
+    text = (ROOT / "scenarios" / "convoy_8.toml").read_text(encoding="utf-8").split("[vehicles.follower1]")[0]
+    ahead = "leader"
+    for k in range(1, tractors):
+        text += f'\n[vehicles.follower{k}]\ncontroller = "follower"\nleader = "{ahead}"\n'
+        text += f"position = [{120.0 - 50.0 * k!r}, {210.0 - k!r}]\n"
+        ahead = f"follower{k}"
+    path.write_text(text, encoding="utf-8")
+    return path
 
 
 _YARDSTICK = compile("total = 0\nfor i in range(10_000_000):\n    total += i\n", "<yardstick>", "exec")
@@ -102,11 +124,15 @@ def main() -> None:
     ap.add_argument("--stop", type=float, default=60.0)
     ap.add_argument("--scenario", default="scenarios/leader_follower.toml")
     ap.add_argument("--whole", action="store_true", help="time the whole traverse run process, plots included")
+    ap.add_argument("--setup", action="store_true", help="time the whole traverse validate process: the set-up")
+    ap.add_argument("--convoy", type=int, help="with --setup: a convoy of this many tractors as the scenario")
     ap.add_argument("--this-args", default="", help="extra traverse run options for this checkout (with --whole)")
     ap.add_argument("--no-bytecode", action="store_true", help="no __pycache__ in either tree: every start compiles")
     args = ap.parse_args()
     extra = shlex.split(args.this_args)
     with tempfile.TemporaryDirectory(prefix="traverse_base_") as tmp:
+        if args.convoy:
+            args.scenario = str(convoy(args.convoy, Path(tmp) / f"convoy_{args.convoy}.toml"))
         base = Path(tmp) / "tree"
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(base), args.base], check=True)
         try:
@@ -123,7 +149,10 @@ def main() -> None:
             yardsticks = []
             for _ in range(args.repeats):
                 yardsticks.append(_yardstick())
-                if args.whole:
+                if args.setup:
+                    runs["base"].append(_whole(base, args.scenario, args.stop, [], "validate"))
+                    runs["this"].append(_whole(ROOT, args.scenario, args.stop, [], "validate"))
+                elif args.whole:
                     runs["base"].append(_whole(base, args.scenario, args.stop, []))
                     runs["this"].append(_whole(ROOT, args.scenario, args.stop, extra))
                 else:
@@ -132,7 +161,7 @@ def main() -> None:
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], check=False)
     med = {side: {k: statistics.median(r[k] for r in rs) for k in ("loop_wall", "cpu")} for side, rs in runs.items()}
-    what = "whole process" if args.whole else "step loop"
+    what = "set-up (validate)" if args.setup else "whole process" if args.whole else "step loop"
     print(
         f"{args.scenario}, {args.stop:g} s, medians of {args.repeats} alternating runs"
         + (f" ({what}; this checkout with {args.this_args})" if extra else "")
@@ -140,8 +169,9 @@ def main() -> None:
     for side, label in (("base", args.base), ("this", "this checkout")):
         wall = med[side]["loop_wall"]
         walls = [r["loop_wall"] for r in runs[side]]
+        pace = "" if args.setup else f"{args.stop / wall:.1f}x real time; "
         print(
-            f"  {label:>14}: {what} {wall:.2f} s wall ({args.stop / wall:.1f}x real time; runs {min(walls):.2f}-"
+            f"  {label:>14}: {what} {wall:.2f} s wall ({pace}runs {min(walls):.2f}-"
             f"{max(walls):.2f} s), {med[side]['cpu']:.2f} s CPU"
         )
     print(
