@@ -16,6 +16,10 @@ import numpy as np
 from .plots import still_limits
 from .sweep import RESERVED_COLUMNS, STATUS_OK, SweepError, read_meta, read_results
 
+# A metric is in any unit: held still only where its cases differ by round-off, never where a small metric
+# (an error of 1e-4 m) really varies
+_ROUND_OFF = {"unit": 0.0, "within": 1e-9}
+
 
 def _columns(df, meta):
     axes = [a for a in meta.get("axes", []) if a in df.columns]
@@ -86,13 +90,13 @@ def plot_sweep(
         ax.grid(alpha=0.3)
         ax.legend()
         # a metric the same in every case but for round-off is drawn flat, not as that noise magnified
-        limits = still_limits(*ax.dataLim.intervaly)
+        limits = still_limits(*ax.dataLim.intervaly, **_ROUND_OFF)
         if limits is not None:
             ax.set_ylim(*limits)
     else:
         known = good[metric].to_numpy(dtype=float)
         known = known[np.isfinite(known)]
-        still = still_limits(known.min(), known.max()) if known.size else None
+        still = still_limits(known.min(), known.max(), **_ROUND_OFF) if known.size else None
         grid = good.groupby([y, x])[metric].max().unstack(x)
         xs = sorted(df[x].dropna().unique())
         ys = sorted(df[y].dropna().unique())

@@ -286,16 +286,18 @@ def _legend(fig: Any, ax: Any, n_vehicles: int, handles: list | None = None) -> 
     fig.legend(handles=handles, loc="center right", ncols=columns, fontsize="small", frameon=False)
 
 
-def still_limits(lo: float, hi: float) -> tuple[float, float] | None:
-    """Limits spanning :data:`_STILL` of the magnitude of values from ``lo`` to ``hi``, centred on them,
-    where they span less (None: they span enough, or are not finite)."""
+def still_limits(lo: float, hi: float, unit: float = 1.0, within: float = _STILL) -> tuple[float, float] | None:
+    """Limits spanning :data:`_STILL` of the magnitude of values from ``lo`` to ``hi`` (at least ``unit``),
+    centred on them, where they span less than ``within`` of it (None: they span enough, or are not
+    finite). The figures' panels have units in which a thousandth is nothing (m/s, deg, %, rpm); a sweep's
+    metric may be in any, so it is held still only within round-off (``unit=0, within=1e-9``)."""
     if not (math.isfinite(lo) and math.isfinite(hi)):
         return None
-    need = _STILL * max(1.0, abs(lo), abs(hi))
-    if hi - lo >= need:
+    magnitude = max(unit, abs(lo), abs(hi))
+    if hi - lo >= within * magnitude:
         return None
     middle = (lo + hi) / 2
-    return middle - 0.55 * need, middle + 0.55 * need
+    return middle - 0.55 * _STILL * magnitude, middle + 0.55 * _STILL * magnitude
 
 
 def _still_lines_still(ax: Any) -> None:

@@ -203,16 +203,17 @@ def _sweep(tmp_path: Path, metric) -> Path:
     return tmp_path
 
 
-@pytest.mark.parametrize("moving", [False, True])
-def test_a_sweep_metric_the_same_in_every_case_is_drawn_the_same(tmp_path, monkeypatch, moving):
+@pytest.mark.parametrize("moving, size", [(False, 3.0), (True, 3.0), (True, 1e-4)])
+def test_a_sweep_metric_the_same_in_every_case_is_drawn_the_same(tmp_path, monkeypatch, moving, size):
     """A metric that differs between cases only by round-off (1e-12 of it) is a flat line and one colour
-    of the map, not that noise stretched over the axis or the colour map; one that moves fills them."""
+    of the map, not that noise stretched over the axis or the colour map; one that moves fills them, also
+    when it is small (an error of 1e-4 m moving by a third of itself)."""
     import matplotlib.pyplot as plt
 
     from orchestrator.plot_sweep import plot_sweep
 
     def metric(kp, eta):
-        return 3.0 + (0.5 * kp - 40 * eta if moving else 1e-12 * math.sin(7 * kp + 100 * eta))
+        return size * (1.0 + ((0.5 * kp - 40 * eta) / 9 if moving else 1e-12 * math.sin(7 * kp + 100 * eta)))
 
     work = _sweep(tmp_path, metric)
     kept = []
@@ -231,6 +232,6 @@ def test_a_sweep_metric_the_same_in_every_case_is_drawn_the_same(tmp_path, monke
         assert (c_lo, c_hi) == (values.min(), values.max()) and texts == {"black", "white"}
     else:
         assert lo < values.min() and values.max() < hi and (values.max() - values.min()) / (hi - lo) < 1e-6
-        assert 3e-3 <= hi - lo < 3e-2  # a flat line, its value readable
+        assert 1e-3 * size <= hi - lo < 1e-2 * size  # a flat line, its value readable
         assert c_lo < values.min() and values.max() < c_hi and (values.max() - values.min()) / (c_hi - c_lo) < 1e-6
         assert texts == {"white"}
