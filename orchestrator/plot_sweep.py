@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .plots import still_limits
+from .plots import hold_still, still_limits
 from .sweep import RESERVED_COLUMNS, STATUS_OK, SweepError, read_meta, read_results
 
 # A metric is in any unit: held still only where its cases differ by round-off, never where a small metric
@@ -89,10 +89,7 @@ def plot_sweep(
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)
         ax.legend()
-        # a metric the same in every case but for round-off is drawn flat, not as that noise magnified
-        limits = still_limits(*ax.dataLim.intervaly, **_ROUND_OFF)
-        if limits is not None:
-            ax.set_ylim(*limits)
+        hold_still(ax, **_ROUND_OFF)  # a metric the same in every case but for round-off: flat, not its noise
     else:
         known = good[metric].to_numpy(dtype=float)
         known = known[np.isfinite(known)]

@@ -276,9 +276,10 @@ _STILL = 1e-3
 
 
 def _legend(fig: Any, ax: Any, n_vehicles: int, handles: list | None = None) -> None:
-    """The legend of ``ax``'s lines (or ``handles``): in the panel for a few vehicles, else beside it."""
+    """The legend of ``ax``'s lines: in the panel for a few vehicles, else beside it (of ``handles`` if
+    given)."""
     if n_vehicles <= _LEGEND_INSIDE:
-        ax.legend(handles=handles) if handles is not None else ax.legend()
+        ax.legend()
         return
     handles = handles if handles is not None else ax.get_legend_handles_labels()[0]
     columns = math.ceil(len(handles) / _LEGEND_ROWS)
@@ -300,10 +301,10 @@ def still_limits(lo: float, hi: float, unit: float = 1.0, within: float = _STILL
     return middle - 0.55 * _STILL * magnitude, middle + 0.55 * _STILL * magnitude
 
 
-def _still_lines_still(ax: Any) -> None:
-    """Widen ``ax``'s y-limits by :func:`still_limits` (the view's limits are fixed then: call after the
-    lines have their data)."""
-    limits = still_limits(*ax.dataLim.intervaly)
+def hold_still(ax: Any, **rule: float) -> None:
+    """Widen ``ax``'s y-limits by :func:`still_limits` (with ``rule``'s ``unit`` and ``within``; the view's
+    limits are fixed then: call after the lines have their data)."""
+    limits = still_limits(*ax.dataLim.intervaly, **rule)
     if limits is not None:
         ax.set_ylim(*limits)
 
@@ -373,7 +374,7 @@ def _signals_figure(plt, col: dict[str, np.ndarray], names: list[str], colors: l
 
     fig, axes, _ = _signal_panels(plt, names, colors, points)
     for ax in axes.flat:
-        _still_lines_still(ax)
+        hold_still(ax)
     _legend(fig, axes[0, 0], len(names))  # after the lines: its "best" place depends on them
     return fig
 
@@ -404,7 +405,7 @@ class PreparedSignals:
         for ax in self._axes.flat:
             ax.relim()
             ax.autoscale_view()
-            _still_lines_still(ax)
+            hold_still(ax)
         _legend(self._fig, self._axes[0, 0], len(self.names))
         fig, self._fig = self._fig, None
         return fig

@@ -209,9 +209,6 @@ def schedule(
     unmet = {x: len(ps) for x, ps in needs.items()}
     blocked = {key: sum(1 for x in nodes if unmet[x]) for key, nodes in groups.items()}
     index = {key: i for i, key in enumerate(keys)}
-    read_order = {key: i for i, key in enumerate(reads_first)}
-    n_ready = {key: len(nodes) - blocked[key] for key, nodes in groups.items()}
-    some_ready = {key for key, n in n_ready.items() if n}
     # The rescan's passes over the keys in order, each calling every key complete when its turn comes: a
     # key completed by a call goes to this pass if it comes after the key called, else to the next one.
     this_pass = [i for i, key in enumerate(keys) if not blocked[key]]
@@ -226,9 +223,6 @@ def schedule(
         calls.append(Call(key[0], key[1], key[2], [node[1][1] for node in nodes]))
         done.update(nodes)
         left -= len(nodes)
-        n_ready[key] -= len(nodes)
-        if not n_ready[key]:
-            some_ready.discard(key)
         for x in nodes:
             del remaining[key][x]
             for p in needs[x]:
@@ -238,8 +232,6 @@ def schedule(
                 if not unmet[d]:
                     k = key_of[d]
                     blocked[k] -= 1
-                    n_ready[k] += 1
-                    some_ready.add(k)
                     if not blocked[k]:
                         heapq.heappush(this_pass if index[k] > at else next_pass, index[k])
 
@@ -263,7 +255,9 @@ def schedule(
         # a pending call waits for; else one of what is waited for; else any: a value not waited for
         # goes later, with the rest of its call (fewer calls).
         for rule in ("unblocks", "waited", "any"):
-            for key in sorted(some_ready, key=read_order.__getitem__):
+            for key in reads_first:
+                if len(remaining[key]) == blocked[key]:
+                    continue  # nothing of it is ready
                 ready = [x for x in remaining[key] if not unmet[x] and (rule == "any" or waiting[x])]
                 if ready and (rule != "unblocks" or unblocks(ready)):
                     emit(key, ready)
