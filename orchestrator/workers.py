@@ -35,7 +35,9 @@ def local_cluster(workers: int | None = None, **kwargs):
 
     kwargs.setdefault("dashboard_address", ":0")  # a free port: pools side by side do not fight over 8787
     drop_fmu_resource_paths()  # the workers start with this process's sys.path
-    kwargs.setdefault("silence_logs", logging.ERROR)
+    # CRITICAL, not ERROR: a worker that loses its scheduler as the cluster closes logs its heartbeat's
+    # failure at ERROR, chatter under the user's progress lines (a case's own failure is in its results row)
+    kwargs.setdefault("silence_logs", logging.CRITICAL)
     return LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True, **kwargs)
 
 
